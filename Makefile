@@ -1,0 +1,23 @@
+# pickcell: the two commands of the README, and their parts.
+#   make demo   runs the main job on the embedded default (set-up first)
+#   make test   runs every test, fmt and clippy (set-up first)
+SHELL := /bin/bash
+CARGO ?= cargo
+
+.PHONY: setup demo test rust-test lint
+
+setup:
+	bash scripts/setup.sh
+
+demo: setup
+	$(CARGO) run --release --quiet -- plan 13 10
+
+lint:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --all-targets -- -D warnings
+
+rust-test:
+	$(CARGO) test --all-targets
+
+test: setup lint rust-test
+	@echo "make test: all passed"

@@ -1,0 +1,323 @@
+//! Forward and inverse kinematics of the OWI arm.
+//!
+//! The arm is a base yaw followed by a planar three-link chain (shoulder,
+//! elbow, wrist) in the vertical plane the base points into. Inverse
+//! kinematics is analytic: base yaw from the target's direction, the wrist
+//! point from the approach pitch, then the two-link problem for shoulder and
+//! elbow; the wrist closes the pitch. When the preferred pitch (straight down)
+//! cannot be reached, the pitch is relaxed step by step within the configured
+//! range, and every solution is checked against the joint limits, the table
+//! surface and the keep-out zones before it is returned.
+
+use std::f64::consts::PI;
+
+use nalgebra::{Point3, Vector3};
+use serde::Serialize;
+
+use super::Joints;
+use crate::config::{CellConfig, Geometry, JointLimits, Keepout, TableToBase};
+
+/// Names of the rotary joints, in motor order.
+pub const JOINT_NAMES: [&str; 4] = ["base", "shoulder", "elbow", "wrist"];
+
+/// Why a tip position cannot be reached.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IkError {
+    #[error(
+        "out of reach: wrist point is {distance_cm:.2} cm from the shoulder, reach is {min_cm:.2} - {reach_cm:.2} cm"
+    )]
+    OutOfReach {
+        distance_cm: f64,
+        min_cm: f64,
+        reach_cm: f64,
+    },
+    #[error("joint limit: {joint} would be {angle_deg:.1} deg, limit [{min_deg:.1}, {max_deg:.1}] deg")]
+    JointLimit {
+        joint: &'static str,
+        angle_deg: f64,
+        min_deg: f64,
+        max_deg: f64,
+    },
+    #[error("the {link} would be {z_cm:.2} cm below the table surface")]
+    BelowTable { link: &'static str, z_cm: f64 },
+    #[error("target lies in keep-out zone `{zone}`")]
+    Keepout { zone: String },
+    #[error("target is not a finite position")]
+    NotFinite,
+}
+
+/// Gripper tip position and approach pitch.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TipPose {
+    /// tip position (cm)
+    pub tip_cm: [f64; 3],
+    /// approach pitch (rad), straight down = -pi/2
+    pub pitch_rad: f64,
+}
+
+/// A solution of the inverse kinematics.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct IkSolution {
+    pub joints: Joints,
+    /// pitch actually used (rad)
+    pub pitch_rad: f64,
+    /// true when the preferred pitch had to be relaxed
+    pub relaxed: bool,
+    pub elbow_up: bool,
+}
+
+/// The arm's geometry, limits and placement on the table: everything the
+/// kinematics needs, copied out of the cell config.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmModel {
+    pub geometry: Geometry,
+    pub limits: JointLimits,
+    pub table: TableToBase,
+    pub keepout: Vec<Keepout>,
+    /// pitch relaxation range (rad) either side of the preferred pitch
+    pub pitch_relax_rad: f64,
+}
+
+/// Step of the pitch search (rad).
+const PITCH_STEP_RAD: f64 = 0.25 * PI / 180.0;
+
+impl ArmModel {
+    pub fn from_config(cfg: &CellConfig) -> Self {
+        ArmModel {
+            geometry: cfg.geometry,
+            limits: cfg.limits,
+            table: cfg.table,
+            keepout: cfg.workspace.keepout.clone(),
+            pitch_relax_rad: cfg.grasp.pitch_relax_rad,
+        }
+    }
+
+    /// Table frame (cm) -> arm base frame (cm).
+    pub fn table_to_base(&self, p: Point3<f64>) -> Point3<f64> {
+        let (s, c) = self.table.base_yaw_rad.sin_cos();
+        let dx = p.x - self.table.base_x_cm;
+        let dy = p.y - self.table.base_y_cm;
+        Point3::new(c * dx + s * dy, -s * dx + c * dy, p.z)
+    }
+
+    /// Arm base frame (cm) -> table frame (cm).
+    pub fn base_to_table(&self, p: Point3<f64>) -> Point3<f64> {
+        let (s, c) = self.table.base_yaw_rad.sin_cos();
+        Point3::new(
+            self.table.base_x_cm + c * p.x - s * p.y,
+            self.table.base_y_cm + s * p.x + c * p.y,
+            p.z,
+        )
+    }
+
+    /// Points of the chain in the arm's vertical plane: (radial cm, z cm) of
+    /// shoulder, elbow, wrist and tip.
+    pub fn planar_chain(&self, j: &Joints) -> [(f64, f64); 4] {
+        let g = &self.geometry;
+        let s = (g.shoulder_offset_cm, g.shoulder_height_cm);
+        let a1 = j.shoulder_rad;
+        let a2 = a1 + j.elbow_rad;
+        let a3 = a2 + j.wrist_rad;
+        let e = (s.0 + g.upper_arm_cm * a1.cos(), s.1 + g.upper_arm_cm * a1.sin());
+        let w = (e.0 + g.forearm_cm * a2.cos(), e.1 + g.forearm_cm * a2.sin());
+        let t = (w.0 + g.gripper_cm * a3.cos(), w.1 + g.gripper_cm * a3.sin());
+        [s, e, w, t]
+    }
+
+    /// Forward kinematics in the arm base frame.
+    pub fn fk_base(&self, j: &Joints) -> TipPose {
+        let [_, _, _, (r, z)] = self.planar_chain(j);
+        let (sb, cb) = j.base_rad.sin_cos();
+        TipPose {
+            tip_cm: [r * cb, r * sb, z],
+            pitch_rad: j.pitch_rad(),
+        }
+    }
+
+    /// Forward kinematics in the table frame.
+    pub fn fk_table(&self, j: &Joints) -> TipPose {
+        let b = self.fk_base(j);
+        let p = self.base_to_table(Point3::new(b.tip_cm[0], b.tip_cm[1], b.tip_cm[2]));
+        TipPose {
+            tip_cm: [p.x, p.y, p.z],
+            pitch_rad: b.pitch_rad,
+        }
+    }
+
+    /// The keep-out zone containing a table-frame point, if any.
+    pub fn keepout_at(&self, p: Point3<f64>) -> Option<&Keepout> {
+        self.keepout
+            .iter()
+            .find(|k| k.x_cm.contains(p.x) && k.y_cm.contains(p.y) && k.z_cm.contains(p.z))
+    }
+
+    /// Check joint limits of the rotary joints.
+    pub fn check_limits(&self, j: &Joints) -> Result<(), IkError> {
+        let a = [j.base_rad, j.shoulder_rad, j.elbow_rad, j.wrist_rad];
+        for (i, &v) in a.iter().enumerate() {
+            let r = self.limits.rotary_rad[i];
+            // a hair of tolerance for values that were computed at the limit
+            if v < r.min - 1e-9 || v > r.max + 1e-9 {
+                return Err(IkError::JointLimit {
+                    joint: JOINT_NAMES[i],
+                    angle_deg: v.to_degrees(),
+                    min_deg: r.min.to_degrees(),
+                    max_deg: r.max.to_degrees(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Solve for one pitch and one elbow branch, in the arm base frame.
+    fn solve_planar(
+        &self,
+        base_rad: f64,
+        r: f64,
+        z: f64,
+        pitch: f64,
+        elbow_up: bool,
+    ) -> Result<Joints, IkError> {
+        let g = &self.geometry;
+        let rw = r - g.gripper_cm * pitch.cos();
+        let zw = z - g.gripper_cm * pitch.sin();
+        let dx = rw - g.shoulder_offset_cm;
+        let dz = zw - g.shoulder_height_cm;
+        let d2 = dx * dx + dz * dz;
+        let d = d2.sqrt();
+        let (l1, l2) = (g.upper_arm_cm, g.forearm_cm);
+        let reach = l1 + l2;
+        let min = (l1 - l2).abs();
+        if d > reach + 1e-12 || d < min - 1e-12 {
+            return Err(IkError::OutOfReach {
+                distance_cm: d,
+                min_cm: min,
+                reach_cm: reach,
+            });
+        }
+        let c2 = ((d2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)).clamp(-1.0, 1.0);
+        let mut e = c2.acos();
+        if elbow_up {
+            e = -e;
+        }
+        let shoulder = dz.atan2(dx) - (l2 * e.sin()).atan2(l1 + l2 * e.cos());
+        let shoulder = wrap_pi(shoulder);
+        let wrist = wrap_pi(pitch - shoulder - e);
+        let j = Joints {
+            base_rad: base_rad,
+            shoulder_rad: shoulder,
+            elbow_rad: e,
+            wrist_rad: wrist,
+            gripper_cm: 0.0,
+        };
+        self.check_limits(&j)?;
+        let chain = self.planar_chain(&j);
+        for (name, (_, zc)) in ["elbow", "wrist"].iter().zip([chain[1], chain[2]]) {
+            if zc < 0.0 {
+                return Err(IkError::BelowTable {
+                    link: name,
+                    z_cm: -zc,
+                });
+            }
+        }
+        Ok(j)
+    }
+
+    /// Inverse kinematics for a tip position in the arm base frame with a
+    /// preferred approach pitch (rad). The gripper field of the result is 0;
+    /// the caller sets the opening.
+    pub fn ik_base(&self, p: Point3<f64>, pitch_pref: f64) -> Result<IkSolution, IkError> {
+        if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite() && pitch_pref.is_finite()) {
+            return Err(IkError::NotFinite);
+        }
+        if p.z < 0.0 {
+            return Err(IkError::BelowTable {
+                link: "tip",
+                z_cm: -p.z,
+            });
+        }
+        let r = (p.x * p.x + p.y * p.y).sqrt();
+        let base = if r < 1e-9 { 0.0 } else { p.y.atan2(p.x) };
+        {
+            let lim = self.limits.rotary_rad[0];
+            if !lim.contains(base) {
+                return Err(IkError::JointLimit {
+                    joint: "base",
+                    angle_deg: base.to_degrees(),
+                    min_deg: lim.min.to_degrees(),
+                    max_deg: lim.max.to_degrees(),
+                });
+            }
+        }
+        let steps = (self.pitch_relax_rad / PITCH_STEP_RAD).round() as i64;
+        let mut first_err: Option<IkError> = None;
+        let mut limit_err: Option<IkError> = None;
+        for elbow_up in [true, false] {
+            for k in 0..=(2 * steps) {
+                // 0, +1, -1, +2, -2 ... steps away from the preferred pitch
+                let off = if k == 0 {
+                    0.0
+                } else if k % 2 == 1 {
+                    ((k + 1) / 2) as f64 * PITCH_STEP_RAD
+                } else {
+                    -((k / 2) as f64) * PITCH_STEP_RAD
+                };
+                let off = off.clamp(-self.pitch_relax_rad, self.pitch_relax_rad);
+                let pitch = pitch_pref + off;
+                match self.solve_planar(base, r, p.z, pitch, elbow_up) {
+                    Ok(joints) => {
+                        return Ok(IkSolution {
+                            joints,
+                            pitch_rad: pitch,
+                            relaxed: k != 0,
+                            elbow_up,
+                        });
+                    }
+                    Err(e) => {
+                        if first_err.is_none() {
+                            first_err = Some(e.clone());
+                        }
+                        if limit_err.is_none() && !matches!(e, IkError::OutOfReach { .. }) {
+                            limit_err = Some(e);
+                        }
+                    }
+                }
+            }
+        }
+        // Prefer telling the user about a limit when some pitch was in reach.
+        Err(limit_err.or(first_err).unwrap_or(IkError::NotFinite))
+    }
+
+    /// Inverse kinematics for a tip position in the table frame (cm) with a
+    /// preferred approach pitch (rad); checks the keep-out zones first.
+    pub fn ik_table(&self, p: Point3<f64>, pitch_pref: f64) -> Result<IkSolution, IkError> {
+        if let Some(k) = self.keepout_at(p) {
+            return Err(IkError::Keepout {
+                zone: k.name.clone(),
+            });
+        }
+        self.ik_base(self.table_to_base(p), pitch_pref)
+    }
+
+    /// Radial direction (table frame, rad) from the base axis to a table point.
+    pub fn radial_dir_table(&self, x_cm: f64, y_cm: f64) -> f64 {
+        (y_cm - self.table.base_y_cm).atan2(x_cm - self.table.base_x_cm)
+    }
+
+    /// Tip position of a joint set as a table-frame vector (for error sums).
+    pub fn tip_table(&self, j: &Joints) -> Vector3<f64> {
+        let t = self.fk_table(j).tip_cm;
+        Vector3::new(t[0], t[1], t[2])
+    }
+}
+
+/// Wrap an angle to (-pi, pi].
+pub fn wrap_pi(a: f64) -> f64 {
+    let mut a = a % (2.0 * PI);
+    if a <= -PI {
+        a += 2.0 * PI
+    } else if a > PI {
+        a -= 2.0 * PI
+    }
+    a
+}

@@ -1,0 +1,12 @@
+//! pickcell: the controller of a vision-guided pick-and-place cell with an
+//! OWI Robotic Arm Edge. The library holds all the work; the `pickcell`
+//! binary only parses arguments, wires parts together and maps errors to
+//! messages and exit codes.
+//!
+//! Data flow of one pick (see README):
+//! `FrameSource -> Localizer -> TableMap -> grasp planner -> IK -> MotorModel
+//! -> ArmLink -> serial -> device`, orchestrated by the cell state machine.
+
+pub mod arm;
+pub mod config;
+pub mod plot;

@@ -1,0 +1,61 @@
+//! The `pickcell` command line: parse, load config, wire the parts, run, and
+//! turn errors into one clear line and an exit code. The work lives in the
+//! library; the per-area command bodies are in `cli/`.
+
+mod cli;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Controller of a vision-guided pick-and-place cell with an OWI Robotic Arm Edge.
+#[derive(Parser, Debug)]
+#[command(name = "pickcell", version, about, long_about = None)]
+struct Cli {
+    /// Cell configuration file (default: the embedded config/cell.toml)
+    #[arg(long, global = true, value_name = "FILE")]
+    config: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Validate a cell configuration and print the effective values
+    #[command(subcommand)]
+    Config(cli::arm::ConfigCmd),
+    /// Inverse kinematics: joint angles and motor ms from home for a tip position (table frame, cm)
+    Ik(cli::arm::IkArgs),
+    /// Forward kinematics: tip position (table frame, cm) and pitch for joint angles (deg)
+    Fk(cli::arm::FkArgs),
+    /// Draw the reachable workspace seen from above as a PNG
+    Workspace(cli::arm::WorkspaceArgs),
+    /// Plan the pick of an object at (X, Y) cm and its place: joints and MOVE commands
+    Plan(cli::arm::PlanArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let result = match cli.command {
+        Command::Config(c) => cli::arm::config_cmd(c, cli.config.as_deref()),
+        Command::Ik(a) => cli::arm::ik(a, cli.config.as_deref()),
+        Command::Fk(a) => cli::arm::fk(a, cli.config.as_deref()),
+        Command::Workspace(a) => cli::arm::workspace(a, cli.config.as_deref()),
+        Command::Plan(a) => cli::arm::plan(a, cli.config.as_deref()),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("pickcell: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
