@@ -10,3 +10,4 @@
 pub mod arm;
 pub mod config;
 pub mod plot;
+pub mod sim;
