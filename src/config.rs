@@ -409,6 +409,14 @@ impl CellConfig {
     }
 }
 
+fn one_line(s: &str) -> String {
+    s.split('\n')
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 fn line_of(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())]
         .bytes()
@@ -425,7 +433,7 @@ pub fn parse_raw(text: &str, file: &Path) -> Result<raw::Cell, ConfigError> {
         ConfigError::Syntax {
             file: file.to_path_buf(),
             line,
-            reason: e.message().trim().to_string(),
+            reason: one_line(e.message()),
         }
     })?;
     let de = toml::Value::Table(value);
@@ -435,7 +443,7 @@ pub fn parse_raw(text: &str, file: &Path) -> Result<raw::Cell, ConfigError> {
         ConfigError::Key {
             file: file.to_path_buf(),
             key,
-            reason: inner.message().trim().to_string(),
+            reason: one_line(inner.message()),
         }
     })
 }
@@ -657,13 +665,28 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
 
     let g = &raw.grasp;
     let grasp = GraspConfig {
-        approach_height_cm: c.within("grasp.approach_height_cm", g.approach_height_cm, 0.0, 30.0)?,
+        approach_height_cm: c.within(
+            "grasp.approach_height_cm",
+            g.approach_height_cm,
+            0.0,
+            30.0,
+        )?,
         grip_margin_cm: c.within("grasp.grip_margin_cm", g.grip_margin_cm, 0.0, 4.5)?,
         angle_tolerance_rad: c
-            .within("grasp.angle_tolerance_deg", g.angle_tolerance_deg, 0.0, 90.0)?
+            .within(
+                "grasp.angle_tolerance_deg",
+                g.angle_tolerance_deg,
+                0.0,
+                90.0,
+            )?
             .to_radians(),
         pitch_preferred_rad: c
-            .within("grasp.pitch_preferred_deg", g.pitch_preferred_deg, -90.0, 0.0)?
+            .within(
+                "grasp.pitch_preferred_deg",
+                g.pitch_preferred_deg,
+                -90.0,
+                0.0,
+            )?
             .to_radians(),
         pitch_relax_rad: c
             .within("grasp.pitch_relax_deg", g.pitch_relax_deg, 0.0, 90.0)?
@@ -793,7 +816,7 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
     let localizer = LocalizerConfig {
         kind,
         sift_ratio: c.within("localizer.sift_ratio", l.sift_ratio, 0.1, 1.0)?,
-        sift_min_inliers: l.sift_min_inliers.max(0),
+        sift_min_inliers: l.sift_min_inliers,
         sift_models: PathBuf::from(&l.sift_models),
         unet_model: PathBuf::from(&l.unet_model),
         unet_threads: l.unet_threads,

@@ -15,7 +15,13 @@ use super::{Joints, MOTORS};
 use crate::config::{JointLimits, MotorModelConfig};
 
 /// Below this change a joint is not moved (rad for joints, cm for the gripper).
-const DEADBAND: [f64; MOTORS] = [0.05 * std::f64::consts::PI / 180.0; MOTORS];
+const DEADBAND: [f64; MOTORS] = [
+    0.05 * std::f64::consts::PI / 180.0,
+    0.05 * std::f64::consts::PI / 180.0,
+    0.05 * std::f64::consts::PI / 180.0,
+    0.05 * std::f64::consts::PI / 180.0,
+    0.01,
+];
 
 /// Motor names, protocol order.
 pub const MOTOR_NAMES: [&str; MOTORS] = crate::config::MOTOR_NAMES;

@@ -1,0 +1,150 @@
+//! Every bad cell file gets one error that names the file and the key.
+
+use std::path::Path;
+
+use pickcell::config::{CellConfig, ConfigError, DEFAULT_CELL_TOML};
+
+const FILE: &str = "cells/test.toml";
+
+fn load(text: &str) -> Result<CellConfig, ConfigError> {
+    CellConfig::from_toml_str(text, Path::new(FILE))
+}
+
+/// Replace exactly one occurrence of `from` in the default cell.
+fn edit(from: &str, to: &str) -> String {
+    assert_eq!(
+        DEFAULT_CELL_TOML.matches(from).count(),
+        1,
+        "`{from}` must occur once in the default cell"
+    );
+    DEFAULT_CELL_TOML.replacen(from, to, 1)
+}
+
+fn expect_key(text: &str, key: &str, reason_part: &str) {
+    let e = load(text).expect_err("must be rejected");
+    let msg = e.to_string();
+    assert!(msg.starts_with(FILE), "names the file: {msg}");
+    assert_eq!(e.key(), Some(key), "key of: {msg}");
+    assert!(msg.contains(key), "names the key: {msg}");
+    assert!(msg.contains(reason_part), "says why ({reason_part}): {msg}");
+}
+
+#[test]
+fn default_cell_is_valid() {
+    let c = CellConfig::default_cell().unwrap();
+    assert_eq!(c.classes.len(), 7);
+    assert!((c.geometry.upper_arm_cm - 9.0).abs() < 1e-12);
+    assert!((c.limits.rotary_rad[0].max.to_degrees() - 120.0).abs() < 1e-9);
+    assert!((c.motors.rates[1].up_per_s.to_degrees() - 10.0).abs() < 1e-9);
+}
+
+#[test]
+fn missing_file_names_the_file() {
+    let e = CellConfig::load(Path::new("/nonexistent/cell.toml")).unwrap_err();
+    assert!(matches!(e, ConfigError::Read { .. }));
+    assert!(e.to_string().contains("/nonexistent/cell.toml"), "{e}");
+}
+
+#[test]
+fn syntax_error_gives_the_line() {
+    let text = edit("forearm_cm = 11.3", "forearm_cm = = 11.3");
+    let line = text
+        .lines()
+        .position(|l| l.starts_with("forearm_cm = ="))
+        .unwrap()
+        + 1;
+    match load(&text).unwrap_err() {
+        ConfigError::Syntax { file, line: l, .. } => {
+            assert_eq!(file, Path::new(FILE));
+            assert_eq!(l, line);
+        }
+        other => panic!("expected a syntax error, got {other}"),
+    }
+}
+
+#[test]
+fn unknown_key_is_named() {
+    let text = edit("forearm_cm = 11.3", "forearm_cm = 11.3\nforarm_length = 3");
+    let e = load(&text).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.starts_with(FILE), "{msg}");
+    assert!(msg.contains("forarm_length"), "{msg}");
+    assert!(msg.contains("arm"), "{msg}");
+}
+
+#[test]
+fn wrong_type_names_the_key() {
+    let text = edit("baud = 115200", "baud = \"fast\"");
+    expect_key(&text, "serial.baud", "invalid type");
+}
+
+#[test]
+fn missing_key_is_named() {
+    let text = edit("gripper_cm = 10.0 ", "# removed ");
+    let e = load(&text).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.starts_with(FILE) && msg.contains("gripper_cm"), "{msg}");
+}
+
+#[test]
+fn negative_length_is_non_physical() {
+    expect_key(
+        &edit("upper_arm_cm = 9.0", "upper_arm_cm = -9.0"),
+        "arm.upper_arm_cm",
+        "must be positive",
+    );
+}
+
+#[test]
+fn limit_min_above_max() {
+    expect_key(
+        &edit("elbow_deg = [-150.0, 110.0]", "elbow_deg = [110.0, -150.0]"),
+        "joints.elbow_deg",
+        "greater than max",
+    );
+}
+
+#[test]
+fn home_outside_limits() {
+    expect_key(
+        &edit("wrist_deg = -30.0", "wrist_deg = 45.0"),
+        "home.wrist_deg",
+        "outside joints.wrist_deg",
+    );
+}
+
+#[test]
+fn zero_rate_is_non_physical() {
+    expect_key(
+        &edit("up_deg_s = 25.0", "up_deg_s = 0.0"),
+        "motors.wrist.up_deg_s",
+        "must be positive",
+    );
+}
+
+#[test]
+fn unknown_localizer_kind() {
+    expect_key(
+        &edit("kind = \"sift\"", "kind = \"yolo\""),
+        "localizer.kind",
+        "must be `sift` or `unet`",
+    );
+}
+
+#[test]
+fn class_too_wide_for_the_gripper() {
+    expect_key(
+        &edit("grip_width_cm = 3.6", "grip_width_cm = 4.4"),
+        "classes[5].grip_width_cm",
+        "does not fit",
+    );
+}
+
+#[test]
+fn nan_is_rejected() {
+    expect_key(
+        &edit("base_x_cm = 15.0", "base_x_cm = nan"),
+        "table.base_x_cm",
+        "finite",
+    );
+}
