@@ -8,6 +8,7 @@
 //! -> ArmLink -> serial -> device`, orchestrated by the cell state machine.
 
 pub mod arm;
+pub mod cell;
 pub mod config;
 pub mod plot;
 pub mod sim;

@@ -1,0 +1,4 @@
+//! The cell: the state machine that orchestrates a pick cycle (`state`, pure)
+//! and the parts that carry it out.
+
+pub mod state;
