@@ -60,6 +60,7 @@ pub mod raw {
         pub home: Home,
         pub grasp: Grasp,
         pub place: Place,
+        pub cell: Cycle,
         pub classes: Vec<Class>,
         pub serial: Serial,
         pub camera: Camera,
@@ -166,6 +167,15 @@ pub mod raw {
     pub struct Place {
         pub x_cm: f64,
         pub y_cm: f64,
+    }
+
+    #[derive(Debug, Clone, Deserialize, Serialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Cycle {
+        pub policy: String,
+        pub place_zone_cm: f64,
+        pub pick_confirm_cm: f64,
+        pub place_confirm_cm: f64,
     }
 
     #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -301,6 +311,26 @@ pub struct GraspConfig {
     pub pitch_relax_rad: f64,
 }
 
+/// Which object a cycle picks next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PickPolicy {
+    /// nearest to the arm base first
+    Nearest,
+    /// classes in config order, nearest first within a class
+    Class,
+    /// in the order the localizer reported them
+    Order,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CycleConfig {
+    pub policy: PickPolicy,
+    pub place_zone_cm: f64,
+    pub pick_confirm_cm: f64,
+    pub place_confirm_cm: f64,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ObjectClass {
     pub name: String,
@@ -371,6 +401,7 @@ pub struct CellConfig {
     pub grasp: GraspConfig,
     /// place location in the table frame (cm)
     pub place_cm: [f64; 2],
+    pub cycle: CycleConfig,
     pub classes: Vec<ObjectClass>,
     pub serial: SerialConfig,
     pub camera: CameraConfig,
@@ -698,6 +729,24 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         c.finite("place.y_cm", raw.place.y_cm)?,
     ];
 
+    let cy = &raw.cell;
+    let cycle = CycleConfig {
+        policy: match cy.policy.as_str() {
+            "nearest" => PickPolicy::Nearest,
+            "class" => PickPolicy::Class,
+            "order" => PickPolicy::Order,
+            other => {
+                return Err(c.err(
+                    "cell.policy",
+                    format!("must be `nearest`, `class` or `order`, got `{other}`"),
+                ));
+            }
+        },
+        place_zone_cm: c.within("cell.place_zone_cm", cy.place_zone_cm, 0.0, 30.0)?,
+        pick_confirm_cm: c.within("cell.pick_confirm_cm", cy.pick_confirm_cm, 0.1, 10.0)?,
+        place_confirm_cm: c.within("cell.place_confirm_cm", cy.place_confirm_cm, 0.1, 10.0)?,
+    };
+
     if raw.classes.is_empty() {
         return Err(c.err("classes", "at least one object class is needed"));
     }
@@ -842,6 +891,7 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         home,
         grasp,
         place_cm,
+        cycle,
         classes,
         serial,
         camera,

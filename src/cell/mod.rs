@@ -1,4 +1,5 @@
 //! The cell: the state machine that orchestrates a pick cycle (`state`, pure)
 //! and the parts that carry it out.
 
+pub mod cycle;
 pub mod state;

@@ -1,0 +1,569 @@
+//! The pick cycle executor: carries out the state machine's actions with the
+//! cell's parts and feeds back what happened.
+//!
+//!   capture -> locate -> table cm -> choose -> grasp feasibility -> IK for
+//!   approach, grasp, lift, place -> motor plan -> execute -> confirm the pick
+//!   by vision -> place -> confirm the place by vision -> (home)
+//!
+//! The parts are behind two small traits so the same executor runs against
+//! the real camera and device, the simulated ones, or test fakes:
+//! [`Eyes`] (capture + localize + pixel -> table cm) and [`ArmDriver`] (run one
+//! MOVE and report the ms each motor actually ran). Time comes from a
+//! [`Stopwatch`]; nothing here sleeps.
+
+use serde::Serialize;
+
+use super::state::{Action, CellState, Event, Motion, Outcome, SkipReason, step};
+use crate::arm::Joints;
+use crate::arm::grasp::{GraspError, GraspPlan, GraspPlanner, ObjectPose};
+use crate::arm::motion::{
+    JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
+};
+use crate::config::{CellConfig, PickPolicy};
+
+/// An object seen on the table, already mapped to table cm.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sighting {
+    /// index into the config's classes
+    pub class: usize,
+    /// centre (table frame, cm)
+    pub x_cm: f64,
+    pub y_cm: f64,
+    /// long axis direction (table frame, rad)
+    pub angle_rad: f64,
+    /// centre in the image (px), for reports
+    pub center_px: [f64; 2],
+    pub score: f64,
+}
+
+/// What one look at the table found, and how long each part took (ms).
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+pub struct Look {
+    pub sightings: Vec<Sighting>,
+    pub capture_ms: f64,
+    /// descriptor / network time of the localizer
+    pub descriptors_ms: f64,
+    /// matching / decoding time of the localizer
+    pub matching_ms: f64,
+}
+
+/// Capture, localize and map to table cm.
+pub trait Eyes {
+    fn look(&mut self) -> Result<Look, EyesError>;
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EyesError {
+    #[error("camera: {0}")]
+    Camera(String),
+    #[error("localizer: {0}")]
+    Localizer(String),
+}
+
+/// Why a MOVE did not run to completion.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DriveError {
+    #[error("link fault: {0}")]
+    LinkFault(String),
+    #[error("the device reset (BOOT): the arm's position is no longer known")]
+    DeviceReset,
+    #[error("the device's watchdog stopped the move")]
+    Watchdog,
+    #[error("emergency stop")]
+    EStop,
+    #[error("the device refused the move: {0}")]
+    Refused(String),
+}
+
+/// One MOVE at a time on the device.
+pub trait ArmDriver {
+    /// Run one MOVE and wait for its DONE; returns the ms each motor actually
+    /// ran. Any stop other than a normal end is an error.
+    fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError>;
+    /// All motors off now (best effort).
+    fn motors_off(&mut self) -> Result<(), DriveError>;
+    /// Send the emergency-stop byte (best effort).
+    fn estop(&mut self) -> Result<(), DriveError>;
+}
+
+/// Milliseconds since some fixed start (wall clock or virtual).
+pub trait Stopwatch {
+    fn now_ms(&self) -> f64;
+}
+
+/// The wall clock.
+#[derive(Debug, Clone)]
+pub struct WallClock(std::time::Instant);
+
+impl Default for WallClock {
+    fn default() -> Self {
+        WallClock(std::time::Instant::now())
+    }
+}
+
+impl Stopwatch for WallClock {
+    fn now_ms(&self) -> f64 {
+        self.0.elapsed().as_secs_f64() * 1000.0
+    }
+}
+
+/// Phase times of one cycle (ms), as the SIFT paper's Table 2 columns.
+/// Motion phases are in arm time: wall time multiplied by the simulator's
+/// speed factor (1 on real hardware).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct CycleTimings {
+    /// localization: descriptor (or network) time of the first look
+    pub descriptors_ms: f64,
+    /// localization: matching (or decoding) time of the first look
+    pub matching_ms: f64,
+    /// object recognition: the whole first look (capture, locate, map)
+    pub recognition_ms: f64,
+    /// the pick motion (approach, grasp, lift, carry)
+    pub picking_ms: f64,
+    /// the place motion (descend, release, lift, home)
+    pub placing_ms: f64,
+    /// picking + placing
+    pub pick_and_place_ms: f64,
+    /// the whole cycle, looks, motions and confirmations included
+    pub complete_ms: f64,
+}
+
+/// The result of one cycle.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CycleReport {
+    pub outcome: Outcome,
+    /// the object chosen (last attempt), if any
+    pub target: Option<Sighting>,
+    /// objects left alone, with why
+    pub skipped: Vec<(Sighting, SkipReason)>,
+    pub attempts: u8,
+    pub moves: usize,
+    pub timings: CycleTimings,
+    /// one line for the operator when something went wrong
+    pub message: Option<String>,
+}
+
+/// The executor: owns the state machine's state and the dead-reckoned pose.
+pub struct Cycle<E: Eyes, D: ArmDriver, S: Stopwatch> {
+    pub state: CellState,
+    pub eyes: E,
+    pub driver: D,
+    pub clock: S,
+    planner: GraspPlanner,
+    motors: MotorModel,
+    tracker: JointTracker,
+    cfg: CellConfig,
+    pub mode: PlanMode,
+    /// simulator speed factor: arm time = wall time * speed
+    pub speed: f64,
+    /// dead-reckoned pose; None when unknown
+    pub pose: Option<JointState>,
+    // per-cycle scratch
+    look: Option<Look>,
+    chosen: Option<Sighting>,
+    skipped: Vec<(Sighting, SkipReason)>,
+    pick: Option<GraspPlan>,
+    place: Option<GraspPlan>,
+    /// objects of the chosen class near the place spot before the pick
+    place_count_before: usize,
+    report: CycleReport,
+    /// events queued by actions
+    pending: Vec<Event>,
+}
+
+fn blank_report() -> CycleReport {
+    CycleReport {
+        outcome: Outcome::Fault,
+        target: None,
+        skipped: Vec::new(),
+        attempts: 0,
+        moves: 0,
+        timings: CycleTimings::default(),
+        message: None,
+    }
+}
+
+impl<E: Eyes, D: ArmDriver, S: Stopwatch> Cycle<E, D, S> {
+    pub fn new(cfg: &CellConfig, eyes: E, driver: D, clock: S) -> Self {
+        let motors = MotorModel::new(cfg.motors, cfg.limits);
+        Cycle {
+            state: CellState::WaitHome,
+            eyes,
+            driver,
+            clock,
+            planner: GraspPlanner::from_config(cfg),
+            tracker: JointTracker::new(motors.clone()),
+            motors,
+            cfg: cfg.clone(),
+            mode: PlanMode::Concurrent,
+            speed: 1.0,
+            pose: None,
+            look: None,
+            chosen: None,
+            skipped: Vec::new(),
+            pick: None,
+            place: None,
+            place_count_before: 0,
+            report: blank_report(),
+            pending: Vec::new(),
+        }
+    }
+
+    /// Replace the motor model (after `calibrate motors`).
+    pub fn set_motor_model(&mut self, m: MotorModel) {
+        self.tracker = JointTracker::new(m.clone());
+        self.motors = m;
+    }
+
+    /// The operator confirms the arm stands at home.
+    pub fn confirm_home(&mut self) -> Vec<CycleReport> {
+        self.feed(Event::HomeConfirmed)
+    }
+
+    /// The operator cleared an e-stop (after RESET on the device).
+    pub fn estop_cleared(&mut self) -> Vec<CycleReport> {
+        self.feed(Event::EStopCleared)
+    }
+
+    /// An emergency stop from outside (Ctrl-C).
+    pub fn emergency_stop(&mut self) -> Vec<CycleReport> {
+        self.feed(Event::EStop)
+    }
+
+    /// Run one cycle from `Ready` to its end; returns its report. From any
+    /// other state the machine answers (a fault) and the report says so.
+    pub fn run_cycle(&mut self) -> CycleReport {
+        self.report = blank_report();
+        self.skipped.clear();
+        self.chosen = None;
+        let t0 = self.clock.now_ms();
+        let reports = self.feed(Event::StartCycle);
+        let mut r = reports.into_iter().last().unwrap_or_else(|| {
+            let mut r = blank_report();
+            r.message = Some(format!("cell is in state {:?}, not ready", self.state));
+            r
+        });
+        if r.timings.complete_ms == 0.0 {
+            r.timings.complete_ms = self.clock.now_ms() - t0;
+        }
+        r
+    }
+
+    /// Feed one event and run actions until the machine waits again.
+    /// Returns the reports of cycles that ended.
+    fn feed(&mut self, first: Event) -> Vec<CycleReport> {
+        let mut reports = Vec::new();
+        self.pending.push(first);
+        let cycle_t0 = self.clock.now_ms();
+        while let Some(ev) = self.pending.pop() {
+            let (next, actions) = step(self.state, ev);
+            tracing::debug!(?ev, from = ?self.state, to = ?next, ?actions, "cell step");
+            self.state = next;
+            for a in actions {
+                if let Some(r) = self.act(a, cycle_t0) {
+                    reports.push(r);
+                }
+            }
+        }
+        reports
+    }
+
+    fn arm_ms(&self, wall_ms: f64) -> f64 {
+        wall_ms * self.speed
+    }
+
+    /// Carry out one action; may queue the next event.
+    fn act(&mut self, a: Action, cycle_t0: f64) -> Option<CycleReport> {
+        match a {
+            Action::MotorsOff => {
+                if let Err(e) = self.driver.motors_off() {
+                    tracing::warn!("motors off: {e}");
+                }
+            }
+            Action::SendEStop => {
+                if let Err(e) = self.driver.estop() {
+                    tracing::warn!("e-stop byte: {e}");
+                }
+            }
+            Action::ForgetPose => self.pose = None,
+            Action::SetPoseHome => self.pose = Some(JointState::at(self.cfg.home)),
+            Action::ClearSkips => {
+                self.skipped.clear();
+                self.report.attempts += 1;
+            }
+            Action::CaptureFrame => {
+                let t = self.clock.now_ms();
+                match self.eyes.look() {
+                    Ok(look) => {
+                        if self.report.attempts == 1 {
+                            self.report.timings.recognition_ms = self.clock.now_ms() - t;
+                            self.report.timings.descriptors_ms = look.descriptors_ms;
+                            self.report.timings.matching_ms = look.matching_ms;
+                        }
+                        self.look = Some(look);
+                        self.pending.push(Event::FrameCaptured);
+                    }
+                    Err(e) => {
+                        self.report.message = Some(e.to_string());
+                        self.pending.push(match e {
+                            EyesError::Camera(_) => Event::CaptureFailed,
+                            EyesError::Localizer(_) => Event::LocalizerFailed,
+                        });
+                    }
+                }
+            }
+            Action::Locate => {
+                let n = self.candidates().len();
+                self.pending.push(Event::Located { count: n });
+            }
+            Action::ChooseObject => {
+                let c = self.candidates();
+                match c.into_iter().next() {
+                    Some(s) => {
+                        self.chosen = Some(s);
+                        self.pending.push(Event::Chosen);
+                    }
+                    None => self.pending.push(Event::NoCandidate),
+                }
+            }
+            Action::SkipChosen { reason } => {
+                if let Some(s) = self.chosen.take() {
+                    self.skipped.push((s, reason));
+                }
+            }
+            Action::PlanChosen => self.plan_chosen(),
+            Action::Execute(m) => {
+                let t = self.clock.now_ms();
+                let r = self.execute(m);
+                let dt = self.arm_ms(self.clock.now_ms() - t);
+                match m {
+                    Motion::Pick => self.report.timings.picking_ms += dt,
+                    Motion::Place => self.report.timings.placing_ms += dt,
+                    Motion::Home => {}
+                }
+                match r {
+                    Ok(()) => self.pending.push(Event::MotionDone),
+                    Err(ev) => self.pending.push(ev),
+                }
+            }
+            Action::ConfirmPick => self.confirm_pick(),
+            Action::ConfirmPlace => self.confirm_place(),
+            Action::EndCycle(outcome) => {
+                let mut r = std::mem::replace(&mut self.report, blank_report());
+                r.outcome = outcome;
+                if outcome == Outcome::Success {
+                    r.message = None;
+                }
+                r.target = self.chosen.clone();
+                r.skipped = self.skipped.clone();
+                r.timings.pick_and_place_ms = r.timings.picking_ms + r.timings.placing_ms;
+                r.timings.complete_ms = self.clock.now_ms() - cycle_t0;
+                return Some(r);
+            }
+        }
+        None
+    }
+
+    /// Sightings that may be picked: not in the place zone, not left alone
+    /// this cycle, ordered by the configured policy.
+    fn candidates(&self) -> Vec<Sighting> {
+        let Some(look) = &self.look else {
+            return Vec::new();
+        };
+        let [px, py] = self.cfg.place_cm;
+        let zone = self.cfg.cycle.place_zone_cm;
+        let mut v: Vec<Sighting> = look
+            .sightings
+            .iter()
+            .filter(|s| (s.x_cm - px).hypot(s.y_cm - py) > zone)
+            .filter(|s| {
+                !self.skipped.iter().any(|(k, _)| {
+                    k.class == s.class && (k.x_cm - s.x_cm).hypot(k.y_cm - s.y_cm) < 1.0
+                })
+            })
+            .cloned()
+            .collect();
+        let bx = self.cfg.table.base_x_cm;
+        let by = self.cfg.table.base_y_cm;
+        let d = |s: &Sighting| (s.x_cm - bx).hypot(s.y_cm - by);
+        match self.cfg.cycle.policy {
+            PickPolicy::Nearest => v.sort_by(|a, b| d(a).total_cmp(&d(b))),
+            PickPolicy::Class => {
+                v.sort_by(|a, b| a.class.cmp(&b.class).then(d(a).total_cmp(&d(b))))
+            }
+            PickPolicy::Order => {}
+        }
+        v
+    }
+
+    fn count_near_place(&self, look: &Look, class: usize) -> usize {
+        let [px, py] = self.cfg.place_cm;
+        look.sightings
+            .iter()
+            .filter(|s| {
+                s.class == class
+                    && (s.x_cm - px).hypot(s.y_cm - py) <= self.cfg.cycle.place_confirm_cm
+            })
+            .count()
+    }
+
+    fn plan_chosen(&mut self) {
+        let Some(s) = self.chosen.clone() else {
+            self.pending.push(Event::NoCandidate);
+            return;
+        };
+        let Some(class) = self.cfg.classes.get(s.class).cloned() else {
+            self.pending.push(Event::Skipped {
+                reason: SkipReason::OutOfReach,
+            });
+            return;
+        };
+        let pose = ObjectPose {
+            x_cm: s.x_cm,
+            y_cm: s.y_cm,
+            angle_rad: s.angle_rad,
+        };
+        let planned = self
+            .planner
+            .plan_pick(&class, &pose)
+            .and_then(|pick| Ok((pick, self.planner.plan_place(&class)?)));
+        match planned {
+            Ok((pick, place)) => {
+                self.place_count_before = self
+                    .look
+                    .as_ref()
+                    .map(|l| self.count_near_place(l, s.class))
+                    .unwrap_or(0);
+                self.pick = Some(pick);
+                self.place = Some(place);
+                self.pending.push(Event::Planned);
+            }
+            Err(e) => {
+                let reason = match e {
+                    GraspError::AngleInfeasible { .. } => SkipReason::GraspInfeasible,
+                    GraspError::OutsideWorkspace { .. } | GraspError::Unreachable { .. } => {
+                        SkipReason::OutOfReach
+                    }
+                };
+                tracing::info!(class = %class.name, x = s.x_cm, y = s.y_cm, "left alone: {e}");
+                self.pending.push(Event::Skipped { reason });
+            }
+        }
+    }
+
+    fn waypoints(&self, m: Motion) -> Option<Vec<Joints>> {
+        let home = self.cfg.home;
+        Some(match m {
+            Motion::Pick => {
+                let p = self.pick?;
+                let q = self.place?;
+                vec![p.approach, p.at, p.actuated, p.lift, q.approach]
+            }
+            Motion::Place => {
+                let q = self.place?;
+                vec![q.at, q.actuated, q.lift, home]
+            }
+            Motion::Home => vec![home],
+        })
+    }
+
+    /// Execute a motion; on failure returns the event for the machine.
+    fn execute(&mut self, m: Motion) -> Result<(), Event> {
+        let Some(points) = self.waypoints(m) else {
+            self.report.message = Some(format!("{m:?}: nothing planned"));
+            return Err(Event::MotionRefused);
+        };
+        for target in points {
+            let Some(pose) = self.pose else {
+                self.report.message = Some("the arm's pose is not known".into());
+                return Err(Event::MotionRefused);
+            };
+            let plan = match self.motors.plan(&pose, &target, self.mode) {
+                Ok(p) => p,
+                Err(
+                    e @ (MotionError::TooLong { .. }
+                    | MotionError::OutOfLimits { .. }
+                    | MotionError::NotFinite { .. }),
+                ) => {
+                    self.report.message = Some(e.to_string());
+                    return Err(Event::MotionRefused);
+                }
+            };
+            let mut cur = pose;
+            for cmd in &plan.moves {
+                self.report.moves += 1;
+                match self.driver.run_move(cmd) {
+                    Ok(ran) => {
+                        cur = self.tracker.apply(&cur, &ran);
+                        self.pose = Some(cur);
+                    }
+                    Err(e) => {
+                        self.report.message = Some(e.to_string());
+                        return Err(match e {
+                            DriveError::LinkFault(_) | DriveError::Refused(_) => Event::LinkFault,
+                            DriveError::DeviceReset => Event::DeviceReset,
+                            DriveError::Watchdog => Event::Watchdog,
+                            DriveError::EStop => Event::EStop,
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn confirm_pick(&mut self) {
+        let Some(s) = self.chosen.clone() else {
+            self.pending.push(Event::PickNotConfirmed);
+            return;
+        };
+        match self.eyes.look() {
+            Ok(look) => {
+                let still_there = look.sightings.iter().any(|o| {
+                    o.class == s.class
+                        && (o.x_cm - s.x_cm).hypot(o.y_cm - s.y_cm)
+                            <= self.cfg.cycle.pick_confirm_cm
+                });
+                self.pending.push(if still_there {
+                    self.report.message = Some(format!(
+                        "pick not confirmed: object still seen at ({:.1}, {:.1}) cm",
+                        s.x_cm, s.y_cm
+                    ));
+                    Event::PickNotConfirmed
+                } else {
+                    Event::PickConfirmed
+                });
+            }
+            Err(e) => {
+                self.report.message = Some(format!("pick confirmation: {e}"));
+                self.pending.push(Event::PickNotConfirmed);
+            }
+        }
+    }
+
+    fn confirm_place(&mut self) {
+        let Some(s) = self.chosen.clone() else {
+            self.pending.push(Event::PlaceNotConfirmed);
+            return;
+        };
+        match self.eyes.look() {
+            Ok(look) => {
+                let n = self.count_near_place(&look, s.class);
+                self.pending.push(if n > self.place_count_before {
+                    self.report.message = None;
+                    Event::PlaceConfirmed
+                } else {
+                    self.report.message = Some(format!(
+                        "place not confirmed: no new object seen within {:.1} cm of the place spot",
+                        self.cfg.cycle.place_confirm_cm
+                    ));
+                    Event::PlaceNotConfirmed
+                });
+            }
+            Err(e) => {
+                self.report.message = Some(format!("place confirmation: {e}"));
+                self.pending.push(Event::PlaceNotConfirmed);
+            }
+        }
+    }
+}

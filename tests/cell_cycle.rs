@@ -1,0 +1,272 @@
+//! The cycle executor against scripted eyes and a recording driver: the
+//! paths an operator sees, and that nothing moves after an error.
+
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::rc::Rc;
+
+use pickcell::arm::ArmModel;
+use pickcell::arm::motion::MotorCommand;
+use pickcell::cell::cycle::{
+    ArmDriver, Cycle, DriveError, Eyes, EyesError, Look, Sighting, Stopwatch,
+};
+use pickcell::cell::state::{CellState, Outcome, SkipReason};
+use pickcell::config::CellConfig;
+
+struct ScriptEyes(VecDeque<Result<Look, EyesError>>);
+
+impl Eyes for ScriptEyes {
+    fn look(&mut self) -> Result<Look, EyesError> {
+        self.0
+            .pop_front()
+            .unwrap_or_else(|| Err(EyesError::Camera("script ran out".into())))
+    }
+}
+
+#[derive(Default)]
+struct Log {
+    moves: Vec<MotorCommand>,
+    offs: usize,
+    estops: usize,
+}
+
+struct RecDriver {
+    log: Rc<RefCell<Log>>,
+    fail_at: Option<(usize, DriveError)>,
+}
+
+impl ArmDriver for RecDriver {
+    fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError> {
+        let mut l = self.log.borrow_mut();
+        if let Some((n, e)) = &self.fail_at
+            && l.moves.len() == *n
+        {
+            l.moves.push(*cmd);
+            return Err(e.clone());
+        }
+        l.moves.push(*cmd);
+        Ok(*cmd)
+    }
+    fn motors_off(&mut self) -> Result<(), DriveError> {
+        self.log.borrow_mut().offs += 1;
+        Ok(())
+    }
+    fn estop(&mut self) -> Result<(), DriveError> {
+        self.log.borrow_mut().estops += 1;
+        Ok(())
+    }
+}
+
+struct Tick(RefCell<f64>);
+impl Stopwatch for Tick {
+    fn now_ms(&self) -> f64 {
+        let mut t = self.0.borrow_mut();
+        *t += 10.0;
+        *t
+    }
+}
+
+fn cfg() -> CellConfig {
+    CellConfig::default_cell().unwrap()
+}
+
+fn sighting(cfg: &CellConfig, class: usize, x: f64, y: f64, off_radial_deg: f64) -> Sighting {
+    let m = ArmModel::from_config(cfg);
+    Sighting {
+        class,
+        x_cm: x,
+        y_cm: y,
+        angle_rad: m.radial_dir_table(x, y) + off_radial_deg.to_radians(),
+        center_px: [0.0, 0.0],
+        score: 1.0,
+    }
+}
+
+fn look(s: Vec<Sighting>) -> Result<Look, EyesError> {
+    Ok(Look {
+        sightings: s,
+        ..Look::default()
+    })
+}
+
+fn make(
+    looks: Vec<Result<Look, EyesError>>,
+    fail_at: Option<(usize, DriveError)>,
+) -> (Cycle<ScriptEyes, RecDriver, Tick>, Rc<RefCell<Log>>) {
+    let c = cfg();
+    let log = Rc::new(RefCell::new(Log::default()));
+    let cy = Cycle::new(
+        &c,
+        ScriptEyes(looks.into()),
+        RecDriver {
+            log: log.clone(),
+            fail_at,
+        },
+        Tick(RefCell::new(0.0)),
+    );
+    (cy, log)
+}
+
+#[test]
+fn a_good_cycle_picks_places_and_comes_home() {
+    let c = cfg();
+    let a = sighting(&c, 0, 13.0, 10.0, 5.0);
+    let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
+    let (mut cy, log) = make(
+        vec![look(vec![a.clone()]), look(vec![]), look(vec![placed])],
+        None,
+    );
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    assert_eq!(r.outcome, Outcome::Success, "{:?}", r.message);
+    assert_eq!(r.target.as_ref().map(|t| t.class), Some(0));
+    assert_eq!(cy.state, CellState::Ready);
+    assert!(r.moves >= 9, "{}", r.moves);
+    assert_eq!(log.borrow().moves.len(), r.moves);
+    // dead reckoning is back at home
+    let home = c.home.to_array();
+    let pose = cy.pose.unwrap().joints.to_array();
+    for i in 0..5 {
+        assert!((home[i] - pose[i]).abs() < 1e-3, "motor {i}");
+    }
+    assert!(r.timings.picking_ms > 0.0 && r.timings.complete_ms >= r.timings.pick_and_place_ms);
+}
+
+#[test]
+fn nothing_is_sent_before_home_is_confirmed() {
+    let c = cfg();
+    let (mut cy, log) = make(vec![look(vec![sighting(&c, 0, 13.0, 10.0, 0.0)])], None);
+    let r = cy.run_cycle();
+    assert_ne!(r.outcome, Outcome::Success);
+    assert!(log.borrow().moves.is_empty());
+}
+
+#[test]
+fn infeasible_and_unreachable_objects_are_left_alone() {
+    let c = cfg();
+    let bad_angle = sighting(&c, 0, 13.0, 10.0, 70.0);
+    let too_far = sighting(&c, 1, 1.0, 19.0, 0.0); // nearest-first puts it last
+    let good = sighting(&c, 2, 22.0, 12.0, 0.0);
+    let placed = sighting(&c, 2, c.place_cm[0], c.place_cm[1], 0.0);
+    let (mut cy, _) = make(
+        vec![
+            look(vec![bad_angle, too_far, good.clone()]),
+            look(vec![]),
+            look(vec![placed]),
+        ],
+        None,
+    );
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    assert_eq!(r.outcome, Outcome::Success, "{:?}", r.message);
+    assert_eq!(r.target.unwrap().class, 2);
+    assert_eq!(r.skipped.len(), 1, "{:?}", r.skipped);
+    assert_eq!(r.skipped[0].1, SkipReason::GraspInfeasible);
+}
+
+#[test]
+fn only_unreachable_objects_end_the_cycle_without_motion() {
+    let c = cfg();
+    let too_far = sighting(&c, 1, 1.0, 19.0, 0.0);
+    let (mut cy, log) = make(vec![look(vec![too_far])], None);
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    assert_eq!(r.outcome, Outcome::NothingPickable);
+    assert_eq!(r.skipped.len(), 1);
+    assert_eq!(r.skipped[0].1, SkipReason::OutOfReach);
+    assert!(log.borrow().moves.is_empty());
+}
+
+#[test]
+fn no_object_ends_without_motion() {
+    let (mut cy, log) = make(vec![look(vec![])], None);
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    assert_eq!(r.outcome, Outcome::NoObject);
+    assert!(log.borrow().moves.is_empty());
+}
+
+#[test]
+fn a_link_fault_stops_everything_and_needs_home() {
+    let c = cfg();
+    let a = sighting(&c, 0, 13.0, 10.0, 0.0);
+    let (mut cy, log) = make(
+        vec![look(vec![a.clone()]), look(vec![a.clone()])],
+        Some((
+            2,
+            DriveError::LinkFault("retries exhausted on /dev/ttyUSB0".into()),
+        )),
+    );
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    assert_eq!(r.outcome, Outcome::LinkFault);
+    assert!(r.message.unwrap().contains("/dev/ttyUSB0"));
+    assert_eq!(log.borrow().moves.len(), 3, "no move after the failing one");
+    assert!(log.borrow().offs >= 1, "motors off");
+    assert!(cy.pose.is_none());
+    // a new cycle without re-homing sends nothing
+    let r2 = cy.run_cycle();
+    assert_ne!(r2.outcome, Outcome::Success);
+    assert_eq!(log.borrow().moves.len(), 3);
+}
+
+#[test]
+fn device_reset_and_estop_end_the_cycle_with_their_outcome() {
+    let c = cfg();
+    let a = sighting(&c, 0, 13.0, 10.0, 0.0);
+    for (err, outcome) in [
+        (DriveError::DeviceReset, Outcome::DeviceReset),
+        (DriveError::Watchdog, Outcome::Watchdog),
+        (DriveError::EStop, Outcome::EStop),
+    ] {
+        let (mut cy, log) = make(vec![look(vec![a.clone()])], Some((1, err)));
+        cy.confirm_home();
+        let r = cy.run_cycle();
+        assert_eq!(r.outcome, outcome);
+        assert_eq!(log.borrow().moves.len(), 2);
+        assert!(log.borrow().offs >= 1);
+        if outcome == Outcome::EStop {
+            assert_eq!(cy.state, CellState::EStopped);
+            assert!(log.borrow().estops >= 1);
+        }
+    }
+}
+
+#[test]
+fn pick_not_confirmed_retries_once_then_gives_up() {
+    let c = cfg();
+    let a = sighting(&c, 0, 13.0, 10.0, 0.0);
+    let (mut cy, _) = make(
+        vec![
+            look(vec![a.clone()]),
+            look(vec![a.clone()]), // still there
+            look(vec![a.clone()]), // retry: look again
+            look(vec![a.clone()]), // still there again
+        ],
+        None,
+    );
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    assert_eq!(r.outcome, Outcome::PickNotConfirmed);
+    assert_eq!(r.attempts, 2);
+    assert_eq!(cy.state, CellState::Ready);
+}
+
+#[test]
+fn place_is_confirmed_only_by_a_new_object_at_the_place_spot() {
+    let c = cfg();
+    let a = sighting(&c, 0, 13.0, 10.0, 0.0);
+    let old = sighting(&c, 0, c.place_cm[0], c.place_cm[1], 0.0);
+    // an object of the class already lay at the place spot before the pick
+    let (mut cy, _) = make(
+        vec![
+            look(vec![a.clone(), old.clone()]),
+            look(vec![old.clone()]),
+            look(vec![old.clone()]),
+        ],
+        None,
+    );
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    assert_eq!(r.outcome, Outcome::PlaceNotConfirmed);
+}
