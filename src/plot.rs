@@ -212,3 +212,254 @@ pub fn draw_workspace(cfg: &CellConfig, z_cm: f64, out: &Path) -> Result<(), Plo
     root.present().map_err(&e)?;
     Ok(())
 }
+
+/// One bar of the cycle timing plot: phase times in seconds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimingBar {
+    pub label: String,
+    pub recognition_s: f64,
+    pub picking_s: f64,
+    pub placing_s: f64,
+    /// the rest of the cycle (confirmations, homing)
+    pub other_s: f64,
+}
+
+/// Stacked bars of each cycle's phase times (like the SIFT paper's Fig. 6).
+pub fn draw_timing_bars(bars: &[TimingBar], title: &str, out: &Path) -> Result<(), PlotError> {
+    init_fonts()?;
+    let e = draw_err(out);
+    let n = bars.len().max(1);
+    let w = (160 + 28 * n).clamp(640, 2400) as u32;
+    let root = BitMapBackend::new(out, (w, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let ymax = bars
+        .iter()
+        .map(|b| b.recognition_s + b.picking_s + b.placing_s + b.other_s)
+        .fold(1.0, f64::max)
+        * 1.15;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..n as f64, 0.0..ymax)
+        .map_err(&e)?;
+    chart
+        .configure_mesh()
+        .x_desc("cycle")
+        .y_desc("time (s)")
+        .x_labels(n.min(25))
+        .x_label_formatter(&|x| format!("{}", (*x as usize) + 1))
+        .draw()
+        .map_err(&e)?;
+    let colours = [
+        ("object recognition", RGBColor(90, 140, 220)),
+        ("picking", RGBColor(230, 150, 60)),
+        ("placing", RGBColor(100, 180, 100)),
+        ("confirmations, homing", RGBColor(180, 180, 180)),
+    ];
+    for (k, (name, col)) in colours.iter().enumerate() {
+        let col = *col;
+        let rects: Vec<_> = bars
+            .iter()
+            .enumerate()
+            .map(|(i, b)| {
+                let parts = [b.recognition_s, b.picking_s, b.placing_s, b.other_s];
+                let y0: f64 = parts[..k].iter().sum();
+                let y1 = y0 + parts[k];
+                Rectangle::new([(i as f64 + 0.15, y0), (i as f64 + 0.85, y1)], col.filled())
+            })
+            .collect();
+        chart
+            .draw_series(rects)
+            .map_err(&e)?
+            .label(*name)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], col.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(&e)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
+/// One pick drawn on the table plot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PickMark {
+    /// where the controller aimed (table cm)
+    pub target_cm: [f64; 2],
+    /// where the object truly was (simulation only)
+    pub true_cm: Option<[f64; 2]>,
+    pub success: bool,
+}
+
+/// The table from above with each cycle's pick target (green: success, red:
+/// failure), the true object positions (crosses) and the place spot.
+pub fn draw_table_picks(cfg: &CellConfig, picks: &[PickMark], out: &Path) -> Result<(), PlotError> {
+    init_fonts()?;
+    let e = draw_err(out);
+    let ws = &cfg.workspace;
+    let root = BitMapBackend::new(out, (820, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "Picks seen from above (table frame, cm)",
+            ("sans-serif", 18),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(45)
+        .build_cartesian_2d(
+            ws.x_cm.min - 1.0..ws.x_cm.max + 1.0,
+            ws.y_cm.min.min(cfg.table.base_y_cm) - 1.0..ws.y_cm.max + 1.0,
+        )
+        .map_err(&e)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (cm)")
+        .y_desc("y (cm)")
+        .draw()
+        .map_err(&e)?;
+    chart
+        .draw_series(std::iter::once(Rectangle::new(
+            [(ws.x_cm.min, ws.y_cm.min), (ws.x_cm.max, ws.y_cm.max)],
+            BLACK.stroke_width(2),
+        )))
+        .map_err(&e)?;
+    let ok = RGBColor(40, 160, 60);
+    chart
+        .draw_series(
+            picks
+                .iter()
+                .filter(|p| p.success)
+                .map(|p| Circle::new((p.target_cm[0], p.target_cm[1]), 5, ok.filled())),
+        )
+        .map_err(&e)?
+        .label("pick target, success")
+        .legend(move |(x, y)| Circle::new((x + 6, y), 5, ok.filled()));
+    chart
+        .draw_series(
+            picks
+                .iter()
+                .filter(|p| !p.success)
+                .map(|p| Circle::new((p.target_cm[0], p.target_cm[1]), 5, RED.filled())),
+        )
+        .map_err(&e)?
+        .label("pick target, failed")
+        .legend(|(x, y)| Circle::new((x + 6, y), 5, RED.filled()));
+    chart
+        .draw_series(
+            picks
+                .iter()
+                .filter_map(|p| p.true_cm)
+                .map(|t| Cross::new((t[0], t[1]), 5, BLACK.stroke_width(1))),
+        )
+        .map_err(&e)?
+        .label("true object centre")
+        .legend(|(x, y)| Cross::new((x + 6, y), 5, BLACK));
+    let place = (cfg.place_cm[0], cfg.place_cm[1]);
+    chart
+        .draw_series(std::iter::once(Circle::new(
+            place,
+            9,
+            MAGENTA.stroke_width(2),
+        )))
+        .map_err(&e)?
+        .label("place spot")
+        .legend(|(x, y)| Circle::new((x + 6, y), 5, MAGENTA.stroke_width(2)));
+    chart
+        .draw_series(std::iter::once(Circle::new(
+            (cfg.table.base_x_cm, cfg.table.base_y_cm),
+            7,
+            BLACK.filled(),
+        )))
+        .map_err(&e)?
+        .label("arm base")
+        .legend(|(x, y)| Circle::new((x + 6, y), 5, BLACK.filled()));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(&e)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
+/// Achieved tip positions around the target (like the SIFT paper's Fig. 7).
+pub fn draw_repeatability(
+    target_cm: [f64; 2],
+    achieved_cm: &[[f64; 3]],
+    mean_error_cm: f64,
+    out: &Path,
+) -> Result<(), PlotError> {
+    init_fonts()?;
+    let e = draw_err(out);
+    let r = achieved_cm
+        .iter()
+        .map(|a| (a[0] - target_cm[0]).abs().max((a[1] - target_cm[1]).abs()))
+        .fold(0.5, f64::max)
+        * 1.3;
+    let root = BitMapBackend::new(out, (620, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!(
+                "Repeatability at ({:.1}, {:.1}) cm: {} moves, mean error {:.2} cm",
+                target_cm[0],
+                target_cm[1],
+                achieved_cm.len(),
+                mean_error_cm
+            ),
+            ("sans-serif", 16),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(45)
+        .build_cartesian_2d(
+            target_cm[0] - r..target_cm[0] + r,
+            target_cm[1] - r..target_cm[1] + r,
+        )
+        .map_err(&e)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (cm)")
+        .y_desc("y (cm)")
+        .draw()
+        .map_err(&e)?;
+    chart
+        .draw_series(
+            achieved_cm
+                .iter()
+                .map(|a| Circle::new((a[0], a[1]), 5, BLUE.filled())),
+        )
+        .map_err(&e)?
+        .label("achieved tip position")
+        .legend(|(x, y)| Circle::new((x + 6, y), 5, BLUE.filled()));
+    chart
+        .draw_series(std::iter::once(Cross::new(
+            (target_cm[0], target_cm[1]),
+            9,
+            RED.stroke_width(3),
+        )))
+        .map_err(&e)?
+        .label("target")
+        .legend(|(x, y)| Cross::new((x + 6, y), 5, RED.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(&e)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}

@@ -2,4 +2,5 @@
 //! and the parts that carry it out.
 
 pub mod cycle;
+pub mod measure;
 pub mod state;
