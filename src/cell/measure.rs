@@ -81,6 +81,17 @@ pub fn drive_to<D: ArmDriver>(
     Ok(())
 }
 
+/// What the repeatability test does.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RepeatSpec {
+    /// target in the table plane (cm); the SIFT paper's is (13, 10)
+    pub target_cm: [f64; 2],
+    /// tip height above the table (cm)
+    pub z_cm: f64,
+    /// the SIFT paper made 12
+    pub iterations: usize,
+}
+
 /// The repeatability test: `iterations` times from home to the target (tip
 /// `z_cm` above the table, straight down), measure, return home.
 pub fn repeatability<D: ArmDriver, P: TipProbe>(
@@ -88,11 +99,14 @@ pub fn repeatability<D: ArmDriver, P: TipProbe>(
     motors: &MotorModel,
     driver: &mut D,
     probe: &mut P,
-    target_cm: [f64; 2],
-    z_cm: f64,
-    iterations: usize,
+    spec: RepeatSpec,
     mut progress: impl FnMut(usize, f64),
 ) -> Result<Repeatability, MeasureError> {
+    let RepeatSpec {
+        target_cm,
+        z_cm,
+        iterations,
+    } = spec;
     let model = ArmModel::from_config(cfg);
     let p = Point3::new(target_cm[0], target_cm[1], z_cm);
     let sol = model
