@@ -9,5 +9,6 @@
 
 pub mod arm;
 pub mod config;
+pub mod link;
 pub mod plot;
 pub mod sim;
