@@ -60,6 +60,7 @@ pub mod raw {
         pub home: Home,
         pub grasp: Grasp,
         pub place: Place,
+        pub cell: Cycle,
         pub classes: Vec<Class>,
         pub serial: Serial,
         pub camera: Camera,
@@ -166,6 +167,15 @@ pub mod raw {
     pub struct Place {
         pub x_cm: f64,
         pub y_cm: f64,
+    }
+
+    #[derive(Debug, Clone, Deserialize, Serialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Cycle {
+        pub policy: String,
+        pub place_zone_cm: f64,
+        pub pick_confirm_cm: f64,
+        pub place_confirm_cm: f64,
     }
 
     #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -301,6 +311,26 @@ pub struct GraspConfig {
     pub pitch_relax_rad: f64,
 }
 
+/// Which object a cycle picks next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PickPolicy {
+    /// nearest to the arm base first
+    Nearest,
+    /// classes in config order, nearest first within a class
+    Class,
+    /// in the order the localizer reported them
+    Order,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CycleConfig {
+    pub policy: PickPolicy,
+    pub place_zone_cm: f64,
+    pub pick_confirm_cm: f64,
+    pub place_confirm_cm: f64,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ObjectClass {
     pub name: String,
@@ -371,6 +401,7 @@ pub struct CellConfig {
     pub grasp: GraspConfig,
     /// place location in the table frame (cm)
     pub place_cm: [f64; 2],
+    pub cycle: CycleConfig,
     pub classes: Vec<ObjectClass>,
     pub serial: SerialConfig,
     pub camera: CameraConfig,
@@ -409,6 +440,14 @@ impl CellConfig {
     }
 }
 
+fn one_line(s: &str) -> String {
+    s.split('\n')
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 fn line_of(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())]
         .bytes()
@@ -425,7 +464,7 @@ pub fn parse_raw(text: &str, file: &Path) -> Result<raw::Cell, ConfigError> {
         ConfigError::Syntax {
             file: file.to_path_buf(),
             line,
-            reason: e.message().trim().to_string(),
+            reason: one_line(e.message()),
         }
     })?;
     let de = toml::Value::Table(value);
@@ -435,7 +474,7 @@ pub fn parse_raw(text: &str, file: &Path) -> Result<raw::Cell, ConfigError> {
         ConfigError::Key {
             file: file.to_path_buf(),
             key,
-            reason: inner.message().trim().to_string(),
+            reason: one_line(inner.message()),
         }
     })
 }
@@ -690,6 +729,24 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         c.finite("place.y_cm", raw.place.y_cm)?,
     ];
 
+    let cy = &raw.cell;
+    let cycle = CycleConfig {
+        policy: match cy.policy.as_str() {
+            "nearest" => PickPolicy::Nearest,
+            "class" => PickPolicy::Class,
+            "order" => PickPolicy::Order,
+            other => {
+                return Err(c.err(
+                    "cell.policy",
+                    format!("must be `nearest`, `class` or `order`, got `{other}`"),
+                ));
+            }
+        },
+        place_zone_cm: c.within("cell.place_zone_cm", cy.place_zone_cm, 0.0, 30.0)?,
+        pick_confirm_cm: c.within("cell.pick_confirm_cm", cy.pick_confirm_cm, 0.1, 10.0)?,
+        place_confirm_cm: c.within("cell.place_confirm_cm", cy.place_confirm_cm, 0.1, 10.0)?,
+    };
+
     if raw.classes.is_empty() {
         return Err(c.err("classes", "at least one object class is needed"));
     }
@@ -808,7 +865,7 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
     let localizer = LocalizerConfig {
         kind,
         sift_ratio: c.within("localizer.sift_ratio", l.sift_ratio, 0.1, 1.0)?,
-        sift_min_inliers: l.sift_min_inliers.max(0),
+        sift_min_inliers: l.sift_min_inliers,
         sift_models: PathBuf::from(&l.sift_models),
         unet_model: PathBuf::from(&l.unet_model),
         unet_threads: l.unet_threads,
@@ -834,6 +891,7 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         home,
         grasp,
         place_cm,
+        cycle,
         classes,
         serial,
         camera,
