@@ -221,9 +221,9 @@ fn crc_values_in_the_vectors_are_those_of_the_crc_crate() {
         let one_item = v.expect.len() == 1;
         // everything but CRC failures, overlong lines and e-stops passed the CRC check
         let decodes = v.expect.iter().all(|e| {
-            !(e.ends_with(" 1 CRC") && !e.starts_with("EVT") && !e.starts_with("ERR"))
-                && !e.ends_with("TOOLONG")
-                && e != "ESTOP"
+            let crc_failure =
+                (e.starts_with("NAK") || e.starts_with("BAD")) && e.ends_with(" 1 CRC");
+            !crc_failure && !e.ends_with("TOOLONG") && e != "ESTOP"
         });
         if !(one_item && decodes) {
             continue;

@@ -749,7 +749,7 @@ pub fn decode_request(line: &[u8], max_ms: u32) -> Result<(u8, Request), Request
     // `Some(b"")` means a trailing space: a syntax error.
     let args = match args_raw {
         None => Vec::new(),
-        Some(a) if a.is_empty() => return Err(err(ErrorCode::Syntax)),
+        Some([]) => return Err(err(ErrorCode::Syntax)),
         Some(a) => fields(a).map_err(err)?,
     };
     let no_args = |r: Request| {
