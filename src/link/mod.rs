@@ -3,6 +3,7 @@
 //! byte transports it runs over (serial port, pty, in-memory pipe, fault
 //! injection), and the clock it takes time from.
 
+pub mod client;
 pub mod clock;
 pub mod protocol;
 pub mod transport;

@@ -3,4 +3,6 @@
 //! on a real-hardware code path; the controller only learns about the twin
 //! through the same interfaces a real cell offers (serial bytes, frames).
 
+pub mod arm;
+pub mod device;
 pub mod world;
