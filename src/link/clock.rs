@@ -99,6 +99,6 @@ mod tests {
         let c = SystemClock::new();
         let a = c.now_ms();
         c.sleep_ms(2);
-        assert!(c.now_ms() >= a + 1);
+        assert!(c.now_ms() > a);
     }
 }

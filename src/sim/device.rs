@@ -452,7 +452,7 @@ impl SimDevice {
 /// drawn from `seed`.
 pub fn new_cell(cfg: &CellConfig, seed: u64) -> Arc<Mutex<SimCell>> {
     let arm = SimArm::new(cfg, seed);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_0F_7AB1E);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x05EE_D0F7_AB1E);
     let world = World::scatter(cfg, &ScatterOptions::default(), &mut rng);
     Arc::new(Mutex::new(SimCell::new(arm, world)))
 }
