@@ -33,6 +33,12 @@ enum Command {
     Workspace(cli::arm::WorkspaceArgs),
     /// Plan the pick of an object at (X, Y) cm and its place: joints and MOVE commands
     Plan(cli::arm::PlanArgs),
+    /// Run the simulated device on a pseudo-terminal until Ctrl-C (prints the pty path)
+    SimDevice(cli::link::SimDeviceArgs),
+    /// Ask a device (simulated or real) who it is and what it is doing
+    Status(cli::link::StatusArgs),
+    /// Run one motor of a device for DEG degrees (gripper: cm) or --ms milliseconds
+    Jog(cli::link::JogArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +56,9 @@ fn main() -> ExitCode {
         Command::Fk(a) => cli::arm::fk(a, cli.config.as_deref()),
         Command::Workspace(a) => cli::arm::workspace(a, cli.config.as_deref()),
         Command::Plan(a) => cli::arm::plan(a, cli.config.as_deref()),
+        Command::SimDevice(a) => cli::link::sim_device(a, cli.config.as_deref()),
+        Command::Status(a) => cli::link::status(a, cli.config.as_deref()),
+        Command::Jog(a) => cli::link::jog(a, cli.config.as_deref()),
     };
     match result {
         Ok(code) => code,

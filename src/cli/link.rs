@@ -1,0 +1,221 @@
+//! `sim-device`, `status` and `jog`: the serial link at the command line.
+//! `sim-device` serves the simulated arm on a pseudo-terminal; `status` and
+//! `jog` talk to any device, simulated or real, for an operator checking
+//! the wiring.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+
+use pickcell::config::{CellConfig, MOTOR_NAMES};
+use pickcell::link::client::{ArmLink, LinkOptions};
+use pickcell::link::clock::{Clock, SystemClock};
+use pickcell::link::transport::open_serial;
+use pickcell::sim::device::spawn_pty;
+
+use super::load_config;
+
+#[derive(Args, Debug)]
+pub struct SimDeviceArgs {
+    /// Seed of the twin's true parameters and of the objects on its table
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Motion runs this many times faster than real time (watchdog and
+    /// protocol timeouts stay in wall time)
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Make PATH a symbolic link to the pty (replacing an old link there)
+    #[arg(long, value_name = "PATH")]
+    link: Option<PathBuf>,
+}
+
+/// Serve the simulated device until Ctrl-C.
+pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
+    let cfg = load_config(config)?;
+    if !(a.speed.is_finite() && a.speed > 0.0) {
+        bail!("--speed must be a positive number, got {}", a.speed);
+    }
+    let handle = spawn_pty(&cfg, a.seed, a.speed).context("starting the simulated device")?;
+    if let Some(link) = &a.link {
+        match std::fs::symlink_metadata(link) {
+            Ok(m) if m.file_type().is_symlink() => std::fs::remove_file(link)
+                .with_context(|| format!("{}: cannot remove the old link", link.display()))?,
+            Ok(_) => bail!(
+                "{}: exists and is not a symbolic link; not replacing it",
+                link.display()
+            ),
+            Err(_) => {}
+        }
+        std::os::unix::fs::symlink(&handle.path, link)
+            .with_context(|| format!("{}: cannot create the link", link.display()))?;
+    }
+    println!("{}", handle.path.display());
+    if let Some(link) = &a.link {
+        println!("{} -> {}", link.display(), handle.path.display());
+    }
+    eprintln!(
+        "pickcell sim-device: seed {}, speed {}x, serving until Ctrl-C",
+        a.seed, a.speed
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let clock = SystemClock::new();
+    while !stop.load(Ordering::SeqCst) {
+        clock.sleep_ms(20);
+    }
+    let counters = handle
+        .device
+        .lock()
+        .map(|d| d.counters())
+        .unwrap_or_default();
+    handle.stop();
+    if let Some(link) = &a.link {
+        let _ = std::fs::remove_file(link);
+    }
+    eprintln!(
+        "pickcell sim-device: stopped after {} moves ({} retransmissions, {} NAKs)",
+        counters.moves, counters.retransmissions, counters.naks
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args, Debug)]
+pub struct StatusArgs {
+    /// Serial port of the device (default: serial.port of the config)
+    #[arg(long, value_name = "PATH")]
+    port: Option<String>,
+    /// Also switch the arm's LED on (1) or off (0)
+    #[arg(long, value_name = "0|1")]
+    led: Option<u8>,
+}
+
+type Link = ArmLink<serialport::TTYPort, SystemClock>;
+
+fn connect(cfg: &CellConfig, port: Option<&str>) -> Result<Link> {
+    let port = port.unwrap_or(&cfg.serial.port).to_string();
+    let tty = open_serial(&port, cfg.serial.baud, 2)?;
+    let mut link = ArmLink::new(
+        tty,
+        SystemClock::new(),
+        port,
+        LinkOptions::from_config(&cfg.serial),
+    );
+    link.hello()?;
+    Ok(link)
+}
+
+/// HELLO and STATUS: what the device is and what it is doing.
+pub fn status(a: StatusArgs, config: Option<&Path>) -> Result<ExitCode> {
+    let cfg = load_config(config)?;
+    let mut link = connect(&cfg, a.port.as_deref())?;
+    let info = link.info().cloned().context("no HELLO answer")?;
+    let st = link.status()?;
+    println!("port:        {}", link.port_name());
+    println!(
+        "firmware:    {} (protocol {})",
+        info.fw_version, info.protocol
+    );
+    println!("max move:    {} ms", info.max_ms);
+    println!("watchdog:    {} ms", info.watchdog_ms);
+    println!("state:       {}", st.state.name());
+    let rem: Vec<String> = MOTOR_NAMES
+        .iter()
+        .zip(st.remaining_ms)
+        .map(|(n, r)| format!("{n} {r}"))
+        .collect();
+    println!("remaining:   {} (ms)", rem.join(", "));
+    if let Some(on) = a.led {
+        if on > 1 {
+            bail!("--led must be 0 or 1, got {on}");
+        }
+        link.led(on == 1)?;
+        println!("led:         {}", if on == 1 { "on" } else { "off" });
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args, Debug)]
+pub struct JogArgs {
+    /// Serial port of the device (default: serial.port of the config)
+    #[arg(long, value_name = "PATH")]
+    port: Option<String>,
+    /// base, shoulder, elbow, wrist or gripper
+    joint: String,
+    /// How far: degrees (+ = raise / counter-clockwise), for the gripper cm
+    /// (+ = open); turned into motor ms with the nominal motor model
+    #[arg(allow_hyphen_values = true, required_unless_present = "ms")]
+    amount: Option<f64>,
+    /// Run the motor this many signed ms instead
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "amount")]
+    ms: Option<i32>,
+}
+
+/// Run one motor for a while.
+pub fn jog(a: JogArgs, config: Option<&Path>) -> Result<ExitCode> {
+    let cfg = load_config(config)?;
+    let Some(motor) = MOTOR_NAMES.iter().position(|n| *n == a.joint) else {
+        bail!(
+            "unknown joint `{}`: use one of {}",
+            a.joint,
+            MOTOR_NAMES.join(", ")
+        );
+    };
+    let ms = match (a.ms, a.amount) {
+        (Some(ms), _) => ms,
+        (None, Some(amount)) => jog_ms(&cfg, motor, amount)?,
+        (None, None) => bail!("give an amount or --ms"),
+    };
+    let mut link = connect(&cfg, a.port.as_deref())?;
+    let mut cmd = [0i32; 5];
+    cmd[motor] = ms;
+    println!("MOVE {cmd:?} on {}", link.port_name());
+    let out = link.move_and_wait(cmd)?;
+    println!(
+        "DONE {}: {} ran {} ms{}",
+        out.why.name(),
+        a.joint,
+        out.actual_ms[motor],
+        if out.inferred {
+            " (DONE lost; inferred from STATUS)"
+        } else {
+            ""
+        }
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Motor ms for a jog of `amount` (deg, or cm for the gripper) with the
+/// nominal model: start lag + travel / rate.
+fn jog_ms(cfg: &CellConfig, motor: usize, amount: f64) -> Result<i32> {
+    if !amount.is_finite() || amount == 0.0 {
+        bail!("the amount must be a non-zero number, got {amount}");
+    }
+    let r = &cfg.motors.rates[motor];
+    let travel = if motor < 4 {
+        amount.to_radians()
+    } else {
+        amount
+    };
+    let rate = if travel > 0.0 {
+        r.up_per_s
+    } else {
+        r.down_per_s
+    };
+    let ms = cfg.motors.start_lag_ms + travel.abs() / rate * 1000.0;
+    let max = cfg.motors.max_move_ms as f64;
+    if ms > max {
+        bail!(
+            "{} {amount} needs {ms:.0} ms, more than the {max} ms limit: jog in smaller steps",
+            MOTOR_NAMES[motor]
+        );
+    }
+    Ok(ms.round() as i32 * travel.signum() as i32)
+}
