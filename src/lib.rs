@@ -10,5 +10,6 @@
 pub mod arm;
 pub mod cell;
 pub mod config;
+pub mod link;
 pub mod plot;
 pub mod sim;
