@@ -7,11 +7,10 @@ use std::rc::Rc;
 
 use pickcell::arm::ArmModel;
 use pickcell::arm::motion::MotorCommand;
-use pickcell::cell::cycle::{
-    ArmDriver, Cycle, DriveError, Eyes, EyesError, Look, Sighting, Stopwatch,
-};
+use pickcell::cell::cycle::{ArmDriver, Cycle, DriveError, Eyes, EyesError, Look, Sighting};
 use pickcell::cell::state::{CellState, Outcome, SkipReason};
 use pickcell::config::CellConfig;
+use pickcell::link::clock::{Clock, VirtualClock};
 
 struct ScriptEyes(VecDeque<Result<Look, EyesError>>);
 
@@ -57,12 +56,15 @@ impl ArmDriver for RecDriver {
     }
 }
 
-struct Tick(RefCell<f64>);
-impl Stopwatch for Tick {
-    fn now_ms(&self) -> f64 {
-        let mut t = self.0.borrow_mut();
-        *t += 10.0;
-        *t
+/// Each reading of the clock is 10 ms after the last.
+struct Tick(VirtualClock);
+impl Clock for Tick {
+    fn now_ms(&self) -> u64 {
+        self.0.advance(10);
+        self.0.now_ms()
+    }
+    fn sleep_ms(&self, ms: u64) {
+        self.0.advance(ms)
     }
 }
 
@@ -102,7 +104,7 @@ fn make(
             log: log.clone(),
             fail_at,
         },
-        Tick(RefCell::new(0.0)),
+        Tick(VirtualClock::new()),
     );
     (cy, log)
 }

@@ -9,7 +9,7 @@
 //! the real camera and device, the simulated ones, or test fakes:
 //! [`Eyes`] (capture + localize + pixel -> table cm) and [`ArmDriver`] (run one
 //! MOVE and report the ms each motor actually ran). Time comes from a
-//! [`Stopwatch`]; nothing here sleeps.
+//! [`Clock`]; nothing here sleeps.
 
 use serde::Serialize;
 
@@ -20,6 +20,7 @@ use crate::arm::motion::{
     JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
 };
 use crate::config::{CellConfig, PickPolicy};
+use crate::link::clock::Clock;
 
 /// An object seen on the table, already mapped to table cm.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -73,6 +74,8 @@ pub enum DriveError {
     EStop,
     #[error("the device refused the move: {0}")]
     Refused(String),
+    #[error("the move was stopped before it ended")]
+    Stopped,
 }
 
 /// One MOVE at a time on the device.
@@ -84,27 +87,6 @@ pub trait ArmDriver {
     fn motors_off(&mut self) -> Result<(), DriveError>;
     /// Send the emergency-stop byte (best effort).
     fn estop(&mut self) -> Result<(), DriveError>;
-}
-
-/// Milliseconds since some fixed start (wall clock or virtual).
-pub trait Stopwatch {
-    fn now_ms(&self) -> f64;
-}
-
-/// The wall clock.
-#[derive(Debug, Clone)]
-pub struct WallClock(std::time::Instant);
-
-impl Default for WallClock {
-    fn default() -> Self {
-        WallClock(std::time::Instant::now())
-    }
-}
-
-impl Stopwatch for WallClock {
-    fn now_ms(&self) -> f64 {
-        self.0.elapsed().as_secs_f64() * 1000.0
-    }
 }
 
 /// Phase times of one cycle (ms), as the SIFT paper's Table 2 columns.
@@ -144,7 +126,7 @@ pub struct CycleReport {
 }
 
 /// The executor: owns the state machine's state and the dead-reckoned pose.
-pub struct Cycle<E: Eyes, D: ArmDriver, S: Stopwatch> {
+pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     pub state: CellState,
     pub eyes: E,
     pub driver: D,
@@ -183,7 +165,11 @@ fn blank_report() -> CycleReport {
     }
 }
 
-impl<E: Eyes, D: ArmDriver, S: Stopwatch> Cycle<E, D, S> {
+impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
+    fn now(&self) -> f64 {
+        self.clock.now_ms() as f64
+    }
+
     pub fn new(cfg: &CellConfig, eyes: E, driver: D, clock: S) -> Self {
         let motors = MotorModel::new(cfg.motors, cfg.limits);
         Cycle {
@@ -236,7 +222,7 @@ impl<E: Eyes, D: ArmDriver, S: Stopwatch> Cycle<E, D, S> {
         self.report = blank_report();
         self.skipped.clear();
         self.chosen = None;
-        let t0 = self.clock.now_ms();
+        let t0 = self.now();
         let reports = self.feed(Event::StartCycle);
         let mut r = reports.into_iter().last().unwrap_or_else(|| {
             let mut r = blank_report();
@@ -244,7 +230,7 @@ impl<E: Eyes, D: ArmDriver, S: Stopwatch> Cycle<E, D, S> {
             r
         });
         if r.timings.complete_ms == 0.0 {
-            r.timings.complete_ms = self.clock.now_ms() - t0;
+            r.timings.complete_ms = self.now() - t0;
         }
         r
     }
@@ -254,7 +240,7 @@ impl<E: Eyes, D: ArmDriver, S: Stopwatch> Cycle<E, D, S> {
     fn feed(&mut self, first: Event) -> Vec<CycleReport> {
         let mut reports = Vec::new();
         self.pending.push(first);
-        let cycle_t0 = self.clock.now_ms();
+        let cycle_t0 = self.now();
         while let Some(ev) = self.pending.pop() {
             let (next, actions) = step(self.state, ev);
             tracing::debug!(?ev, from = ?self.state, to = ?next, ?actions, "cell step");
@@ -292,11 +278,11 @@ impl<E: Eyes, D: ArmDriver, S: Stopwatch> Cycle<E, D, S> {
                 self.report.attempts += 1;
             }
             Action::CaptureFrame => {
-                let t = self.clock.now_ms();
+                let t = self.now();
                 match self.eyes.look() {
                     Ok(look) => {
                         if self.report.attempts == 1 {
-                            self.report.timings.recognition_ms = self.clock.now_ms() - t;
+                            self.report.timings.recognition_ms = self.now() - t;
                             self.report.timings.descriptors_ms = look.descriptors_ms;
                             self.report.timings.matching_ms = look.matching_ms;
                         }
@@ -333,9 +319,9 @@ impl<E: Eyes, D: ArmDriver, S: Stopwatch> Cycle<E, D, S> {
             }
             Action::PlanChosen => self.plan_chosen(),
             Action::Execute(m) => {
-                let t = self.clock.now_ms();
+                let t = self.now();
                 let r = self.execute(m);
-                let dt = self.arm_ms(self.clock.now_ms() - t);
+                let dt = self.arm_ms(self.now() - t);
                 match m {
                     Motion::Pick => self.report.timings.picking_ms += dt,
                     Motion::Place => self.report.timings.placing_ms += dt,
@@ -357,7 +343,7 @@ impl<E: Eyes, D: ArmDriver, S: Stopwatch> Cycle<E, D, S> {
                 r.target = self.chosen.clone();
                 r.skipped = self.skipped.clone();
                 r.timings.pick_and_place_ms = r.timings.picking_ms + r.timings.placing_ms;
-                r.timings.complete_ms = self.clock.now_ms() - cycle_t0;
+                r.timings.complete_ms = self.now() - cycle_t0;
                 return Some(r);
             }
         }
@@ -500,7 +486,9 @@ impl<E: Eyes, D: ArmDriver, S: Stopwatch> Cycle<E, D, S> {
                     Err(e) => {
                         self.report.message = Some(e.to_string());
                         return Err(match e {
-                            DriveError::LinkFault(_) | DriveError::Refused(_) => Event::LinkFault,
+                            DriveError::LinkFault(_)
+                            | DriveError::Refused(_)
+                            | DriveError::Stopped => Event::LinkFault,
                             DriveError::DeviceReset => Event::DeviceReset,
                             DriveError::Watchdog => Event::Watchdog,
                             DriveError::EStop => Event::EStop,

@@ -2,5 +2,6 @@
 //! and the parts that carry it out.
 
 pub mod cycle;
+pub mod drive;
 pub mod measure;
 pub mod state;

@@ -1,0 +1,107 @@
+//! The cell's [`ArmDriver`] over the real link ([`ArmLink`]), and the
+//! simulator-only probes (over the same link) that read the twin's true pose with `SIM POSE`
+//! (used by the repeatability test and motor calibration in simulation;
+//! never on a real-hardware path).
+
+use std::cell::RefCell;
+use std::io::{Read, Write};
+use std::rc::Rc;
+
+use super::cycle::{ArmDriver, DriveError};
+use super::measure::{JointProbe, ProbeError, TipProbe};
+use crate::arm::Joints;
+use crate::arm::motion::MotorCommand;
+use crate::link::client::{ArmLink, LinkError};
+use crate::link::clock::Clock;
+use crate::link::protocol::DoneReason;
+
+/// A link shared by the driver and a probe.
+pub type SharedLink<T, C> = Rc<RefCell<ArmLink<T, C>>>;
+
+/// Runs MOVEs over an [`ArmLink`] whose HELLO has been done.
+pub struct LinkDriver<T: Read + Write, C: Clock> {
+    pub link: SharedLink<T, C>,
+}
+
+impl<T: Read + Write, C: Clock> LinkDriver<T, C> {
+    pub fn new(link: ArmLink<T, C>) -> Self {
+        LinkDriver {
+            link: Rc::new(RefCell::new(link)),
+        }
+    }
+
+    /// SIMULATOR ONLY: a probe reading the twin's true pose over the same link.
+    pub fn sim_probe(&self) -> SimPoseProbe<T, C> {
+        SimPoseProbe {
+            link: self.link.clone(),
+        }
+    }
+}
+
+/// Map a link error to what the cell must do about it.
+pub fn drive_error(e: LinkError) -> DriveError {
+    match e {
+        LinkError::DeviceReset { .. } => DriveError::DeviceReset,
+        LinkError::Estop { .. } => DriveError::EStop,
+        LinkError::Fault { name, .. } if name.as_deref() == Some("WATCHDOG") => {
+            DriveError::Watchdog
+        }
+        LinkError::Range { .. } | LinkError::DeviceError { .. } => {
+            DriveError::Refused(e.to_string())
+        }
+        other => DriveError::LinkFault(other.to_string()),
+    }
+}
+
+impl<T: Read + Write, C: Clock> ArmDriver for LinkDriver<T, C> {
+    fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError> {
+        let out = self
+            .link
+            .borrow_mut()
+            .move_and_wait(*cmd)
+            .map_err(drive_error)?;
+        match out.why {
+            DoneReason::Ok => Ok(out.actual_ms),
+            DoneReason::Stopped => Err(DriveError::Stopped),
+            DoneReason::Watchdog => Err(DriveError::Watchdog),
+            DoneReason::Estop => Err(DriveError::EStop),
+        }
+    }
+    fn motors_off(&mut self) -> Result<(), DriveError> {
+        self.link.borrow_mut().stop().map_err(drive_error)
+    }
+    fn estop(&mut self) -> Result<(), DriveError> {
+        self.link.borrow_mut().estop().map_err(drive_error)
+    }
+}
+
+fn probe_err(e: LinkError) -> ProbeError {
+    ProbeError(format!("SIM POSE: {e}"))
+}
+
+/// SIMULATOR ONLY: the twin's true pose through `SIM POSE`. A real device
+/// answers `ERR 3 UNKNOWN`; no real-hardware path constructs this.
+pub struct SimPoseProbe<T: Read + Write, C: Clock> {
+    link: SharedLink<T, C>,
+}
+
+impl<T: Read + Write, C: Clock> TipProbe for SimPoseProbe<T, C> {
+    fn tip_cm(&mut self) -> Result<[f64; 3], ProbeError> {
+        let p = self.link.borrow_mut().sim_pose().map_err(probe_err)?;
+        Ok(p.tip_um.map(|v| v as f64 / 10_000.0))
+    }
+}
+
+impl<T: Read + Write, C: Clock> JointProbe for SimPoseProbe<T, C> {
+    fn joints(&mut self) -> Result<Joints, ProbeError> {
+        let p = self.link.borrow_mut().sim_pose().map_err(probe_err)?;
+        let d = p.joints_mdeg.map(|v| v as f64 / 1000.0);
+        Ok(Joints::from_deg(
+            d[0],
+            d[1],
+            d[2],
+            d[3],
+            p.gripper_um as f64 / 10_000.0,
+        ))
+    }
+}
