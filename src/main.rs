@@ -39,6 +39,17 @@ enum Command {
     Status(cli::link::StatusArgs),
     /// Run one motor of a device for DEG degrees (gripper: cm) or --ms milliseconds
     Jog(cli::link::JogArgs),
+    /// The SIFT paper's repeatability test: from home to a target and back, N times
+    Repeatability(cli::cell::RepeatabilityArgs),
+    /// Calibrate the cell's parts
+    #[command(subcommand)]
+    Calibrate(CalibrateCmd),
+}
+
+#[derive(Subcommand, Debug)]
+enum CalibrateCmd {
+    /// Measure each joint's rate per direction, start lag and backlash
+    Motors(cli::cell::CalibrateMotorsArgs),
 }
 
 fn main() -> ExitCode {
@@ -59,6 +70,10 @@ fn main() -> ExitCode {
         Command::SimDevice(a) => cli::link::sim_device(a, cli.config.as_deref()),
         Command::Status(a) => cli::link::status(a, cli.config.as_deref()),
         Command::Jog(a) => cli::link::jog(a, cli.config.as_deref()),
+        Command::Repeatability(a) => cli::cell::repeatability_cmd(a, cli.config.as_deref()),
+        Command::Calibrate(CalibrateCmd::Motors(a)) => {
+            cli::cell::calibrate_motors_cmd(a, cli.config.as_deref())
+        }
     };
     match result {
         Ok(code) => code,

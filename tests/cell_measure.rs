@@ -66,7 +66,7 @@ fn motor_calibration_recovers_the_twins_true_parameters() {
         .params()
         .clone();
     let mut probe = drv.sim_probe();
-    let cal = calibrate_motors(&mut drv, &mut probe, |_| {}).unwrap();
+    let cal = calibrate_motors(&mut drv, &mut probe, &cfg.motors, |_| {}).unwrap();
     for i in 0..5 {
         let f = cal.fits[i];
         for (k, got) in [f.up_per_s, f.down_per_s].into_iter().enumerate() {

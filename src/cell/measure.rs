@@ -182,15 +182,28 @@ impl MotorCalibration {
     }
 }
 
-/// Pulse lengths (ms) of the calibration per motor: take-up, short, long.
-/// The gripper's are shorter so that it stays inside its 4.5 cm opening.
-pub const PULSES_MS: [[i32; 3]; MOTORS] = [
-    [300, 500, 1500],
-    [300, 500, 1500],
-    [300, 500, 1500],
-    [300, 500, 1500],
-    [200, 300, 900],
-];
+/// Travel of the calibration pulses per motor (rad; gripper cm): take-up
+/// (beyond twice the nominal backlash), short and long. From home every
+/// joint has room for their sum both ways.
+fn pulse_travel(i: usize, nominal: &MotorModelConfig) -> [f64; 3] {
+    if i < 4 {
+        let d = std::f64::consts::PI / 180.0;
+        [2.0 * nominal.rates[i].backlash + 2.0 * d, 4.0 * d, 30.0 * d]
+    } else {
+        [0.3, 0.4, 1.2]
+    }
+}
+
+/// Pulse lengths (ms) for motor `i` running `dir` (+1 / -1), from the
+/// nominal model, so that each direction travels about the same.
+pub fn pulses_ms(i: usize, dir: i32, nominal: &MotorModelConfig) -> [i32; 3] {
+    let r = if dir > 0 {
+        nominal.rates[i].up_per_s
+    } else {
+        nominal.rates[i].down_per_s
+    };
+    pulse_travel(i, nominal).map(|t| (nominal.start_lag_ms + t / r * 1000.0).round() as i32)
+}
 
 fn pulse<D: ArmDriver, P: JointProbe>(
     driver: &mut D,
@@ -215,6 +228,7 @@ fn pulse<D: ArmDriver, P: JointProbe>(
 pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
     driver: &mut D,
     probe: &mut P,
+    nominal: &MotorModelConfig,
     mut progress: impl FnMut(&str),
 ) -> Result<MotorCalibration, MeasureError> {
     let names = crate::config::MOTOR_NAMES;
@@ -230,9 +244,13 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         let mut rate = [0.0; 2];
         let mut lag = [0.0; 2];
         let mut backlash = Vec::new();
-        let [take_up, short, long] = PULSES_MS[i];
         let start = probe.joints()?.to_array()[i];
+        let mut longs = [0i32; 2];
         for (k, dir) in [1i32, -1].into_iter().enumerate() {
+            let [take_up, short, long] = pulses_ms(i, dir, nominal);
+            // the reversal pulse after the long one runs the other way
+            let rev = pulses_ms(i, -dir, nominal)[2];
+            longs[1 - k] = rev;
             // take up backlash in this direction
             pulse(driver, probe, i, dir * take_up)?;
             let d1 = pulse(driver, probe, i, dir * short)?.abs();
@@ -247,7 +265,7 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
             rate[k] = r;
             lag[k] = (short as f64 - d1 / r * 1000.0).max(0.0);
             // reverse: the first pulse the other way loses the backlash
-            let back = pulse(driver, probe, i, -dir * long)?.abs();
+            let back = pulse(driver, probe, i, -dir * rev)?.abs();
             backlash.push((back, -dir));
         }
         // Each reversal pulse ran the *other* direction, whose rate and lag we
@@ -255,7 +273,7 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         let mut bl = 0.0;
         for (back, dir) in &backlash {
             let k = if *dir > 0 { 0 } else { 1 };
-            let predicted = rate[k] * (long as f64 - lag[k]).max(0.0) / 1000.0;
+            let predicted = rate[k] * (longs[k] as f64 - lag[k]).max(0.0) / 1000.0;
             bl += (predicted - back).max(0.0);
         }
         bl /= backlash.len() as f64;

@@ -1,0 +1,413 @@
+//! The cell's commands that drive the arm: `repeatability` and
+//! `calibrate motors` (and, with the vision layer, `dry-run` and `pick`).
+//! Each either opens a real serial port (`--port`) or starts the simulated
+//! device on a pseudo-terminal in this process (`--sim`), so the real serial
+//! code path runs either way.
+
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use pickcell::arm::motion::MotorModel;
+use pickcell::cell::drive::LinkDriver;
+use pickcell::cell::measure::{
+    MotorCalibration, ProbeError, RepeatSpec, TipProbe, calibrate_motors, repeatability,
+};
+use pickcell::config::{CellConfig, MOTOR_NAMES, MotorModelConfig};
+use pickcell::link::client::{ArmLink, LinkOptions};
+use pickcell::link::clock::SystemClock;
+use pickcell::link::transport::open_serial;
+use pickcell::sim::device::{SimHandle, spawn_pty};
+
+use super::load_config;
+
+pub type SerialDriver = LinkDriver<serialport::TTYPort, SystemClock>;
+
+/// Where the arm is: a real port, or a simulated device started here.
+#[derive(Args, Debug, Clone)]
+pub struct ArmTarget {
+    /// Serial port of a real (or separately started simulated) device
+    #[arg(long, value_name = "PATH", conflicts_with = "sim")]
+    pub port: Option<String>,
+    /// Start the simulated device on a pty in this process
+    #[arg(long)]
+    pub sim: bool,
+    /// Seed of the simulated twin (with --sim)
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Simulated motion runs this many times faster than real time (with --sim)
+    #[arg(long, default_value_t = 20.0)]
+    pub speed: f64,
+    /// Motor model from `calibrate motors` (default: the config's nominal model)
+    #[arg(long, value_name = "FILE")]
+    pub motors: Option<PathBuf>,
+}
+
+/// An open, HELLO'd link; keeps the simulated device alive when there is one.
+pub struct Arm {
+    pub driver: SerialDriver,
+    pub sim: Option<SimHandle>,
+    pub port: String,
+}
+
+/// Open the device: `--port`, or `--sim`, or the config's serial.port.
+pub fn open_arm(cfg: &CellConfig, t: &ArmTarget) -> Result<Arm> {
+    let (port, sim) = if t.sim {
+        if !(t.speed.is_finite() && t.speed > 0.0) {
+            bail!("--speed must be a positive number, got {}", t.speed);
+        }
+        let h = spawn_pty(cfg, t.seed, t.speed).context("starting the simulated device")?;
+        (h.path.display().to_string(), Some(h))
+    } else {
+        (
+            t.port.clone().unwrap_or_else(|| cfg.serial.port.clone()),
+            None,
+        )
+    };
+    let tty = open_serial(&port, cfg.serial.baud, 2)?;
+    let mut link = ArmLink::new(
+        tty,
+        SystemClock::new(),
+        port.clone(),
+        LinkOptions::from_config(&cfg.serial),
+    );
+    link.hello()?;
+    Ok(Arm {
+        driver: LinkDriver::new(link),
+        sim,
+        port,
+    })
+}
+
+/// The operator puts the arm at its home pose and confirms. In simulation
+/// the twin is put there by hand, as an operator would; on a real arm the
+/// operator is asked on the terminal.
+pub fn operator_homes(arm: &Arm, cfg: &CellConfig) -> Result<()> {
+    if let Some(h) = &arm.sim {
+        let mut cell = h.cell.lock().unwrap_or_else(|p| p.into_inner());
+        cell.arm.set_joints(cfg.home);
+        return Ok(());
+    }
+    print!("put the arm at its home pose and press Enter (Ctrl-C to abort): ");
+    std::io::stdout().flush()?;
+    let mut line = String::new();
+    std::io::stdin().lock().read_line(&mut line)?;
+    Ok(())
+}
+
+/// The `[motors]` keys of a cell file, as `calibrate motors` writes them.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotorsFile {
+    pub motors: pickcell::config::raw::Motors,
+}
+
+/// The motor model to use: the calibration file, or the config's nominal one.
+pub fn motor_model(cfg: &CellConfig, file: Option<&Path>) -> Result<MotorModel> {
+    let Some(p) = file else {
+        return Ok(MotorModel::new(cfg.motors, cfg.limits));
+    };
+    let text =
+        std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?;
+    let m: MotorsFile = toml::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message().replace('\n', "; ")))?;
+    // Validate through the cell config: the same checks and units.
+    let mut raw = pickcell::config::parse_raw(pickcell::config::DEFAULT_CELL_TOML, p)?;
+    raw.motors = m.motors;
+    let checked = pickcell::config::validate(raw, p)?;
+    Ok(MotorModel::new(checked.motors, cfg.limits))
+}
+
+fn to_raw_motors(m: &MotorModelConfig) -> pickcell::config::raw::Motors {
+    use pickcell::config::raw::{GripperMotor, JointMotor, Motors};
+    let j = |i: usize| JointMotor {
+        up_deg_s: round3(m.rates[i].up_per_s.to_degrees()),
+        down_deg_s: round3(m.rates[i].down_per_s.to_degrees()),
+        backlash_deg: round3(m.rates[i].backlash.to_degrees()),
+    };
+    Motors {
+        start_lag_ms: m.start_lag_ms.round(),
+        max_move_ms: m.max_move_ms,
+        split_long_moves: m.split_long_moves,
+        base: j(0),
+        shoulder: j(1),
+        elbow: j(2),
+        wrist: j(3),
+        gripper: GripperMotor {
+            open_cm_s: round3(m.rates[4].up_per_s),
+            close_cm_s: round3(m.rates[4].down_per_s),
+        },
+    }
+}
+
+fn round3(v: f64) -> f64 {
+    (v * 1000.0).round() / 1000.0
+}
+
+/// The operator measures the tip with a ruler and types it in.
+struct OperatorProbe;
+
+impl TipProbe for OperatorProbe {
+    fn tip_cm(&mut self) -> Result<[f64; 3], ProbeError> {
+        print!("measured tip position x,y (table cm): ");
+        std::io::stdout()
+            .flush()
+            .map_err(|e| ProbeError(e.to_string()))?;
+        let mut line = String::new();
+        std::io::stdin()
+            .lock()
+            .read_line(&mut line)
+            .map_err(|e| ProbeError(e.to_string()))?;
+        let v: Vec<f64> = line
+            .split(',')
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| ProbeError(format!("`{}` is not `x,y` in cm", line.trim())))?;
+        if v.len() != 2 {
+            return Err(ProbeError(format!("`{}` is not `x,y` in cm", line.trim())));
+        }
+        Ok([v[0], v[1], 0.0])
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct RepeatabilityArgs {
+    /// Target in the table frame, cm (the SIFT paper's: 13,10)
+    #[arg(long, value_name = "X,Y", default_value = "13,10", value_parser = parse_xy)]
+    pub target: [f64; 2],
+    /// Tip height at the target (cm above the table)
+    #[arg(long, default_value_t = 1.0)]
+    pub z: f64,
+    /// How many moves (the SIFT paper: 12)
+    #[arg(long, default_value_t = 12)]
+    pub iterations: usize,
+    #[command(flatten)]
+    pub arm: ArmTarget,
+    /// Write report.json and repeatability.png here
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
+    /// Print JSON
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_xy(s: &str) -> Result<[f64; 2], String> {
+    let v: Vec<&str> = s.split(',').collect();
+    if v.len() != 2 {
+        return Err(format!("`{s}` is not X,Y"));
+    }
+    let x = v[0].trim().parse::<f64>().map_err(|e| format!("x: {e}"))?;
+    let y = v[1].trim().parse::<f64>().map_err(|e| format!("y: {e}"))?;
+    if !(x.is_finite() && y.is_finite()) {
+        return Err(format!("`{s}` is not a finite position"));
+    }
+    Ok([x, y])
+}
+
+/// The SIFT paper's Table 3 experiment.
+pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<ExitCode> {
+    let cfg = load_config(config)?;
+    if a.iterations == 0 {
+        bail!("--iterations must be at least 1");
+    }
+    let motors = motor_model(&cfg, a.arm.motors.as_deref())?;
+    let mut arm = open_arm(&cfg, &a.arm)?;
+    let spec = RepeatSpec {
+        target_cm: a.target,
+        z_cm: a.z,
+        iterations: a.iterations,
+    };
+    let quiet = a.json;
+    let progress = |i: usize, e: f64| {
+        if !quiet {
+            eprintln!("  move {i:>2}/{}: error {e:.3} cm", a.iterations);
+        }
+    };
+    let r = if arm.sim.is_some() {
+        let mut probe = arm.driver.sim_probe();
+        repeatability(&cfg, &motors, &mut arm.driver, &mut probe, spec, progress)?
+    } else {
+        repeatability(
+            &cfg,
+            &motors,
+            &mut arm.driver,
+            &mut OperatorProbe,
+            spec,
+            progress,
+        )?
+    };
+    let out = json!({
+        "target_cm": r.target_cm,
+        "iterations": r.iterations,
+        "errors_cm": r.errors_cm,
+        "mean_error_cm": r.mean_error_cm,
+        "max_error_cm": r.max_error_cm,
+        "achieved_cm": r.achieved_cm,
+        "port": arm.port,
+        "motor_model": a.arm.motors.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "nominal".into()),
+    });
+    if let Some(dir) = &a.report {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+        let j = dir.join("report.json");
+        std::fs::write(&j, serde_json::to_string_pretty(&out)?)
+            .with_context(|| format!("{}: cannot write", j.display()))?;
+        pickcell::plot::draw_repeatability(
+            r.target_cm,
+            &r.achieved_cm,
+            r.mean_error_cm,
+            &dir.join("repeatability.png"),
+        )?;
+    }
+    if a.json {
+        println!("{out}");
+    } else {
+        println!(
+            "repeatability at ({:.1}, {:.1}) cm, {} moves from home:",
+            r.target_cm[0], r.target_cm[1], r.iterations
+        );
+        println!(
+            "{:>4}  {:>8} {:>8}  {:>8}",
+            "move", "x cm", "y cm", "error cm"
+        );
+        for (i, (p, e)) in r.achieved_cm.iter().zip(&r.errors_cm).enumerate() {
+            println!("{:>4}  {:>8.3} {:>8.3}  {:>8.3}", i + 1, p[0], p[1], e);
+        }
+        println!(
+            "mean error {:.3} cm, max {:.3} cm (SIFT paper: mean 1.07, max 1.44)",
+            r.mean_error_cm, r.max_error_cm
+        );
+        if let Some(dir) = &a.report {
+            println!("wrote {}/report.json and repeatability.png", dir.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args, Debug)]
+pub struct CalibrateMotorsArgs {
+    #[command(flatten)]
+    pub arm: ArmTarget,
+    /// Where to write the measured motor model
+    #[arg(long, value_name = "FILE", default_value = "calibration/motors.toml")]
+    pub out: PathBuf,
+    /// Also measure repeatability at (13, 10) cm before and after
+    #[arg(long)]
+    pub check: bool,
+    /// Print JSON
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Measure each joint's rate per direction, start lag and backlash.
+pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Result<ExitCode> {
+    let cfg = load_config(config)?;
+    if !a.arm.sim {
+        bail!(
+            "calibrate motors needs measured joint angles: only the simulator's SIM POSE provides them so far (use --sim); a camera-observed marker for real arms is not built yet"
+        );
+    }
+    let nominal = motor_model(&cfg, a.arm.motors.as_deref())?;
+    let spec = RepeatSpec {
+        target_cm: [13.0, 10.0],
+        z_cm: 1.0,
+        iterations: 12,
+    };
+    let mut arm = open_arm(&cfg, &a.arm)?;
+    let mut probe = arm.driver.sim_probe();
+    // every phase starts from an established home pose
+    let before = if a.check {
+        Some(repeatability(
+            &cfg,
+            &nominal,
+            &mut arm.driver,
+            &mut probe,
+            spec,
+            |_, _| {},
+        )?)
+    } else {
+        None
+    };
+    let quiet = a.json;
+    operator_homes(&arm, &cfg)?;
+    let cal: MotorCalibration = calibrate_motors(&mut arm.driver, &mut probe, &nominal.cfg, |m| {
+        if !quiet {
+            eprintln!("  calibrating {m} ...");
+        }
+    })?;
+    let measured = cal.apply(&nominal.cfg);
+    let file = MotorsFile {
+        motors: to_raw_motors(&measured),
+    };
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+    }
+    let text = format!(
+        "# Motor model measured by `pickcell calibrate motors` on {}.\n# Use it with --motors {}.\n{}",
+        arm.port,
+        a.out.display(),
+        toml::to_string_pretty(&file)?
+    );
+    std::fs::write(&a.out, text).with_context(|| format!("{}: cannot write", a.out.display()))?;
+    let calibrated = MotorModel::new(measured, cfg.limits);
+    operator_homes(&arm, &cfg)?;
+    let after = if a.check {
+        Some(repeatability(
+            &cfg,
+            &calibrated,
+            &mut arm.driver,
+            &mut probe,
+            spec,
+            |_, _| {},
+        )?)
+    } else {
+        None
+    };
+    if a.json {
+        println!(
+            "{}",
+            json!({
+                "out": a.out.display().to_string(),
+                "fits": cal.fits,
+                "start_lag_ms": cal.start_lag_ms,
+                "repeatability_before_cm": before.as_ref().map(|r| r.mean_error_cm),
+                "repeatability_after_cm": after.as_ref().map(|r| r.mean_error_cm),
+            })
+        );
+    } else {
+        println!(
+            "{:<9} {:>10} {:>10} {:>8} {:>8} {:>9}",
+            "motor", "up /s", "down /s", "lag+ ms", "lag- ms", "backlash"
+        );
+        for (i, f) in cal.fits.iter().enumerate() {
+            let (k, unit) = if i < 4 {
+                (180.0 / std::f64::consts::PI, "deg")
+            } else {
+                (1.0, "cm")
+            };
+            println!(
+                "{:<9} {:>6.2} {unit:<3} {:>6.2} {unit:<3} {:>8.0} {:>8.0} {:>5.2} {unit}",
+                MOTOR_NAMES[i],
+                f.up_per_s * k,
+                f.down_per_s * k,
+                f.lag_up_ms,
+                f.lag_down_ms,
+                f.backlash * k
+            );
+        }
+        println!("wrote {}", a.out.display());
+        if let (Some(b), Some(c)) = (&before, &after) {
+            println!(
+                "repeatability at (13, 10) cm, 12 moves: mean {:.3} cm before, {:.3} cm after (max {:.3} -> {:.3})",
+                b.mean_error_cm, c.mean_error_cm, b.max_error_cm, c.max_error_cm
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
