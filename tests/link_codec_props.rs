@@ -68,7 +68,9 @@ fn crc_valid(line: &[u8]) -> bool {
     };
     let hex = &line[star + 1..];
     hex.len() == 4
-        && hex.iter().all(|b| b.is_ascii_digit() || (b'A'..=b'F').contains(b))
+        && hex
+            .iter()
+            .all(|b| b.is_ascii_digit() || (b'A'..=b'F').contains(b))
         && std::str::from_utf8(hex)
             .ok()
             .and_then(|h| u16::from_str_radix(h, 16).ok())
