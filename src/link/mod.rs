@@ -7,3 +7,4 @@ pub mod client;
 pub mod clock;
 pub mod protocol;
 pub mod transport;
+pub mod driver;
