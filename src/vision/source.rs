@@ -1,0 +1,229 @@
+//! Frame sources for real pictures: a camera through OpenCV's `VideoCapture`,
+//! and image files (one path, a glob, or a directory, in sorted order). The
+//! simulated camera lives in `sim::camera` and implements the same trait.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use opencv::core::{Mat, MatTraitConst};
+use opencv::imgcodecs;
+use opencv::prelude::*;
+use opencv::videoio;
+
+use super::{Frame, FrameSource, VisionError};
+
+/// Image file extensions read by [`ImageFiles`] from a directory.
+pub const IMAGE_EXTENSIONS: [&str; 7] = ["png", "jpg", "jpeg", "bmp", "tif", "tiff", "ppm"];
+
+/// Read one image file as BGR `CV_8UC3` (grey images are converted).
+pub fn read_bgr(path: &Path) -> Result<Mat, VisionError> {
+    let name = path.to_string_lossy();
+    if !path.is_file() {
+        return Err(VisionError::Image {
+            path: path.to_path_buf(),
+            reason: "no such file".into(),
+        });
+    }
+    let m = imgcodecs::imread(&name, imgcodecs::IMREAD_COLOR).map_err(|e| VisionError::Image {
+        path: path.to_path_buf(),
+        reason: e.message,
+    })?;
+    if m.empty() {
+        return Err(VisionError::Image {
+            path: path.to_path_buf(),
+            reason: "not an image OpenCV can decode".into(),
+        });
+    }
+    Ok(m)
+}
+
+/// Write an image (format from the extension).
+pub fn write_image(path: &Path, image: &Mat) -> Result<(), VisionError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| VisionError::Image {
+            path: path.to_path_buf(),
+            reason: format!("cannot create folder: {e}"),
+        })?;
+    }
+    let ok = imgcodecs::imwrite(&path.to_string_lossy(), image, &opencv::core::Vector::new())
+        .map_err(|e| VisionError::Image {
+            path: path.to_path_buf(),
+            reason: e.message,
+        })?;
+    if !ok {
+        return Err(VisionError::Image {
+            path: path.to_path_buf(),
+            reason: "OpenCV could not write it (unknown extension?)".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Expand a path, a glob or a directory into a sorted list of image files.
+/// A pattern that names nothing is [`VisionError::NoImages`].
+pub fn expand_images(pattern: &str) -> Result<Vec<PathBuf>, VisionError> {
+    let p = Path::new(pattern);
+    let mut out: Vec<PathBuf> = if p.is_dir() {
+        let rd = std::fs::read_dir(p).map_err(|e| VisionError::Image {
+            path: p.to_path_buf(),
+            reason: format!("cannot list folder: {e}"),
+        })?;
+        rd.filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|f| {
+                f.is_file()
+                    && f.extension().and_then(|x| x.to_str()).is_some_and(|x| {
+                        IMAGE_EXTENSIONS.contains(&x.to_ascii_lowercase().as_str())
+                    })
+            })
+            .collect()
+    } else if p.is_file() {
+        vec![p.to_path_buf()]
+    } else {
+        let paths = glob::glob(pattern).map_err(|e| VisionError::Setting {
+            key: "images".into(),
+            reason: format!("bad glob `{pattern}`: {e}"),
+        })?;
+        paths
+            .filter_map(|r| r.ok())
+            .filter(|f| f.is_file())
+            .collect()
+    };
+    out.sort();
+    if out.is_empty() {
+        return Err(VisionError::NoImages {
+            pattern: pattern.to_string(),
+        });
+    }
+    Ok(out)
+}
+
+/// Frames from image files, in order.
+#[derive(Debug)]
+pub struct ImageFiles {
+    files: Vec<PathBuf>,
+    next: usize,
+}
+
+impl ImageFiles {
+    /// From one path, a glob or a directory.
+    pub fn open(pattern: &str) -> Result<ImageFiles, VisionError> {
+        Ok(ImageFiles {
+            files: expand_images(pattern)?,
+            next: 0,
+        })
+    }
+
+    /// From an explicit list of files.
+    pub fn from_files(files: Vec<PathBuf>) -> ImageFiles {
+        ImageFiles { files, next: 0 }
+    }
+
+    /// The files, in the order they are delivered.
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
+    }
+}
+
+impl FrameSource for ImageFiles {
+    fn next_frame(&mut self) -> Result<Option<Frame>, VisionError> {
+        let Some(path) = self.files.get(self.next).cloned() else {
+            return Ok(None);
+        };
+        let index = self.next as u64;
+        self.next += 1;
+        let m = read_bgr(&path)?;
+        Frame::new(m, index, 0.0, path.display().to_string()).map(Some)
+    }
+}
+
+/// Which camera to open.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CameraDevice {
+    /// a device index (`/dev/video0` is 0)
+    Index(u32),
+    /// a device path or a stream URL
+    Path(PathBuf),
+}
+
+impl std::fmt::Display for CameraDevice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CameraDevice::Index(i) => write!(f, "{i}"),
+            CameraDevice::Path(p) => write!(f, "{}", p.display()),
+        }
+    }
+}
+
+/// A real camera through OpenCV's `VideoCapture` (V4L2 on Linux).
+pub struct Camera {
+    cap: videoio::VideoCapture,
+    device: CameraDevice,
+    started: Instant,
+    index: u64,
+}
+
+impl std::fmt::Debug for Camera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Camera")
+            .field("device", &self.device)
+            .field("index", &self.index)
+            .finish()
+    }
+}
+
+impl Camera {
+    /// Open a camera and ask for a resolution. A missing or busy camera is
+    /// one [`VisionError::Camera`] naming the device.
+    pub fn open(
+        device: CameraDevice,
+        width_px: u32,
+        height_px: u32,
+    ) -> Result<Camera, VisionError> {
+        let err = |reason: String| VisionError::Camera {
+            device: device.to_string(),
+            reason,
+        };
+        let cap = match &device {
+            CameraDevice::Index(i) => videoio::VideoCapture::new(*i as i32, videoio::CAP_ANY),
+            CameraDevice::Path(p) => {
+                videoio::VideoCapture::from_file(&p.to_string_lossy(), videoio::CAP_ANY)
+            }
+        }
+        .map_err(|e| err(e.message))?;
+        let mut cap = cap;
+        if !cap.is_opened().map_err(|e| err(e.message))? {
+            return Err(err(
+                "cannot open it (missing, busy in another program, or no permission)".into(),
+            ));
+        }
+        // Resolution requests may be ignored by the driver; the frames tell.
+        let _ = cap.set(videoio::CAP_PROP_FRAME_WIDTH, width_px as f64);
+        let _ = cap.set(videoio::CAP_PROP_FRAME_HEIGHT, height_px as f64);
+        Ok(Camera {
+            cap,
+            device,
+            started: Instant::now(),
+            index: 0,
+        })
+    }
+}
+
+impl FrameSource for Camera {
+    fn next_frame(&mut self) -> Result<Option<Frame>, VisionError> {
+        let mut m = Mat::default();
+        let ok = self.cap.read(&mut m).map_err(|e| VisionError::Camera {
+            device: self.device.to_string(),
+            reason: e.message,
+        })?;
+        if !ok || m.empty() {
+            return Err(VisionError::Camera {
+                device: self.device.to_string(),
+                reason: "delivered no frame (unplugged or busy?)".into(),
+            });
+        }
+        let ts = self.started.elapsed().as_secs_f64() * 1000.0;
+        let idx = self.index;
+        self.index += 1;
+        Frame::new(m, idx, ts, format!("camera:{}", self.device)).map(Some)
+    }
+}
