@@ -1,0 +1,1437 @@
+//! The simulated camera: renders the simulated world (table surface, objects
+//! at their true poses, the arm where it stands) through a pinhole camera with
+//! lens distortion, from a slightly tilted pose above the table.
+//!
+//! Its TRUE intrinsics, distortion and pose live in [`TrueCamera`], which only
+//! the simulator and ground-truth code (tests, evaluation) may read; the
+//! controller learns the camera from calibration files made by
+//! `pickcell calibrate` from rendered chessboard pictures, as on a real cell.
+//!
+//! Rendering is ray casting per pixel (rays precomputed once by undistorting
+//! each pixel centre), deterministic given the world, the arm and a frame seed.
+//! Effects: six procedural table surfaces (or pictures from a folder), textured
+//! object tops (procedural, deterministic per class, so SIFT has features),
+//! Lambert shading of tops and sides, soft shadows, specular highlights on the
+//! metal parts, lighting changes between frames, vignetting, sensor noise and
+//! optional blur.
+
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+use opencv::core::{Mat, MatTraitConst, MatTraitConstManual, MatTraitManual, Scalar};
+use opencv::imgproc;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::arm::{ArmModel, Joints};
+use crate::config::CellConfig;
+use crate::sim::world::World;
+use crate::vision::{Frame, FrameSource, VisionError, angle_of_px};
+
+/// The camera as it really is (simulator only). Distortion is OpenCV's
+/// five-coefficient model `(k1, k2, p1, p2, k3)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrueCamera {
+    pub width_px: u32,
+    pub height_px: u32,
+    /// focal lengths (px)
+    pub fx: f64,
+    pub fy: f64,
+    /// principal point (px)
+    pub cx: f64,
+    pub cy: f64,
+    /// k1, k2, p1, p2, k3
+    pub dist: [f64; 5],
+    /// camera centre in the table frame (cm)
+    pub position_cm: [f64; 3],
+    /// camera -> table rotation (columns: camera x, y, z axes in the table frame)
+    pub rotation: [[f64; 3]; 3],
+}
+
+impl TrueCamera {
+    /// The nominal simulated camera for a cell: above the workspace centre,
+    /// tilted a few degrees, `u` along table +x and `v` along table -y.
+    /// `seed` perturbs focal length, principal point, distortion and pose a
+    /// little (a camera is never exactly what its data sheet says).
+    pub fn for_cell(cfg: &CellConfig, seed: u64) -> TrueCamera {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00ca_3e7a);
+        let w = cfg.camera.width_px as f64;
+        let h = cfg.camera.height_px as f64;
+        let scale = w / 640.0;
+        let f = 560.0 * scale * (1.0 + rng.gen_range(-0.03..0.03));
+        let fy = f * (1.0 + rng.gen_range(-0.002..0.002));
+        let cx = w / 2.0 + rng.gen_range(-8.0..8.0) * scale;
+        let cy = h / 2.0 + rng.gen_range(-6.0..6.0) * scale;
+        let dist = [
+            -0.22 + rng.gen_range(-0.04..0.04),
+            0.08 + rng.gen_range(-0.03..0.03),
+            rng.gen_range(-0.001..0.001),
+            rng.gen_range(-0.001..0.001),
+            -0.02 + rng.gen_range(-0.01..0.01),
+        ];
+        let tilt = (6.0 + rng.gen_range(-2.0..2.0_f64)).to_radians();
+        let roll = rng.gen_range(-1.5..1.5_f64).to_radians();
+        let yaw = rng.gen_range(-1.0..1.0_f64).to_radians();
+        // looking straight down: camera x = table x, camera y = table -y, camera z = table -z
+        let down = Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0);
+        let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).matrix()
+            * down
+            * Rotation3::from_axis_angle(&Vector3::x_axis(), tilt).matrix()
+            * Rotation3::from_axis_angle(&Vector3::z_axis(), roll).matrix();
+        let ws = &cfg.workspace;
+        let target = Vector3::new(
+            (ws.x_cm.min + ws.x_cm.max) / 2.0 + rng.gen_range(-0.5..0.5),
+            (ws.y_cm.min + ws.y_cm.max) / 2.0 + rng.gen_range(-0.5..0.5),
+            0.0,
+        );
+        let axis = r * Vector3::new(0.0, 0.0, 1.0);
+        let height = 33.0 + rng.gen_range(-1.0..1.0);
+        let t = height / -axis.z;
+        let c = target - axis * t;
+        let mut rotation = [[0.0; 3]; 3];
+        for (i, row) in rotation.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = r[(i, j)];
+            }
+        }
+        TrueCamera {
+            width_px: cfg.camera.width_px,
+            height_px: cfg.camera.height_px,
+            fx: f,
+            fy,
+            cx,
+            cy,
+            dist,
+            position_cm: [c.x, c.y, c.z],
+            rotation,
+        }
+    }
+
+    fn r_wc(&self) -> Matrix3<f64> {
+        let r = &self.rotation;
+        Matrix3::new(
+            r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
+        )
+    }
+
+    fn centre(&self) -> Vector3<f64> {
+        Vector3::new(
+            self.position_cm[0],
+            self.position_cm[1],
+            self.position_cm[2],
+        )
+    }
+
+    /// Distort normalized coordinates.
+    pub fn distort(&self, x: f64, y: f64) -> (f64, f64) {
+        let [k1, k2, p1, p2, k3] = self.dist;
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        (
+            x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
+        )
+    }
+
+    /// Undistort a pixel into normalized coordinates (fixed-point iteration).
+    pub fn undistort_px(&self, u: f64, v: f64) -> (f64, f64) {
+        let xd = (u - self.cx) / self.fx;
+        let yd = (v - self.cy) / self.fy;
+        let (mut x, mut y) = (xd, yd);
+        for _ in 0..20 {
+            let (dx, dy) = self.distort(x, y);
+            x += xd - dx;
+            y += yd - dy;
+        }
+        (x, y)
+    }
+
+    /// TRUE pixel `[u, v]` of a point in the table frame (cm), or `None`
+    /// behind the camera. Ground truth for tests and evaluation only.
+    pub fn project(&self, p_cm: [f64; 3]) -> Option<[f64; 2]> {
+        let pc =
+            self.r_wc().transpose() * (Vector3::new(p_cm[0], p_cm[1], p_cm[2]) - self.centre());
+        if pc.z <= 1e-6 {
+            return None;
+        }
+        let (xd, yd) = self.distort(pc.x / pc.z, pc.y / pc.z);
+        Some([self.fx * xd + self.cx, self.fy * yd + self.cy])
+    }
+
+    /// TRUE pixel of a table point on the table surface (z = 0).
+    pub fn table_to_px(&self, x_cm: f64, y_cm: f64) -> Option<[f64; 2]> {
+        self.project([x_cm, y_cm, 0.0])
+    }
+
+    /// Ray through a pixel: direction in the table frame (not normalized).
+    pub fn ray(&self, u: f64, v: f64) -> Vector3<f64> {
+        let (x, y) = self.undistort_px(u, v);
+        self.r_wc() * Vector3::new(x, y, 1.0)
+    }
+}
+
+/// The table surfaces: procedural versions of the U-Net paper's six, or
+/// pictures from a folder stretched over the workspace.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Surface {
+    PlasticPlate,
+    AntiSlipGrey,
+    AntiSlipGreen,
+    WoodenSlats,
+    OldDesk,
+    Carpet,
+    /// a picture (from `--surfaces DIR`), stretched over the workspace
+    Picture(PathBuf),
+}
+
+impl Surface {
+    /// The six procedural surfaces, in a fixed order.
+    pub const PROCEDURAL: [Surface; 6] = [
+        Surface::PlasticPlate,
+        Surface::AntiSlipGrey,
+        Surface::AntiSlipGreen,
+        Surface::WoodenSlats,
+        Surface::OldDesk,
+        Surface::Carpet,
+    ];
+
+    /// Parse a name (`plastic-plate`, ..., `carpet`).
+    pub fn from_name(name: &str) -> Option<Surface> {
+        Some(match name {
+            "plastic-plate" => Surface::PlasticPlate,
+            "anti-slip-grey" => Surface::AntiSlipGrey,
+            "anti-slip-green" => Surface::AntiSlipGreen,
+            "wooden-slats" => Surface::WoodenSlats,
+            "old-desk" => Surface::OldDesk,
+            "carpet" => Surface::Carpet,
+            _ => return None,
+        })
+    }
+
+    /// Name used on the command line and in reports.
+    pub fn name(&self) -> String {
+        match self {
+            Surface::PlasticPlate => "plastic-plate".into(),
+            Surface::AntiSlipGrey => "anti-slip-grey".into(),
+            Surface::AntiSlipGreen => "anti-slip-green".into(),
+            Surface::WoodenSlats => "wooden-slats".into(),
+            Surface::OldDesk => "old-desk".into(),
+            Surface::Carpet => "carpet".into(),
+            Surface::Picture(p) => p.display().to_string(),
+        }
+    }
+}
+
+/// Rendering options; `Default` is a realistic cell.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOptions {
+    pub surface: Surface,
+    /// vary light strength and direction from frame to frame
+    pub lighting_change: bool,
+    /// soft shadows of the objects on the table
+    pub shadows: bool,
+    /// sensor noise, standard deviation in grey levels (0 - 255)
+    pub noise_sigma: f64,
+    /// Gaussian blur sigma in px (0 = none)
+    pub blur_sigma_px: f64,
+    /// draw the arm
+    pub draw_arm: bool,
+    /// black background instead of the table (the SIFT paper's model snapshots)
+    pub black_background: bool,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            surface: Surface::PlasticPlate,
+            lighting_change: true,
+            shadows: true,
+            noise_sigma: 2.0,
+            blur_sigma_px: 0.0,
+            draw_arm: true,
+            black_background: false,
+        }
+    }
+}
+
+/// How a class looks: its top texture and material.
+#[derive(Debug, Clone)]
+struct Look {
+    /// texture of the top face, RGB 0..1, `tex_w` along the long axis
+    tex: Vec<[f32; 3]>,
+    tex_w: usize,
+    tex_h: usize,
+    side: [f32; 3],
+    metal: bool,
+}
+
+/// Texture resolution of object tops (texels per cm).
+const TEX_PER_CM: f64 = 40.0;
+
+/// A chessboard pose for calibration pictures: board plane through `origin_cm`,
+/// with its x (along the `cols` inner corners) and y axes as given (table frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoardPose {
+    /// inner corners across (x) and down (y)
+    pub cols: u32,
+    pub rows: u32,
+    pub square_cm: f64,
+    /// table-frame position of the first inner corner (cm)
+    pub origin_cm: [f64; 3],
+    /// unit vectors of the board's x and y axes in the table frame
+    pub x_axis: [f64; 3],
+    pub y_axis: [f64; 3],
+}
+
+impl BoardPose {
+    /// A board lying flat on the table, first inner corner at `(x, y)` cm,
+    /// x axis along table +x, y axis along table -y (so the board reads
+    /// upright in the picture).
+    pub fn flat(cols: u32, rows: u32, square_cm: f64, x_cm: f64, y_cm: f64) -> BoardPose {
+        BoardPose {
+            cols,
+            rows,
+            square_cm,
+            origin_cm: [x_cm, y_cm, 0.0],
+            x_axis: [1.0, 0.0, 0.0],
+            y_axis: [0.0, -1.0, 0.0],
+        }
+    }
+
+    /// Table-frame position of inner corner `(i, j)` (cm).
+    pub fn corner_cm(&self, i: u32, j: u32) -> [f64; 3] {
+        let s = self.square_cm;
+        let mut p = self.origin_cm;
+        for (k, v) in p.iter_mut().enumerate() {
+            *v += self.x_axis[k] * s * i as f64 + self.y_axis[k] * s * j as f64;
+        }
+        p
+    }
+}
+
+/// The simulated camera: true camera, scene looks, options.
+pub struct SimCamera {
+    pub truth: TrueCamera,
+    pub options: RenderOptions,
+    cfg: CellConfig,
+    arm: ArmModel,
+    /// per pixel: ray direction in the table frame
+    rays: Vec<[f64; 3]>,
+    looks: Vec<Look>,
+    picture: Option<(Vec<[f32; 3]>, usize, usize)>,
+}
+
+impl std::fmt::Debug for SimCamera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimCamera")
+            .field("truth", &self.truth)
+            .field("options", &self.options)
+            .finish()
+    }
+}
+
+/// Deterministic hash of integers to `[0, 1)`.
+fn hash01(x: i64, y: i64, seed: u64) -> f32 {
+    let mut h = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ seed.wrapping_mul(0x1656_67B1_9E37_79F9);
+    h ^= h >> 31;
+    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h ^= h >> 29;
+    (h >> 40) as f32 / (1u64 << 24) as f32
+}
+
+/// Smooth value noise at `(x, y)` (cell size 1).
+fn value_noise(x: f64, y: f64, seed: u64) -> f32 {
+    let xi = x.floor();
+    let yi = y.floor();
+    let fx = (x - xi) as f32;
+    let fy = (y - yi) as f32;
+    let sx = fx * fx * (3.0 - 2.0 * fx);
+    let sy = fy * fy * (3.0 - 2.0 * fy);
+    let (xi, yi) = (xi as i64, yi as i64);
+    let a = hash01(xi, yi, seed);
+    let b = hash01(xi + 1, yi, seed);
+    let c = hash01(xi, yi + 1, seed);
+    let d = hash01(xi + 1, yi + 1, seed);
+    let top = a + (b - a) * sx;
+    let bot = c + (d - c) * sx;
+    top + (bot - top) * sy
+}
+
+fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
+    let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+fn rgb(r: u8, g: u8, b: u8) -> [f32; 3] {
+    [r as f32 / 255.0, g as f32 / 255.0, b as f32 / 255.0]
+}
+
+fn name_seed(name: &str) -> u64 {
+    name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    })
+}
+
+type Bgr = (f64, f64, f64);
+
+/// Build the top texture of a class with OpenCV drawing (text, shapes),
+/// deterministic from the class name.
+fn make_look(name: &str, length_cm: f64, width_cm: f64) -> Result<Look, VisionError> {
+    let tw = (length_cm * TEX_PER_CM).round().max(8.0) as i32;
+    let th = (width_cm * TEX_PER_CM).round().max(8.0) as i32;
+    let seed = name_seed(name);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    // (base BGR, ink BGR, side RGB, metal)
+    let (base, inks, side, metal): (Bgr, Vec<Bgr>, [f32; 3], bool) = match name {
+        "aluminium" => (
+            (228.0, 232.0, 235.0),
+            vec![
+                (60.0, 60.0, 70.0),
+                (120.0, 120.0, 130.0),
+                (30.0, 40.0, 160.0),
+            ],
+            rgb(200, 200, 196),
+            false,
+        ),
+        "plastic" => (
+            (28.0, 28.0, 30.0),
+            vec![
+                (150.0, 150.0, 150.0),
+                (90.0, 90.0, 95.0),
+                (200.0, 200.0, 200.0),
+            ],
+            rgb(22, 22, 24),
+            false,
+        ),
+        "metal-a" | "metal-b" => (
+            (150.0, 155.0, 160.0),
+            vec![
+                (60.0, 62.0, 66.0),
+                (210.0, 212.0, 215.0),
+                (95.0, 98.0, 100.0),
+            ],
+            rgb(120, 122, 125),
+            true,
+        ),
+        "battery" => (
+            (20.0, 110.0, 230.0),
+            vec![
+                (10.0, 10.0, 10.0),
+                (240.0, 240.0, 240.0),
+                (40.0, 200.0, 240.0),
+            ],
+            rgb(200, 90, 20),
+            false,
+        ),
+        "matchbox" => (
+            (40.0, 190.0, 230.0),
+            vec![
+                (30.0, 30.0, 180.0),
+                (20.0, 20.0, 20.0),
+                (230.0, 230.0, 230.0),
+            ],
+            rgb(170, 40, 30),
+            false,
+        ),
+        "card-reader" => (
+            (150.0, 70.0, 20.0),
+            vec![
+                (250.0, 250.0, 250.0),
+                (40.0, 220.0, 250.0),
+                (20.0, 20.0, 20.0),
+            ],
+            rgb(30, 60, 140),
+            false,
+        ),
+        _ => {
+            let b = (
+                rng.gen_range(40.0..220.0),
+                rng.gen_range(40.0..220.0),
+                rng.gen_range(40.0..220.0),
+            );
+            let inv = (255.0 - b.0, 255.0 - b.1, 255.0 - b.2);
+            (
+                b,
+                vec![inv, (20.0, 20.0, 20.0), (235.0, 235.0, 235.0)],
+                [b.2 as f32 / 300.0, b.1 as f32 / 300.0, b.0 as f32 / 300.0],
+                false,
+            )
+        }
+    };
+    let cv = VisionError::cv;
+    let mut m = Mat::new_rows_cols_with_default(
+        th,
+        tw,
+        opencv::core::CV_8UC3,
+        Scalar::new(base.0, base.1, base.2, 0.0),
+    )
+    .map_err(cv("texture"))?;
+    let ink = |rng: &mut ChaCha8Rng| {
+        let c = inks[rng.gen_range(0..inks.len())];
+        Scalar::new(c.0, c.1, c.2, 0.0)
+    };
+    // border
+    imgproc::rectangle(
+        &mut m,
+        opencv::core::Rect::new(3, 3, tw - 6, th - 6),
+        ink(&mut rng),
+        2,
+        imgproc::LINE_AA,
+        0,
+    )
+    .map_err(cv("texture"))?;
+    // shapes
+    for _ in 0..(tw * th / 900).clamp(12, 40) {
+        let kind = rng.gen_range(0..4);
+        let c = ink(&mut rng);
+        let x = rng.gen_range(4..tw - 4);
+        let y = rng.gen_range(4..th - 4);
+        let r = rng.gen_range(3..(th / 5).max(4));
+        let thick = if rng.gen_bool(0.5) {
+            -1
+        } else {
+            rng.gen_range(1..3)
+        };
+        match kind {
+            0 => imgproc::circle(
+                &mut m,
+                opencv::core::Point::new(x, y),
+                r,
+                c,
+                thick,
+                imgproc::LINE_AA,
+                0,
+            ),
+            1 => imgproc::rectangle(
+                &mut m,
+                opencv::core::Rect::new(x, y, r * 2, r),
+                c,
+                thick,
+                imgproc::LINE_AA,
+                0,
+            ),
+            2 => imgproc::line(
+                &mut m,
+                opencv::core::Point::new(x, y),
+                opencv::core::Point::new(
+                    (x + rng.gen_range(-30..30)).clamp(0, tw - 1),
+                    (y + rng.gen_range(-20..20)).clamp(0, th - 1),
+                ),
+                c,
+                rng.gen_range(1..3),
+                imgproc::LINE_AA,
+                0,
+            ),
+            _ => imgproc::ellipse(
+                &mut m,
+                opencv::core::Point::new(x, y),
+                opencv::core::Size::new(r, r / 2 + 1),
+                rng.gen_range(0.0..180.0),
+                0.0,
+                rng.gen_range(90.0..360.0),
+                c,
+                thick.max(1),
+                imgproc::LINE_AA,
+                0,
+            ),
+        }
+        .map_err(cv("texture"))?;
+    }
+    // text: the class name and a code, as printed or stamped on the part
+    let texts = [
+        name.to_uppercase(),
+        format!("{:04X}-{}", seed & 0xffff, rng.gen_range(10..99)),
+    ];
+    for (k, t) in texts.iter().enumerate() {
+        let scale = (th as f64 / 70.0).clamp(0.5, 1.4);
+        imgproc::put_text(
+            &mut m,
+            t,
+            opencv::core::Point::new(8, (th as f64 * (0.4 + 0.35 * k as f64)) as i32),
+            if k == 0 {
+                imgproc::FONT_HERSHEY_DUPLEX
+            } else {
+                imgproc::FONT_HERSHEY_SIMPLEX
+            },
+            scale,
+            ink(&mut rng),
+            if k == 0 { 2 } else { 1 },
+            imgproc::LINE_AA,
+            false,
+        )
+        .map_err(cv("texture"))?;
+    }
+    let bytes = m.data_bytes().map_err(cv("texture"))?;
+    let mut tex = Vec::with_capacity((tw * th) as usize);
+    for (i, px) in bytes.chunks_exact(3).enumerate() {
+        let x = (i % tw as usize) as f64;
+        let y = (i / tw as usize) as f64;
+        let mut c = [
+            px[2] as f32 / 255.0,
+            px[1] as f32 / 255.0,
+            px[0] as f32 / 255.0,
+        ];
+        if metal {
+            // brushed along the long axis
+            let b = value_noise(x * 0.05, y * 1.3, seed) * 0.12 - 0.06;
+            for ch in &mut c {
+                *ch = (*ch + b).clamp(0.0, 1.0);
+            }
+        } else {
+            let b = value_noise(x * 0.3, y * 0.3, seed) * 0.04 - 0.02;
+            for ch in &mut c {
+                *ch = (*ch + b).clamp(0.0, 1.0);
+            }
+        }
+        tex.push(c);
+    }
+    Ok(Look {
+        tex,
+        tex_w: tw as usize,
+        tex_h: th as usize,
+        side,
+        metal,
+    })
+}
+
+/// Lighting of one frame.
+#[derive(Debug, Clone, Copy)]
+struct Light {
+    /// unit vector towards the light (table frame)
+    dir: Vector3<f64>,
+    gain: f64,
+    ambient: f64,
+}
+
+/// Per-object data prepared for one frame.
+struct Prepared<'a> {
+    c: Vector3<f64>,
+    cos: f64,
+    sin: f64,
+    hl: f64,
+    hw: f64,
+    z0: f64,
+    z1: f64,
+    look: &'a Look,
+    bbox: [i32; 4],
+}
+
+/// A capsule of the arm (table frame, cm).
+struct Capsule {
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+    r: f64,
+    bbox: [i32; 4],
+}
+
+impl SimCamera {
+    /// A simulated camera with the true camera `truth`.
+    pub fn new(
+        cfg: &CellConfig,
+        truth: TrueCamera,
+        options: RenderOptions,
+    ) -> Result<SimCamera, VisionError> {
+        let (w, h) = (truth.width_px as usize, truth.height_px as usize);
+        let r_wc = truth.r_wc();
+        let mut rays = Vec::with_capacity(w * h);
+        for v in 0..h {
+            for u in 0..w {
+                let (x, y) = truth.undistort_px(u as f64, v as f64);
+                let d = r_wc * Vector3::new(x, y, 1.0);
+                rays.push([d.x, d.y, d.z]);
+            }
+        }
+        let looks = cfg
+            .classes
+            .iter()
+            .map(|c| make_look(&c.name, c.length_cm, c.width_cm))
+            .collect::<Result<Vec<_>, _>>()?;
+        let picture = match &options.surface {
+            Surface::Picture(p) => Some(load_picture(p)?),
+            _ => None,
+        };
+        Ok(SimCamera {
+            truth,
+            options,
+            cfg: cfg.clone(),
+            arm: ArmModel::from_config(cfg),
+            rays,
+            looks,
+            picture,
+        })
+    }
+
+    /// The default simulated camera of a cell (true camera from `seed`).
+    pub fn for_cell(cfg: &CellConfig, seed: u64) -> Result<SimCamera, VisionError> {
+        SimCamera::new(
+            cfg,
+            TrueCamera::for_cell(cfg, seed),
+            RenderOptions::default(),
+        )
+    }
+
+    /// Change the table surface (a picture is loaded now).
+    pub fn set_surface(&mut self, surface: Surface) -> Result<(), VisionError> {
+        self.picture = match &surface {
+            Surface::Picture(p) => Some(load_picture(p)?),
+            _ => None,
+        };
+        self.options.surface = surface;
+        Ok(())
+    }
+
+    /// TRUE pixel centre `[u, v]` and long-axis angle (deg, image convention)
+    /// of the top face of world object `i`. Ground truth only.
+    pub fn true_object_px(&self, world: &World, i: usize) -> Option<([f64; 2], f64)> {
+        let o = world.objects.get(i)?;
+        let class = self.cfg.classes.get(o.class)?;
+        let z = o.z_cm + class.height_cm;
+        let c = self.truth.project([o.x_cm, o.y_cm, z])?;
+        let d = 0.5;
+        let a = self.truth.project([
+            o.x_cm + d * o.angle_rad.cos(),
+            o.y_cm + d * o.angle_rad.sin(),
+            z,
+        ])?;
+        let b = self.truth.project([
+            o.x_cm - d * o.angle_rad.cos(),
+            o.y_cm - d * o.angle_rad.sin(),
+            z,
+        ])?;
+        Some((c, angle_of_px(a[0] - b[0], a[1] - b[1])))
+    }
+
+    fn light(&self, frame_seed: u64) -> Light {
+        if !self.options.lighting_change {
+            return Light {
+                dir: Vector3::new(-0.3, 0.4, 0.866).normalize(),
+                gain: 1.0,
+                ambient: 0.45,
+            };
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(frame_seed ^ 0x11_9e7);
+        let az = rng.gen_range(-PI..PI);
+        let el = rng.gen_range(50.0..75.0_f64).to_radians();
+        Light {
+            dir: Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()),
+            gain: rng.gen_range(0.8..1.15),
+            ambient: rng.gen_range(0.35..0.55),
+        }
+    }
+
+    fn bbox_of(&self, pts: &[[f64; 3]], margin: i32) -> [i32; 4] {
+        let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for p in pts {
+            match self.truth.project(*p) {
+                Some([u, v]) => {
+                    u0 = u0.min(u);
+                    v0 = v0.min(v);
+                    u1 = u1.max(u);
+                    v1 = v1.max(v);
+                }
+                None => {
+                    return [
+                        0,
+                        0,
+                        self.truth.width_px as i32,
+                        self.truth.height_px as i32,
+                    ];
+                }
+            }
+        }
+        [
+            u0.floor() as i32 - margin,
+            v0.floor() as i32 - margin,
+            u1.ceil() as i32 + margin,
+            v1.ceil() as i32 + margin,
+        ]
+    }
+
+    fn capsules(&self, j: &Joints) -> Vec<Capsule> {
+        let chain = self.arm.planar_chain(j);
+        let (sb, cb) = j.base_rad.sin_cos();
+        let to_table = |(r, z): (f64, f64)| {
+            let p = self.arm.base_to_table(Point3::new(r * cb, r * sb, z));
+            Vector3::new(p.x, p.y, p.z)
+        };
+        let base_bottom = to_table((0.0, 0.0));
+        let pts: Vec<Vector3<f64>> = chain.iter().map(|&p| to_table(p)).collect();
+        let mut segs = vec![
+            (base_bottom, pts[0], 3.5),
+            (pts[0], pts[1], 1.6),
+            (pts[1], pts[2], 1.4),
+        ];
+        // the gripper: two fingers either side of the wrist-tip line
+        let side = Vector3::new(-sb, cb, 0.0);
+        let side = {
+            let p = self.arm.base_to_table(Point3::new(side.x, side.y, 0.0));
+            let o = self.arm.base_to_table(Point3::new(0.0, 0.0, 0.0));
+            Vector3::new(p.x - o.x, p.y - o.y, 0.0)
+        };
+        let half = (j.gripper_cm / 2.0 + 0.3).max(0.3);
+        segs.push((pts[2], pts[3] + side * half, 0.45));
+        segs.push((pts[2], pts[3] - side * half, 0.45));
+        segs.into_iter()
+            .map(|(a, b, r)| {
+                let mut corners = Vec::new();
+                for e in [a, b] {
+                    for dx in [-r, r] {
+                        for dy in [-r, r] {
+                            for dz in [-r, r] {
+                                corners.push([e.x + dx, e.y + dy, (e.z + dz).max(0.0)]);
+                            }
+                        }
+                    }
+                }
+                Capsule {
+                    a,
+                    b,
+                    r,
+                    bbox: self.bbox_of(&corners, 2),
+                }
+            })
+            .collect()
+    }
+
+    /// Colour of the table surface at a table point (RGB 0..1, unlit).
+    fn surface_at(&self, x: f64, y: f64) -> [f32; 3] {
+        match &self.options.surface {
+            Surface::PlasticPlate => {
+                let n = value_noise(x * 0.4, y * 0.4, 1) * 0.05
+                    + value_noise(x * 6.0, y * 6.0, 2) * 0.03;
+                let g = 0.74 + n;
+                [g, g, g * 0.98]
+            }
+            Surface::AntiSlipGrey => {
+                let k = 2.0 * PI / 0.6;
+                let s = ((x + y) * k).sin() * ((x - y) * k).sin();
+                let bump = smoothstep(0.3, 0.7, s) as f32;
+                let n = value_noise(x * 8.0, y * 8.0, 3) * 0.04;
+                let g = 0.22 + 0.12 * bump + n;
+                [g, g, g]
+            }
+            Surface::AntiSlipGreen => {
+                let fx = (x / 0.5).fract() - 0.5;
+                let fy = (y / 0.5).fract() - 0.5;
+                let d = (fx * fx + fy * fy).sqrt();
+                let dot = 1.0 - smoothstep(0.15, 0.22, d) as f32;
+                let n = value_noise(x * 5.0, y * 5.0, 4) * 0.04;
+                [
+                    0.12 + 0.05 * dot + n,
+                    0.38 + 0.12 * dot + n,
+                    0.26 + 0.06 * dot + n,
+                ]
+            }
+            Surface::WoodenSlats => {
+                let slat = (y / 3.0).floor();
+                let fy = y / 3.0 - slat;
+                let gap = smoothstep(0.0, 0.04, fy.min(1.0 - fy)) as f32;
+                let tint = hash01(slat as i64, 0, 5) * 0.12;
+                let grain = ((y * 9.0 + value_noise(x * 0.3, slat, 6) as f64 * 6.0).sin() * 0.5
+                    + 0.5) as f32;
+                let base = [0.72 + tint, 0.52 + tint * 0.8, 0.32 + tint * 0.5];
+                let k = (0.88 + 0.12 * grain) * (0.25 + 0.75 * gap);
+                [base[0] * k, base[1] * k, base[2] * k]
+            }
+            Surface::OldDesk => {
+                let grain = (((x * 3.0 + value_noise(x * 0.2, y * 0.8, 7) as f64 * 8.0).sin())
+                    * 0.5
+                    + 0.5) as f32;
+                let stain = value_noise(x * 0.15, y * 0.15, 8) * 0.15;
+                // scratches: thin bright lines in random directions
+                let cell = ((x / 4.0).floor() as i64, (y / 4.0).floor() as i64);
+                let a = hash01(cell.0, cell.1, 9) as f64 * PI;
+                let off = hash01(cell.0, cell.1, 10) as f64 * 4.0;
+                let dist = ((x * a.sin() - y * a.cos()) - off).rem_euclid(4.0);
+                let scratch = (1.0 - smoothstep(0.0, 0.03, dist)) as f32 * 0.15;
+                [
+                    0.45 + 0.08 * grain - stain + scratch,
+                    0.30 + 0.05 * grain - stain * 0.8 + scratch,
+                    0.18 + 0.03 * grain - stain * 0.5 + scratch,
+                ]
+            }
+            Surface::Carpet => {
+                let n1 = value_noise(x * 20.0, y * 20.0, 11);
+                let n2 = value_noise(x * 1.0, y * 1.0, 12);
+                let g = 0.25 + 0.15 * n1 + 0.05 * n2;
+                [g * 0.8, g * 0.85, g * 1.1]
+            }
+            Surface::Picture(_) => match &self.picture {
+                Some((px, w, h)) => {
+                    let ws = &self.cfg.workspace;
+                    let s = ((x - ws.x_cm.min) / (ws.x_cm.max - ws.x_cm.min)).rem_euclid(1.0);
+                    let t = ((ws.y_cm.max - y) / (ws.y_cm.max - ws.y_cm.min)).rem_euclid(1.0);
+                    sample(px, *w, *h, s * (*w as f64 - 1.0), t * (*h as f64 - 1.0))
+                }
+                None => [0.5, 0.5, 0.5],
+            },
+        }
+    }
+
+    /// Render the world with the arm at `arm` (None: no arm in view) as a BGR frame.
+    /// `frame_seed` drives lighting and noise; the same inputs give the same picture.
+    pub fn render(
+        &self,
+        world: &World,
+        arm: Option<&Joints>,
+        frame_seed: u64,
+    ) -> Result<Mat, VisionError> {
+        let (w, h) = (self.truth.width_px as usize, self.truth.height_px as usize);
+        let light = self.light(frame_seed);
+        let o = self.truth.centre();
+        let prepared: Vec<Prepared> = world
+            .objects
+            .iter()
+            .filter_map(|ob| {
+                let class = self.cfg.classes.get(ob.class)?;
+                let look = self.looks.get(ob.class)?;
+                let (sin, cos) = ob.angle_rad.sin_cos();
+                let (hl, hw) = (class.length_cm / 2.0, class.width_cm / 2.0);
+                let z0 = ob.z_cm;
+                let z1 = ob.z_cm + class.height_cm;
+                let mut corners = Vec::new();
+                for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
+                    let x = ob.x_cm + cos * hl * sx - sin * hw * sy;
+                    let y = ob.y_cm + sin * hl * sx + cos * hw * sy;
+                    corners.push([x, y, z0]);
+                    corners.push([x, y, z1]);
+                }
+                Some(Prepared {
+                    c: Vector3::new(ob.x_cm, ob.y_cm, z0),
+                    cos,
+                    sin,
+                    hl,
+                    hw,
+                    z0,
+                    z1,
+                    look,
+                    bbox: self.bbox_of(&corners, 2),
+                })
+            })
+            .collect();
+        let capsules = match arm {
+            Some(j) if self.options.draw_arm => self.capsules(j),
+            _ => Vec::new(),
+        };
+        // shadow offset per cm of height (table frame)
+        let lz = light.dir.z.max(0.2);
+        let shadow_dx = -light.dir.x / lz;
+        let shadow_dy = -light.dir.y / lz;
+        let view_gain = light.gain as f32;
+
+        let mut out = vec![0u8; w * h * 3];
+        let (cxp, cyp) = (self.truth.cx, self.truth.cy);
+        let diag2 = (w * w + h * h) as f64 / 4.0;
+        for v in 0..h {
+            for u in 0..w {
+                let d = self.rays[v * w + u];
+                let d = Vector3::new(d[0], d[1], d[2]);
+                let mut best_t = f64::INFINITY;
+                let mut colour = [0.0f32; 3];
+                // table
+                if !self.options.black_background && d.z < 0.0 {
+                    let t = -o.z / d.z;
+                    let p = o + d * t;
+                    let mut c = self.surface_at(p.x, p.y);
+                    let mut shade = (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
+                    if self.options.shadows {
+                        let mut lit = 1.0f64;
+                        for ob in &prepared {
+                            let hgt = ob.z1;
+                            let sx = p.x - shadow_dx * hgt * 0.5 - ob.c.x;
+                            let sy = p.y - shadow_dy * hgt * 0.5 - ob.c.y;
+                            let lx = ob.cos * sx + ob.sin * sy;
+                            let ly = -ob.sin * sx + ob.cos * sy;
+                            let ex = (shadow_dx * hgt * 0.5).hypot(shadow_dy * hgt * 0.5);
+                            let qx = lx.abs() - ob.hl - ex * 0.5;
+                            let qy = ly.abs() - ob.hw - ex * 0.5;
+                            let sd = qx.max(qy);
+                            if sd < 0.6 {
+                                lit = lit.min(0.55 + 0.45 * smoothstep(-0.4, 0.6, sd));
+                            }
+                        }
+                        shade *= lit as f32;
+                    }
+                    for ch in &mut c {
+                        *ch *= shade;
+                    }
+                    best_t = t;
+                    colour = c;
+                }
+                // objects
+                for ob in &prepared {
+                    let [u0, v0, u1, v1] = ob.bbox;
+                    let (ui, vi) = (u as i32, v as i32);
+                    if ui < u0 || ui > u1 || vi < v0 || vi > v1 {
+                        continue;
+                    }
+                    // ray in the object frame
+                    let ox = o.x - ob.c.x;
+                    let oy = o.y - ob.c.y;
+                    let lo = [ob.cos * ox + ob.sin * oy, -ob.sin * ox + ob.cos * oy, o.z];
+                    let ld = [
+                        ob.cos * d.x + ob.sin * d.y,
+                        -ob.sin * d.x + ob.cos * d.y,
+                        d.z,
+                    ];
+                    let lo_b = [-ob.hl, -ob.hw, ob.z0];
+                    let hi_b = [ob.hl, ob.hw, ob.z1];
+                    let mut t0 = 0.0f64;
+                    let mut t1 = f64::INFINITY;
+                    let mut axis = 0usize;
+                    let mut ok = true;
+                    for k in 0..3 {
+                        if ld[k].abs() < 1e-12 {
+                            if lo[k] < lo_b[k] || lo[k] > hi_b[k] {
+                                ok = false;
+                                break;
+                            }
+                            continue;
+                        }
+                        let ta = (lo_b[k] - lo[k]) / ld[k];
+                        let tb = (hi_b[k] - lo[k]) / ld[k];
+                        let (tn, tf) = if ta < tb { (ta, tb) } else { (tb, ta) };
+                        if tn > t0 {
+                            t0 = tn;
+                            axis = k;
+                        }
+                        t1 = t1.min(tf);
+                        if t0 > t1 {
+                            ok = false;
+                            break;
+                        }
+                    }
+                    if !ok || t0 >= best_t {
+                        continue;
+                    }
+                    best_t = t0;
+                    let hit = [lo[0] + ld[0] * t0, lo[1] + ld[1] * t0];
+                    let look = ob.look;
+                    if axis == 2 {
+                        // top face: texture, x along the long axis, texture row 0 at +y side
+                        let s = (hit[0] + ob.hl) / (2.0 * ob.hl) * (look.tex_w as f64 - 1.0);
+                        let tt = (ob.hw - hit[1]) / (2.0 * ob.hw) * (look.tex_h as f64 - 1.0);
+                        let mut c = sample(&look.tex, look.tex_w, look.tex_h, s, tt);
+                        let diff = (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
+                        for ch in &mut c {
+                            *ch *= diff;
+                        }
+                        if look.metal {
+                            // Blinn-Phong on the top (normal +z)
+                            let view = -d.normalize();
+                            let half = (view + light.dir).normalize();
+                            let spec = half.z.max(0.0).powf(60.0) as f32 * 0.9;
+                            for ch in &mut c {
+                                *ch += spec;
+                            }
+                        }
+                        colour = c;
+                    } else {
+                        // side face: normal along local axis
+                        let sgn = if ld[axis] > 0.0 { -1.0 } else { 1.0 };
+                        let (nx, ny) = if axis == 0 { (sgn, 0.0) } else { (0.0, sgn) };
+                        let wn =
+                            Vector3::new(ob.cos * nx - ob.sin * ny, ob.sin * nx + ob.cos * ny, 0.0);
+                        let lam = wn.dot(&light.dir).max(0.0);
+                        let k = (light.ambient * 0.8 + (1.0 - light.ambient) * lam) as f32;
+                        colour = [look.side[0] * k, look.side[1] * k, look.side[2] * k];
+                    }
+                }
+                // arm
+                for cap in &capsules {
+                    let [u0, v0, u1, v1] = cap.bbox;
+                    let (ui, vi) = (u as i32, v as i32);
+                    if ui < u0 || ui > u1 || vi < v0 || vi > v1 {
+                        continue;
+                    }
+                    if let Some((t, n)) = ray_capsule(o, d, cap)
+                        && t < best_t
+                    {
+                        best_t = t;
+                        let lam = n.dot(&light.dir).max(0.0);
+                        let view = -d.normalize();
+                        let half = (view + light.dir).normalize();
+                        let spec = n.dot(&half).max(0.0).powf(30.0) * 0.25;
+                        let k =
+                            (0.09 * (light.ambient + (1.0 - light.ambient) * lam) + spec) as f32;
+                        colour = [k, k, k * 1.05];
+                    }
+                }
+                // vignetting, gain
+                let du = u as f64 - cxp;
+                let dv = v as f64 - cyp;
+                let vig = (1.0 - 0.25 * (du * du + dv * dv) / diag2) as f32;
+                let idx = (v * w + u) * 3;
+                for (k, ch) in colour.iter().rev().enumerate() {
+                    out[idx + k] = (ch * vig * view_gain * 255.0).round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        self.finish(out, frame_seed)
+    }
+
+    /// Noise, blur, and wrap the buffer into a Mat.
+    fn finish(&self, mut out: Vec<u8>, frame_seed: u64) -> Result<Mat, VisionError> {
+        let (w, h) = (self.truth.width_px as i32, self.truth.height_px as i32);
+        if self.options.noise_sigma > 0.0 {
+            let mut rng = ChaCha8Rng::seed_from_u64(frame_seed ^ 0x5e_150e);
+            let s = self.options.noise_sigma as f32;
+            for px in out.iter_mut() {
+                // sum of uniforms: close to Gaussian, cheap
+                let n: f32 = (rng.r#gen::<u32>() as f32 / u32::MAX as f32)
+                    + (rng.r#gen::<u32>() as f32 / u32::MAX as f32)
+                    + (rng.r#gen::<u32>() as f32 / u32::MAX as f32)
+                    - 1.5;
+                *px = (*px as f32 + n * 2.0 * s).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        let mut m = Mat::new_rows_cols_with_default(h, w, opencv::core::CV_8UC3, Scalar::all(0.0))
+            .map_err(VisionError::cv("frame"))?;
+        m.data_bytes_mut()
+            .map_err(VisionError::cv("frame"))?
+            .copy_from_slice(&out);
+        if self.options.blur_sigma_px > 0.0 {
+            let mut b = Mat::default();
+            imgproc::gaussian_blur(
+                &m,
+                &mut b,
+                opencv::core::Size::new(0, 0),
+                self.options.blur_sigma_px,
+                self.options.blur_sigma_px,
+                opencv::core::BORDER_REFLECT,
+            )
+            .map_err(VisionError::cv("blur"))?;
+            m = b;
+        }
+        Ok(m)
+    }
+
+    /// Render a chessboard at `board` over a plain grey background
+    /// (calibration pictures). Edges are anti-aliased analytically.
+    pub fn render_board(&self, board: &BoardPose, frame_seed: u64) -> Result<Mat, VisionError> {
+        let (w, h) = (self.truth.width_px as usize, self.truth.height_px as usize);
+        let o = self.truth.centre();
+        let bx = Vector3::from(board.x_axis);
+        let by = Vector3::from(board.y_axis);
+        let n = bx.cross(&by);
+        let p0 = Vector3::from(board.origin_cm);
+        let s = board.square_cm;
+        // board squares: corners at integer (i, j) in square units; the board
+        // spans -1 .. cols and -1 .. rows, with a white margin of half a square
+        let (cols, rows) = (board.cols as f64, board.rows as f64);
+        let plane = |d: Vector3<f64>| -> Option<(f64, f64)> {
+            let den = n.dot(&d);
+            if den.abs() < 1e-9 {
+                return None;
+            }
+            let t = n.dot(&(p0 - o)) / den;
+            if t <= 0.0 {
+                return None;
+            }
+            let q = o + d * t - p0;
+            Some((q.dot(&bx) / s, q.dot(&by) / s))
+        };
+        let light = self.light(frame_seed);
+        let mut out = vec![0u8; w * h * 3];
+        for v in 0..h {
+            for u in 0..w {
+                let d = self.rays[v * w + u];
+                let mut g = 0.45f64; // background
+                if let Some((a, b)) = plane(Vector3::new(d[0], d[1], d[2])) {
+                    // pixel footprint in square units from the neighbours
+                    let du = if u + 1 < w {
+                        self.rays[v * w + u + 1]
+                    } else {
+                        self.rays[v * w + u - 1]
+                    };
+                    let dv = if v + 1 < h {
+                        self.rays[(v + 1) * w + u]
+                    } else {
+                        self.rays[(v - 1) * w + u]
+                    };
+                    let fa = plane(Vector3::new(du[0], du[1], du[2]));
+                    let fb = plane(Vector3::new(dv[0], dv[1], dv[2]));
+                    let (wa, wb) = match (fa, fb) {
+                        (Some((a1, b1)), Some((a2, b2))) => (
+                            (a1 - a).abs() + (a2 - a).abs(),
+                            (b1 - b).abs() + (b2 - b).abs(),
+                        ),
+                        _ => (0.05, 0.05),
+                    };
+                    let inside_board = a > -1.5 && a < cols + 0.5 && b > -1.5 && b < rows + 0.5;
+                    if inside_board {
+                        // squares inside -1 .. cols, -1 .. rows; margin white
+                        let in_squares = a > -1.0 && a < cols && b > -1.0 && b < rows;
+                        if in_squares {
+                            let tri = |x: f64, wx: f64| {
+                                // signed distance to the nearest integer line, sign by square parity
+                                let f = x - x.floor();
+                                let dist = f.min(1.0 - f);
+                                let sign = if (x.floor() as i64).rem_euclid(2) == 0 {
+                                    1.0
+                                } else {
+                                    -1.0
+                                };
+                                sign * (dist / (0.5 * wx.max(1e-6))).min(1.0)
+                            };
+                            let val = tri(a, wa) * tri(b, wb);
+                            // corner (0,0) square (-1..0, -1..0) is black
+                            g = 0.5 + 0.42 * val;
+                        } else {
+                            g = 0.92;
+                        }
+                    }
+                }
+                let k = g * (0.8 + 0.2 * light.gain);
+                let idx = (v * w + u) * 3;
+                let b8 = (k * 255.0).round().clamp(0.0, 255.0) as u8;
+                out[idx] = b8;
+                out[idx + 1] = b8;
+                out[idx + 2] = b8;
+            }
+        }
+        self.finish(out, frame_seed)
+    }
+
+    /// Random board poses whose corners are all well inside the picture,
+    /// for `count` calibration views (deterministic from `seed`).
+    pub fn calibration_poses(
+        &self,
+        cols: u32,
+        rows: u32,
+        square_cm: f64,
+        count: usize,
+        seed: u64,
+    ) -> Vec<BoardPose> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let o = self.truth.centre();
+        let axis = self.truth.r_wc() * Vector3::new(0.0, 0.0, 1.0);
+        let mut out = Vec::new();
+        let mut tries = 0;
+        while out.len() < count && tries < count * 200 {
+            tries += 1;
+            let depth = rng.gen_range(22.0..34.0);
+            let centre = o
+                + axis * depth
+                + Vector3::new(rng.gen_range(-4.0..4.0), rng.gen_range(-3.0..3.0), 0.0);
+            let tilt_axis = Vector3::new(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), 0.0);
+            if tilt_axis.norm() < 0.1 {
+                continue;
+            }
+            let rot = Rotation3::from_axis_angle(
+                &nalgebra::Unit::new_normalize(tilt_axis),
+                rng.gen_range(5.0..40.0_f64).to_radians(),
+            ) * Rotation3::from_axis_angle(&Vector3::z_axis(), rng.gen_range(-0.5..0.5));
+            let bx = rot * Vector3::new(1.0, 0.0, 0.0);
+            let by = rot * Vector3::new(0.0, -1.0, 0.0);
+            let half = Vector3::new(0.0, 0.0, 0.0)
+                + bx * (square_cm * (cols as f64 - 1.0) / 2.0)
+                + by * (square_cm * (rows as f64 - 1.0) / 2.0);
+            let p0 = centre - half;
+            let pose = BoardPose {
+                cols,
+                rows,
+                square_cm,
+                origin_cm: [p0.x, p0.y, p0.z],
+                x_axis: [bx.x, bx.y, bx.z],
+                y_axis: [by.x, by.y, by.z],
+            };
+            let margin = 25.0;
+            let ok = [
+                (-1.0, -1.0),
+                (cols as f64, -1.0),
+                (-1.0, rows as f64),
+                (cols as f64, rows as f64),
+            ]
+            .iter()
+            .all(|&(i, j)| {
+                let p = p0 + bx * (square_cm * i) + by * (square_cm * j);
+                match self.truth.project([p.x, p.y, p.z]) {
+                    Some([u, v]) => {
+                        u > margin
+                            && v > margin
+                            && u < self.truth.width_px as f64 - margin
+                            && v < self.truth.height_px as f64 - margin
+                    }
+                    None => false,
+                }
+            });
+            if ok {
+                out.push(pose);
+            }
+        }
+        out
+    }
+}
+
+fn ray_capsule(o: Vector3<f64>, d: Vector3<f64>, cap: &Capsule) -> Option<(f64, Vector3<f64>)> {
+    // Ray against the cylinder part, then the two end spheres; nearest hit wins.
+    let ba = cap.b - cap.a;
+    let oa = o - cap.a;
+    let baba = ba.dot(&ba);
+    let bard = ba.dot(&d);
+    let baoa = ba.dot(&oa);
+    let rdoa = d.dot(&oa);
+    let oaoa = oa.dot(&oa);
+    let dd = d.dot(&d);
+    let a = baba * dd - bard * bard;
+    let b = baba * rdoa - baoa * bard;
+    let c = baba * oaoa - baoa * baoa - cap.r * cap.r * baba;
+    let mut best: Option<(f64, Vector3<f64>)> = None;
+    if a.abs() > 1e-12 {
+        let disc = b * b - a * c;
+        if disc >= 0.0 {
+            let t = (-b - disc.sqrt()) / a;
+            let y = baoa + t * bard;
+            if t > 0.0 && y > 0.0 && y < baba {
+                let p = o + d * t;
+                let axis_p = cap.a + ba * (y / baba);
+                best = Some((t, (p - axis_p).normalize()));
+            }
+        }
+    }
+    for e in [cap.a, cap.b] {
+        let oc = o - e;
+        let b = oc.dot(&d);
+        let c = oc.dot(&oc) - cap.r * cap.r;
+        let disc = b * b - dd * c;
+        if disc >= 0.0 {
+            let t = (-b - disc.sqrt()) / dd;
+            if t > 0.0 && best.is_none_or(|(bt, _)| t < bt) {
+                let p = o + d * t;
+                best = Some((t, (p - e).normalize()));
+            }
+        }
+    }
+    best
+}
+
+/// Bilinear sample of an RGB float texture at texel coordinates.
+fn sample(tex: &[[f32; 3]], w: usize, h: usize, x: f64, y: f64) -> [f32; 3] {
+    let x = x.clamp(0.0, (w - 1) as f64);
+    let y = y.clamp(0.0, (h - 1) as f64);
+    let x0 = x.floor() as usize;
+    let y0 = y.floor() as usize;
+    let x1 = (x0 + 1).min(w - 1);
+    let y1 = (y0 + 1).min(h - 1);
+    let fx = (x - x0 as f64) as f32;
+    let fy = (y - y0 as f64) as f32;
+    let p = |xx: usize, yy: usize| tex[yy * w + xx];
+    let (a, b, c, d) = (p(x0, y0), p(x1, y0), p(x0, y1), p(x1, y1));
+    let mut out = [0.0; 3];
+    for k in 0..3 {
+        let top = a[k] + (b[k] - a[k]) * fx;
+        let bot = c[k] + (d[k] - c[k]) * fx;
+        out[k] = top + (bot - top) * fy;
+    }
+    out
+}
+
+fn load_picture(path: &Path) -> Result<(Vec<[f32; 3]>, usize, usize), VisionError> {
+    let m = crate::vision::source::read_bgr(path)?;
+    let (w, h) = (m.cols() as usize, m.rows() as usize);
+    let m = if m.is_continuous() {
+        m
+    } else {
+        m.try_clone().map_err(VisionError::cv("picture"))?
+    };
+    let bytes = m.data_bytes().map_err(VisionError::cv("picture"))?;
+    let px = bytes
+        .chunks_exact(3)
+        .map(|p| {
+            [
+                p[2] as f32 / 255.0,
+                p[1] as f32 / 255.0,
+                p[0] as f32 / 255.0,
+            ]
+        })
+        .collect();
+    Ok((px, w, h))
+}
+
+/// A [`FrameSource`] over the simulated camera: renders `world` (with the arm
+/// at `arm`) each call, with a new frame seed, so lighting and noise change.
+pub struct SimFrames {
+    pub camera: SimCamera,
+    pub world: World,
+    pub arm: Option<Joints>,
+    /// frames to deliver (None: endless)
+    pub limit: Option<u64>,
+    pub seed: u64,
+    /// virtual time between frames (ms)
+    pub frame_interval_ms: f64,
+    index: u64,
+}
+
+impl SimFrames {
+    pub fn new(camera: SimCamera, world: World, arm: Option<Joints>, seed: u64) -> SimFrames {
+        SimFrames {
+            camera,
+            world,
+            arm,
+            limit: None,
+            seed,
+            frame_interval_ms: 1000.0 / 30.0,
+            index: 0,
+        }
+    }
+}
+
+impl FrameSource for SimFrames {
+    fn next_frame(&mut self) -> Result<Option<Frame>, VisionError> {
+        if self.limit.is_some_and(|l| self.index >= l) {
+            return Ok(None);
+        }
+        let i = self.index;
+        self.index += 1;
+        let m = self.camera.render(
+            &self.world,
+            self.arm.as_ref(),
+            self.seed.wrapping_mul(1_000_003).wrapping_add(i),
+        )?;
+        Frame::new(m, i, i as f64 * self.frame_interval_ms, "sim").map(Some)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distortion_round_trip() {
+        let cfg = CellConfig::default_cell().unwrap();
+        let cam = TrueCamera::for_cell(&cfg, 3);
+        for (u, v) in [(10.0, 10.0), (320.0, 240.0), (630.0, 470.0), (100.0, 400.0)] {
+            let (x, y) = cam.undistort_px(u, v);
+            let (xd, yd) = cam.distort(x, y);
+            assert!(((xd * cam.fx + cam.cx) - u).abs() < 1e-6);
+            assert!(((yd * cam.fy + cam.cy) - v).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn workspace_is_in_view_and_upright() {
+        let cfg = CellConfig::default_cell().unwrap();
+        let cam = TrueCamera::for_cell(&cfg, 1);
+        let ws = &cfg.workspace;
+        for (x, y) in [
+            (ws.x_cm.min, ws.y_cm.min),
+            (ws.x_cm.max, ws.y_cm.max),
+            (ws.x_cm.min, ws.y_cm.max),
+        ] {
+            let [u, v] = cam.table_to_px(x, y).unwrap();
+            assert!(
+                u > 0.0 && u < 640.0 && v > 0.0 && v < 480.0,
+                "({x},{y}) -> ({u},{v})"
+            );
+        }
+        let a = cam.table_to_px(5.0, 5.0).unwrap();
+        let b = cam.table_to_px(25.0, 15.0).unwrap();
+        assert!(b[0] > a[0] && b[1] < a[1], "u follows +x, v follows -y");
+    }
+}
