@@ -33,6 +33,16 @@ enum Command {
     Workspace(cli::arm::WorkspaceArgs),
     /// Plan the pick of an object at (X, Y) cm and its place: joints and MOVE commands
     Plan(cli::arm::PlanArgs),
+    /// Render pictures with the simulated camera (scenes, calibration boards)
+    #[command(subcommand)]
+    SimCamera(cli::vision::SimCameraCmd),
+    /// Calibrate the camera (chessboard views) or the table (pixel -> table cm)
+    #[command(subcommand)]
+    Calibrate(cli::vision::CalibrateCmd),
+    /// Make SIFT model snapshots (from the simulated camera or a picture and a rectangle)
+    SiftModel(cli::vision::SiftModelArgs),
+    /// Locate objects in pictures with the SIFT localizer
+    Locate(cli::vision::LocateArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +60,10 @@ fn main() -> ExitCode {
         Command::Fk(a) => cli::arm::fk(a, cli.config.as_deref()),
         Command::Workspace(a) => cli::arm::workspace(a, cli.config.as_deref()),
         Command::Plan(a) => cli::arm::plan(a, cli.config.as_deref()),
+        Command::SimCamera(c) => cli::vision::sim_camera(c, cli.config.as_deref()),
+        Command::Calibrate(c) => cli::vision::calibrate(c, cli.config.as_deref()),
+        Command::SiftModel(a) => cli::vision::sift_model(a, cli.config.as_deref()),
+        Command::Locate(a) => cli::vision::locate(a, cli.config.as_deref()),
     };
     match result {
         Ok(code) => code,

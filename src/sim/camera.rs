@@ -927,151 +927,160 @@ impl SimCamera {
         let mut out = vec![0u8; w * h * 3];
         let (cxp, cyp) = (self.truth.cx, self.truth.cy);
         let diag2 = (w * w + h * h) as f64 / 4.0;
-        for v in 0..h {
-            for u in 0..w {
-                let d = self.rays[v * w + u];
-                let d = Vector3::new(d[0], d[1], d[2]);
-                let mut best_t = f64::INFINITY;
-                let mut colour = [0.0f32; 3];
-                // table
-                if !self.options.black_background && d.z < 0.0 {
-                    let t = -o.z / d.z;
-                    let p = o + d * t;
-                    let mut c = self.surface_at(p.x, p.y);
-                    let mut shade = (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
-                    if self.options.shadows {
-                        let mut lit = 1.0f64;
-                        for ob in &prepared {
-                            let hgt = ob.z1;
-                            let sx = p.x - shadow_dx * hgt * 0.5 - ob.c.x;
-                            let sy = p.y - shadow_dy * hgt * 0.5 - ob.c.y;
-                            let lx = ob.cos * sx + ob.sin * sy;
-                            let ly = -ob.sin * sx + ob.cos * sy;
-                            let ex = (shadow_dx * hgt * 0.5).hypot(shadow_dy * hgt * 0.5);
-                            let qx = lx.abs() - ob.hl - ex * 0.5;
-                            let qy = ly.abs() - ob.hw - ex * 0.5;
-                            let sd = qx.max(qy);
-                            if sd < 0.6 {
-                                lit = lit.min(0.55 + 0.45 * smoothstep(-0.4, 0.6, sd));
+        let band = |v0: usize, rows: &mut [u8]| {
+            for (vi, row) in rows.chunks_mut(w * 3).enumerate() {
+                let v = v0 + vi;
+                for u in 0..w {
+                    let d = self.rays[v * w + u];
+                    let d = Vector3::new(d[0], d[1], d[2]);
+                    let mut best_t = f64::INFINITY;
+                    let mut colour = [0.0f32; 3];
+                    // table
+                    if !self.options.black_background && d.z < 0.0 {
+                        let t = -o.z / d.z;
+                        let p = o + d * t;
+                        let mut c = self.surface_at(p.x, p.y);
+                        let mut shade =
+                            (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
+                        if self.options.shadows {
+                            let mut lit = 1.0f64;
+                            for ob in &prepared {
+                                let hgt = ob.z1;
+                                let sx = p.x - shadow_dx * hgt * 0.5 - ob.c.x;
+                                let sy = p.y - shadow_dy * hgt * 0.5 - ob.c.y;
+                                let lx = ob.cos * sx + ob.sin * sy;
+                                let ly = -ob.sin * sx + ob.cos * sy;
+                                let ex = (shadow_dx * hgt * 0.5).hypot(shadow_dy * hgt * 0.5);
+                                let qx = lx.abs() - ob.hl - ex * 0.5;
+                                let qy = ly.abs() - ob.hw - ex * 0.5;
+                                let sd = qx.max(qy);
+                                if sd < 0.6 {
+                                    lit = lit.min(0.55 + 0.45 * smoothstep(-0.4, 0.6, sd));
+                                }
                             }
+                            shade *= lit as f32;
                         }
-                        shade *= lit as f32;
+                        for ch in &mut c {
+                            *ch *= shade;
+                        }
+                        best_t = t;
+                        colour = c;
                     }
-                    for ch in &mut c {
-                        *ch *= shade;
-                    }
-                    best_t = t;
-                    colour = c;
-                }
-                // objects
-                for ob in &prepared {
-                    let [u0, v0, u1, v1] = ob.bbox;
-                    let (ui, vi) = (u as i32, v as i32);
-                    if ui < u0 || ui > u1 || vi < v0 || vi > v1 {
-                        continue;
-                    }
-                    // ray in the object frame
-                    let ox = o.x - ob.c.x;
-                    let oy = o.y - ob.c.y;
-                    let lo = [ob.cos * ox + ob.sin * oy, -ob.sin * ox + ob.cos * oy, o.z];
-                    let ld = [
-                        ob.cos * d.x + ob.sin * d.y,
-                        -ob.sin * d.x + ob.cos * d.y,
-                        d.z,
-                    ];
-                    let lo_b = [-ob.hl, -ob.hw, ob.z0];
-                    let hi_b = [ob.hl, ob.hw, ob.z1];
-                    let mut t0 = 0.0f64;
-                    let mut t1 = f64::INFINITY;
-                    let mut axis = 0usize;
-                    let mut ok = true;
-                    for k in 0..3 {
-                        if ld[k].abs() < 1e-12 {
-                            if lo[k] < lo_b[k] || lo[k] > hi_b[k] {
+                    // objects
+                    for ob in &prepared {
+                        let [u0, v0, u1, v1] = ob.bbox;
+                        let (ui, vi) = (u as i32, v as i32);
+                        if ui < u0 || ui > u1 || vi < v0 || vi > v1 {
+                            continue;
+                        }
+                        // ray in the object frame
+                        let ox = o.x - ob.c.x;
+                        let oy = o.y - ob.c.y;
+                        let lo = [ob.cos * ox + ob.sin * oy, -ob.sin * ox + ob.cos * oy, o.z];
+                        let ld = [
+                            ob.cos * d.x + ob.sin * d.y,
+                            -ob.sin * d.x + ob.cos * d.y,
+                            d.z,
+                        ];
+                        let lo_b = [-ob.hl, -ob.hw, ob.z0];
+                        let hi_b = [ob.hl, ob.hw, ob.z1];
+                        let mut t0 = 0.0f64;
+                        let mut t1 = f64::INFINITY;
+                        let mut axis = 0usize;
+                        let mut ok = true;
+                        for k in 0..3 {
+                            if ld[k].abs() < 1e-12 {
+                                if lo[k] < lo_b[k] || lo[k] > hi_b[k] {
+                                    ok = false;
+                                    break;
+                                }
+                                continue;
+                            }
+                            let ta = (lo_b[k] - lo[k]) / ld[k];
+                            let tb = (hi_b[k] - lo[k]) / ld[k];
+                            let (tn, tf) = if ta < tb { (ta, tb) } else { (tb, ta) };
+                            if tn > t0 {
+                                t0 = tn;
+                                axis = k;
+                            }
+                            t1 = t1.min(tf);
+                            if t0 > t1 {
                                 ok = false;
                                 break;
                             }
+                        }
+                        if !ok || t0 >= best_t {
                             continue;
                         }
-                        let ta = (lo_b[k] - lo[k]) / ld[k];
-                        let tb = (hi_b[k] - lo[k]) / ld[k];
-                        let (tn, tf) = if ta < tb { (ta, tb) } else { (tb, ta) };
-                        if tn > t0 {
-                            t0 = tn;
-                            axis = k;
-                        }
-                        t1 = t1.min(tf);
-                        if t0 > t1 {
-                            ok = false;
-                            break;
+                        best_t = t0;
+                        let hit = [lo[0] + ld[0] * t0, lo[1] + ld[1] * t0];
+                        let look = ob.look;
+                        if axis == 2 {
+                            // top face: texture, x along the long axis, texture row 0 at +y side
+                            let s = (hit[0] + ob.hl) / (2.0 * ob.hl) * (look.tex_w as f64 - 1.0);
+                            let tt = (ob.hw - hit[1]) / (2.0 * ob.hw) * (look.tex_h as f64 - 1.0);
+                            let mut c = sample(&look.tex, look.tex_w, look.tex_h, s, tt);
+                            let diff = (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
+                            for ch in &mut c {
+                                *ch *= diff;
+                            }
+                            if look.metal {
+                                // Blinn-Phong on the top (normal +z)
+                                let view = -d.normalize();
+                                let half = (view + light.dir).normalize();
+                                let spec = half.z.max(0.0).powf(60.0) as f32 * 0.9;
+                                for ch in &mut c {
+                                    *ch += spec;
+                                }
+                            }
+                            colour = c;
+                        } else {
+                            // side face: normal along local axis
+                            let sgn = if ld[axis] > 0.0 { -1.0 } else { 1.0 };
+                            let (nx, ny) = if axis == 0 { (sgn, 0.0) } else { (0.0, sgn) };
+                            let wn = Vector3::new(
+                                ob.cos * nx - ob.sin * ny,
+                                ob.sin * nx + ob.cos * ny,
+                                0.0,
+                            );
+                            let lam = wn.dot(&light.dir).max(0.0);
+                            let k = (light.ambient * 0.8 + (1.0 - light.ambient) * lam) as f32;
+                            colour = [look.side[0] * k, look.side[1] * k, look.side[2] * k];
                         }
                     }
-                    if !ok || t0 >= best_t {
-                        continue;
-                    }
-                    best_t = t0;
-                    let hit = [lo[0] + ld[0] * t0, lo[1] + ld[1] * t0];
-                    let look = ob.look;
-                    if axis == 2 {
-                        // top face: texture, x along the long axis, texture row 0 at +y side
-                        let s = (hit[0] + ob.hl) / (2.0 * ob.hl) * (look.tex_w as f64 - 1.0);
-                        let tt = (ob.hw - hit[1]) / (2.0 * ob.hw) * (look.tex_h as f64 - 1.0);
-                        let mut c = sample(&look.tex, look.tex_w, look.tex_h, s, tt);
-                        let diff = (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
-                        for ch in &mut c {
-                            *ch *= diff;
+                    // arm
+                    for cap in &capsules {
+                        let [u0, v0, u1, v1] = cap.bbox;
+                        let (ui, vi) = (u as i32, v as i32);
+                        if ui < u0 || ui > u1 || vi < v0 || vi > v1 {
+                            continue;
                         }
-                        if look.metal {
-                            // Blinn-Phong on the top (normal +z)
+                        if let Some((t, n)) = ray_capsule(o, d, cap)
+                            && t < best_t
+                        {
+                            best_t = t;
+                            let lam = n.dot(&light.dir).max(0.0);
                             let view = -d.normalize();
                             let half = (view + light.dir).normalize();
-                            let spec = half.z.max(0.0).powf(60.0) as f32 * 0.9;
-                            for ch in &mut c {
-                                *ch += spec;
-                            }
+                            let spec = n.dot(&half).max(0.0).powf(30.0) * 0.25;
+                            let k = (0.09 * (light.ambient + (1.0 - light.ambient) * lam) + spec)
+                                as f32;
+                            colour = [k, k, k * 1.05];
                         }
-                        colour = c;
-                    } else {
-                        // side face: normal along local axis
-                        let sgn = if ld[axis] > 0.0 { -1.0 } else { 1.0 };
-                        let (nx, ny) = if axis == 0 { (sgn, 0.0) } else { (0.0, sgn) };
-                        let wn =
-                            Vector3::new(ob.cos * nx - ob.sin * ny, ob.sin * nx + ob.cos * ny, 0.0);
-                        let lam = wn.dot(&light.dir).max(0.0);
-                        let k = (light.ambient * 0.8 + (1.0 - light.ambient) * lam) as f32;
-                        colour = [look.side[0] * k, look.side[1] * k, look.side[2] * k];
                     }
-                }
-                // arm
-                for cap in &capsules {
-                    let [u0, v0, u1, v1] = cap.bbox;
-                    let (ui, vi) = (u as i32, v as i32);
-                    if ui < u0 || ui > u1 || vi < v0 || vi > v1 {
-                        continue;
+                    // vignetting, gain
+                    let du = u as f64 - cxp;
+                    let dv = v as f64 - cyp;
+                    let vig = (1.0 - 0.25 * (du * du + dv * dv) / diag2) as f32;
+                    let idx = u * 3;
+                    for (k, ch) in colour.iter().rev().enumerate() {
+                        row[idx + k] =
+                            (ch * vig * view_gain * 255.0).round().clamp(0.0, 255.0) as u8;
                     }
-                    if let Some((t, n)) = ray_capsule(o, d, cap)
-                        && t < best_t
-                    {
-                        best_t = t;
-                        let lam = n.dot(&light.dir).max(0.0);
-                        let view = -d.normalize();
-                        let half = (view + light.dir).normalize();
-                        let spec = n.dot(&half).max(0.0).powf(30.0) * 0.25;
-                        let k =
-                            (0.09 * (light.ambient + (1.0 - light.ambient) * lam) + spec) as f32;
-                        colour = [k, k, k * 1.05];
-                    }
-                }
-                // vignetting, gain
-                let du = u as f64 - cxp;
-                let dv = v as f64 - cyp;
-                let vig = (1.0 - 0.25 * (du * du + dv * dv) / diag2) as f32;
-                let idx = (v * w + u) * 3;
-                for (k, ch) in colour.iter().rev().enumerate() {
-                    out[idx + k] = (ch * vig * view_gain * 255.0).round().clamp(0.0, 255.0) as u8;
                 }
             }
-        }
+        };
+        run_bands(&mut out, w, h, &band);
         self.finish(out, frame_seed)
     }
 
@@ -1079,15 +1088,19 @@ impl SimCamera {
     fn finish(&self, mut out: Vec<u8>, frame_seed: u64) -> Result<Mat, VisionError> {
         let (w, h) = (self.truth.width_px as i32, self.truth.height_px as i32);
         if self.options.noise_sigma > 0.0 {
-            let mut rng = ChaCha8Rng::seed_from_u64(frame_seed ^ 0x5e_150e);
             let s = self.options.noise_sigma as f32;
+            let mut state = frame_seed ^ 0x5e15_0e5e_1500_e5e1;
             for px in out.iter_mut() {
-                // sum of uniforms: close to Gaussian, cheap
-                let n: f32 = (rng.r#gen::<u32>() as f32 / u32::MAX as f32)
-                    + (rng.r#gen::<u32>() as f32 / u32::MAX as f32)
-                    + (rng.r#gen::<u32>() as f32 / u32::MAX as f32)
-                    - 1.5;
-                *px = (*px as f32 + n * 2.0 * s).round().clamp(0.0, 255.0) as u8;
+                // splitmix64; the sum of four 16-bit uniforms is close to Gaussian
+                state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+                let mut z = state;
+                z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+                z ^= z >> 31;
+                let sum = (z & 0xffff) + ((z >> 16) & 0xffff) + ((z >> 32) & 0xffff) + (z >> 48);
+                // mean 2 * 65535, variance 4 / 12 * 65535^2
+                let n = (sum as f32 / 65535.0 - 2.0) * 1.732_050_8;
+                *px = (*px as f32 + n * s).round().clamp(0.0, 255.0) as u8;
             }
         }
         let mut m = Mat::new_rows_cols_with_default(h, w, opencv::core::CV_8UC3, Scalar::all(0.0))
@@ -1123,7 +1136,7 @@ impl SimCamera {
         let s = board.square_cm;
         // board squares: corners at integer (i, j) in square units; the board
         // spans -1 .. cols and -1 .. rows, with a white margin of half a square
-        let (cols, rows) = (board.cols as f64, board.rows as f64);
+        let (ncols, nrows) = (board.cols as f64, board.rows as f64);
         let plane = |d: Vector3<f64>| -> Option<(f64, f64)> {
             let den = n.dot(&d);
             if den.abs() < 1e-9 {
@@ -1138,63 +1151,68 @@ impl SimCamera {
         };
         let light = self.light(frame_seed);
         let mut out = vec![0u8; w * h * 3];
-        for v in 0..h {
-            for u in 0..w {
-                let d = self.rays[v * w + u];
-                let mut g = 0.45f64; // background
-                if let Some((a, b)) = plane(Vector3::new(d[0], d[1], d[2])) {
-                    // pixel footprint in square units from the neighbours
-                    let du = if u + 1 < w {
-                        self.rays[v * w + u + 1]
-                    } else {
-                        self.rays[v * w + u - 1]
-                    };
-                    let dv = if v + 1 < h {
-                        self.rays[(v + 1) * w + u]
-                    } else {
-                        self.rays[(v - 1) * w + u]
-                    };
-                    let fa = plane(Vector3::new(du[0], du[1], du[2]));
-                    let fb = plane(Vector3::new(dv[0], dv[1], dv[2]));
-                    let (wa, wb) = match (fa, fb) {
-                        (Some((a1, b1)), Some((a2, b2))) => (
-                            (a1 - a).abs() + (a2 - a).abs(),
-                            (b1 - b).abs() + (b2 - b).abs(),
-                        ),
-                        _ => (0.05, 0.05),
-                    };
-                    let inside_board = a > -1.5 && a < cols + 0.5 && b > -1.5 && b < rows + 0.5;
-                    if inside_board {
-                        // squares inside -1 .. cols, -1 .. rows; margin white
-                        let in_squares = a > -1.0 && a < cols && b > -1.0 && b < rows;
-                        if in_squares {
-                            let tri = |x: f64, wx: f64| {
-                                // signed distance to the nearest integer line, sign by square parity
-                                let f = x - x.floor();
-                                let dist = f.min(1.0 - f);
-                                let sign = if (x.floor() as i64).rem_euclid(2) == 0 {
-                                    1.0
-                                } else {
-                                    -1.0
-                                };
-                                sign * (dist / (0.5 * wx.max(1e-6))).min(1.0)
-                            };
-                            let val = tri(a, wa) * tri(b, wb);
-                            // corner (0,0) square (-1..0, -1..0) is black
-                            g = 0.5 + 0.42 * val;
+        let band = |v0: usize, rows: &mut [u8]| {
+            for (vi, row) in rows.chunks_mut(w * 3).enumerate() {
+                let v = v0 + vi;
+                for u in 0..w {
+                    let d = self.rays[v * w + u];
+                    let mut g = 0.45f64; // background
+                    if let Some((a, b)) = plane(Vector3::new(d[0], d[1], d[2])) {
+                        // pixel footprint in square units from the neighbours
+                        let du = if u + 1 < w {
+                            self.rays[v * w + u + 1]
                         } else {
-                            g = 0.92;
+                            self.rays[v * w + u - 1]
+                        };
+                        let dv = if v + 1 < h {
+                            self.rays[(v + 1) * w + u]
+                        } else {
+                            self.rays[(v - 1) * w + u]
+                        };
+                        let fa = plane(Vector3::new(du[0], du[1], du[2]));
+                        let fb = plane(Vector3::new(dv[0], dv[1], dv[2]));
+                        let (wa, wb) = match (fa, fb) {
+                            (Some((a1, b1)), Some((a2, b2))) => (
+                                (a1 - a).abs() + (a2 - a).abs(),
+                                (b1 - b).abs() + (b2 - b).abs(),
+                            ),
+                            _ => (0.05, 0.05),
+                        };
+                        let inside_board =
+                            a > -1.5 && a < ncols + 0.5 && b > -1.5 && b < nrows + 0.5;
+                        if inside_board {
+                            // squares inside -1 .. cols, -1 .. rows; margin white
+                            let in_squares = a > -1.0 && a < ncols && b > -1.0 && b < nrows;
+                            if in_squares {
+                                let tri = |x: f64, wx: f64| {
+                                    // signed distance to the nearest integer line, sign by square parity
+                                    let f = x - x.floor();
+                                    let dist = f.min(1.0 - f);
+                                    let sign = if (x.floor() as i64).rem_euclid(2) == 0 {
+                                        1.0
+                                    } else {
+                                        -1.0
+                                    };
+                                    sign * (dist / (0.5 * wx.max(1e-6))).min(1.0)
+                                };
+                                let val = tri(a, wa) * tri(b, wb);
+                                // corner (0,0) square (-1..0, -1..0) is black
+                                g = 0.5 + 0.42 * val;
+                            } else {
+                                g = 0.92;
+                            }
                         }
                     }
+                    let k = g * (0.8 + 0.2 * light.gain);
+                    let idx = u * 3;
+                    let b8 = (k * 255.0).round().clamp(0.0, 255.0) as u8;
+                    row[idx] = b8;
+                    row[idx + 1] = b8;
+                    row[idx + 2] = b8;
                 }
-                let k = g * (0.8 + 0.2 * light.gain);
-                let idx = (v * w + u) * 3;
-                let b8 = (k * 255.0).round().clamp(0.0, 255.0) as u8;
-                out[idx] = b8;
-                out[idx + 1] = b8;
-                out[idx + 2] = b8;
             }
-        }
+        };
+        run_bands(&mut out, w, h, &band);
         self.finish(out, frame_seed)
     }
 
@@ -1267,6 +1285,21 @@ impl SimCamera {
         }
         out
     }
+}
+
+/// Run `band(first_row, rows)` over horizontal bands of an RGB8 buffer on
+/// a few threads (rows are independent).
+fn run_bands<F: Fn(usize, &mut [u8]) + Sync>(out: &mut [u8], w: usize, h: usize, band: &F) {
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .clamp(1, 8);
+    let rows_per = h.div_ceil(threads).max(1);
+    std::thread::scope(|s| {
+        for (i, chunk) in out.chunks_mut(rows_per * w * 3).enumerate() {
+            s.spawn(move || band(i * rows_per, chunk));
+        }
+    });
 }
 
 fn ray_capsule(o: Vector3<f64>, d: Vector3<f64>, cap: &Capsule) -> Option<(f64, Vector3<f64>)> {

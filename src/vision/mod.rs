@@ -15,6 +15,8 @@
 //!   angles with [`angle_diff_deg`].
 //! - frames are BGR, 8 bits per channel (OpenCV's `CV_8UC3`).
 
+pub mod calibration;
+pub mod sift;
 pub mod source;
 
 use std::path::PathBuf;

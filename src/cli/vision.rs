@@ -1,0 +1,725 @@
+//! `sim-camera`, `calibrate camera|table`, `sift-model` and `locate`: the
+//! vision layer at the command line.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde_json::json;
+
+use opencv::core::MatTraitConst;
+use pickcell::config::CellConfig;
+use pickcell::sim::camera::{BoardPose, RenderOptions, SimCamera, Surface, TrueCamera};
+use pickcell::sim::world::{ScatterOptions, World};
+use pickcell::vision::Frame;
+use pickcell::vision::calibration::{self, BoardSpec, CameraCalibration, TableCalibration};
+use pickcell::vision::sift::{SiftLocalizer, SiftModel, SiftOptions};
+use pickcell::vision::source::{expand_images, read_bgr, write_image};
+
+use super::load_config;
+
+/// Options that pick the simulated camera.
+#[derive(Args, Debug, Clone)]
+pub struct SimCameraOpts {
+    /// Seed of the simulated camera's true parameters (the shipped calibration is for seed 1)
+    #[arg(long, default_value_t = 1)]
+    pub camera_seed: u64,
+    /// Table surface: plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet, or a picture file
+    #[arg(long, default_value = "plastic-plate")]
+    pub surface: String,
+    /// Sensor noise (grey levels, standard deviation)
+    #[arg(long, default_value_t = 2.0)]
+    pub noise: f64,
+    /// Gaussian blur sigma (px)
+    #[arg(long, default_value_t = 0.0)]
+    pub blur: f64,
+    /// Keep the lighting constant between frames
+    #[arg(long)]
+    pub steady_light: bool,
+}
+
+impl SimCameraOpts {
+    pub fn build(&self, cfg: &CellConfig) -> Result<SimCamera> {
+        let surface = match Surface::from_name(&self.surface) {
+            Some(s) => s,
+            None => {
+                let p = PathBuf::from(&self.surface);
+                if !p.is_file() {
+                    bail!(
+                        "--surface `{}`: not a surface name (plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet) nor a picture file",
+                        self.surface
+                    );
+                }
+                Surface::Picture(p)
+            }
+        };
+        let opts = RenderOptions {
+            surface,
+            lighting_change: !self.steady_light,
+            noise_sigma: self.noise,
+            blur_sigma_px: self.blur,
+            ..RenderOptions::default()
+        };
+        Ok(SimCamera::new(
+            cfg,
+            TrueCamera::for_cell(cfg, self.camera_seed),
+            opts,
+        )?)
+    }
+}
+
+#[derive(Subcommand, Debug)]
+pub enum SimCameraCmd {
+    /// Print the simulated camera's TRUE parameters (what calibration should recover)
+    Truth {
+        /// Seed of the simulated camera's true parameters
+        #[arg(long, default_value_t = 1)]
+        camera_seed: u64,
+    },
+    /// Render a scattered scene and print the true object poses in pixels
+    Scene {
+        #[command(flatten)]
+        cam: SimCameraOpts,
+        /// Scene seed (object poses, lighting, noise)
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Number of objects
+        #[arg(long, default_value_t = 5)]
+        objects: usize,
+        /// Only these classes (repeatable)
+        #[arg(long = "class")]
+        classes: Vec<String>,
+        /// Leave the arm out of the picture
+        #[arg(long)]
+        no_arm: bool,
+        /// Output picture
+        #[arg(long, default_value = "scene.png")]
+        out: PathBuf,
+        /// Print JSON
+        #[arg(long)]
+        json: bool,
+    },
+    /// Render chessboard views for `calibrate camera`
+    Boards {
+        #[command(flatten)]
+        cam: SimCameraOpts,
+        /// Inner corners, COLSxROWS
+        #[arg(long, default_value = "9x6")]
+        board: String,
+        #[arg(long, default_value_t = 25.0)]
+        square_mm: f64,
+        #[arg(long, default_value_t = 15)]
+        count: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output folder
+        #[arg(long, default_value = "sim-boards")]
+        out: PathBuf,
+    },
+    /// Render a chessboard lying flat on the table at a known position, for `calibrate table`
+    TableBoard {
+        #[command(flatten)]
+        cam: SimCameraOpts,
+        #[arg(long, default_value = "9x6")]
+        board: String,
+        #[arg(long, default_value_t = 20.0)]
+        square_mm: f64,
+        /// Table position (cm) of the first inner corner, X,Y
+        #[arg(long, default_value = "7,15", value_parser = parse_pair)]
+        origin_cm: [f64; 2],
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = "sim-table-board.png")]
+        out: PathBuf,
+    },
+}
+
+fn parse_pair(s: &str) -> std::result::Result<[f64; 2], String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    if parts.len() != 2 {
+        return Err(format!("expected X,Y, got `{s}`"));
+    }
+    let a = parts[0]
+        .trim()
+        .parse::<f64>()
+        .map_err(|e| format!("`{}`: {e}", parts[0]))?;
+    let b = parts[1]
+        .trim()
+        .parse::<f64>()
+        .map_err(|e| format!("`{}`: {e}", parts[1]))?;
+    Ok([a, b])
+}
+
+fn parse_board(s: &str, square_mm: f64) -> Result<BoardSpec> {
+    Ok(BoardSpec::parse(s, square_mm)?)
+}
+
+pub fn sim_camera(c: SimCameraCmd, global: Option<&Path>) -> Result<ExitCode> {
+    let cfg = load_config(global)?;
+    match c {
+        SimCameraCmd::Truth { camera_seed } => {
+            let t = TrueCamera::for_cell(&cfg, camera_seed);
+            println!("{}", serde_json::to_string_pretty(&t)?);
+        }
+        SimCameraCmd::Scene {
+            cam,
+            seed,
+            objects,
+            classes,
+            no_arm,
+            out,
+            json,
+        } => {
+            let camera = cam.build(&cfg)?;
+            let mut idx = Vec::new();
+            for name in &classes {
+                match cfg.classes.iter().position(|c| &c.name == name) {
+                    Some(i) => idx.push(i),
+                    None => bail!("--class `{name}`: not a class of {}", cfg.source.display()),
+                }
+            }
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let world = World::scatter(
+                &cfg,
+                &ScatterOptions {
+                    count: objects,
+                    classes: idx,
+                    ..ScatterOptions::default()
+                },
+                &mut rng,
+            );
+            let arm = if no_arm { None } else { Some(cfg.home) };
+            let t = Instant::now();
+            let m = camera.render(&world, arm.as_ref(), seed)?;
+            let ms = t.elapsed().as_secs_f64() * 1000.0;
+            write_image(&out, &m)?;
+            let truth: Vec<_> = world
+                .objects
+                .iter()
+                .enumerate()
+                .filter_map(|(i, o)| {
+                    let (c, a) = camera.true_object_px(&world, i)?;
+                    Some(json!({
+                        "class": cfg.classes[o.class].name,
+                        "x_cm": o.x_cm, "y_cm": o.y_cm,
+                        "angle_deg": o.angle_rad.to_degrees(),
+                        "center_px": c, "angle_px_deg": a,
+                    }))
+                })
+                .collect();
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(
+                        &json!({"image": out.display().to_string(), "render_ms": ms, "objects": truth})
+                    )?
+                );
+            } else {
+                println!(
+                    "{}: {} objects, rendered in {ms:.1} ms",
+                    out.display(),
+                    truth.len()
+                );
+                for t in &truth {
+                    println!(
+                        "  {:<12} table ({:6.2}, {:6.2}) cm  px ({:7.2}, {:7.2})  angle {:7.2} deg",
+                        t["class"].as_str().unwrap_or(""),
+                        t["x_cm"].as_f64().unwrap_or(0.0),
+                        t["y_cm"].as_f64().unwrap_or(0.0),
+                        t["center_px"][0].as_f64().unwrap_or(0.0),
+                        t["center_px"][1].as_f64().unwrap_or(0.0),
+                        t["angle_px_deg"].as_f64().unwrap_or(0.0)
+                    );
+                }
+            }
+        }
+        SimCameraCmd::Boards {
+            cam,
+            board,
+            square_mm,
+            count,
+            seed,
+            out,
+        } => {
+            let spec = parse_board(&board, square_mm)?;
+            let camera = cam.build(&cfg)?;
+            let poses =
+                camera.calibration_poses(spec.cols, spec.rows, square_mm / 10.0, count, seed);
+            if poses.len() < count {
+                bail!("could only place {} of {count} boards in view", poses.len());
+            }
+            std::fs::create_dir_all(&out).with_context(|| format!("{}", out.display()))?;
+            for (i, p) in poses.iter().enumerate() {
+                let m = camera.render_board(p, seed.wrapping_add(i as u64))?;
+                let f = out.join(format!("board{:02}.png", i + 1));
+                write_image(&f, &m)?;
+            }
+            println!("{}: {} chessboard views", out.display(), poses.len());
+        }
+        SimCameraCmd::TableBoard {
+            cam,
+            board,
+            square_mm,
+            origin_cm,
+            seed,
+            out,
+        } => {
+            let spec = parse_board(&board, square_mm)?;
+            let camera = cam.build(&cfg)?;
+            let pose = BoardPose::flat(
+                spec.cols,
+                spec.rows,
+                square_mm / 10.0,
+                origin_cm[0],
+                origin_cm[1],
+            );
+            let m = camera.render_board(&pose, seed)?;
+            write_image(&out, &m)?;
+            println!(
+                "{}: {} board, {square_mm} mm squares, first inner corner at ({}, {}) cm, x along table +x, y along table -y",
+                out.display(),
+                board,
+                origin_cm[0],
+                origin_cm[1]
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Subcommand, Debug)]
+pub enum CalibrateCmd {
+    /// Camera intrinsics and distortion from chessboard pictures
+    Camera {
+        /// Pictures: a glob, a folder or one file
+        #[arg(long)]
+        images: String,
+        /// Inner corners, COLSxROWS
+        #[arg(long, default_value = "9x6")]
+        board: String,
+        #[arg(long, default_value_t = 25.0)]
+        square_mm: f64,
+        /// Keep fx/fy = 1 (OpenCV's CALIB_FIX_ASPECT_RATIO)
+        #[arg(long)]
+        fix_aspect: bool,
+        #[arg(long, default_value = "calibration/camera.toml")]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Pixel -> table cm homography from a board on the table or marked points
+    Table {
+        /// Picture of the table
+        #[arg(long)]
+        image: PathBuf,
+        /// Chessboard lying on the table, inner corners COLSxROWS
+        #[arg(long, conflicts_with = "points")]
+        board: Option<String>,
+        #[arg(long, default_value_t = 20.0)]
+        square_mm: f64,
+        /// Table position (cm) of the board's first inner corner (the one nearest the picture's top-left), X,Y
+        #[arg(long, value_parser = parse_pair, default_value = "7,15")]
+        origin_cm: [f64; 2],
+        /// Table direction of the board's x axis (deg, CCW from table +x)
+        #[arg(long, default_value_t = 0.0)]
+        board_angle_deg: f64,
+        /// Marked points file: lines `u_px v_px x_cm y_cm`
+        #[arg(long)]
+        points: Option<PathBuf>,
+        /// Camera calibration (default: the config's camera.calibration)
+        #[arg(long)]
+        camera: Option<PathBuf>,
+        /// Output (default: the config's camera.table_calibration)
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn command_line() -> String {
+    std::env::args().collect::<Vec<_>>().join(" ")
+}
+
+pub fn calibrate(c: CalibrateCmd, global: Option<&Path>) -> Result<ExitCode> {
+    match c {
+        CalibrateCmd::Camera {
+            images,
+            board,
+            square_mm,
+            fix_aspect,
+            out,
+            json,
+        } => {
+            let spec = parse_board(&board, square_mm)?;
+            let files = expand_images(&images)?;
+            let cal = calibration::calibrate_camera(&files, &spec, fix_aspect)?;
+            cal.save(
+                &out,
+                &format!(
+                    "pickcell camera calibration: pinhole + OpenCV distortion (k1 k2 p1 p2 k3)\nmade by: {}",
+                    command_line()
+                ),
+            )?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&json!({
+                        "fx": cal.fx, "fy": cal.fy, "cx": cal.cx, "cy": cal.cy,
+                        "dist": cal.dist, "rms_px": cal.rms_px,
+                        "views_used": cal.views.iter().map(|v| &v.image).collect::<Vec<_>>(),
+                        "views_rejected": cal.views_rejected,
+                        "per_view_rms_px": cal.views.iter().map(|v| v.rms_px).collect::<Vec<_>>(),
+                        "out": out.display().to_string(),
+                    }))?
+                );
+            } else {
+                println!(
+                    "fx {:.3}  fy {:.3}  cx {:.3}  cy {:.3} px",
+                    cal.fx, cal.fy, cal.cx, cal.cy
+                );
+                println!("dist {:?}", cal.dist);
+                println!(
+                    "RMS reprojection error {:.4} px over {} views",
+                    cal.rms_px,
+                    cal.views.len()
+                );
+                for v in &cal.views {
+                    println!("  {:<50} {:.4} px", v.image, v.rms_px);
+                }
+                for r in &cal.views_rejected {
+                    println!("  {r:<50} skipped: no complete board");
+                }
+                println!("wrote {}", out.display());
+            }
+        }
+        CalibrateCmd::Table {
+            image,
+            board,
+            square_mm,
+            origin_cm,
+            board_angle_deg,
+            points,
+            camera,
+            out,
+            json,
+        } => {
+            let cfg = load_config(global)?;
+            let cam_file = camera.unwrap_or(cfg.camera.calibration.clone());
+            let out = out.unwrap_or(cfg.camera.table_calibration.clone());
+            let cam = CameraCalibration::load(&cam_file)?;
+            let table: TableCalibration = match (board, points) {
+                (Some(b), None) => {
+                    let spec = parse_board(&b, square_mm)?;
+                    let m = read_bgr(&image)?;
+                    calibration::calibrate_table_board(
+                        &cam,
+                        &m,
+                        &image,
+                        &calibration::BoardOnTable {
+                            board: spec,
+                            origin_cm,
+                            x_axis_deg: board_angle_deg,
+                        },
+                    )?
+                }
+                (None, Some(p)) => {
+                    let pts = calibration::read_points(&p)?;
+                    calibration::calibrate_table(&cam, &pts)?
+                }
+                _ => bail!("give either --board COLSxROWS (with --origin-cm) or --points FILE"),
+            };
+            table.save(
+                &out,
+                &format!(
+                    "pickcell table calibration: undistorted px -> table cm, and the camera pose\ncamera calibration: {}\nmade by: {}",
+                    cam_file.display(),
+                    command_line()
+                ),
+            )?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&json!({
+                        "homography": table.homography,
+                        "camera_position_cm": table.camera_position_cm,
+                        "residual_rms_mm": table.residual_rms_mm,
+                        "residual_max_mm": table.residual_max_mm,
+                        "points": table.points,
+                        "out": out.display().to_string(),
+                    }))?
+                );
+            } else {
+                println!(
+                    "{} points, residual RMS {:.3} mm, max {:.3} mm; camera at ({:.2}, {:.2}, {:.2}) cm",
+                    table.points,
+                    table.residual_rms_mm,
+                    table.residual_max_mm,
+                    table.camera_position_cm[0],
+                    table.camera_position_cm[1],
+                    table.camera_position_cm[2]
+                );
+                println!("wrote {}", out.display());
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args, Debug)]
+pub struct SiftModelArgs {
+    /// Class name (from the config's classes when rendered from the simulated camera)
+    #[arg(long = "class")]
+    pub class: Vec<String>,
+    /// All classes of the config
+    #[arg(long)]
+    pub all: bool,
+    /// Cut the snapshot out of this picture instead of rendering it
+    #[arg(long)]
+    pub image: Option<PathBuf>,
+    /// Rectangle in --image: X,Y,W,H (px); its centre is the object's centre
+    #[arg(long)]
+    pub rect: Option<String>,
+    /// Output folder (default: the config's localizer.sift_models)
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub cam: SimCameraOpts,
+}
+
+/// Snapshot size of the SIFT paper (px).
+const SNAP_W: u32 = 320;
+const SNAP_H: u32 = 240;
+
+pub fn sift_model(a: SiftModelArgs, global: Option<&Path>) -> Result<ExitCode> {
+    let cfg = load_config(global)?;
+    let out_dir = a.out.clone().unwrap_or(cfg.localizer.sift_models.clone());
+    let classes: Vec<String> = if a.all {
+        cfg.classes.iter().map(|c| c.name.clone()).collect()
+    } else {
+        a.class.clone()
+    };
+    if classes.is_empty() {
+        bail!("name a class with --class NAME (or --all)");
+    }
+    std::fs::create_dir_all(&out_dir).with_context(|| out_dir.display().to_string())?;
+    if let Some(img) = &a.image {
+        let Some(rect) = &a.rect else {
+            bail!("--image needs --rect X,Y,W,H around the object");
+        };
+        if classes.len() != 1 {
+            bail!("--image makes one snapshot: give exactly one --class");
+        }
+        let r: Vec<i32> = rect
+            .split(',')
+            .map(|s| s.trim().parse::<i32>())
+            .collect::<std::result::Result<_, _>>()
+            .with_context(|| format!("--rect `{rect}`: expected X,Y,W,H in px"))?;
+        if r.len() != 4 || r[2] <= 0 || r[3] <= 0 {
+            bail!("--rect `{rect}`: expected X,Y,W,H with positive W,H");
+        }
+        let m = read_bgr(img)?;
+        let snap = pickcell::vision::sift::snapshot_from_rect(&m, [r[0], r[1], r[2], r[3]])?;
+        let p = out_dir.join(format!("{}.png", classes[0]));
+        write_image(&p, &snap)?;
+        println!(
+            "{}: {}x{} from {}",
+            p.display(),
+            snap.cols(),
+            snap.rows(),
+            img.display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    let scene_cam = TrueCamera::for_cell(&cfg, a.cam.camera_seed);
+    for name in &classes {
+        let Some(ci) = cfg.classes.iter().position(|c| &c.name == name) else {
+            bail!("--class `{name}`: not a class of {}", cfg.source.display());
+        };
+        let snap = render_snapshot(&cfg, &scene_cam, ci, &a.cam)?;
+        let p = out_dir.join(format!("{name}.png"));
+        write_image(&p, &snap)?;
+        println!("{}: {SNAP_W}x{SNAP_H} top view", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The SIFT paper's snapshot: the object alone on black, seen straight from
+/// above by an ideal camera with the scene camera's scale, centred, long axis along +u.
+fn render_snapshot(
+    cfg: &CellConfig,
+    scene: &TrueCamera,
+    class: usize,
+    opts: &SimCameraOpts,
+) -> Result<opencv::core::Mat> {
+    let c = &cfg.classes[class];
+    let ws = &cfg.workspace;
+    let (x0, y0) = (
+        (ws.x_cm.min + ws.x_cm.max) / 2.0,
+        (ws.y_cm.min + ws.y_cm.max) / 2.0,
+    );
+    let height = scene.position_cm[2] - c.height_cm;
+    let snap = TrueCamera {
+        width_px: SNAP_W,
+        height_px: SNAP_H,
+        fx: scene.fx,
+        fy: scene.fy,
+        cx: (SNAP_W as f64 - 1.0) / 2.0,
+        cy: (SNAP_H as f64 - 1.0) / 2.0,
+        dist: [0.0; 5],
+        position_cm: [x0, y0, c.height_cm + height],
+        rotation: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+    };
+    let options = RenderOptions {
+        black_background: true,
+        lighting_change: false,
+        shadows: false,
+        draw_arm: false,
+        noise_sigma: opts.noise.min(1.0),
+        ..RenderOptions::default()
+    };
+    let cam = SimCamera::new(cfg, snap, options)?;
+    let world = World {
+        objects: vec![pickcell::sim::world::WorldObject {
+            class,
+            x_cm: x0,
+            y_cm: y0,
+            z_cm: 0.0,
+            angle_rad: 0.0,
+            held: false,
+        }],
+    };
+    Ok(cam.render(&world, None, 7)?)
+}
+
+#[derive(Args, Debug)]
+pub struct LocateArgs {
+    /// Pictures (files, globs or folders)
+    #[arg(required = true)]
+    pub images: Vec<String>,
+    /// Localizer: sift
+    #[arg(long, default_value = "sift")]
+    pub localizer: String,
+    /// Use this snapshot for a class instead of the database (repeatable): CLASS=PNG
+    #[arg(long = "model")]
+    pub models: Vec<String>,
+    /// Lowe's ratio (default: the config's localizer.sift_ratio)
+    #[arg(long)]
+    pub ratio: Option<f64>,
+    /// Fewest inliers (default: the config's localizer.sift_min_inliers)
+    #[arg(long)]
+    pub min_inliers: Option<usize>,
+    #[arg(long)]
+    pub json: bool,
+    /// Annotated picture (with several images: OUT-<n>.png)
+    #[arg(long)]
+    pub annotate: Option<PathBuf>,
+}
+
+/// Build the SIFT localizer from `--model` pairs or the config's database.
+pub fn build_sift(
+    cfg: &CellConfig,
+    models: &[String],
+    ratio: Option<f64>,
+    min_inliers: Option<usize>,
+) -> Result<SiftLocalizer> {
+    let mut opts = SiftOptions::from_config(cfg);
+    if let Some(r) = ratio {
+        opts.ratio = r;
+    }
+    if let Some(m) = min_inliers {
+        opts.min_inliers = m;
+    }
+    let list = if models.is_empty() {
+        let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
+        pickcell::vision::sift::load_database(&cfg.localizer.sift_models, &names, &opts)?
+    } else {
+        let mut v = Vec::new();
+        for m in models {
+            let Some((class, path)) = m.split_once('=') else {
+                bail!("--model `{m}`: expected CLASS=PNG");
+            };
+            v.push(SiftModel::load(class, Path::new(path), &opts)?);
+        }
+        v
+    };
+    Ok(SiftLocalizer::new(list, opts)?)
+}
+
+pub fn locate(a: LocateArgs, global: Option<&Path>) -> Result<ExitCode> {
+    let cfg = load_config(global)?;
+    if a.localizer != "sift" {
+        bail!(
+            "--localizer `{}`: this build locates with `sift` here (the U-Net localizer has its own commands)",
+            a.localizer
+        );
+    }
+    let mut loc = build_sift(&cfg, &a.models, a.ratio, a.min_inliers)?;
+    let mut files = Vec::new();
+    for p in &a.images {
+        files.extend(expand_images(p)?);
+    }
+    let many = files.len() > 1;
+    for (n, f) in files.iter().enumerate() {
+        let m = read_bgr(f)?;
+        let frame = Frame::new(m, n as u64, 0.0, f.display().to_string())?;
+        let t = Instant::now();
+        let hits = loc.locate_detailed(&frame.image)?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        if let Some(out) = &a.annotate {
+            let path = if many {
+                let stem = out
+                    .file_stem()
+                    .and_then(|s| s.to_str())
+                    .unwrap_or("annotated");
+                let ext = out.extension().and_then(|s| s.to_str()).unwrap_or("png");
+                out.with_file_name(format!("{stem}-{}.{ext}", n + 1))
+            } else {
+                out.clone()
+            };
+            write_image(
+                &path,
+                &pickcell::vision::sift::annotate(&frame.image, &hits)?,
+            )?;
+        }
+        if a.json {
+            let dets: Vec<_> = hits
+                .iter()
+                .map(|h| {
+                    let d = &h.detection;
+                    json!({
+                        "class": d.class, "center_px": d.center_px,
+                        "center_minmax_px": d.center_minmax_px,
+                        "angle_deg": d.angle_deg, "score": d.score, "inliers": d.inliers,
+                    })
+                })
+                .collect();
+            println!(
+                "{}",
+                json!({"image": f.display().to_string(), "ms": ms, "detections": dets})
+            );
+        } else {
+            println!("{}: {} found in {ms:.1} ms", f.display(), hits.len());
+            for h in &hits {
+                let d = &h.detection;
+                let mm = d.center_minmax_px.unwrap_or([f64::NAN; 2]);
+                println!(
+                    "  {:<12} centre ({:7.2}, {:7.2}) px  min/max centre ({:7.2}, {:7.2})  angle {:7.2} deg  inliers {}  score {:.2}",
+                    d.class,
+                    d.center_px[0],
+                    d.center_px[1],
+                    mm[0],
+                    mm[1],
+                    d.angle_deg,
+                    d.inliers.unwrap_or(0),
+                    d.score
+                );
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
