@@ -486,16 +486,16 @@ fn make_look(name: &str, length_cm: f64, width_cm: f64) -> Result<Look, VisionEr
     )
     .map_err(cv("texture"))?;
     // shapes
-    for _ in 0..(tw * th / 900).clamp(12, 40) {
+    for _ in 0..(tw * th / 1200).clamp(8, 24) {
         let kind = rng.gen_range(0..4);
         let c = ink(&mut rng);
         let x = rng.gen_range(4..tw - 4);
         let y = rng.gen_range(4..th - 4);
-        let r = rng.gen_range(3..(th / 5).max(4));
+        let r = rng.gen_range((th / 8).max(3)..(th / 3).max(6));
         let thick = if rng.gen_bool(0.5) {
             -1
         } else {
-            rng.gen_range(1..3)
+            rng.gen_range(2..5)
         };
         match kind {
             0 => imgproc::circle(
@@ -523,7 +523,7 @@ fn make_look(name: &str, length_cm: f64, width_cm: f64) -> Result<Look, VisionEr
                     (y + rng.gen_range(-20..20)).clamp(0, th - 1),
                 ),
                 c,
-                rng.gen_range(1..3),
+                rng.gen_range(3..7),
                 imgproc::LINE_AA,
                 0,
             ),
@@ -548,7 +548,7 @@ fn make_look(name: &str, length_cm: f64, width_cm: f64) -> Result<Look, VisionEr
         format!("{:04X}-{}", seed & 0xffff, rng.gen_range(10..99)),
     ];
     for (k, t) in texts.iter().enumerate() {
-        let scale = (th as f64 / 70.0).clamp(0.5, 1.4);
+        let scale = (th as f64 / 55.0).clamp(0.8, 2.2);
         imgproc::put_text(
             &mut m,
             t,
@@ -560,7 +560,7 @@ fn make_look(name: &str, length_cm: f64, width_cm: f64) -> Result<Look, VisionEr
             },
             scale,
             ink(&mut rng),
-            if k == 0 { 2 } else { 1 },
+            if k == 0 { 3 } else { 2 },
             imgproc::LINE_AA,
             false,
         )

@@ -89,6 +89,14 @@ impl std::fmt::Debug for SiftModel {
     }
 }
 
+/// OpenCV 4.6's SIFT reports keypoints 0.25 px right of and below where they
+/// are (its doubled first octave is resampled with a half-pixel shift; fixed
+/// in later OpenCV by `enable_precise_upscale`). Measured here on `box.png`
+/// against its exact 180-degree rotation: the mean shift is 0.2497 px. The
+/// shift cancels in a pure translation but not under rotation, so it is
+/// taken off every keypoint.
+pub const SIFT_OFFSET_PX: f32 = 0.25;
+
 fn new_sift(opts: &SiftOptions) -> Result<Ptr<SIFT>, VisionError> {
     SIFT::create(0, 3, opts.contrast_threshold, 10.0, 1.6).map_err(VisionError::cv("SIFT create"))
 }
@@ -138,7 +146,10 @@ impl SiftModel {
             path: path.to_path_buf(),
             width_px: image.cols(),
             height_px: image.rows(),
-            points: kps.iter().map(|k| [k.pt().x, k.pt().y]).collect(),
+            points: kps
+                .iter()
+                .map(|k| [k.pt().x - SIFT_OFFSET_PX, k.pt().y - SIFT_OFFSET_PX])
+                .collect(),
             descriptors: desc,
         })
     }
@@ -397,7 +408,10 @@ impl SiftLocalizer {
             };
             let mp = self.models[mi].points[ki];
             per_model[mi].push((
-                [kp.pt().x as f64, kp.pt().y as f64],
+                [
+                    (kp.pt().x - SIFT_OFFSET_PX) as f64,
+                    (kp.pt().y - SIFT_OFFSET_PX) as f64,
+                ],
                 [mp[0] as f64, mp[1] as f64],
             ));
         }
