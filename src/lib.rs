@@ -13,3 +13,4 @@ pub mod config;
 pub mod link;
 pub mod plot;
 pub mod sim;
+pub mod vision;

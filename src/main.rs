@@ -41,15 +41,16 @@ enum Command {
     Jog(cli::link::JogArgs),
     /// The SIFT paper's repeatability test: from home to a target and back, N times
     Repeatability(cli::cell::RepeatabilityArgs),
-    /// Calibrate the cell's parts
+    /// Render pictures with the simulated camera (scenes, calibration boards)
     #[command(subcommand)]
-    Calibrate(CalibrateCmd),
-}
-
-#[derive(Subcommand, Debug)]
-enum CalibrateCmd {
-    /// Measure each joint's rate per direction, start lag and backlash
-    Motors(cli::cell::CalibrateMotorsArgs),
+    SimCamera(cli::vision::SimCameraCmd),
+    /// Calibrate the camera (chessboard views), the table (pixel -> table cm) or the motors
+    #[command(subcommand)]
+    Calibrate(cli::vision::CalibrateCmd),
+    /// Make SIFT model snapshots (from the simulated camera or a picture and a rectangle)
+    SiftModel(cli::vision::SiftModelArgs),
+    /// Locate objects in pictures with the SIFT localizer
+    Locate(cli::vision::LocateArgs),
 }
 
 fn main() -> ExitCode {
@@ -71,9 +72,10 @@ fn main() -> ExitCode {
         Command::Status(a) => cli::link::status(a, cli.config.as_deref()),
         Command::Jog(a) => cli::link::jog(a, cli.config.as_deref()),
         Command::Repeatability(a) => cli::cell::repeatability_cmd(a, cli.config.as_deref()),
-        Command::Calibrate(CalibrateCmd::Motors(a)) => {
-            cli::cell::calibrate_motors_cmd(a, cli.config.as_deref())
-        }
+        Command::SimCamera(c) => cli::vision::sim_camera(c, cli.config.as_deref()),
+        Command::Calibrate(c) => cli::vision::calibrate(c, cli.config.as_deref()),
+        Command::SiftModel(a) => cli::vision::sift_model(a, cli.config.as_deref()),
+        Command::Locate(a) => cli::vision::locate(a, cli.config.as_deref()),
     };
     match result {
         Ok(code) => code,

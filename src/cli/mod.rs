@@ -4,6 +4,7 @@
 pub mod arm;
 pub mod cell;
 pub mod link;
+pub mod vision;
 
 use std::path::Path;
 

@@ -4,5 +4,6 @@
 //! through the same interfaces a real cell offers (serial bytes, frames).
 
 pub mod arm;
+pub mod camera;
 pub mod device;
 pub mod world;
