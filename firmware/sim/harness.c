@@ -1,0 +1,245 @@
+/* pickcell-sim: runs the pickcell firmware ELF in simavr (an emulated
+ * ATmega328P at 16 MHz), with UART0 on a pseudo-terminal (uart_pty from
+ * libsimavrparts), emulated time held in step with wall time, and every
+ * motor pin change logged with its emulated time. The Rust integration
+ * tests and `pickcell sim-device --firmware` drive the firmware through
+ * the pty with the host's own ArmLink and read the pin log.
+ *
+ * Usage: pickcell-sim [--link PATH] [--log FILE] FIRMWARE.elf
+ *
+ * stdout, line buffered: first "PTY <path>" once UART0 is on the pty,
+ * then (unless --log FILE is given, which receives them instead) the log:
+ *   PIN <cycle> <ns> <name> <level>   a motor or LED pin changed; name is
+ *                                     base+ base- shoulder+ ... gripper- led,
+ *                                     level 0 or 1
+ *   RX <cycle> <ns> <hex>             UART0 received 0x0a ('\n') or 0x18 (e-stop)
+ *   RESET <cycle> <ns>                the MCU was reset (e.g. by its watchdog)
+ *   LAG <cycle> <ns> <lag_us>         emulation fell behind wall time by more
+ *                                     than 5 ms (logged at most once a second)
+ * cycle counts CPU cycles from power-up; ns = cycle * 1e9 / 16e6, the
+ * emulated time in nanoseconds. SIGTERM / SIGINT end it cleanly. */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <inttypes.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <sim_avr.h>
+#include <sim_elf.h>
+#include <sim_irq.h>
+#include <avr_ioport.h>
+#include <avr_uart.h>
+#include <parts/uart_pty.h>
+
+#include "config.h"
+#include "pins_atmega328p.h"
+
+#define NPINS (2 * CONFIG_MOTORS + 1)
+
+static const char *const motor_names[CONFIG_MOTORS] = {"base", "shoulder", "elbow", "wrist", "gripper"};
+
+typedef struct {
+    char name[16];
+    int level;
+} pin_t;
+
+static avr_t *avr;
+static FILE *log_out;
+static pin_t pins[NPINS];
+static volatile sig_atomic_t stop_requested;
+static uart_pty_t pty;
+
+static uint64_t cycle_ns(avr_cycle_count_t c)
+{
+    return (uint64_t)c * 1000000000ULL / (uint64_t)avr->frequency;
+}
+
+static void pin_changed(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    pin_t *p = (pin_t *)param;
+    int level = value ? 1 : 0;
+    (void)irq;
+    if (level == p->level) {
+        return;
+    }
+    p->level = level;
+    fprintf(log_out, "PIN %" PRIu64 " %" PRIu64 " %s %d\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle),
+            p->name, level);
+}
+
+static void uart_in(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)param;
+    if (value == 0x0a || value == 0x18) {
+        fprintf(log_out, "RX %" PRIu64 " %" PRIu64 " %02x\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle),
+                (unsigned)value);
+    }
+}
+
+static void on_signal(int sig)
+{
+    (void)sig;
+    stop_requested = 1;
+}
+
+/* The CPU sleeps until the next timer: skip ahead; the main loop below
+ * keeps emulated time in step with wall time. */
+static void sleep_skip(avr_t *a, avr_cycle_count_t how_long)
+{
+    (void)a;
+    (void)how_long;
+}
+
+static uint64_t wall_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (uint64_t)ts.tv_sec * 1000000000ULL + (uint64_t)ts.tv_nsec;
+}
+
+static void watch_pin(char port, int bit, pin_t *p)
+{
+    avr_irq_t *irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(port), bit);
+    p->level = 0;
+    if (irq) {
+        avr_irq_register_notify(irq, pin_changed, p);
+    } else {
+        fprintf(stderr, "pickcell-sim: no IRQ for port %c bit %d\n", port, bit);
+        exit(2);
+    }
+}
+
+static void usage(void)
+{
+    fprintf(stderr, "usage: pickcell-sim [--link PATH] [--log FILE] FIRMWARE.elf\n");
+    exit(2);
+}
+
+int main(int argc, char **argv)
+{
+    const char *link_path = NULL;
+    const char *log_path = NULL;
+    const char *elf_path = NULL;
+    elf_firmware_t fw;
+    static const uint8_t plus[CONFIG_MOTORS] = PINS_MOTOR_PLUS_BITS;
+    static const uint8_t minus[CONFIG_MOTORS] = PINS_MOTOR_MINUS_BITS;
+    const char *ports = PINS_MOTOR_PORTS;
+    uint64_t start;
+    uint64_t last_lag_report = 0;
+    avr_cycle_count_t last_cycle = 0;
+    int i;
+
+    for (i = 1; i < argc; i++) {
+        if (strcmp(argv[i], "--link") == 0 && i + 1 < argc) {
+            link_path = argv[++i];
+        } else if (strcmp(argv[i], "--log") == 0 && i + 1 < argc) {
+            log_path = argv[++i];
+        } else if (argv[i][0] == '-') {
+            usage();
+        } else if (!elf_path) {
+            elf_path = argv[i];
+        } else {
+            usage();
+        }
+    }
+    if (!elf_path) {
+        usage();
+    }
+    setvbuf(stdout, NULL, _IOLBF, 0);
+    log_out = stdout;
+    if (log_path) {
+        log_out = fopen(log_path, "w");
+        if (!log_out) {
+            fprintf(stderr, "pickcell-sim: cannot write log %s: %s\n", log_path, strerror(errno));
+            return 1;
+        }
+        setvbuf(log_out, NULL, _IOLBF, 0);
+    }
+
+    memset(&fw, 0, sizeof fw);
+    if (access(elf_path, R_OK) != 0 || elf_read_firmware(elf_path, &fw) != 0) {
+        fprintf(stderr, "pickcell-sim: cannot read firmware %s\n", elf_path);
+        return 1;
+    }
+    avr = avr_make_mcu_by_name("atmega328p");
+    if (!avr) {
+        fprintf(stderr, "pickcell-sim: simavr has no atmega328p core\n");
+        return 1;
+    }
+    avr_init(avr);
+    fw.frequency = (uint32_t)F_CPU;
+    strncpy(fw.mmcu, "atmega328p", sizeof fw.mmcu - 1);
+    avr_load_firmware(avr, &fw);
+    avr->frequency = (uint32_t)F_CPU;
+    avr->sleep = sleep_skip;
+    avr->log = 1; /* errors only */
+
+    for (i = 0; i < CONFIG_MOTORS; i++) {
+        snprintf(pins[2 * i].name, sizeof pins[2 * i].name, "%s+", motor_names[i]);
+        snprintf(pins[2 * i + 1].name, sizeof pins[2 * i + 1].name, "%s-", motor_names[i]);
+        watch_pin(ports[i], plus[i], &pins[2 * i]);
+        watch_pin(ports[i], minus[i], &pins[2 * i + 1]);
+    }
+    snprintf(pins[NPINS - 1].name, sizeof pins[NPINS - 1].name, "led");
+    watch_pin(PINS_LED_PORT, PINS_LED_BIT, &pins[NPINS - 1]);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT), uart_in, NULL);
+
+    uart_pty_init(avr, &pty);
+    uart_pty_connect(&pty, '0');
+    if (link_path) {
+        unlink(link_path);
+        if (symlink(pty.pty.slavename, link_path) != 0) {
+            fprintf(stderr, "pickcell-sim: cannot link %s -> %s: %s\n", link_path, pty.pty.slavename,
+                    strerror(errno));
+            return 1;
+        }
+    }
+    printf("PTY %s\n", pty.pty.slavename);
+
+    signal(SIGTERM, on_signal);
+    signal(SIGINT, on_signal);
+    signal(SIGPIPE, SIG_IGN);
+
+    start = wall_ns();
+    while (!stop_requested) {
+        int state = cpu_Running;
+        uint64_t emu, wall;
+        for (i = 0; i < 2000; i++) {
+            state = avr_run(avr);
+            if (state == cpu_Done || state == cpu_Crashed) {
+                break;
+            }
+        }
+        if (state == cpu_Done || state == cpu_Crashed) {
+            fprintf(stderr, "pickcell-sim: firmware stopped (%s)\n", state == cpu_Done ? "done" : "crashed");
+            break;
+        }
+        if (avr->cycle < last_cycle) {
+            /* simavr keeps counting cycles across a reset; this is defensive. */
+            fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle));
+        }
+        last_cycle = avr->cycle;
+        emu = cycle_ns(avr->cycle);
+        wall = wall_ns() - start;
+        if (emu > wall + 200000ULL) {
+            uint64_t d = emu - wall;
+            struct timespec ts = {(time_t)(d / 1000000000ULL), (long)(d % 1000000000ULL)};
+            nanosleep(&ts, NULL);
+        } else if (wall > emu + 5000000ULL && wall - last_lag_report > 1000000000ULL) {
+            last_lag_report = wall;
+            fprintf(log_out, "LAG %" PRIu64 " %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, emu,
+                    (uint64_t)((wall - emu) / 1000ULL));
+        }
+    }
+    uart_pty_stop(&pty);
+    if (link_path) {
+        unlink(link_path);
+    }
+    fflush(log_out);
+    return 0;
+}
