@@ -49,7 +49,7 @@ size: $(BUILD)/pickcell.elf
 $(BUILD)/test_proto: test/test_proto.c test/vectors.c test/vectors.h test/port_host.c proto.c motor.c $(HDR) | $(BUILD)
 	$(HOST_CC) $(HOST_CFLAGS) test/test_proto.c test/vectors.c test/port_host.c proto.c motor.c -o $@
 
-$(BUILD)/test_motor: test/test_motor.c test/port_host.c motor.c $(HDR) | $(BUILD)
+$(BUILD)/test_motor: test/test_motor.c test/port_host.c test/port_host.h motor.c $(HDR) | $(BUILD)
 	$(HOST_CC) $(HOST_CFLAGS) test/test_motor.c test/port_host.c motor.c -o $@
 
 test: $(BUILD)/test_proto $(BUILD)/test_motor

@@ -54,15 +54,8 @@ void motor_tick(motor_t *m)
     if (m->state != MOTOR_MOVING) {
         return;
     }
-    if ((uint16_t)(m->now - m->wd_ref) > CONFIG_WATCHDOG_MS) {
-        all_off(m);
-        m->state = MOTOR_FAULT;
-        m->ev_flags |= MOTOR_EV_WATCHDOG;
-        end_move(m, MOTOR_WHY_WATCHDOG);
-        return;
-    }
     if (m->starting) {
-        /* Tick boundary at which the move begins: pins on. */
+        /* The tick boundary at which the move begins: pins on. */
         m->starting = 0;
         for (i = 0; i < CONFIG_MOTORS; i++) {
             int16_t r = m->remaining[i];
@@ -73,6 +66,7 @@ void motor_tick(motor_t *m)
         }
         motor_port_apply(m->drive);
     } else {
+        /* One more ms has run for every motor that is on. */
         for (i = 0; i < CONFIG_MOTORS; i++) {
             int16_t r = m->remaining[i];
             if (r > 0) {
@@ -98,6 +92,13 @@ void motor_tick(motor_t *m)
     if (!running) {
         m->state = MOTOR_IDLE;
         end_move(m, MOTOR_WHY_OK);
+    } else if ((uint16_t)(m->now - m->wd_ref) > CONFIG_WATCHDOG_MS) {
+        /* No valid request for more than watchdog_ms since the '\n' of
+         * the last one: stop everything and latch FAULT. */
+        all_off(m);
+        m->state = MOTOR_FAULT;
+        m->ev_flags |= MOTOR_EV_WATCHDOG;
+        end_move(m, MOTOR_WHY_WATCHDOG);
     }
 }
 

@@ -135,18 +135,19 @@ static int8_t hex_value(char c)
     return -1;
 }
 
-/* Parse a decimal integer filling all of s[0..len): optional '-', digits,
- * clamped to +-PROTO_ARG_CLAMP. Returns 0 when malformed. */
-static uint8_t parse_int(const char *s, uint8_t len, int32_t *out)
+/* Parse a number filling all of s[0..len): "0", or an optional '-' (when
+ * sign_ok) and digits without a leading zero; "-0" is malformed. The value
+ * is clamped to +-PROTO_ARG_CLAMP. Returns 0 when malformed. */
+static uint8_t parse_num(const char *s, uint8_t len, uint8_t sign_ok, int32_t *out)
 {
     uint8_t i = 0;
     uint8_t neg = 0;
     int32_t v = 0;
-    if (len && s[0] == '-') {
+    if (len && s[0] == '-' && sign_ok) {
         neg = 1;
         i = 1;
     }
-    if (i >= len) {
+    if (i >= len || !is_digit(s[i]) || (s[i] == '0' && (len - i > 1 || neg))) {
         return 0;
     }
     for (; i < len; i++) {
@@ -164,10 +165,20 @@ static uint8_t parse_int(const char *s, uint8_t len, int32_t *out)
     return 1;
 }
 
+/* Index of the first c in s[from..len), or len. */
+static uint8_t find(const char *s, uint8_t from, uint8_t len, char c)
+{
+    while (from < len && s[from] != c) {
+        from++;
+    }
+    return from;
+}
+
 proto_parse_t proto_parse(const char *line, uint8_t len, proto_request_t *req, uint8_t *code)
 {
     uint16_t crc = 0;
     uint8_t i;
+    uint8_t star;
     uint8_t pos;
     uint8_t start;
     uint8_t vlen;
@@ -177,54 +188,51 @@ proto_parse_t proto_parse(const char *line, uint8_t len, proto_request_t *req, u
     req->nargs = 0;
     req->seq = 0;
     req->verb = PROTO_VERB_COUNT;
-    /* Frame: payload '*' 4 upper-case hex digits, nothing after. */
-    if (len < 5 || line[len - 5] != '*') {
+    /* CRC: split at the first '*'; exactly 4 upper-case hex digits after. */
+    star = find(line, 0, len, '*');
+    if (star >= len || len - star - 1 != 4) {
         *code = PROTO_E_CRC;
         return PROTO_PARSE_NAK;
     }
     for (i = 0; i < 4; i++) {
-        int8_t h = hex_value(line[len - 4 + i]);
+        int8_t h = hex_value(line[star + 1 + i]);
         if (h < 0) {
             *code = PROTO_E_CRC;
             return PROTO_PARSE_NAK;
         }
         crc = (uint16_t)((crc << 4) | (uint16_t)h);
     }
-    len = (uint8_t)(len - 5);
-    if (proto_crc16(line, len) != crc) {
+    if (proto_crc16(line, star) != crc) {
         *code = PROTO_E_CRC;
         return PROTO_PARSE_NAK;
     }
-    /* "@<seq> " with seq 0..=255. */
-    if (len < 2 || line[0] != '@') {
+    len = star;
+    /* Seq: '@', a number 0..=255, one space, then a non-space. */
+    if (len < 1 || line[0] != '@') {
         *code = PROTO_E_SYNTAX;
         return PROTO_PARSE_NAK;
     }
-    pos = 1;
-    while (pos < len && line[pos] != ' ') {
-        pos++;
-    }
-    if (pos - 1 > 3 || !parse_int(line + 1, (uint8_t)(pos - 1), &seq) || line[1] == '-' || seq > 255) {
+    pos = find(line, 1, len, ' ');
+    if (pos >= len || !parse_num(line + 1, (uint8_t)(pos - 1), 0, &seq) || pos + 1 >= len ||
+        line[pos + 1] == ' ') {
         *code = PROTO_E_SYNTAX;
+        return PROTO_PARSE_NAK;
+    }
+    if (seq > 255) {
+        *code = PROTO_E_RANGE;
         return PROTO_PARSE_NAK;
     }
     req->seq = (uint8_t)seq;
-    if (pos >= len) {
-        /* No verb. */
-        *code = PROTO_E_SYNTAX;
-        return PROTO_PARSE_ERR;
+    /* From here the seq is trusted. Tokens are printable ASCII. */
+    for (i = (uint8_t)(pos + 1); i < len; i++) {
+        if (line[i] < 0x20 || line[i] > 0x7E) {
+            *code = PROTO_E_SYNTAX;
+            return PROTO_PARSE_ERR;
+        }
     }
-    /* Verb. */
     start = (uint8_t)(pos + 1);
-    pos = start;
-    while (pos < len && line[pos] != ' ') {
-        pos++;
-    }
+    pos = find(line, start, len, ' ');
     vlen = (uint8_t)(pos - start);
-    if (vlen == 0) {
-        *code = PROTO_E_SYNTAX;
-        return PROTO_PARSE_ERR;
-    }
     for (v = PROTO_HELLO; v < PROTO_VERB_COUNT; v++) {
         const char *name = verb_names[v];
         if (strlen(name) == vlen && memcmp(name, line + start, vlen) == 0) {
@@ -239,12 +247,9 @@ proto_parse_t proto_parse(const char *line, uint8_t len, proto_request_t *req, u
     /* Arguments, each after exactly one space. */
     while (pos < len) {
         start = (uint8_t)(pos + 1);
-        pos = start;
-        while (pos < len && line[pos] != ' ') {
-            pos++;
-        }
-        if (req->nargs >= PROTO_MAX_ARGS || req->nargs >= verb_nargs[v] ||
-            !parse_int(line + start, (uint8_t)(pos - start), &req->args[req->nargs])) {
+        pos = find(line, start, len, ' ');
+        if (req->nargs >= verb_nargs[v] ||
+            !parse_num(line + start, (uint8_t)(pos - start), 1, &req->args[req->nargs])) {
             *code = PROTO_E_SYNTAX;
             return PROTO_PARSE_ERR;
         }
@@ -417,8 +422,11 @@ void proto_feed(proto_t *p, uint8_t byte, uint16_t eol_tick)
     }
     if (byte == '\n') {
         if (p->overlong) {
+            /* Answered once, at the end of the discarded line. */
             p->overlong = 0;
-        } else {
+            proto_poll(p);
+            send_nak(p, PROTO_E_TOOLONG);
+        } else if (p->len > 0) {
             proto_line(p, p->line, p->len, eol_tick);
         }
         p->len = 0;
@@ -428,10 +436,9 @@ void proto_feed(proto_t *p, uint8_t byte, uint16_t eol_tick)
         return;
     }
     if (p->len >= CONFIG_LINE_MAX - 1) {
-        /* The 96th byte is not '\n': too long. Discard up to the next '\n'. */
+        /* The 96th byte is not '\n': too long; discard up to the next '\n'. */
         p->overlong = 1;
         p->len = 0;
-        send_nak(p, PROTO_E_TOOLONG);
         return;
     }
     p->line[p->len++] = (char)byte;
