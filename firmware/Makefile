@@ -19,7 +19,7 @@ HDR      := $(wildcard *.h)
 CFLAGS   := -std=c99 -mmcu=$(MCU) -DF_CPU=$(F_CPU) -Os -Wall -Wextra -Werror \
             -ffunction-sections -fdata-sections
 LDFLAGS  := -Wl,--gc-sections
-HOST_CFLAGS := -std=c99 -Wall -Wextra -Werror -O1 -g -fsanitize=address,undefined -I.
+HOST_CFLAGS := -std=c99 -Wall -Wextra -Werror -Wno-format-truncation -O1 -g -fsanitize=address,undefined -I.
 SIM_CFLAGS  := -std=gnu99 -Wall -Wextra -Werror -O2 -I. $(shell pkg-config --cflags simavr 2>/dev/null) -I/usr/include/simavr
 SIM_LIBS    := -lsimavrparts -lsimavr -lelf -lpthread -lutil
 VECTORS  ?= ../tests/vectors/protocol.txt
@@ -46,7 +46,7 @@ size: $(BUILD)/pickcell.elf
 	    printf "pickcell.elf: flash %d of 32256 bytes (%.1f%%), RAM %d of 2048 bytes (%.1f%%) static\n", f, 100*f/32256, r, 100*r/2048; \
 	    if (f > 32256*0.75 || r > 2048*0.75) { print "firmware too big: less than 25% room left"; exit 1 } }'
 
-$(BUILD)/test_proto: test/test_proto.c test/vectors.c test/vectors.h test/port_host.c proto.c motor.c $(HDR) | $(BUILD)
+$(BUILD)/test_proto: test/test_proto.c test/vectors.c test/vectors.h test/port_host.c test/port_host.h proto.c motor.c $(HDR) | $(BUILD)
 	$(HOST_CC) $(HOST_CFLAGS) test/test_proto.c test/vectors.c test/port_host.c proto.c motor.c -o $@
 
 $(BUILD)/test_motor: test/test_motor.c test/port_host.c test/port_host.h motor.c $(HDR) | $(BUILD)

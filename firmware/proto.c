@@ -207,14 +207,13 @@ proto_parse_t proto_parse(const char *line, uint8_t len, proto_request_t *req, u
         return PROTO_PARSE_NAK;
     }
     len = star;
-    /* Seq: '@', a number 0..=255, one space, then a non-space. */
+    /* Seq: '@' and the text up to the first space (or the end). */
     if (len < 1 || line[0] != '@') {
         *code = PROTO_E_SYNTAX;
         return PROTO_PARSE_NAK;
     }
     pos = find(line, 1, len, ' ');
-    if (pos >= len || !parse_num(line + 1, (uint8_t)(pos - 1), 0, &seq) || pos + 1 >= len ||
-        line[pos + 1] == ' ') {
+    if (!parse_num(line + 1, (uint8_t)(pos - 1), 0, &seq)) {
         *code = PROTO_E_SYNTAX;
         return PROTO_PARSE_NAK;
     }
@@ -223,16 +222,19 @@ proto_parse_t proto_parse(const char *line, uint8_t len, proto_request_t *req, u
         return PROTO_PARSE_NAK;
     }
     req->seq = (uint8_t)seq;
-    /* From here the seq is trusted. Tokens are printable ASCII. */
-    for (i = (uint8_t)(pos + 1); i < len; i++) {
-        if (line[i] < 0x20 || line[i] > 0x7E) {
-            *code = PROTO_E_SYNTAX;
-            return PROTO_PARSE_ERR;
-        }
+    /* From here the seq is trusted. The verb is the text up to the next
+     * space; an empty one (no verb, or two spaces) is malformed. */
+    if (pos >= len) {
+        *code = PROTO_E_SYNTAX;
+        return PROTO_PARSE_ERR;
     }
     start = (uint8_t)(pos + 1);
     pos = find(line, start, len, ' ');
     vlen = (uint8_t)(pos - start);
+    if (vlen == 0) {
+        *code = PROTO_E_SYNTAX;
+        return PROTO_PARSE_ERR;
+    }
     for (v = PROTO_HELLO; v < PROTO_VERB_COUNT; v++) {
         const char *name = verb_names[v];
         if (strlen(name) == vlen && memcmp(name, line + start, vlen) == 0) {
