@@ -4,3 +4,4 @@
 //! through the same interfaces a real cell offers (serial bytes, frames).
 
 pub mod world;
+pub mod firmware;
