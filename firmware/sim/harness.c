@@ -5,7 +5,13 @@
  * tests and `pickcell sim-device --firmware` drive the firmware through
  * the pty with the host's own ArmLink and read the pin log.
  *
- * Usage: pickcell-sim [--link PATH] [--log FILE] FIRMWARE.elf
+ * Usage: pickcell-sim [--link PATH] [--log FILE] [--free-run] FIRMWARE.elf
+ *
+ * Like an Arduino Uno, whose USB serial chip resets the ATmega when the host
+ * opens the port (DTR auto-reset), the harness holds the MCU in reset until
+ * a host opens the pty and resets it each time the pty is opened again, so
+ * the host always sees BOOT. --free-run starts the MCU at once and never
+ * resets it (its BOOT then goes to nobody).
  *
  * stdout, line buffered: first "PTY <path>" once UART0 is on the pty,
  * then (unless --log FILE is given, which receives them instead) the log:
@@ -21,6 +27,8 @@
 #define _GNU_SOURCE
 #include <errno.h>
 #include <inttypes.h>
+#include <poll.h>
+#include <sys/inotify.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -114,9 +122,42 @@ static void watch_pin(char port, int bit, pin_t *p)
     }
 }
 
+/* Hosts that have the pty open, counted from inotify open / close events
+ * on the slave device (uart_pty itself holds the slave open from before
+ * the watch, so it is not counted). Returns 1 when a host opened the pty
+ * since the last call while no other host had it open. */
+static int host_opened(int ino, int *open_count)
+{
+    char buf[4096] __attribute__((aligned(__alignof__(struct inotify_event))));
+    int opened = 0;
+    for (;;) {
+        ssize_t n = read(ino, buf, sizeof buf);
+        char *ptr;
+        if (n <= 0) {
+            break;
+        }
+        for (ptr = buf; ptr < buf + n;) {
+            const struct inotify_event *ev = (const struct inotify_event *)ptr;
+            if (ev->mask & IN_OPEN) {
+                if (*open_count == 0) {
+                    opened = 1;
+                }
+                (*open_count)++;
+            }
+            if (ev->mask & (IN_CLOSE_WRITE | IN_CLOSE_NOWRITE)) {
+                if (*open_count > 0) {
+                    (*open_count)--;
+                }
+            }
+            ptr += sizeof(struct inotify_event) + ev->len;
+        }
+    }
+    return opened;
+}
+
 static void usage(void)
 {
-    fprintf(stderr, "usage: pickcell-sim [--link PATH] [--log FILE] FIRMWARE.elf\n");
+    fprintf(stderr, "usage: pickcell-sim [--link PATH] [--log FILE] [--free-run] FIRMWARE.elf\n");
     exit(2);
 }
 
@@ -131,10 +172,16 @@ int main(int argc, char **argv)
     const char *ports = PINS_MOTOR_PORTS;
     uint64_t start;
     uint64_t last_lag_report = 0;
-    avr_cycle_count_t last_cycle = 0;
     int i;
+    int free_run = 0;
+    int ino;
+    int open_count = 0;
 
     for (i = 1; i < argc; i++) {
+        if (strcmp(argv[i], "--free-run") == 0) {
+            free_run = 1;
+            continue;
+        }
         if (strcmp(argv[i], "--link") == 0 && i + 1 < argc) {
             link_path = argv[++i];
         } else if (strcmp(argv[i], "--log") == 0 && i + 1 < argc) {
@@ -205,10 +252,32 @@ int main(int argc, char **argv)
     signal(SIGINT, on_signal);
     signal(SIGPIPE, SIG_IGN);
 
-    start = wall_ns();
+    ino = inotify_init1(IN_NONBLOCK | IN_CLOEXEC);
+    if (ino < 0 || inotify_add_watch(ino, pty.pty.slavename, IN_OPEN | IN_CLOSE) < 0) {
+        if (!free_run) {
+            fprintf(stderr, "pickcell-sim: cannot watch %s for opens (%s); use --free-run\n",
+                    pty.pty.slavename, strerror(errno));
+            return 1;
+        }
+    }
+    if (!free_run) {
+        /* Held in reset until the host opens the port. */
+        while (!stop_requested && !host_opened(ino, &open_count)) {
+            struct timespec ts = {0, 1000000L};
+            nanosleep(&ts, NULL);
+        }
+        avr_reset(avr);
+        fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle));
+    }
+    start = wall_ns() - cycle_ns(avr->cycle);
     while (!stop_requested) {
         int state = cpu_Running;
         uint64_t emu, wall;
+        if (!free_run && host_opened(ino, &open_count)) {
+            /* The port was opened again: DTR auto-reset. */
+            avr_reset(avr);
+            fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle));
+        }
         for (i = 0; i < 2000; i++) {
             state = avr_run(avr);
             if (state == cpu_Done || state == cpu_Crashed) {
@@ -219,11 +288,6 @@ int main(int argc, char **argv)
             fprintf(stderr, "pickcell-sim: firmware stopped (%s)\n", state == cpu_Done ? "done" : "crashed");
             break;
         }
-        if (avr->cycle < last_cycle) {
-            /* simavr keeps counting cycles across a reset; this is defensive. */
-            fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle));
-        }
-        last_cycle = avr->cycle;
         emu = cycle_ns(avr->cycle);
         wall = wall_ns() - start;
         if (emu > wall + 200000ULL) {
@@ -236,10 +300,13 @@ int main(int argc, char **argv)
                     (uint64_t)((wall - emu) / 1000ULL));
         }
     }
-    uart_pty_stop(&pty);
+    /* Not uart_pty_stop(): its thread does not leave select() on this
+     * simavr version, so the join would hang; the process exit closes
+     * the pty. */
     if (link_path) {
         unlink(link_path);
     }
     fflush(log_out);
-    return 0;
+    fflush(stdout);
+    _exit(0);
 }
