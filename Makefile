@@ -4,7 +4,7 @@
 SHELL := /bin/bash
 CARGO ?= cargo
 
-.PHONY: setup demo test rust-test lint
+.PHONY: setup demo test rust-test lint firmware-test
 
 setup:
 	bash scripts/setup.sh
@@ -16,8 +16,13 @@ lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --all-targets -- -D warnings
 
+# AVR firmware: build (flash/RAM use printed), host C unit tests against
+# tests/vectors/protocol.txt, and the simavr harness the Rust tests drive.
+firmware-test:
+	$(MAKE) -C firmware all test sim
+
 rust-test:
 	$(CARGO) test --all-targets
 
-test: setup lint rust-test
+test: setup lint firmware-test rust-test
 	@echo "make test: all passed"

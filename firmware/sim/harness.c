@@ -18,7 +18,9 @@
  *   PIN <cycle> <ns> <name> <level>   a motor or LED pin changed; name is
  *                                     base+ base- shoulder+ ... gripper- led,
  *                                     level 0 or 1
- *   RX <cycle> <ns> <hex>             UART0 received 0x0a ('\n') or 0x18 (e-stop)
+ *   RX <cycle> <ns> <hex>             UART0 received 0x0a ('\n') or 0x18 (e-stop):
+ *                                     the byte's stop bit is in and the receive
+ *                                     interrupt is raised
  *   RESET <cycle> <ns>                the MCU was reset (e.g. by its watchdog)
  *   LAG <cycle> <ns> <lag_us>         emulation fell behind wall time by more
  *                                     than 5 ms (logged at most once a second)
@@ -47,6 +49,12 @@
 #include "pins_atmega328p.h"
 
 #define NPINS (2 * CONFIG_MOTORS + 1)
+
+/* Vector number of USART_RX on the ATmega328P (avr-libc iom328p.h). */
+#define USART_RX_VECT_NUM 18
+
+/* Opens of the pty within this long make one auto-reset, ns. */
+#define RESET_SETTLE_NS 10000000ULL
 
 static const char *const motor_names[CONFIG_MOTORS] = {"base", "shoulder", "elbow", "wrist", "gripper"};
 
@@ -79,13 +87,37 @@ static void pin_changed(struct avr_irq_t *irq, uint32_t value, void *param)
             p->name, level);
 }
 
+/* Bytes handed to UART0 by uart_pty and not yet received by the MCU: the
+ * UART model delivers them one per byte time, each raising the receive
+ * interrupt, which is when a byte has really arrived (its stop bit). */
+#define RXQ 4096
+static uint8_t rx_queue[RXQ];
+static unsigned rx_head, rx_tail;
+
 static void uart_in(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
     (void)param;
-    if (value == 0x0a || value == 0x18) {
+    if (((rx_head + 1) % RXQ) != rx_tail) {
+        rx_queue[rx_head] = (uint8_t)value;
+        rx_head = (rx_head + 1) % RXQ;
+    }
+}
+
+/* USART_RX interrupt pending changed: on a raise, the next byte arrived. */
+static void rx_pending(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    uint8_t byte;
+    (void)irq;
+    (void)param;
+    if (!value || rx_tail == rx_head) {
+        return;
+    }
+    byte = rx_queue[rx_tail];
+    rx_tail = (rx_tail + 1) % RXQ;
+    if (byte == 0x0a || byte == 0x18) {
         fprintf(log_out, "RX %" PRIu64 " %" PRIu64 " %02x\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle),
-                (unsigned)value);
+                (unsigned)byte);
     }
 }
 
@@ -176,6 +208,7 @@ int main(int argc, char **argv)
     int free_run = 0;
     int ino;
     int open_count = 0;
+    uint64_t reset_due = 0;
 
     for (i = 1; i < argc; i++) {
         if (strcmp(argv[i], "--free-run") == 0) {
@@ -235,9 +268,19 @@ int main(int argc, char **argv)
     snprintf(pins[NPINS - 1].name, sizeof pins[NPINS - 1].name, "led");
     watch_pin(PINS_LED_PORT, PINS_LED_BIT, &pins[NPINS - 1]);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT), uart_in, NULL);
+    avr_irq_register_notify(avr_get_interrupt_irq(avr, USART_RX_VECT_NUM), rx_pending, NULL);
 
     uart_pty_init(avr, &pty);
     uart_pty_connect(&pty, '0');
+    ino = inotify_init1(IN_NONBLOCK | IN_CLOEXEC);
+    if (ino < 0 || inotify_add_watch(ino, pty.pty.slavename, IN_OPEN | IN_CLOSE) < 0) {
+        if (!free_run) {
+            fprintf(stderr, "pickcell-sim: cannot watch %s for opens (%s); use --free-run\n",
+                    pty.pty.slavename, strerror(errno));
+            return 1;
+        }
+    }
+    /* Only now, with the watch in place, may a host find the pty. */
     if (link_path) {
         unlink(link_path);
         if (symlink(pty.pty.slavename, link_path) != 0) {
@@ -252,18 +295,24 @@ int main(int argc, char **argv)
     signal(SIGINT, on_signal);
     signal(SIGPIPE, SIG_IGN);
 
-    ino = inotify_init1(IN_NONBLOCK | IN_CLOEXEC);
-    if (ino < 0 || inotify_add_watch(ino, pty.pty.slavename, IN_OPEN | IN_CLOSE) < 0) {
-        if (!free_run) {
-            fprintf(stderr, "pickcell-sim: cannot watch %s for opens (%s); use --free-run\n",
-                    pty.pty.slavename, strerror(errno));
-            return 1;
-        }
-    }
     if (!free_run) {
-        /* Held in reset until the host opens the port. */
-        while (!stop_requested && !host_opened(ino, &open_count)) {
+        /* Held in reset until a host opens the port (and still has it open
+         * RESET_SETTLE_NS later: a host may open and close it once first). */
+        uint64_t opened_at = 0;
+        for (;;) {
             struct timespec ts = {0, 1000000L};
+            if (stop_requested) {
+                break;
+            }
+            if (host_opened(ino, &open_count)) {
+                opened_at = wall_ns();
+            }
+            if (opened_at && wall_ns() - opened_at >= RESET_SETTLE_NS) {
+                if (open_count > 0) {
+                    break;
+                }
+                opened_at = 0;
+            }
             nanosleep(&ts, NULL);
         }
         avr_reset(avr);
@@ -273,10 +322,19 @@ int main(int argc, char **argv)
     while (!stop_requested) {
         int state = cpu_Running;
         uint64_t emu, wall;
-        if (!free_run && host_opened(ino, &open_count)) {
-            /* The port was opened again: DTR auto-reset. */
-            avr_reset(avr);
-            fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle));
+        if (!free_run) {
+            if (host_opened(ino, &open_count)) {
+                reset_due = wall_ns() + RESET_SETTLE_NS;
+            }
+            if (reset_due && wall_ns() >= reset_due) {
+                reset_due = 0;
+                if (open_count > 0) {
+                    /* The port was opened again: DTR auto-reset. */
+                    avr_reset(avr);
+                    fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle,
+                            cycle_ns(avr->cycle));
+                }
+            }
         }
         for (i = 0; i < 2000; i++) {
             state = avr_run(avr);

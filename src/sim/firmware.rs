@@ -58,7 +58,9 @@ pub enum FirmwareError {
         #[source]
         source: std::io::Error,
     },
-    #[error("the firmware harness {harness} did not report its pty within {waited_ms} ms: {detail}")]
+    #[error(
+        "the firmware harness {harness} did not report its pty within {waited_ms} ms: {detail}"
+    )]
     NoPty {
         harness: PathBuf,
         waited_ms: u64,
@@ -560,7 +562,9 @@ mod tests {
     #[test]
     fn malformed_lines_name_their_line() {
         assert_eq!(
-            PinLog::parse("PIN 1 10 elbow+ 1\nPIN 1 x elbow+ 1\n").unwrap_err().0,
+            PinLog::parse("PIN 1 10 elbow+ 1\nPIN 1 x elbow+ 1\n")
+                .unwrap_err()
+                .0,
             2
         );
         assert!(PinLog::parse("PIN 1 10 knee+ 1\n").is_err());

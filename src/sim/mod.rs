@@ -3,5 +3,5 @@
 //! on a real-hardware code path; the controller only learns about the twin
 //! through the same interfaces a real cell offers (serial bytes, frames).
 
-pub mod world;
 pub mod firmware;
+pub mod world;
