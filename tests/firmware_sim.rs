@@ -676,3 +676,177 @@ fn led_pin_follows_led_requests() {
         .count();
     assert_eq!(off, 1);
 }
+
+// ------------------------------------------------------------ with ArmLink
+
+mod with_armlink {
+    use super::*;
+    use pickcell::link::client::{ArmLink, LinkError, LinkOptions};
+    use pickcell::link::clock::SystemClock;
+    use pickcell::link::transport::{FaultConfig, FaultyTransport};
+    use std::sync::Arc;
+
+    fn start_sim() -> (FirmwareSim, tempfile::TempDir) {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let log = dir.path().join("pins.log");
+        let sim = FirmwareSim::start(build(), &log, None, Duration::from_secs(10))
+            .expect("harness starts");
+        (sim, dir)
+    }
+
+    fn opts() -> LinkOptions {
+        // The pty and the emulator add scheduling delay on a loaded machine:
+        // a generous response timeout, the protocol's retry count.
+        LinkOptions {
+            response_timeout_ms: 200,
+            ..LinkOptions::default()
+        }
+    }
+
+    fn link(sim: &FirmwareSim) -> ArmLink<TTYPort, SystemClock> {
+        let name = sim.pty().to_string_lossy().to_string();
+        let tty = open_serial(&name, 115_200, 2).expect("pty opens");
+        ArmLink::new(tty, SystemClock::new(), name, opts())
+    }
+
+    #[test]
+    fn armlink_session_against_the_firmware() {
+        let (sim, _dir) = start_sim();
+        let mut l = link(&sim);
+        let info = l.hello().expect("HELLO");
+        assert_eq!(info.fw_version, "0.1.0");
+        assert_eq!(
+            (info.protocol, info.max_ms, info.watchdog_ms),
+            (1, 10_000, 500)
+        );
+
+        // A move longer than the watchdog: ArmLink's PING heartbeat keeps it alive.
+        let from = sim.read_log().expect("log").last_ns();
+        let cmd = [1200, 0, -700, 0, 150];
+        let out = l.move_and_wait(cmd).expect("move runs to its DONE");
+        assert_eq!(
+            (out.actual_ms, out.why, out.inferred),
+            (cmd, DoneReason::Ok, false)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+        let errs = check_runs(&sim.read_log().expect("log"), from, cmd);
+        for (m, e) in errs {
+            println!(
+                "timing (ArmLink): {} commanded {} ms, pin error {:+.4} ms",
+                MOTOR_NAMES[m], cmd[m], e
+            );
+        }
+        assert!(l.stats().heartbeats >= 4, "heartbeats: {:?}", l.stats());
+        assert_eq!(l.status().expect("STATUS").state, DeviceState::Idle);
+
+        // The device's max is enforced by the host before sending.
+        assert!(matches!(
+            l.start_move([10_001, 0, 0, 0, 0]),
+            Err(LinkError::Range { .. })
+        ));
+
+        // STOP during a move.
+        let t = l.start_move([3000, 0, 0, 0, 0]).expect("accepted");
+        std::thread::sleep(Duration::from_millis(100));
+        l.stop().expect("STOP");
+        let out = l.wait_move(t).expect("DONE after STOP");
+        assert_eq!(out.why, DoneReason::Stopped);
+        assert!(out.actual_ms[0] > 0 && out.actual_ms[0] < 3000);
+
+        // E-stop latches until RESET.
+        let t = l.start_move([0, 2000, 0, 0, 0]).expect("accepted");
+        std::thread::sleep(Duration::from_millis(50));
+        l.estop().expect("device confirms the e-stop");
+        assert!(l.estop_latched());
+        let out = l.wait_move(t).expect("DONE after e-stop");
+        assert_eq!(out.why, DoneReason::Estop);
+        assert!(matches!(
+            l.start_move([0, 10, 0, 0, 0]),
+            Err(LinkError::Estop { .. })
+        ));
+        l.reset().expect("RESET");
+        let out = l
+            .move_and_wait([0, 0, 0, 25, 0])
+            .expect("moves again after RESET");
+        assert_eq!(out.actual_ms, [0, 0, 0, 25, 0]);
+        l.led(true).expect("LED");
+        assert!(sim.read_log().expect("log").both_directions_on().is_empty());
+    }
+
+    /// Corrupted and dropped lines in both directions: ArmLink retransmits,
+    /// the firmware answers retransmissions from memory, and every move runs
+    /// exactly once for its commanded time.
+    #[test]
+    fn armlink_retransmits_over_a_faulty_line_and_each_move_runs_once() {
+        let (sim, _dir) = start_sim();
+        let name = sim.pty().to_string_lossy().to_string();
+        let tty = open_serial(&name, 115_200, 2).expect("pty opens");
+        let faults = FaultConfig {
+            corrupt_p: 0.004,
+            drop_line_q: 0.05,
+            spare_estop: true,
+            seed: 7,
+            ..FaultConfig::default()
+        };
+        let clock = SystemClock::new();
+        let port = FaultyTransport::new(tty, faults, Arc::new(clock.clone()));
+        let mut l = ArmLink::new(port, clock, name, opts());
+        // HELLO itself may be lost; try a few times.
+        let mut hello = Err(());
+        for _ in 0..5 {
+            if l.hello().is_ok() {
+                hello = Ok(());
+                break;
+            }
+        }
+        hello.expect("HELLO through the faulty line");
+        let from = sim.read_log().expect("log").last_ns();
+        let cmds = [
+            [40, 0, 0, 0, 0],
+            [0, -30, 0, 0, 0],
+            [0, 0, 25, 0, 0],
+            [0, 0, 0, -35, 0],
+            [0, 0, 0, 0, 20],
+            [15, 15, -15, 15, -15],
+        ];
+        let mut ran = Vec::new();
+        for cmd in cmds {
+            match l.move_and_wait(cmd) {
+                Ok(out) => ran.push((cmd, out)),
+                Err(e) => panic!("move {cmd:?} failed over the faulty line: {e}"),
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        let log = sim.read_log().expect("log");
+        let runs = runs_after(&log, from);
+        // One run per non-zero motor of each command: nothing ran twice.
+        let expected: usize = cmds
+            .iter()
+            .map(|c| c.iter().filter(|m| **m != 0).count())
+            .sum();
+        assert_eq!(runs.len(), expected, "runs {runs:?}");
+        for r in &runs {
+            let d = r.duration_ms().expect("off");
+            assert!(
+                cmds.iter().any(|c| c[r.motor].signum() == r.dir as i32
+                    && (d - c[r.motor].abs() as f64).abs() <= 1.0),
+                "unexpected run {r:?}"
+            );
+        }
+        let st = l.transport().stats();
+        println!(
+            "faulty line: {} bytes, {} corrupted, {} lines dropped; link: {:?}",
+            st.bytes,
+            st.corrupted,
+            st.dropped_lines,
+            l.stats()
+        );
+        assert!(l.stats().retransmissions > 0 || st.corrupted + st.dropped_lines == 0);
+        for (cmd, out) in ran {
+            assert_eq!(out.why, DoneReason::Ok);
+            if !out.inferred {
+                assert_eq!(out.actual_ms, cmd);
+            }
+        }
+    }
+}
