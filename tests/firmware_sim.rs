@@ -849,4 +849,57 @@ mod with_armlink {
             }
         }
     }
+
+    /// The pin log drives the Rust twin: after a move through the firmware
+    /// the twin stands where the same twin driven directly for the pins'
+    /// on-times stands (the simulator's own arm model, the firmware's timing).
+    #[test]
+    fn pin_log_drives_the_twin_like_the_firmware_ran_it() {
+        use pickcell::config::CellConfig;
+        use pickcell::sim::device::new_cell;
+        use pickcell::sim::firmware::PinFollower;
+
+        let cfg = CellConfig::default_cell().expect("default config");
+        let (sim, _dir) = start_sim();
+        let cell = new_cell(&cfg, 3);
+        let home = cell.lock().expect("cell").true_joints();
+        let follower = PinFollower::spawn(sim.log_path(), cell.clone(), Duration::from_millis(5));
+        let mut l = link(&sim);
+        l.hello().expect("HELLO");
+        let cmd = [700, -600, 0, 0, 0];
+        let out = l.move_and_wait(cmd).expect("move");
+        assert_eq!(out.actual_ms, cmd);
+        std::thread::sleep(Duration::from_millis(50));
+        let driver = follower.stop().expect("follower read the log");
+        assert!(driver.applied > 0);
+        let got = cell.lock().expect("cell").true_joints();
+
+        let mut reference = new_cell(&cfg, 3).lock().expect("cell").clone();
+        let runs = sim.read_log().expect("log").runs();
+        reference.arm.begin_move();
+        for r in &runs {
+            let ms = r.duration_ms().expect("off");
+            let pickcell::sim::arm::SimCell { arm, world } = &mut reference;
+            arm.drive(world, r.motor, r.dir, 0.0, ms);
+        }
+        let want = reference.arm.true_joints();
+        assert!(
+            (got.base_rad - want.base_rad).abs() < 1e-6,
+            "{got:?} vs {want:?}"
+        );
+        assert!(
+            (got.shoulder_rad - want.shoulder_rad).abs() < 1e-6,
+            "{got:?} vs {want:?}"
+        );
+        assert_eq!(got.elbow_rad, home.elbow_rad);
+        // It moved, the way the command said: base + (counter-clockwise), shoulder - (lowers).
+        assert!(
+            got.base_rad - home.base_rad > 0.5f64.to_radians(),
+            "{home:?} -> {got:?}"
+        );
+        assert!(
+            home.shoulder_rad - got.shoulder_rad > 0.5f64.to_radians(),
+            "{home:?} -> {got:?}"
+        );
+    }
 }

@@ -21,13 +21,17 @@
 //!
 //! Times are emulated nanoseconds since power-up (cycle * 1e9 / 16 MHz).
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::thread::JoinHandle;
 use std::time::Duration;
 
 use thiserror::Error;
+
+use crate::sim::arm::SimCell;
 
 /// Motor names in protocol order (MOVE m0..m4), as the pin log spells them.
 pub const MOTOR_NAMES: [&str; 5] = ["base", "shoulder", "elbow", "wrist", "gripper"];
@@ -458,6 +462,19 @@ impl PinLog {
     }
 }
 
+/// A pin-log line that does not follow the format.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("malformed pin-log line {0:?}")]
+pub struct MalformedLine(pub String);
+
+impl LogEntry {
+    /// Parse one pin-log line: `Ok(None)` for a line that carries no entry
+    /// (`PTY ...`).
+    pub fn parse_line(line: &str) -> Result<Option<LogEntry>, MalformedLine> {
+        parse_line(line).ok_or_else(|| MalformedLine(line.to_string()))
+    }
+}
+
 /// Some(Some(entry)), Some(None) for a line to skip (PTY), None when malformed.
 fn parse_line(line: &str) -> Option<Option<LogEntry>> {
     let mut w = line.split(' ');
@@ -499,6 +516,195 @@ fn parse_line(line: &str) -> Option<Option<LogEntry>> {
         return None;
     }
     Some(Some(entry))
+}
+
+// ------------------------------------------------- the pins drive the twin
+
+/// Turns the pin log into motion of the simulated arm: while a motor's
+/// pin is high the twin's motor runs in that direction, exactly as the
+/// device's own simulator drives it (`SimArm::drive` over the on-time
+/// window), so the twin moves by what the firmware really did on its pins.
+/// A move begins (`SimArm::begin_move`) when a pin goes high while every
+/// motor pin was low. Nothing is taken from the protocol lines.
+#[derive(Debug)]
+pub struct PinDriver {
+    cell: Arc<Mutex<SimCell>>,
+    /// per motor: (direction, time it went on, ms of on-time already applied)
+    on: [Option<(i8, u64, f64)>; 5],
+    /// entries applied so far
+    pub applied: u64,
+    /// emulated time of the last entry applied, ns
+    pub last_ns: u64,
+}
+
+impl PinDriver {
+    pub fn new(cell: Arc<Mutex<SimCell>>) -> Self {
+        PinDriver {
+            cell,
+            on: [None; 5],
+            applied: 0,
+            last_ns: 0,
+        }
+    }
+
+    /// The twin being driven.
+    pub fn cell(&self) -> Arc<Mutex<SimCell>> {
+        self.cell.clone()
+    }
+
+    /// Apply one log entry.
+    pub fn apply(&mut self, e: &LogEntry) {
+        self.applied += 1;
+        self.last_ns = self.last_ns.max(e.t_ns());
+        let LogEntry::Pin {
+            t_ns,
+            pin: Pin::Motor { motor, dir },
+            high,
+            ..
+        } = *e
+        else {
+            if let LogEntry::Reset { t_ns, .. } = *e {
+                // A reset drives every pin low.
+                for m in 0..5 {
+                    self.finish(m, t_ns);
+                }
+            }
+            return;
+        };
+        if high {
+            let idle = self.on.iter().all(Option::is_none);
+            if let (true, Ok(mut c)) = (idle, self.cell.lock()) {
+                c.arm.begin_move();
+            }
+            self.finish(motor, t_ns);
+            self.on[motor] = Some((dir, t_ns, 0.0));
+        } else if matches!(self.on[motor], Some((d, _, _)) if d == dir) {
+            self.finish(motor, t_ns);
+        }
+    }
+
+    /// Bring every running motor's motion up to emulated time `t_ns`.
+    pub fn advance_to(&mut self, t_ns: u64) {
+        for m in 0..5 {
+            if let Some((dir, on_ns, done_ms)) = self.on[m] {
+                let to_ms = t_ns.saturating_sub(on_ns) as f64 / 1e6;
+                if to_ms > done_ms {
+                    self.drive(m, dir, done_ms, to_ms);
+                    self.on[m] = Some((dir, on_ns, to_ms));
+                }
+            }
+        }
+    }
+
+    fn finish(&mut self, m: usize, t_ns: u64) {
+        if let Some((dir, on_ns, done_ms)) = self.on[m].take() {
+            let to_ms = t_ns.saturating_sub(on_ns) as f64 / 1e6;
+            self.drive(m, dir, done_ms, to_ms);
+        }
+    }
+
+    fn drive(&mut self, m: usize, dir: i8, from_ms: f64, to_ms: f64) {
+        if let Ok(mut c) = self.cell.lock() {
+            let SimCell { arm, world } = &mut *c;
+            arm.drive(world, m, dir, from_ms, to_ms);
+        }
+    }
+}
+
+/// A thread that follows a growing pin-log file and drives a twin with it.
+pub struct PinFollower {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Result<PinDriver, FirmwareError>>>,
+}
+
+impl PinFollower {
+    /// Follow `log_path` (polling every `poll`), driving `cell`.
+    pub fn spawn(log_path: &Path, cell: Arc<Mutex<SimCell>>, poll: Duration) -> PinFollower {
+        let stop = Arc::new(AtomicBool::new(false));
+        let path = log_path.to_path_buf();
+        let stop2 = stop.clone();
+        let thread = std::thread::spawn(move || follow(&path, PinDriver::new(cell), &stop2, poll));
+        PinFollower {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stop following (after reading what the log holds now); returns the
+    /// driver, or the error that ended the thread.
+    pub fn stop(mut self) -> Result<PinDriver, FirmwareError> {
+        self.stop.store(true, Ordering::SeqCst);
+        match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(r)) => r,
+            _ => Err(FirmwareError::ReadLog {
+                path: PathBuf::new(),
+                source: std::io::Error::other("pin follower thread panicked"),
+            }),
+        }
+    }
+}
+
+impl Drop for PinFollower {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn follow(
+    path: &Path,
+    mut driver: PinDriver,
+    stop: &AtomicBool,
+    poll: Duration,
+) -> Result<PinDriver, FirmwareError> {
+    let read_err = |source| FirmwareError::ReadLog {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut offset = 0u64;
+    let mut partial = String::new();
+    let mut line_no = 0usize;
+    loop {
+        let last_round = stop.load(Ordering::SeqCst);
+        match std::fs::File::open(path) {
+            Ok(mut f) => {
+                f.seek(SeekFrom::Start(offset)).map_err(read_err)?;
+                let mut chunk = String::new();
+                let n = f.read_to_string(&mut chunk).map_err(read_err)?;
+                offset += n as u64;
+                partial.push_str(&chunk);
+                while let Some(i) = partial.find('\n') {
+                    let line: String = partial.drain(..=i).collect();
+                    line_no += 1;
+                    let text = line.trim_end();
+                    if text.is_empty() {
+                        continue;
+                    }
+                    match LogEntry::parse_line(text) {
+                        Ok(Some(e)) => driver.apply(&e),
+                        Ok(None) => {}
+                        Err(_) => {
+                            return Err(FirmwareError::BadLogLine {
+                                path: path.to_path_buf(),
+                                line: line_no,
+                                text: text.to_string(),
+                            });
+                        }
+                    }
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(read_err(e)),
+        }
+        if last_round {
+            let t = driver.last_ns;
+            driver.advance_to(t);
+            return Ok(driver);
+        }
+        std::thread::sleep(poll);
+    }
 }
 
 #[cfg(test)]
