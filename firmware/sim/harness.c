@@ -53,7 +53,7 @@
 /* Vector number of USART_RX on the ATmega328P (avr-libc iom328p.h). */
 #define USART_RX_VECT_NUM 18
 
-/* Opens of the pty within this long make one auto-reset, ns. */
+/* Opens of the pty within this long after an auto-reset cause no other, ns. */
 #define RESET_SETTLE_NS 10000000ULL
 
 static const char *const motor_names[CONFIG_MOTORS] = {"base", "shoulder", "elbow", "wrist", "gripper"};
@@ -208,7 +208,7 @@ int main(int argc, char **argv)
     int free_run = 0;
     int ino;
     int open_count = 0;
-    uint64_t reset_due = 0;
+    uint64_t last_reset = 0;
 
     for (i = 1; i < argc; i++) {
         if (strcmp(argv[i], "--free-run") == 0) {
@@ -296,45 +296,27 @@ int main(int argc, char **argv)
     signal(SIGPIPE, SIG_IGN);
 
     if (!free_run) {
-        /* Held in reset until a host opens the port (and still has it open
-         * RESET_SETTLE_NS later: a host may open and close it once first). */
-        uint64_t opened_at = 0;
-        for (;;) {
+        /* Held in reset until a host opens the port. */
+        while (!stop_requested && !host_opened(ino, &open_count)) {
             struct timespec ts = {0, 1000000L};
-            if (stop_requested) {
-                break;
-            }
-            if (host_opened(ino, &open_count)) {
-                opened_at = wall_ns();
-            }
-            if (opened_at && wall_ns() - opened_at >= RESET_SETTLE_NS) {
-                if (open_count > 0) {
-                    break;
-                }
-                opened_at = 0;
-            }
             nanosleep(&ts, NULL);
         }
         avr_reset(avr);
+        last_reset = wall_ns();
         fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle));
     }
     start = wall_ns() - cycle_ns(avr->cycle);
     while (!stop_requested) {
         int state = cpu_Running;
         uint64_t emu, wall;
-        if (!free_run) {
-            if (host_opened(ino, &open_count)) {
-                reset_due = wall_ns() + RESET_SETTLE_NS;
-            }
-            if (reset_due && wall_ns() >= reset_due) {
-                reset_due = 0;
-                if (open_count > 0) {
-                    /* The port was opened again: DTR auto-reset. */
-                    avr_reset(avr);
-                    fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle,
-                            cycle_ns(avr->cycle));
-                }
-            }
+        if (!free_run && host_opened(ino, &open_count) && wall_ns() - last_reset >= RESET_SETTLE_NS) {
+            /* The port was opened again: DTR auto-reset, at once, so the
+             * host's first bytes meet the new firmware. Opens within
+             * RESET_SETTLE_NS of a reset are one (a host that opens,
+             * closes and reopens while it sets the port up). */
+            avr_reset(avr);
+            last_reset = wall_ns();
+            fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle));
         }
         for (i = 0; i < 2000; i++) {
             state = avr_run(avr);

@@ -31,10 +31,21 @@ pub struct SimDeviceArgs {
     /// Make PATH a symbolic link to the pty (replacing an old link there)
     #[arg(long, value_name = "PATH")]
     link: Option<PathBuf>,
+    #[command(flatten)]
+    firmware: super::firmware::FirmwareArgs,
 }
 
 /// Serve the simulated device until Ctrl-C.
 pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
+    if a.firmware.firmware {
+        return super::firmware::sim_device(
+            &a.firmware,
+            a.seed,
+            a.speed,
+            a.link.as_deref(),
+            config,
+        );
+    }
     let cfg = load_config(config)?;
     if !(a.speed.is_finite() && a.speed > 0.0) {
         bail!("--speed must be a positive number, got {}", a.speed);

@@ -2,6 +2,7 @@
 //! Each returns `anyhow::Result<ExitCode>`; `main` prints errors.
 
 pub mod arm;
+pub mod firmware;
 pub mod link;
 
 use std::path::Path;
