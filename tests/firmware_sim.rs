@@ -903,3 +903,64 @@ mod with_armlink {
         );
     }
 }
+
+/// The real binary: `pickcell sim-device --firmware --link PATH` serves the
+/// emulated firmware; ArmLink moves a motor through it; on Ctrl-C (SIGINT)
+/// it reports the motor runs and where the twin ended.
+#[test]
+fn sim_device_firmware_command_serves_the_emulated_board() {
+    use pickcell::link::client::{ArmLink, LinkOptions};
+    use pickcell::link::clock::SystemClock;
+    use std::process::{Command, Stdio};
+
+    build(); // fail here, clearly, without the toolchain
+    let dir = tempfile::tempdir().expect("temp dir");
+    let link_path = dir.path().join("tty");
+    let log = dir.path().join("pins.log");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .args(["sim-device", "--firmware", "--seed", "4", "--link"])
+        .arg(&link_path)
+        .arg("--pin-log")
+        .arg(&log)
+        .arg("--firmware-dir")
+        .arg(firmware_dir())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("pickcell runs");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !link_path.exists() {
+        assert!(Instant::now() < deadline, "no pty link within 60 s");
+        assert!(
+            child.try_wait().expect("wait").is_none(),
+            "sim-device exited early"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let name = link_path.to_string_lossy().to_string();
+    let tty = open_serial(&name, 115_200, 2).expect("link opens");
+    let opts = LinkOptions {
+        response_timeout_ms: 200,
+        ..LinkOptions::default()
+    };
+    let mut l = ArmLink::new(tty, SystemClock::new(), name, opts);
+    assert_eq!(l.hello().expect("HELLO").fw_version, "0.1.0");
+    let out = l.move_and_wait([0, 0, 0, 300, 0]).expect("move");
+    assert_eq!(out.actual_ms, [0, 0, 0, 300, 0]);
+    drop(l);
+    // SAFETY: kill(2) on the child we spawned, by its pid.
+    let rc = unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+    assert_eq!(rc, 0);
+    let out = child.wait_with_output().expect("sim-device ends");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "sim-device failed: {err}");
+    assert!(err.contains("1 motor runs"), "{err}");
+    assert!(err.contains("wrist"), "{err}");
+    let runs = PinLog::read(&log).expect("pin log kept").runs();
+    assert_eq!(runs.len(), 1);
+    assert_eq!((runs[0].motor, runs[0].dir), (3, 1));
+    assert!(
+        std::fs::symlink_metadata(&link_path).is_err(),
+        "the link is removed on exit"
+    );
+}

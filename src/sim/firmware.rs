@@ -133,7 +133,7 @@ pub fn build(firmware_dir: &Path) -> Result<FirmwareBuild, FirmwareError> {
 }
 
 /// A running `pickcell-sim`: the emulated board with UART0 on a pty.
-/// Dropping it ends the harness (SIGKILL) and waits for it.
+/// Dropping it ends the harness (SIGTERM, then SIGKILL) and waits for it.
 #[derive(Debug)]
 pub struct FirmwareSim {
     child: Child,
@@ -235,7 +235,21 @@ impl FirmwareSim {
 }
 
 impl Drop for FirmwareSim {
+    /// SIGTERM (the harness removes its `--link` and flushes its log), then
+    /// SIGKILL if it has not ended within half a second.
     fn drop(&mut self) {
+        if let Ok(pid) = libc::pid_t::try_from(self.child.id()) {
+            // SAFETY: kill(2) on our own child, by its pid.
+            unsafe {
+                libc::kill(pid, libc::SIGTERM);
+            }
+            for _ in 0..50 {
+                if !matches!(self.child.try_wait(), Ok(None)) {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
