@@ -2,7 +2,8 @@
 #   make            firmware/build/pickcell.elf and .hex, prints flash/RAM use
 #   make test       host unit tests of proto_ and motor_ (gcc), reading
 #                   ../tests/vectors/protocol.txt
-#   make sim        firmware/build/pickcell-sim, the simavr harness
+#   make sim        firmware/build/pickcell-sim, the simavr harness, and the
+#                   emulator-only test build pickcell-hangtest.elf
 #   make all-tests  all three
 #   make flash PORT=/dev/ttyACM0   flash an Arduino Uno with avrdude (not run by tests)
 MCU      ?= atmega328p
@@ -34,6 +35,11 @@ $(BUILD):
 $(BUILD)/pickcell.elf: $(SRC) $(HDR) Makefile | $(BUILD)
 	$(AVR_CC) $(CFLAGS) $(SRC) $(LDFLAGS) -o $@
 
+# Test build for the emulator only: LED 1 hangs the main loop, so the tests
+# can watch the AVR hardware watchdog reset the chip.
+$(BUILD)/pickcell-hangtest.elf: $(SRC) $(HDR) Makefile | $(BUILD)
+	$(AVR_CC) $(CFLAGS) -DCONFIG_TEST_HANG_ON_LED $(SRC) $(LDFLAGS) -o $@
+
 $(BUILD)/pickcell.hex: $(BUILD)/pickcell.elf
 	$(OBJCOPY) -O ihex -R .eeprom $< $@
 
@@ -59,7 +65,7 @@ test: $(BUILD)/test_proto $(BUILD)/test_motor
 $(BUILD)/pickcell-sim: sim/harness.c pins_atmega328p.h config.h | $(BUILD)
 	$(HOST_CC) $(SIM_CFLAGS) sim/harness.c -o $@ $(SIM_LIBS)
 
-sim: $(BUILD)/pickcell-sim $(BUILD)/pickcell.elf
+sim: $(BUILD)/pickcell-sim $(BUILD)/pickcell.elf $(BUILD)/pickcell-hangtest.elf
 
 all-tests: all test sim
 

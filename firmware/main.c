@@ -63,6 +63,15 @@ static void led(void *ctx, uint8_t on)
 {
     (void)ctx;
     motor_hw_led(on);
+#ifdef CONFIG_TEST_HANG_ON_LED
+    /* Test build only (build/pickcell-hangtest.elf): LED 1 hangs the main
+     * loop with interrupts on, so the emulator tests can watch the AVR
+     * watchdog reset the chip. Never in the firmware that is flashed. */
+    if (on) {
+        for (;;) {
+        }
+    }
+#endif
 }
 
 int main(void)

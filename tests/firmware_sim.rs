@@ -61,11 +61,19 @@ struct Board {
 impl Board {
     /// Start the harness, open its pty and wait for BOOT.
     fn start() -> Board {
-        let b = build();
+        Board::start_elf(&build().elf)
+    }
+
+    /// The same with another ELF (the emulator-only test builds).
+    fn start_elf(elf: &Path) -> Board {
+        let b = FirmwareBuild {
+            elf: elf.to_path_buf(),
+            ..build().clone()
+        };
         let dir = tempfile::tempdir().expect("temp dir");
         let log = dir.path().join("pins.log");
         let sim =
-            FirmwareSim::start(b, &log, None, Duration::from_secs(10)).expect("harness starts");
+            FirmwareSim::start(&b, &log, None, Duration::from_secs(10)).expect("harness starts");
         let port = open_serial(&sim.pty().to_string_lossy(), 115_200, 20).expect("pty opens");
         let mut board = Board {
             sim,
@@ -634,6 +642,47 @@ fn silent_host_trips_the_watchdog_within_one_tick() {
     assert_eq!(b.status(), (DeviceState::Fault, [0; MOTORS]));
     assert_eq!(b.err(Request::Move([10, 0, 0, 0, 0])), ErrorCode::Fault);
     b.ok(Request::Reset);
+    assert_eq!(b.status(), (DeviceState::Idle, [0; MOTORS]));
+}
+
+/// PROTOCOL.md: the AVR hardware watchdog resets a chip whose main loop
+/// hangs (motors off, BOOT). The emulator-only build hangs its main loop on
+/// `LED 1` while a move runs; the tick interrupt keeps the motor on, the
+/// main loop stops kicking the watchdog, and the chip resets after the
+/// watchdog's 250 ms, before the protocol watchdog's 500 ms.
+#[test]
+fn hung_main_loop_is_reset_by_the_avr_watchdog() {
+    let hang_elf = build().elf.with_file_name("pickcell-hangtest.elf");
+    let mut b = Board::start_elf(&hang_elf);
+    b.ok(Request::Hello);
+    b.ok(Request::Move([3000, 0, 0, 0, 0]));
+    b.seq = b.seq.wrapping_add(1);
+    b.send_raw(&encode_request(b.seq, &Request::Led(true)));
+    let boot = b.wait_event(|e| matches!(e, Event::Boot { .. }), Duration::from_secs(5));
+    assert!(matches!(boot, Event::Boot { protocol: 1, .. }));
+    let log = b.log();
+    let hang_eol = last_eol(&log);
+    let reset_ns = log
+        .entries
+        .iter()
+        .filter_map(|e| match *e {
+            firmware::LogEntry::Reset { t_ns, .. } if t_ns > hang_eol => Some(t_ns),
+            _ => None,
+        })
+        .next()
+        .expect("the watchdog reset the MCU");
+    let after_ms = (reset_ns - hang_eol) as f64 / 1e6;
+    println!("timing: AVR watchdog reset {after_ms:.2} ms after the main loop hung");
+    assert!(
+        (200.0..=300.0).contains(&after_ms),
+        "reset {after_ms} ms after the hang"
+    );
+    let base = runs_after(&log, 0);
+    assert_eq!(base.len(), 1, "{base:?}");
+    assert_eq!(base[0].off_ns, Some(reset_ns), "base off at the reset");
+    // After the reset: a fresh device, motors off, nothing remembered.
+    let fields = b.ok(Request::Hello);
+    assert_eq!(fields[0], "PICKCELL");
     assert_eq!(b.status(), (DeviceState::Idle, [0; MOTORS]));
 }
 

@@ -21,7 +21,9 @@
  *   RX <cycle> <ns> <hex>             UART0 received 0x0a ('\n') or 0x18 (e-stop):
  *                                     the byte's stop bit is in and the receive
  *                                     interrupt is raised
- *   RESET <cycle> <ns>                the MCU was reset (e.g. by its watchdog)
+ *   RESET <cycle> <ns>                the MCU was reset (power-up, the host opened
+ *                                     the pty, or the AVR watchdog); PIN ... 0 lines
+ *                                     follow for the pins that were high
  *   LAG <cycle> <ns> <lag_us>         emulation fell behind wall time by more
  *                                     than 5 ms (logged at most once a second)
  * cycle counts CPU cycles from power-up; ns = cycle * 1e9 / 16e6, the
@@ -119,6 +121,28 @@ static void rx_pending(struct avr_irq_t *irq, uint32_t value, void *param)
         fprintf(log_out, "RX %" PRIu64 " %" PRIu64 " %02x\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle),
                 (unsigned)byte);
     }
+}
+
+/* Every reset of the MCU (power-up reset by the harness, the host opening
+ * the pty, the AVR watchdog): its pins become inputs, which the H-bridge
+ * inputs' pull-downs hold low (firmware/README.md), so every motor stops. */
+static void (*core_reset)(avr_t *a);
+
+static void on_reset(avr_t *a)
+{
+    int k;
+    if (core_reset) {
+        core_reset(a);
+    }
+    fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)a->cycle, cycle_ns(a->cycle));
+    for (k = 0; k < NPINS; k++) {
+        if (pins[k].level) {
+            pins[k].level = 0;
+            fprintf(log_out, "PIN %" PRIu64 " %" PRIu64 " %s 0\n", (uint64_t)a->cycle, cycle_ns(a->cycle),
+                    pins[k].name);
+        }
+    }
+    rx_head = rx_tail = 0;
 }
 
 static void on_signal(int sig)
@@ -257,6 +281,8 @@ int main(int argc, char **argv)
     avr_load_firmware(avr, &fw);
     avr->frequency = (uint32_t)F_CPU;
     avr->sleep = sleep_skip;
+    core_reset = avr->reset;
+    avr->reset = on_reset;
     avr->log = 1; /* errors only */
 
     for (i = 0; i < CONFIG_MOTORS; i++) {
@@ -303,7 +329,6 @@ int main(int argc, char **argv)
         }
         avr_reset(avr);
         last_reset = wall_ns();
-        fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle));
     }
     start = wall_ns() - cycle_ns(avr->cycle);
     while (!stop_requested) {
@@ -316,7 +341,6 @@ int main(int argc, char **argv)
              * closes and reopens while it sets the port up). */
             avr_reset(avr);
             last_reset = wall_ns();
-            fprintf(log_out, "RESET %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle));
         }
         for (i = 0; i < 2000; i++) {
             state = avr_run(avr);
