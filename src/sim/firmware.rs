@@ -780,6 +780,35 @@ mod tests {
     }
 
     #[test]
+    fn a_failed_build_says_what_to_install() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let err = build(dir.path()).expect_err("no Makefile there");
+        let msg = err.to_string();
+        assert!(matches!(
+            err,
+            FirmwareError::MakeFailed { .. } | FirmwareError::MakeSpawn { .. }
+        ));
+        assert!(msg.contains("scripts/setup.sh"), "{msg}");
+        assert!(msg.contains(&dir.path().display().to_string()), "{msg}");
+    }
+
+    #[test]
+    fn pin_names_round_trip() {
+        for (m, name) in MOTOR_NAMES.iter().enumerate() {
+            assert_eq!(
+                Pin::from_name(&format!("{name}+")),
+                Some(Pin::Motor { motor: m, dir: 1 })
+            );
+            assert_eq!(
+                Pin::from_name(&format!("{name}-")),
+                Some(Pin::Motor { motor: m, dir: -1 })
+            );
+        }
+        assert_eq!(Pin::from_name("led"), Some(Pin::Led));
+        assert_eq!(Pin::from_name("base"), None);
+    }
+
+    #[test]
     fn malformed_lines_name_their_line() {
         assert_eq!(
             PinLog::parse("PIN 1 10 elbow+ 1\nPIN 1 x elbow+ 1\n")
