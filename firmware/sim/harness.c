@@ -26,6 +26,8 @@
  *                                     follow for the pins that were high
  *   LAG <cycle> <ns> <lag_us>         emulation fell behind wall time by more
  *                                     than 5 ms (logged at most once a second)
+ *   END <cycle> <ns> <wall_ns>        the harness stops; wall_ns is the wall time
+ *                                     over the same span as ns
  * cycle counts CPU cycles from power-up; ns = cycle * 1e9 / 16e6, the
  * emulated time in nanoseconds. SIGTERM / SIGINT end it cleanly. */
 #define _GNU_SOURCE
@@ -370,6 +372,8 @@ int main(int argc, char **argv)
     if (link_path) {
         unlink(link_path);
     }
+    fprintf(log_out, "END %" PRIu64 " %" PRIu64 " %" PRIu64 "\n", (uint64_t)avr->cycle, cycle_ns(avr->cycle),
+            wall_ns() - start);
     fflush(log_out);
     fflush(stdout);
     _exit(0);

@@ -102,9 +102,18 @@ pub fn sim_device(
     }
     let driver = follower.stop().context("following the pin log")?;
     drop(sim);
-    let runs = firmware::PinLog::read(&log)
-        .map(|l| l.runs().len())
-        .unwrap_or(0);
+    let pin_log =
+        firmware::PinLog::read(&log).with_context(|| format!("reading {}", log.display()))?;
+    let runs = pin_log.runs().len();
+    for e in &pin_log.entries {
+        if let firmware::LogEntry::End { t_ns, wall_ns, .. } = e {
+            eprintln!(
+                "pickcell sim-device: emulated {:.3} s in {:.3} s of wall time",
+                *t_ns as f64 / 1e9,
+                *wall_ns as f64 / 1e9
+            );
+        }
+    }
     let j = cell
         .lock()
         .map_err(|_| anyhow::anyhow!("the twin's lock was poisoned"))?

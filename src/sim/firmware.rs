@@ -15,8 +15,9 @@
 //! PTY <path>                      the pty of UART0 (first line on stdout)
 //! PIN <cycle> <ns> <name> <0|1>   name: base+ base- shoulder+ ... gripper- led
 //! RX <cycle> <ns> <hex>           UART0 received 0a ('\n') or 18 (e-stop)
-//! RESET <cycle> <ns>              the MCU was reset
+//! RESET <cycle> <ns>              the MCU was reset (PIN ... 0 follow for pins that were high)
 //! LAG <cycle> <ns> <lag_us>       emulation fell behind wall time
+//! END <cycle> <ns> <wall_ns>      the harness stopped (wall time over the same span)
 //! ```
 //!
 //! Times are emulated nanoseconds since power-up (cycle * 1e9 / 16 MHz).
@@ -299,6 +300,9 @@ pub enum LogEntry {
     Reset { cycle: u64, t_ns: u64 },
     /// Emulation fell behind wall time by `lag_us`.
     Lag { cycle: u64, t_ns: u64, lag_us: u64 },
+    /// The harness stopped; `wall_ns` is the wall time over the span `t_ns`
+    /// is the emulated time of.
+    End { cycle: u64, t_ns: u64, wall_ns: u64 },
 }
 
 impl LogEntry {
@@ -308,7 +312,8 @@ impl LogEntry {
             LogEntry::Pin { t_ns, .. }
             | LogEntry::Rx { t_ns, .. }
             | LogEntry::Reset { t_ns, .. }
-            | LogEntry::Lag { t_ns, .. } => t_ns,
+            | LogEntry::Lag { t_ns, .. }
+            | LogEntry::End { t_ns, .. } => t_ns,
         }
     }
 }
@@ -524,6 +529,11 @@ fn parse_line(line: &str) -> Option<Option<LogEntry>> {
             t_ns,
             lag_us: parse_u64(w.next())?,
         },
+        "END" => LogEntry::End {
+            cycle,
+            t_ns,
+            wall_ns: parse_u64(w.next())?,
+        },
         _ => return None,
     };
     if w.next().is_some() {
@@ -734,12 +744,21 @@ mod tests {
         RX 80000 5000000 18\n\
         PIN 96000 6000000 gripper+ 1\n\
         PIN 96100 6006250 gripper+ 0\n\
-        LAG 97000 6062500 7000\n";
+        LAG 97000 6062500 7000\n\
+        END 98000 6125000 6126000\n";
 
     #[test]
     fn parses_every_kind_and_pairs_runs() {
         let log = PinLog::parse(LOG).expect("parses");
-        assert_eq!(log.entries.len(), 9);
+        assert_eq!(log.entries.len(), 10);
+        assert_eq!(
+            log.entries[9],
+            LogEntry::End {
+                cycle: 98000,
+                t_ns: 6_125_000,
+                wall_ns: 6_126_000
+            }
+        );
         let runs = log.runs();
         assert_eq!(runs.len(), 3);
         assert_eq!(
