@@ -381,7 +381,7 @@ fn move_runs_each_motor_for_its_ms_and_done_reports_it() {
             MOTOR_NAMES[*m], cmd[*m], e
         );
     }
-    // The longest move the device allows, on two motors at once.
+    // A move twice as long as the watchdog, kept alive by PINGs.
     let from = log.last_ns();
     let cmd = [0, 0, 1000, 0, 0];
     b.ok(Request::Move(cmd));

@@ -334,7 +334,8 @@ pub struct MotorRun {
 impl MotorRun {
     /// Length of the run in ms (None while still running).
     pub fn duration_ms(&self) -> Option<f64> {
-        self.off_ns.map(|off| (off - self.on_ns) as f64 / 1e6)
+        self.off_ns
+            .map(|off| off.saturating_sub(self.on_ns) as f64 / 1e6)
     }
 }
 
