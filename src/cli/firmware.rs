@@ -30,7 +30,7 @@ pub struct FirmwareArgs {
     /// The firmware's source folder (built with make)
     #[arg(long, value_name = "DIR", requires = "firmware")]
     pub firmware_dir: Option<PathBuf>,
-    /// Keep the harness's pin log here (default: a temporary file)
+    /// Keep the harness's pin log here (default: a temporary file, removed on exit)
     #[arg(long, value_name = "FILE", requires = "firmware")]
     pub pin_log: Option<PathBuf>,
 }
@@ -95,7 +95,9 @@ pub fn sim_device(
     let mut harness_died = false;
     while !stop.load(Ordering::SeqCst) {
         if !sim.is_running() {
-            harness_died = true;
+            // A Ctrl-C may have reached both of us at once.
+            std::thread::sleep(Duration::from_millis(100));
+            harness_died = !stop.load(Ordering::SeqCst);
             break;
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -129,6 +131,9 @@ pub fn sim_device(
             .collect::<Vec<_>>()
             .join(", ")
     );
+    if a.pin_log.is_none() {
+        let _ = std::fs::remove_file(&log);
+    }
     if harness_died {
         bail!("the firmware harness exited on its own (see its messages above)");
     }

@@ -134,7 +134,8 @@ pub fn build(firmware_dir: &Path) -> Result<FirmwareBuild, FirmwareError> {
 }
 
 /// A running `pickcell-sim`: the emulated board with UART0 on a pty.
-/// Dropping it ends the harness (SIGTERM, then SIGKILL) and waits for it.
+/// Dropping it ends the harness (SIGTERM, then SIGKILL) and waits for it;
+/// the harness also ends when the thread that started it exits.
 #[derive(Debug)]
 pub struct FirmwareSim {
     child: Child,
@@ -161,6 +162,23 @@ impl FirmwareSim {
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
+        // The harness belongs to this process: its own process group, so a
+        // Ctrl-C at the terminal reaches only us (we end it, and it removes
+        // its link), and SIGTERM when the thread that started it dies.
+        {
+            use std::os::unix::process::CommandExt;
+            cmd.process_group(0);
+            // SAFETY: prctl(PR_SET_PDEATHSIG) is async-signal-safe and only
+            // sets an attribute of the child between fork and exec.
+            unsafe {
+                cmd.pre_exec(|| {
+                    if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                    Ok(())
+                });
+            }
+        }
         let mut child = cmd.spawn().map_err(|source| FirmwareError::Spawn {
             harness: build.harness.clone(),
             source,
