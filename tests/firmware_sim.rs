@@ -1013,3 +1013,34 @@ fn sim_device_firmware_command_serves_the_emulated_board() {
         "the link is removed on exit"
     );
 }
+
+/// Many moves with every motor at once, random signed on-times (seeded):
+/// every run within +-1 ms of its command; prints the error statistics.
+#[test]
+fn timing_errors_over_many_moves_stay_within_a_tick() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(20);
+    let mut b = Board::start();
+    b.ok(Request::Hello);
+    let mut errors = Vec::new();
+    for _ in 0..20 {
+        let mut cmd = [0i32; MOTORS];
+        for c in cmd.iter_mut() {
+            *c = rng.gen_range(-150..=150);
+        }
+        let from = b.log().last_ns();
+        b.ok(Request::Move(cmd));
+        let seq = b.seq;
+        let (actual, why) = b.wait_done_pinging(seq, Duration::from_secs(5));
+        assert_eq!((actual, why), (cmd, DoneReason::Ok));
+        errors.extend(check_runs(&b.log(), from, cmd).into_iter().map(|(_, e)| e));
+    }
+    let n = errors.len() as f64;
+    let mean = errors.iter().sum::<f64>() / n;
+    let max = errors.iter().fold(0.0f64, |m, e| m.max(e.abs()));
+    println!(
+        "timing: {} runs, pin error mean {mean:+.4} ms, max |error| {max:.4} ms",
+        errors.len()
+    );
+    assert!(max <= 1.0);
+}
