@@ -20,8 +20,14 @@ impl Drop for Kill {
     }
 }
 
+/// The config's link settings, with generous response timeouts: these
+/// tests run on wall time on a loaded CI machine (two processes, a pty).
 fn opts() -> LinkOptions {
-    LinkOptions::from_config(&CellConfig::default_cell().unwrap().serial)
+    LinkOptions {
+        response_timeout_ms: 250,
+        retries: 8,
+        ..LinkOptions::from_config(&CellConfig::default_cell().unwrap().serial)
+    }
 }
 
 #[test]

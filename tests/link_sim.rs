@@ -82,9 +82,23 @@ fn a_move_runs_its_ms_and_moves_the_true_joints() {
     assert_eq!(after.elbow_rad, before.elbow_rad);
     let pose = l.sim_pose().unwrap();
     assert!(
-        (pose.joints_mdeg[0] as f64 / 1000.0 - after.base_rad.to_degrees()).abs() < 0.01,
+        (pose.joints().base_rad - after.base_rad).abs() < 1e-4,
         "{pose:?}"
     );
+    let tip = dev
+        .lock()
+        .unwrap()
+        .cell()
+        .lock()
+        .unwrap()
+        .arm
+        .tip_table_cm();
+    for k in 0..3 {
+        assert!(
+            (pose.tip_cm()[k] - tip[k]).abs() < 1e-3,
+            "{pose:?} vs {tip:?}"
+        );
+    }
 }
 
 #[test]

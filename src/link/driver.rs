@@ -75,11 +75,20 @@ mod tests {
         );
         l.hello().unwrap();
         let d: &mut dyn ArmDriver = &mut l;
-        assert_eq!(d.run_move(&[100, 0, 0, -50, 0]).unwrap(), [100, 0, 0, -50, 0]);
+        assert_eq!(
+            d.run_move(&[100, 0, 0, -50, 0]).unwrap(),
+            [100, 0, 0, -50, 0]
+        );
         d.estop().unwrap();
-        assert!(matches!(d.run_move(&[10, 0, 0, 0, 0]), Err(DriveError::EStop)));
+        assert!(matches!(
+            d.run_move(&[10, 0, 0, 0, 0]),
+            Err(DriveError::EStop)
+        ));
         d.motors_off().unwrap();
         dev.lock().unwrap().reboot(clock.now_ms());
-        assert!(matches!(d.run_move(&[10, 0, 0, 0, 0]), Err(DriveError::DeviceReset)));
+        assert!(matches!(
+            d.run_move(&[10, 0, 0, 0, 0]),
+            Err(DriveError::DeviceReset)
+        ));
     }
 }

@@ -5,6 +5,6 @@
 
 pub mod client;
 pub mod clock;
+pub mod driver;
 pub mod protocol;
 pub mod transport;
-pub mod driver;

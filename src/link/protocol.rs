@@ -365,6 +365,25 @@ pub struct SimPoseInfo {
     pub tip_um: [i64; 3],
 }
 
+impl SimPoseInfo {
+    /// The true joints (rad; gripper opening cm).
+    pub fn joints(&self) -> crate::arm::Joints {
+        let r = |mdeg: i64| (mdeg as f64 / 1000.0).to_radians();
+        crate::arm::Joints {
+            base_rad: r(self.joints_mdeg[0]),
+            shoulder_rad: r(self.joints_mdeg[1]),
+            elbow_rad: r(self.joints_mdeg[2]),
+            wrist_rad: r(self.joints_mdeg[3]),
+            gripper_cm: self.gripper_um as f64 / 10_000.0,
+        }
+    }
+
+    /// The true gripper tip, table frame (cm).
+    pub fn tip_cm(&self) -> [f64; 3] {
+        self.tip_um.map(|u| u as f64 / 10_000.0)
+    }
+}
+
 /// `SIM COUNT`'s response (simulator only).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct SimCountInfo {
