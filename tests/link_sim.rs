@@ -492,3 +492,25 @@ fn protocol_version_mismatch_is_refused() {
     drop(l);
     fake.join().unwrap();
 }
+
+#[test]
+fn a_lost_done_of_an_estopped_move_is_an_estop_error_and_forgets_the_position() {
+    let clock = VirtualClock::new();
+    let dev = device(&clock, 16, 1.0);
+    let mut l = link(&dev, &clock);
+    l.hello().unwrap();
+    l.set_position_known();
+    let t = l.start_move([2000, 0, 0, 0, 0]).unwrap();
+    clock.advance(100);
+    {
+        // someone hits the e-stop byte on the device side; its events are lost
+        let mut d = dev.lock().unwrap();
+        d.receive(&[0x18], clock.now_ms());
+        d.take_output();
+    }
+    match l.wait_move(t) {
+        Err(LinkError::Estop { .. }) => {}
+        other => panic!("expected Estop, got {other:?}"),
+    }
+    assert!(!l.position_known());
+}

@@ -565,6 +565,23 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
                         inferred: true,
                     });
                 }
+                // latched and the DONE lost: how far the motors ran is unknown
+                let port = self.port_name.clone();
+                match st.state {
+                    protocol::DeviceState::Estop => {
+                        self.position_known = false;
+                        self.estop_latched = true;
+                        return Err(LinkError::Estop { port });
+                    }
+                    protocol::DeviceState::Fault => {
+                        self.position_known = false;
+                        return Err(LinkError::Fault {
+                            port,
+                            name: self.fault.clone(),
+                        });
+                    }
+                    _ => {}
+                }
                 continue;
             }
             if now >= last_sent + hb {
