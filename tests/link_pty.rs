@@ -111,3 +111,49 @@ fn spawn_pty_serves_in_process_and_shares_the_twin() {
     drop(l);
     h.stop();
 }
+
+/// Raw lines over the pty, as from a serial terminal: NAKs, and the
+/// watchdog when the host goes silent mid-move (wall time, about 0.6 s).
+#[test]
+fn raw_terminal_session_over_the_pty_naks_and_watchdog() {
+    use pickcell::link::protocol::{self, Request};
+    use std::io::{Read, Write};
+    let cfg = CellConfig::default_cell().unwrap();
+    let h = pickcell::sim::device::spawn_pty(&cfg, 6, 1.0).unwrap();
+    let mut tty = open_serial(h.path.to_str().unwrap(), 115_200, 20).unwrap();
+    let mut got = String::new();
+    let read_until = |tty: &mut serialport::TTYPort, needle: &str, got: &mut String| {
+        let t0 = std::time::Instant::now();
+        let mut buf = [0u8; 256];
+        while !got.contains(needle) && t0.elapsed().as_secs() < 10 {
+            if let Ok(n) = tty.read(&mut buf) {
+                got.push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        }
+        assert!(got.contains(needle), "no {needle:?} in {got:?}");
+    };
+    tty.write_all(&protocol::encode_request(1, &Request::Hello))
+        .unwrap();
+    read_until(&mut tty, "@1 OK PICKCELL 1 ", &mut got);
+    tty.write_all(b"@2 PING*0000\r\n").unwrap();
+    read_until(&mut tty, "! NAK 1 CRC", &mut got);
+    tty.write_all(&[b'Z'; 150]).unwrap();
+    tty.write_all(b"\n").unwrap();
+    read_until(&mut tty, "! NAK 8 TOOLONG", &mut got);
+    tty.write_all(&protocol::encode_request(
+        3,
+        &Request::Move([0, 0, 0, 5000, 0]),
+    ))
+    .unwrap();
+    read_until(&mut tty, "@3 OK", &mut got);
+    // silence: the device stops the move by itself
+    read_until(&mut tty, "! FAULT WATCHDOG", &mut got);
+    read_until(&mut tty, "! DONE 3 ", &mut got);
+    assert!(got.contains(" WATCHDOG*"), "{got}");
+    tty.write_all(&protocol::encode_request(
+        4,
+        &Request::Move([10, 0, 0, 0, 0]),
+    ))
+    .unwrap();
+    read_until(&mut tty, "@4 ERR 7 FAULT", &mut got);
+}
