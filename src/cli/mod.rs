@@ -3,6 +3,7 @@
 
 pub mod arm;
 pub mod cell;
+pub mod firmware;
 pub mod link;
 pub mod vision;
 

@@ -6,4 +6,5 @@
 pub mod arm;
 pub mod camera;
 pub mod device;
+pub mod firmware;
 pub mod world;
