@@ -157,6 +157,8 @@ pub mod raw {
     pub struct Grasp {
         pub approach_height_cm: f64,
         pub grip_margin_cm: f64,
+        pub open_extra_cm: f64,
+        pub grip_height_cm: f64,
         pub angle_tolerance_deg: f64,
         pub pitch_preferred_deg: f64,
         pub pitch_relax_deg: f64,
@@ -306,6 +308,10 @@ pub struct Workspace {
 pub struct GraspConfig {
     pub approach_height_cm: f64,
     pub grip_margin_cm: f64,
+    /// open this much wider than the part at the approach (cm), within the opening
+    pub open_extra_cm: f64,
+    /// fingertip height above the table at the grasp (cm)
+    pub grip_height_cm: f64,
     pub angle_tolerance_rad: f64,
     pub pitch_preferred_rad: f64,
     pub pitch_relax_rad: f64,
@@ -703,6 +709,8 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
             30.0,
         )?,
         grip_margin_cm: c.within("grasp.grip_margin_cm", g.grip_margin_cm, 0.0, 4.5)?,
+        open_extra_cm: c.within("grasp.open_extra_cm", g.open_extra_cm, 0.0, 4.5)?,
+        grip_height_cm: c.within("grasp.grip_height_cm", g.grip_height_cm, 0.0, 10.0)?,
         angle_tolerance_rad: c
             .within(
                 "grasp.angle_tolerance_deg",

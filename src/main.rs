@@ -39,6 +39,8 @@ enum Command {
     Status(cli::link::StatusArgs),
     /// Run one motor of a device for DEG degrees (gripper: cm) or --ms milliseconds
     Jog(cli::link::JogArgs),
+    /// The main job on the embedded default: the whole cell against its digital twin
+    DryRun(cli::cell::DryRunArgs),
     /// The SIFT paper's repeatability test: from home to a target and back, N times
     Repeatability(cli::cell::RepeatabilityArgs),
     /// Render pictures with the simulated camera (scenes, calibration boards)
@@ -71,6 +73,7 @@ fn main() -> ExitCode {
         Command::SimDevice(a) => cli::link::sim_device(a, cli.config.as_deref()),
         Command::Status(a) => cli::link::status(a, cli.config.as_deref()),
         Command::Jog(a) => cli::link::jog(a, cli.config.as_deref()),
+        Command::DryRun(a) => cli::cell::dry_run_cmd(a, cli.config.as_deref()),
         Command::Repeatability(a) => cli::cell::repeatability_cmd(a, cli.config.as_deref()),
         Command::SimCamera(c) => cli::vision::sim_camera(c, cli.config.as_deref()),
         Command::Calibrate(c) => cli::vision::calibrate(c, cli.config.as_deref()),

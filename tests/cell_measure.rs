@@ -66,7 +66,8 @@ fn motor_calibration_recovers_the_twins_true_parameters() {
         .params()
         .clone();
     let mut probe = drv.sim_probe();
-    let cal = calibrate_motors(&mut drv, &mut probe, &cfg.motors, |_| {}).unwrap();
+    let nominal = MotorModel::new(cfg.motors, cfg.limits);
+    let cal = calibrate_motors(&mut drv, &mut probe, &nominal, &cfg.home, |_| {}).unwrap();
     for i in 0..5 {
         let f = cal.fits[i];
         for (k, got) in [f.up_per_s, f.down_per_s].into_iter().enumerate() {

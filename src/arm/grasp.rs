@@ -36,6 +36,14 @@ pub enum GraspError {
         deviation_deg: f64,
         tolerance_deg: f64,
     },
+    #[error(
+        "grasp infeasible: turned {deviation_deg:.1} deg off radial the object is {across_cm:.2} cm across the fingers, more than the {max_open_cm:.1} cm opening allows with the margin"
+    )]
+    TooWide {
+        across_cm: f64,
+        deviation_deg: f64,
+        max_open_cm: f64,
+    },
     #[error("object at ({x_cm:.1}, {y_cm:.1}) cm is outside the workspace")]
     OutsideWorkspace { x_cm: f64, y_cm: f64 },
     #[error("{stage}: {source}")]
@@ -73,6 +81,14 @@ pub fn axis_deviation(axis_rad: f64, radial_rad: f64, symmetry_rad: f64) -> f64 
     d.min(fold - d)
 }
 
+/// How wide an object of `class` is across the fingers when its long axis
+/// is `deviation_rad` off radial (cm): the grip width grows with the
+/// deviation as the long side turns across the fingers.
+pub fn across_cm(class: &ObjectClass, deviation_rad: f64) -> f64 {
+    let d = deviation_rad.abs();
+    class.grip_width_cm * d.cos() + class.length_cm * d.sin()
+}
+
 /// Check a grasp's angle feasibility; returns the deviation (rad).
 pub fn check_angle(
     model: &ArmModel,
@@ -89,6 +105,25 @@ pub fn check_angle(
         });
     }
     Ok(dev)
+}
+
+/// Check that the object, turned `dev` off radial, fits the open gripper
+/// with the margin.
+fn check_fits(
+    grasp: &GraspConfig,
+    gripper_cm: Range,
+    class: &ObjectClass,
+    dev: f64,
+) -> Result<(), GraspError> {
+    let across = across_cm(class, dev);
+    if across + grasp.grip_margin_cm > gripper_cm.max {
+        return Err(GraspError::TooWide {
+            across_cm: across,
+            deviation_deg: dev.to_degrees(),
+            max_open_cm: gripper_cm.max,
+        });
+    }
+    Ok(())
 }
 
 /// Plans picks and places for one cell.
@@ -118,9 +153,10 @@ impl GraspPlanner {
             .map_err(|source| GraspError::Unreachable { stage, source })
     }
 
-    /// Opening for a class: grip width plus margin, within the gripper's range.
-    pub fn open_cm(&self, class: &ObjectClass) -> f64 {
-        (class.grip_width_cm + self.grasp.grip_margin_cm)
+    /// Opening for a class lying `deviation_rad` off radial: its extent
+    /// across the fingers plus the margin and the extra, within the gripper's range.
+    pub fn open_cm(&self, class: &ObjectClass, deviation_rad: f64) -> f64 {
+        (across_cm(class, deviation_rad) + self.grasp.grip_margin_cm + self.grasp.open_extra_cm)
             .clamp(self.gripper_cm.min, self.gripper_cm.max)
     }
 
@@ -172,10 +208,11 @@ impl GraspPlanner {
             });
         }
         let dev = check_angle(&self.model, &self.grasp, class, pose)?;
-        let z = class.height_cm * 0.5;
+        check_fits(&self.grasp, self.gripper_cm, class, dev)?;
+        let z = self.grasp.grip_height_cm.min(class.height_cm * 0.5);
         self.plan_at(
             [pose.x_cm, pose.y_cm, z],
-            self.open_cm(class),
+            self.open_cm(class, dev),
             self.closed_cm(class),
             dev,
             ["pick approach", "pick grasp"],
@@ -189,7 +226,7 @@ impl GraspPlanner {
         self.plan_at(
             [x, y, z],
             self.closed_cm(class),
-            self.open_cm(class),
+            self.open_cm(class, 0.0),
             0.0,
             ["place approach", "place release"],
         )

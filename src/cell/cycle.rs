@@ -106,8 +106,11 @@ pub struct CycleTimings {
     pub placing_ms: f64,
     /// picking + placing
     pub pick_and_place_ms: f64,
-    /// the whole cycle, looks, motions and confirmations included
+    /// the whole cycle, looks, motions and confirmations included (motions
+    /// in arm time)
     pub complete_ms: f64,
+    /// wall time of all motions (homing included), for converting to arm time
+    pub motion_wall_ms: f64,
 }
 
 /// The result of one cycle.
@@ -148,6 +151,9 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     place: Option<GraspPlan>,
     /// objects of the chosen class near the place spot before the pick
     place_count_before: usize,
+    /// objects whose pick failed in an earlier cycle: left alone while they
+    /// are still seen where they were
+    failed: Vec<Sighting>,
     report: CycleReport,
     /// events queued by actions
     pending: Vec<Event>,
@@ -190,6 +196,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             pick: None,
             place: None,
             place_count_before: 0,
+            failed: Vec::new(),
             report: blank_report(),
             pending: Vec::new(),
         }
@@ -230,7 +237,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             r
         });
         if r.timings.complete_ms == 0.0 {
-            r.timings.complete_ms = self.now() - t0;
+            r.timings.complete_ms = self.now() - t0 + r.timings.motion_wall_ms * (self.speed - 1.0);
         }
         r
     }
@@ -286,6 +293,12 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                             self.report.timings.descriptors_ms = look.descriptors_ms;
                             self.report.timings.matching_ms = look.matching_ms;
                         }
+                        // forget failed objects that are no longer there
+                        self.failed.retain(|f| {
+                            look.sightings.iter().any(|s| {
+                                s.class == f.class && (s.x_cm - f.x_cm).hypot(s.y_cm - f.y_cm) < 1.0
+                            })
+                        });
                         self.look = Some(look);
                         self.pending.push(Event::FrameCaptured);
                     }
@@ -321,7 +334,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             Action::Execute(m) => {
                 let t = self.now();
                 let r = self.execute(m);
-                let dt = self.arm_ms(self.now() - t);
+                let wall = self.now() - t;
+                self.report.timings.motion_wall_ms += wall;
+                let dt = self.arm_ms(wall);
                 match m {
                     Motion::Pick => self.report.timings.picking_ms += dt,
                     Motion::Place => self.report.timings.placing_ms += dt,
@@ -340,10 +355,16 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 if outcome == Outcome::Success {
                     r.message = None;
                 }
+                if outcome == Outcome::PickNotConfirmed
+                    && let Some(c) = &self.chosen
+                {
+                    self.failed.push(c.clone());
+                }
                 r.target = self.chosen.clone();
                 r.skipped = self.skipped.clone();
                 r.timings.pick_and_place_ms = r.timings.picking_ms + r.timings.placing_ms;
-                r.timings.complete_ms = self.now() - cycle_t0;
+                r.timings.complete_ms =
+                    self.now() - cycle_t0 + r.timings.motion_wall_ms * (self.speed - 1.0);
                 return Some(r);
             }
         }
@@ -363,9 +384,10 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             .iter()
             .filter(|s| (s.x_cm - px).hypot(s.y_cm - py) > zone)
             .filter(|s| {
-                !self.skipped.iter().any(|(k, _)| {
+                let near = |k: &Sighting| {
                     k.class == s.class && (k.x_cm - s.x_cm).hypot(k.y_cm - s.y_cm) < 1.0
-                })
+                };
+                !self.skipped.iter().any(|(k, _)| near(k)) && !self.failed.iter().any(near)
             })
             .cloned()
             .collect();
@@ -426,7 +448,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             }
             Err(e) => {
                 let reason = match e {
-                    GraspError::AngleInfeasible { .. } => SkipReason::GraspInfeasible,
+                    GraspError::AngleInfeasible { .. } | GraspError::TooWide { .. } => {
+                        SkipReason::GraspInfeasible
+                    }
                     GraspError::OutsideWorkspace { .. } | GraspError::Unreachable { .. } => {
                         SkipReason::OutOfReach
                     }

@@ -182,6 +182,16 @@ impl MotorCalibration {
     }
 }
 
+/// Where the motor calibration runs its pulses: upper arm up, forearm up,
+/// wrist bent down 40 deg (room both ways for every joint, far from the table).
+pub const CALIBRATION_POSE: Joints = Joints {
+    base_rad: 0.0,
+    shoulder_rad: std::f64::consts::FRAC_PI_2,
+    elbow_rad: 0.0,
+    wrist_rad: -40.0 * std::f64::consts::PI / 180.0,
+    gripper_cm: 2.0,
+};
+
 /// Travel of the calibration pulses per motor (rad; gripper cm): take-up
 /// (beyond twice the nominal backlash), short and long. From home every
 /// joint has room for their sum both ways.
@@ -228,9 +238,21 @@ fn pulse<D: ArmDriver, P: JointProbe>(
 pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
     driver: &mut D,
     probe: &mut P,
-    nominal: &MotorModelConfig,
+    nominal_model: &MotorModel,
+    home: &Joints,
     mut progress: impl FnMut(&str),
 ) -> Result<MotorCalibration, MeasureError> {
+    // Pulses run from a pose with the arm raised, so that no joint meets the
+    // table or an end stop; the arm goes there and back with the nominal model.
+    let mut state = JointState::at(*home);
+    drive_to(
+        driver,
+        nominal_model,
+        &mut state,
+        &CALIBRATION_POSE,
+        PlanMode::Concurrent,
+    )?;
+    let nominal = &nominal_model.cfg;
     let names = crate::config::MOTOR_NAMES;
     let mut fits = [MotorFit {
         up_per_s: 0.0,

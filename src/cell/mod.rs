@@ -3,5 +3,7 @@
 
 pub mod cycle;
 pub mod drive;
+pub mod dryrun;
+pub mod eyes;
 pub mod measure;
 pub mod state;

@@ -335,11 +335,12 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
     };
     let quiet = a.json;
     operator_homes(&arm, &cfg)?;
-    let cal: MotorCalibration = calibrate_motors(&mut arm.driver, &mut probe, &nominal.cfg, |m| {
-        if !quiet {
-            eprintln!("  calibrating {m} ...");
-        }
-    })?;
+    let cal: MotorCalibration =
+        calibrate_motors(&mut arm.driver, &mut probe, &nominal, &cfg.home, |m| {
+            if !quiet {
+                eprintln!("  calibrating {m} ...");
+            }
+        })?;
     let measured = cal.apply(&nominal.cfg);
     let file = MotorsFile {
         motors: to_raw_motors(&measured),
@@ -409,5 +410,173 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
             );
         }
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args, Debug)]
+pub struct DryRunArgs {
+    /// Pick cycles to run
+    #[arg(long, default_value_t = 3)]
+    pub cycles: usize,
+    /// Seed of the twin (true arm parameters) and of the scattered objects
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Localizer (default: localizer.kind of the config)
+    #[arg(long, value_parser = ["sift", "unet"])]
+    pub localizer: Option<String>,
+    /// Simulated motion runs this many times faster than real time (the
+    /// watchdog and protocol timeouts stay in wall time); reported times are arm time
+    #[arg(long, default_value_t = 10.0)]
+    pub speed: f64,
+    /// Move one motor at a time (the baseline for cycle times)
+    #[arg(long)]
+    pub sequential: bool,
+    /// Re-run the camera and table calibration against the simulated camera
+    /// instead of using the shipped calibration files
+    #[arg(long)]
+    pub recalibrate: bool,
+    /// Objects scattered on the table at a time
+    #[arg(long, default_value_t = 4)]
+    pub objects: usize,
+    /// Motor model from `calibrate motors` (default: the config's nominal one)
+    #[arg(long, value_name = "FILE")]
+    pub motors: Option<PathBuf>,
+    /// Calibrate the twin's motors first (as `calibrate motors --sim` would) and use that model
+    #[arg(long)]
+    pub calibrate_motors: bool,
+    /// Do not have the operator put the arm back at home before each cycle
+    /// (dead-reckoning drift then accumulates over the run)
+    #[arg(long)]
+    pub no_rehome: bool,
+    /// Write report.json, cycles.csv, timings.png and table.png here
+    #[arg(long, value_name = "DIR", default_value = "report")]
+    pub report: PathBuf,
+    /// Print the summary as JSON on stdout
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The whole cell against its digital twin.
+pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
+    use pickcell::arm::motion::PlanMode;
+    use pickcell::cell::dryrun::{DryRunOptions, dry_run, write_report};
+    use pickcell::config::LocalizerKind;
+    let cfg = load_config(config)?;
+    if a.cycles == 0 {
+        bail!("--cycles must be at least 1");
+    }
+    let localizer = match a.localizer.as_deref() {
+        Some("unet") => LocalizerKind::Unet,
+        Some(_) => LocalizerKind::Sift,
+        None => cfg.localizer.kind,
+    };
+    let motors = match &a.motors {
+        Some(p) => Some(motor_model(&cfg, Some(p))?),
+        None => None,
+    };
+    let map = if a.recalibrate {
+        if !a.json {
+            eprintln!("calibrating the simulated camera and table ...");
+        }
+        Some(pickcell::cell::dryrun::recalibrate(&cfg, 1)?)
+    } else {
+        None
+    };
+    let opts = DryRunOptions {
+        cycles: a.cycles,
+        seed: a.seed,
+        camera_seed: 1,
+        localizer,
+        speed: a.speed,
+        mode: if a.sequential {
+            PlanMode::Sequential
+        } else {
+            PlanMode::Concurrent
+        },
+        objects: a.objects,
+        motors,
+        map,
+        rehome: !a.no_rehome,
+        calibrate_motors: a.calibrate_motors,
+    };
+    let quiet = a.json;
+    let n = a.cycles;
+    let mut ok = 0;
+    let rep = dry_run(&cfg, &opts, |k, row| {
+        if row.outcome == pickcell::cell::state::Outcome::Success {
+            ok += 1;
+        }
+        if !quiet {
+            eprint!(
+                "\rcycle {k}/{n}: {:<20} successes {ok}/{k}   ",
+                row.outcome.as_str()
+            );
+            let _ = std::io::stderr().flush();
+        }
+    })?;
+    if !quiet {
+        eprintln!();
+    }
+    let files = write_report(&cfg, &rep, &a.report)?;
+    if a.json {
+        println!(
+            "{}",
+            json!({
+                "cycles": rep.cycles,
+                "successes": rep.successes,
+                "success_rate": rep.success_rate,
+                "median_cycle_s": rep.median_cycle_s,
+                "median_locate_ms": rep.median_locate_ms,
+                "failures": rep.failures,
+            })
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "{:>5} {:<20} {:<12} {:>14} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "cycle",
+        "outcome",
+        "object",
+        "target cm",
+        "err cm",
+        "recog ms",
+        "pick s",
+        "place s",
+        "cycle s"
+    );
+    for r in &rep.rows {
+        let t = &r.timings;
+        println!(
+            "{:>5} {:<20} {:<12} {:>14} {:>8} {:>8.0} {:>8.1} {:>8.1} {:>8.1}",
+            r.cycle,
+            r.outcome.as_str(),
+            r.class.clone().unwrap_or_else(|| "-".into()),
+            r.target_cm
+                .map(|c| format!("({:.1}, {:.1})", c[0], c[1]))
+                .unwrap_or_else(|| "-".into()),
+            r.error_cm
+                .map(|e| format!("{e:.2}"))
+                .unwrap_or_else(|| "-".into()),
+            t.recognition_ms,
+            t.picking_ms / 1000.0,
+            t.placing_ms / 1000.0,
+            t.complete_ms / 1000.0
+        );
+    }
+    println!(
+        "{} of {} cycles succeeded ({:.0} %); median cycle {:.1} s (arm time, {} moves), median recognition {:.0} ms ({})",
+        rep.successes,
+        rep.cycles,
+        rep.success_rate * 100.0,
+        rep.median_cycle_s,
+        rep.mode,
+        rep.median_locate_ms,
+        rep.localizer
+    );
+    for (why, n) in &rep.failures {
+        println!("  {why}: {n}");
+    }
+    let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
+    println!("wrote {}", names.join(", "));
     Ok(ExitCode::SUCCESS)
 }

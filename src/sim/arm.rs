@@ -163,11 +163,15 @@ impl SimArm {
     }
 
     /// Put the arm somewhere by hand (as an operator would), motors off.
+    /// The gears are left with an unknown part of their play still to take
+    /// up (up to half the backlash), whichever way the next move goes.
     pub fn set_joints(&mut self, j: Joints) {
         let a = j.to_array();
         for (i, v) in a.iter().enumerate() {
             let s = self.params.stops[i];
             self.joints[i] = v.clamp(s.min, s.max);
+            self.last_dir[i] = 0;
+            self.slack[i] = self.params.backlash[i] * self.rng.gen_range(0.0..0.5);
         }
     }
 
@@ -231,9 +235,41 @@ impl SimArm {
         let mut after = (before + f64::from(dir) * travel).clamp(stops.min, stops.max);
         if i == 4 {
             after = self.gripper(world, before, after);
+        } else if (1..4).contains(&i) {
+            after = self.stop_at_table(i, before, after);
         }
         self.joints[i] = after;
         self.carry(world);
+    }
+
+    /// Lowest point of the fingers above the table (cm) with joint `i` at `v`.
+    fn tip_z_with(&self, i: usize, v: f64) -> f64 {
+        let mut a = self.joints;
+        a[i] = v;
+        self.model.fk_base(&Joints::from_array(a)).tip_cm[2]
+    }
+
+    /// The table is solid: a pitch joint that would push the fingertips
+    /// below its surface stalls where they touch it (as the real arm's
+    /// clutch slips), silently.
+    fn stop_at_table(&self, i: usize, before: f64, after: f64) -> f64 {
+        if self.tip_z_with(i, after) >= 0.0 {
+            return after;
+        }
+        if self.tip_z_with(i, before) < 0.0 {
+            // already touching (or started below): do not dig further in
+            return before;
+        }
+        let (mut lo, mut hi) = (before, after);
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if self.tip_z_with(i, mid) >= 0.0 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
     }
 
     /// The gripper moves from `before` to `after` (cm): grasp, stall on a

@@ -42,6 +42,10 @@ pub struct ScatterOptions {
     pub gap_cm: f64,
     /// keep this far from the place spot (cm)
     pub place_clear_cm: f64,
+    /// lay each object with its long axis within this angle of the arm's
+    /// radial direction (rad), as an operator or a feeder would for an arm
+    /// without wrist roll; None: any orientation
+    pub radial_spread_rad: Option<f64>,
 }
 
 impl Default for ScatterOptions {
@@ -52,6 +56,7 @@ impl Default for ScatterOptions {
             margin_cm: 2.5,
             gap_cm: 0.5,
             place_clear_cm: 5.0,
+            radial_spread_rad: None,
         }
     }
 }
@@ -85,7 +90,19 @@ impl World {
                 }
                 let x = rng.gen_range(ws.x_cm.min + m..ws.x_cm.max - m);
                 let y = rng.gen_range(ws.y_cm.min + m..ws.y_cm.max - m);
-                let angle = rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI);
+                let angle = match opts.radial_spread_rad {
+                    Some(s) if s > 0.0 => {
+                        let radial = (y - cfg.table.base_y_cm).atan2(x - cfg.table.base_x_cm);
+                        let flip = if rng.gen_bool(0.5) {
+                            std::f64::consts::PI
+                        } else {
+                            0.0
+                        };
+                        radial + flip + rng.gen_range(-s..s)
+                    }
+                    Some(_) => (y - cfg.table.base_y_cm).atan2(x - cfg.table.base_x_cm),
+                    None => rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
+                };
                 let clear_of_others = w.objects.iter().all(|o| {
                     let r = cfg.classes[o.class].length_cm / 2.0 + half + opts.gap_cm;
                     (o.x_cm - x).hypot(o.y_cm - y) > r

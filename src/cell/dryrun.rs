@@ -1,0 +1,478 @@
+//! The dry run: the whole cell against its digital twin. The simulated
+//! device runs on a pseudo-terminal (so the real serial code path runs), the
+//! simulated camera renders the twin's table and arm, the shipped
+//! calibration (or one made now against the simulated camera) maps pixels to
+//! table cm, and N pick cycles run through the state machine. The twin's
+//! truth is used only to score the run (true error, success), never to
+//! control it.
+//!
+//! Between cycles the twin's "operator" empties the place spot (a bin) and,
+//! when no object is left to pick, scatters a new set on the table.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use super::cycle::{Cycle, CycleReport, CycleTimings};
+use super::drive::LinkDriver;
+use super::eyes::{CellLocalizer, LiveSimCamera, VisionEyes};
+use super::state::{CellState, Outcome};
+use crate::arm::motion::{MotorModel, PlanMode};
+use crate::config::{CellConfig, LocalizerKind};
+use crate::link::client::{ArmLink, LinkError, LinkOptions};
+use crate::link::clock::SystemClock;
+use crate::link::transport::{TransportError, open_serial};
+use crate::sim::arm::SimCell;
+use crate::sim::camera::SimCamera;
+use crate::sim::device::{SimError, spawn_pty};
+use crate::sim::world::{ScatterOptions, World};
+use crate::vision::VisionError;
+use crate::vision::calibration::TableMap;
+use crate::vision::sift::{SiftLocalizer, SiftOptions, load_database};
+
+#[derive(Debug, thiserror::Error)]
+pub enum DryRunError {
+    #[error("simulated device: {0}")]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    #[error(transparent)]
+    Vision(#[from] VisionError),
+    #[error("{0}")]
+    Setting(String),
+}
+
+/// What the dry run does.
+#[derive(Debug, Clone)]
+pub struct DryRunOptions {
+    pub cycles: usize,
+    /// seed of the twin (true arm parameters) and of the scattered objects
+    pub seed: u64,
+    /// seed of the simulated camera's true intrinsics and pose (the shipped
+    /// calibration was made against camera seed 1)
+    pub camera_seed: u64,
+    pub localizer: LocalizerKind,
+    pub speed: f64,
+    pub mode: PlanMode,
+    /// objects scattered at a time
+    pub objects: usize,
+    /// motor model (None: the config's nominal one)
+    pub motors: Option<MotorModel>,
+    /// table map to use (None: load the config's calibration files)
+    pub map: Option<TableMap>,
+    /// the operator puts the arm back at home and confirms it before every
+    /// cycle (false: only once, so dead-reckoning drift accumulates)
+    pub rehome: bool,
+    /// measure the twin's motors first (`calibrate motors`) and use that model
+    pub calibrate_motors: bool,
+}
+
+/// One cycle's line of the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct CycleRow {
+    pub cycle: usize,
+    pub outcome: Outcome,
+    pub class: Option<String>,
+    /// where the controller aimed (table cm)
+    pub target_cm: Option<[f64; 2]>,
+    /// where the object truly was (table cm)
+    pub true_cm: Option<[f64; 2]>,
+    /// |target - truth| in the table plane (cm)
+    pub error_cm: Option<f64>,
+    pub attempts: u8,
+    pub moves: usize,
+    pub timings: CycleTimings,
+    pub message: Option<String>,
+}
+
+/// The dry run's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct DryRunReport {
+    pub cycles: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    /// median complete cycle (arm time), s
+    pub median_cycle_s: f64,
+    /// median object recognition (capture + locate + map), ms
+    pub median_locate_ms: f64,
+    pub failures: BTreeMap<String, usize>,
+    pub localizer: String,
+    pub mode: String,
+    pub speed: f64,
+    pub seed: u64,
+    pub rows: Vec<CycleRow>,
+}
+
+pub fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// Build the localizer the config names.
+pub fn make_localizer(cfg: &CellConfig, kind: LocalizerKind) -> Result<CellLocalizer, DryRunError> {
+    match kind {
+        LocalizerKind::Sift => {
+            let opts = SiftOptions::from_config(cfg);
+            let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
+            let models = load_database(&cfg.localizer.sift_models, &names, &opts)?;
+            Ok(CellLocalizer::Sift(SiftLocalizer::new(models, opts)?))
+        }
+        LocalizerKind::Unet => make_unet(cfg),
+    }
+}
+
+fn make_unet(_cfg: &CellConfig) -> Result<CellLocalizer, DryRunError> {
+    Err(DryRunError::Setting(
+        "localizer `unet` is not available in this build".into(),
+    ))
+}
+
+/// The twin's operator lays parts with their long axis within this angle of
+/// radial (the grasp tolerance is 25 deg, so some are correctly left alone).
+pub const RADIAL_SPREAD_DEG: f64 = 35.0;
+
+/// Objects the operator would consider "still to pick": outside the place zone.
+fn pickable(cfg: &CellConfig, w: &World) -> usize {
+    let [px, py] = cfg.place_cm;
+    w.objects
+        .iter()
+        .filter(|o| (o.x_cm - px).hypot(o.y_cm - py) > cfg.cycle.place_zone_cm)
+        .count()
+}
+
+fn lock(c: &Arc<Mutex<SimCell>>) -> std::sync::MutexGuard<'_, SimCell> {
+    c.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Run the dry run; `progress(cycle, report)` is called after each cycle.
+pub fn dry_run(
+    cfg: &CellConfig,
+    opts: &DryRunOptions,
+    mut progress: impl FnMut(usize, &CycleRow),
+) -> Result<DryRunReport, DryRunError> {
+    if !(opts.speed.is_finite() && opts.speed > 0.0) {
+        return Err(DryRunError::Setting(format!(
+            "speed must be a positive number, got {}",
+            opts.speed
+        )));
+    }
+    let handle = spawn_pty(cfg, opts.seed, opts.speed)?;
+    let port = handle.path.display().to_string();
+    let tty = open_serial(&port, cfg.serial.baud, 2)?;
+    let mut link = ArmLink::new(
+        tty,
+        SystemClock::new(),
+        port,
+        LinkOptions::from_config(&cfg.serial),
+    );
+    link.hello()?;
+    let map = match &opts.map {
+        Some(m) => m.clone(),
+        None => TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?,
+    };
+    let camera = SimCamera::for_cell(cfg, opts.camera_seed)?;
+    let eyes = VisionEyes::new(
+        cfg,
+        LiveSimCamera::new(camera, handle.cell.clone(), opts.seed),
+        make_localizer(cfg, opts.localizer)?,
+        map,
+    );
+    let mut driver = LinkDriver::new(link);
+    let mut motors = opts.motors.clone();
+    if opts.calibrate_motors {
+        let nominal = motors
+            .clone()
+            .unwrap_or_else(|| MotorModel::new(cfg.motors, cfg.limits));
+        let mut probe = driver.sim_probe();
+        let cal =
+            super::measure::calibrate_motors(&mut driver, &mut probe, &nominal, &cfg.home, |_| {})
+                .map_err(|e| DryRunError::Setting(format!("motor calibration: {e}")))?;
+        motors = Some(MotorModel::new(cal.apply(&nominal.cfg), cfg.limits));
+        // the operator puts the arm back at home after calibrating
+        lock(&handle.cell).arm.set_joints(cfg.home);
+    }
+    let mut cycle = Cycle::new(cfg, eyes, driver, SystemClock::new());
+    cycle.mode = opts.mode;
+    cycle.speed = opts.speed;
+    if let Some(m) = &motors {
+        cycle.set_motor_model(m.clone());
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xD2F_2C0FFEE);
+    let scatter = ScatterOptions {
+        count: opts.objects,
+        radial_spread_rad: Some(RADIAL_SPREAD_DEG.to_radians()),
+        ..ScatterOptions::default()
+    };
+    {
+        let mut c = lock(&handle.cell);
+        c.world = World::scatter(cfg, &scatter, &mut rng);
+    }
+    // The operator confirms the arm stands at home (the twin starts there).
+    cycle.confirm_home();
+    let mut rows = Vec::new();
+    for k in 0..opts.cycles {
+        let before = {
+            let mut c = lock(&handle.cell);
+            // the operator refills the table when it is empty or the cell
+            // said there was nothing it could pick
+            let refill = pickable(cfg, &c.world) == 0
+                || rows.last().is_some_and(|r: &CycleRow| {
+                    matches!(r.outcome, Outcome::NothingPickable | Outcome::NoObject)
+                });
+            if refill {
+                c.world = World::scatter(cfg, &scatter, &mut rng);
+            }
+            c.world.clone()
+        };
+        if opts.rehome && k > 0 && cycle.state == CellState::Ready {
+            // the operator puts the arm at home by hand and confirms it
+            lock(&handle.cell).arm.set_joints(cfg.home);
+            cycle.confirm_home();
+        }
+        if !matches!(cycle.state, CellState::Ready) {
+            // After a fault the operator clears the device, puts the arm at
+            // home by hand and confirms it, as on a real cell.
+            lock(&handle.cell).arm.set_joints(cfg.home);
+            let reset = cycle.driver.link.borrow_mut().reset();
+            if let Err(e) = reset {
+                tracing::warn!("dry run: RESET after a fault: {e}");
+            }
+            if cycle.state == CellState::EStopped {
+                cycle.estop_cleared();
+            }
+            cycle.confirm_home();
+        }
+        let r: CycleReport = cycle.run_cycle();
+        {
+            let c = lock(&handle.cell);
+            tracing::debug!(
+                cycle = k + 1,
+                outcome = r.outcome.as_str(),
+                tip = ?c.arm.tip_table_cm(),
+                held = ?c.arm.held(),
+                world = ?c.world.objects.iter().map(|o| (o.class, (o.x_cm * 10.0).round() / 10.0, (o.y_cm * 10.0).round() / 10.0, (o.z_cm * 10.0).round() / 10.0)).collect::<Vec<_>>(),
+                "dry run: the twin after the cycle"
+            );
+        }
+        let row = score(cfg, k + 1, &r, &before);
+        progress(k + 1, &row);
+        rows.push(row);
+        // the operator empties the bin at the place spot
+        let mut c = lock(&handle.cell);
+        let [px, py] = cfg.place_cm;
+        let zone = cfg.cycle.place_zone_cm;
+        c.world
+            .objects
+            .retain(|o| o.held || (o.x_cm - px).hypot(o.y_cm - py) > zone);
+    }
+    drop(cycle);
+    handle.stop();
+    Ok(summarize(opts, rows))
+}
+
+/// Compare a cycle's target with the twin's truth before the cycle.
+fn score(cfg: &CellConfig, k: usize, r: &CycleReport, before: &World) -> CycleRow {
+    let target = r.target.as_ref();
+    let truth = target.and_then(|t| {
+        before
+            .objects
+            .iter()
+            .filter(|o| o.class == t.class)
+            .map(|o| ([o.x_cm, o.y_cm], (o.x_cm - t.x_cm).hypot(o.y_cm - t.y_cm)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    });
+    CycleRow {
+        cycle: k,
+        outcome: r.outcome,
+        class: target.and_then(|t| cfg.classes.get(t.class).map(|c| c.name.clone())),
+        target_cm: target.map(|t| [t.x_cm, t.y_cm]),
+        true_cm: truth.map(|t| t.0),
+        error_cm: truth.map(|t| t.1),
+        attempts: r.attempts,
+        moves: r.moves,
+        timings: r.timings,
+        message: r.message.clone(),
+    }
+}
+
+fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
+    let successes = rows
+        .iter()
+        .filter(|r| r.outcome == Outcome::Success)
+        .count();
+    let mut failures = BTreeMap::new();
+    for r in rows.iter().filter(|r| r.outcome != Outcome::Success) {
+        *failures.entry(r.outcome.as_str().to_string()).or_insert(0) += 1;
+    }
+    let mut cyc: Vec<f64> = rows
+        .iter()
+        .map(|r| r.timings.complete_ms / 1000.0)
+        .collect();
+    let mut loc: Vec<f64> = rows.iter().map(|r| r.timings.recognition_ms).collect();
+    DryRunReport {
+        cycles: rows.len(),
+        successes,
+        success_rate: if rows.is_empty() {
+            0.0
+        } else {
+            successes as f64 / rows.len() as f64
+        },
+        median_cycle_s: median(&mut cyc),
+        median_locate_ms: median(&mut loc),
+        failures,
+        localizer: match opts.localizer {
+            LocalizerKind::Sift => "sift".into(),
+            LocalizerKind::Unet => "unet".into(),
+        },
+        mode: match opts.mode {
+            PlanMode::Concurrent => "concurrent".into(),
+            PlanMode::Sequential => "sequential".into(),
+        },
+        speed: opts.speed,
+        seed: opts.seed,
+        rows,
+    }
+}
+
+/// Write `report.json`, `cycles.csv`, `timings.png` and `table.png` into `dir`.
+pub fn write_report(
+    cfg: &CellConfig,
+    rep: &DryRunReport,
+    dir: &Path,
+) -> Result<Vec<PathBuf>, DryRunError> {
+    let io = |p: &Path, e: std::io::Error| DryRunError::Setting(format!("{}: {e}", p.display()));
+    std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    let json = dir.join("report.json");
+    let text = serde_json::to_string_pretty(rep)
+        .map_err(|e| DryRunError::Setting(format!("report: {e}")))?;
+    std::fs::write(&json, text).map_err(|e| io(&json, e))?;
+    let csv = dir.join("cycles.csv");
+    let mut s = String::from(
+        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message\n",
+    );
+    let f = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_default();
+    for r in &rep.rows {
+        let t = &r.timings;
+        s.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\"\n",
+            r.cycle,
+            r.outcome.as_str(),
+            r.class.clone().unwrap_or_default(),
+            f(r.target_cm.map(|c| c[0])),
+            f(r.target_cm.map(|c| c[1])),
+            f(r.true_cm.map(|c| c[0])),
+            f(r.true_cm.map(|c| c[1])),
+            f(r.error_cm),
+            r.attempts,
+            r.moves,
+            t.descriptors_ms,
+            t.matching_ms,
+            t.recognition_ms,
+            t.picking_ms,
+            t.placing_ms,
+            t.pick_and_place_ms,
+            t.complete_ms,
+            r.message.clone().unwrap_or_default().replace('"', "'")
+        ));
+    }
+    std::fs::write(&csv, s).map_err(|e| io(&csv, e))?;
+    let bars: Vec<crate::plot::TimingBar> = rep
+        .rows
+        .iter()
+        .map(|r| {
+            let t = &r.timings;
+            let rec = t.recognition_ms / 1000.0;
+            let pick = t.picking_ms / 1000.0;
+            let place = t.placing_ms / 1000.0;
+            crate::plot::TimingBar {
+                label: r.cycle.to_string(),
+                recognition_s: rec,
+                picking_s: pick,
+                placing_s: place,
+                other_s: (t.complete_ms / 1000.0 - rec - pick - place).max(0.0),
+            }
+        })
+        .collect();
+    let timings = dir.join("timings.png");
+    crate::plot::draw_timing_bars(
+        &bars,
+        &format!(
+            "Cycle phases ({} localizer, {} moves), arm time",
+            rep.localizer, rep.mode
+        ),
+        &timings,
+    )
+    .map_err(|e| DryRunError::Setting(e.to_string()))?;
+    let marks: Vec<crate::plot::PickMark> = rep
+        .rows
+        .iter()
+        .filter_map(|r| {
+            Some(crate::plot::PickMark {
+                target_cm: r.target_cm?,
+                true_cm: r.true_cm,
+                success: r.outcome == Outcome::Success,
+            })
+        })
+        .collect();
+    let table = dir.join("table.png");
+    crate::plot::draw_table_picks(cfg, &marks, &table)
+        .map_err(|e| DryRunError::Setting(e.to_string()))?;
+    Ok(vec![json, csv, timings, table])
+}
+
+/// Re-run the integrator's calibration procedure against the simulated
+/// camera, as `scripts/make-sim-calibration.sh` does with the CLI: 15
+/// chessboard views (9x6, 25 mm) for the camera, a 9x6 board of 20 mm lying
+/// at (7, 15) cm for the table.
+pub fn recalibrate(cfg: &CellConfig, camera_seed: u64) -> Result<TableMap, DryRunError> {
+    use crate::sim::camera::BoardPose;
+    use crate::vision::calibration::{
+        BoardOnTable, BoardSpec, calibrate_camera, calibrate_table_board,
+    };
+    use opencv::core::Vector;
+    use opencv::imgcodecs::imwrite;
+    let camera = SimCamera::for_cell(cfg, camera_seed)?;
+    let dir = std::env::temp_dir().join(format!("pickcell-cal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| DryRunError::Setting(format!("{}: {e}", dir.display())))?;
+    let spec = BoardSpec::parse("9x6", 25.0)?;
+    let poses = camera.calibration_poses(9, 6, 2.5, 15, 1);
+    let mut files = Vec::new();
+    for (i, p) in poses.iter().enumerate() {
+        let m = camera.render_board(p, 1 + i as u64)?;
+        let f = dir.join(format!("board{:02}.png", i + 1));
+        imwrite(&f.to_string_lossy(), &m, &Vector::new()).map_err(VisionError::cv("imwrite"))?;
+        files.push(f);
+    }
+    let cam = calibrate_camera(&files, &spec, false);
+    let _ = std::fs::remove_dir_all(&dir);
+    let cam = cam?;
+    let table_spec = BoardSpec::parse("9x6", 20.0)?;
+    let pose = BoardPose::flat(9, 6, 2.0, 7.0, 15.0);
+    let m = camera.render_board(&pose, 1)?;
+    let table = calibrate_table_board(
+        &cam,
+        &m,
+        Path::new("simulated table board"),
+        &BoardOnTable {
+            board: table_spec,
+            origin_cm: [7.0, 15.0],
+            x_axis_deg: 0.0,
+        },
+    )?;
+    Ok(TableMap::new(cam, table)?)
+}

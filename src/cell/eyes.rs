@@ -1,0 +1,165 @@
+//! The cell's [`Eyes`]: a frame source, a localizer and the calibrated
+//! pixel -> table map, turned into table-cm sightings. The same code serves
+//! the real camera (`pickcell pick`) and the simulated camera looking at the
+//! twin (`pickcell dry-run`): the simulated one renders the twin's true
+//! table and arm each time it is asked, like a camera would see them.
+
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use super::cycle::{Eyes, EyesError, Look, Sighting};
+use crate::config::CellConfig;
+use crate::sim::arm::SimCell;
+use crate::sim::camera::SimCamera;
+use crate::vision::calibration::TableMap;
+use crate::vision::sift::SiftLocalizer;
+use crate::vision::{Detection, Frame, FrameSource, Localizer, VisionError};
+
+/// The localizers the cell can use, with their phase timings.
+pub enum CellLocalizer {
+    Sift(SiftLocalizer),
+    /// any other localizer (timings: all of it counts as descriptors)
+    Other(Box<dyn Localizer>),
+}
+
+impl CellLocalizer {
+    /// Locate, returning the detections and (descriptor, matching) ms.
+    pub fn locate_timed(
+        &mut self,
+        frame: &Frame,
+    ) -> Result<(Vec<Detection>, f64, f64), VisionError> {
+        match self {
+            CellLocalizer::Sift(s) => {
+                let d = s.locate(frame)?;
+                let t = s.last_timing;
+                Ok((d, t.detect_ms, t.match_ms + t.fit_ms))
+            }
+            CellLocalizer::Other(l) => {
+                let t0 = Instant::now();
+                let d = l.locate(frame)?;
+                Ok((d, t0.elapsed().as_secs_f64() * 1000.0, 0.0))
+            }
+        }
+    }
+}
+
+/// Map a detection to the table: its centre is on the object's top face, so
+/// the pixel's ray is cut at the class's height; the long axis is mapped by
+/// a second point along it.
+pub fn sighting_of(cfg: &CellConfig, map: &TableMap, d: &Detection) -> Option<Sighting> {
+    let class = cfg.classes.iter().position(|c| c.name == d.class)?;
+    let z = cfg.classes[class].height_cm;
+    let c = map.px_to_table_at(d.center_px, z)?;
+    // image angle: CCW on screen from +u, i.e. direction (cos a, -sin a)
+    let a = d.angle_deg.to_radians();
+    let step = 10.0;
+    let tip = [
+        d.center_px[0] + step * a.cos(),
+        d.center_px[1] - step * a.sin(),
+    ];
+    let t = map.px_to_table_at(tip, z)?;
+    let angle = (t[1] - c[1]).atan2(t[0] - c[0]);
+    if !(c[0].is_finite() && c[1].is_finite() && angle.is_finite()) {
+        return None;
+    }
+    Some(Sighting {
+        class,
+        x_cm: c[0],
+        y_cm: c[1],
+        angle_rad: angle,
+        center_px: d.center_px,
+        score: d.score,
+    })
+}
+
+/// Frames, localizer and table map as the cell's eyes.
+pub struct VisionEyes<F: FrameSource> {
+    pub source: F,
+    pub localizer: CellLocalizer,
+    pub map: TableMap,
+    cfg: CellConfig,
+    /// the last frame and its detections, for annotated pictures
+    pub last: Option<(Frame, Vec<Detection>)>,
+}
+
+impl<F: FrameSource> VisionEyes<F> {
+    pub fn new(cfg: &CellConfig, source: F, localizer: CellLocalizer, map: TableMap) -> Self {
+        VisionEyes {
+            source,
+            localizer,
+            map,
+            cfg: cfg.clone(),
+            last: None,
+        }
+    }
+}
+
+impl<F: FrameSource> Eyes for VisionEyes<F> {
+    fn look(&mut self) -> Result<Look, EyesError> {
+        let t0 = Instant::now();
+        let frame = match self.source.next_frame() {
+            Ok(Some(f)) => f,
+            Ok(None) => {
+                return Err(EyesError::Camera(
+                    "the frame source has no more frames".into(),
+                ));
+            }
+            Err(e) => return Err(EyesError::Camera(e.to_string())),
+        };
+        let capture_ms = t0.elapsed().as_secs_f64() * 1000.0;
+        let (dets, descriptors_ms, matching_ms) = self
+            .localizer
+            .locate_timed(&frame)
+            .map_err(|e| EyesError::Localizer(e.to_string()))?;
+        let sightings = dets
+            .iter()
+            .filter_map(|d| sighting_of(&self.cfg, &self.map, d))
+            .collect();
+        self.last = Some((frame, dets));
+        Ok(Look {
+            sightings,
+            capture_ms,
+            descriptors_ms,
+            matching_ms,
+        })
+    }
+}
+
+/// The simulated camera looking at the twin: each frame renders the twin's
+/// true table and arm at the moment it is taken.
+pub struct LiveSimCamera {
+    pub camera: SimCamera,
+    pub cell: Arc<Mutex<SimCell>>,
+    pub seed: u64,
+    index: u64,
+    t0: Instant,
+}
+
+impl LiveSimCamera {
+    pub fn new(camera: SimCamera, cell: Arc<Mutex<SimCell>>, seed: u64) -> Self {
+        LiveSimCamera {
+            camera,
+            cell,
+            seed,
+            index: 0,
+            t0: Instant::now(),
+        }
+    }
+}
+
+impl FrameSource for LiveSimCamera {
+    fn next_frame(&mut self) -> Result<Option<Frame>, VisionError> {
+        let (world, arm) = {
+            let c = self.cell.lock().unwrap_or_else(|p| p.into_inner());
+            (c.world.clone(), c.true_joints())
+        };
+        let i = self.index;
+        self.index += 1;
+        let m = self.camera.render(
+            &world,
+            Some(&arm),
+            self.seed.wrapping_mul(1_000_003).wrapping_add(i),
+        )?;
+        Frame::new(m, i, self.t0.elapsed().as_secs_f64() * 1000.0, "sim").map(Some)
+    }
+}
