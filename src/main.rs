@@ -43,6 +43,8 @@ enum Command {
     SiftModel(cli::vision::SiftModelArgs),
     /// Locate objects in pictures with the SIFT localizer
     Locate(cli::vision::LocateArgs),
+    /// Time the SIFT localizer on 320x240 simulated frames (models cached); see scripts/bench-sift.sh
+    BenchSift(cli::vision::BenchSiftArgs),
 }
 
 fn main() -> ExitCode {
@@ -64,6 +66,7 @@ fn main() -> ExitCode {
         Command::Calibrate(c) => cli::vision::calibrate(c, cli.config.as_deref()),
         Command::SiftModel(a) => cli::vision::sift_model(a, cli.config.as_deref()),
         Command::Locate(a) => cli::vision::locate(a, cli.config.as_deref()),
+        Command::BenchSift(a) => cli::vision::bench_sift(a, cli.config.as_deref()),
     };
     match result {
         Ok(code) => code,

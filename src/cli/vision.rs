@@ -723,3 +723,177 @@ pub fn locate(a: LocateArgs, global: Option<&Path>) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
+
+#[derive(Args, Debug)]
+pub struct BenchSiftArgs {
+    /// Frames to time (320x240 each)
+    #[arg(long, default_value_t = 100)]
+    pub frames: usize,
+    /// Objects per scene
+    #[arg(long, default_value_t = 3)]
+    pub objects: usize,
+    /// Untimed frames first
+    #[arg(long, default_value_t = 5)]
+    pub warmup: usize,
+    /// Folder for the frames and their truth (for scripts/bench_sift.py)
+    #[arg(long, default_value = "target/bench-sift")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print JSON
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Match detections to the truth of one frame: (centre errors homography,
+/// min/max, false positives).
+fn score_frame(
+    dets: &[pickcell::vision::Detection],
+    truth: &[(String, [f64; 2])],
+) -> (Vec<f64>, Vec<f64>, usize) {
+    let mut used = vec![false; truth.len()];
+    let (mut h, mut mm, mut fp) = (Vec::new(), Vec::new(), 0);
+    for d in dets {
+        let best = truth
+            .iter()
+            .enumerate()
+            .filter(|(i, t)| !used[*i] && t.0 == d.class)
+            .map(|(i, t)| (i, (t.1[0] - d.center_px[0]).hypot(t.1[1] - d.center_px[1])))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        match best {
+            Some((i, e)) if e < 15.0 => {
+                used[i] = true;
+                h.push(e);
+                if let Some(m) = d.center_minmax_px {
+                    mm.push((truth[i].1[0] - m[0]).hypot(truth[i].1[1] - m[1]));
+                }
+            }
+            _ => fp += 1,
+        }
+    }
+    (h, mm, fp)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
+    use opencv::core::{Mat, Rect};
+    let cfg = load_config(global)?;
+    let cam = SimCamera::for_cell(&cfg, 1)?;
+    // objects in the middle of the table, seen by the central 320x240 window
+    let mut inner = cfg.clone();
+    inner.workspace.x_cm.min = 8.0;
+    inner.workspace.x_cm.max = 22.0;
+    inner.workspace.y_cm.min = 5.0;
+    inner.workspace.y_cm.max = 15.0;
+    inner.workspace.keepout.clear();
+    let crop = Rect::new(160, 120, 320, 240);
+    std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;
+    let mut frames: Vec<(Mat, Vec<(String, [f64; 2])>)> = Vec::new();
+    let mut truth_json = Vec::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+    let total = a.frames + a.warmup;
+    while frames.len() < total {
+        let world = World::scatter(
+            &inner,
+            &ScatterOptions {
+                count: a.objects,
+                margin_cm: 0.5,
+                place_clear_cm: 0.0,
+                ..ScatterOptions::default()
+            },
+            &mut rng,
+        );
+        let seed = frames.len() as u64 + a.seed * 100_000;
+        let full = cam.render(&world, None, seed)?;
+        let m = Mat::roi(&full, crop)?.try_clone()?;
+        let mut truth = Vec::new();
+        for (i, o) in world.objects.iter().enumerate() {
+            if let Some((c, _)) = cam.true_object_px(&world, i) {
+                let p = [c[0] - crop.x as f64, c[1] - crop.y as f64];
+                let inside = p[0] > 10.0 && p[1] > 10.0 && p[0] < 310.0 && p[1] < 230.0;
+                if inside {
+                    truth.push((cfg.classes[o.class].name.clone(), p));
+                }
+            }
+        }
+        let name = format!("frame{:03}.png", frames.len());
+        write_image(&a.out.join(&name), &m)?;
+        truth_json.push(json!({
+            "image": name,
+            "objects": truth.iter().map(|(c, p)| json!({"class": c, "center_px": p})).collect::<Vec<_>>(),
+        }));
+        frames.push((m, truth));
+    }
+    std::fs::write(
+        a.out.join("truth.json"),
+        serde_json::to_string_pretty(&json!({"warmup": a.warmup, "frames": truth_json}))?,
+    )?;
+    let t_load = Instant::now();
+    let mut loc = build_sift(&cfg, &[], None, None)?;
+    let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
+    let mut times = Vec::new();
+    let (mut det_ms, mut match_ms, mut fit_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut h_err, mut mm_err, mut fp, mut n_truth) = (Vec::new(), Vec::new(), 0, 0);
+    for (k, (m, truth)) in frames.iter().enumerate() {
+        let t = Instant::now();
+        let hits = loc.locate_detailed(m)?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        if k < a.warmup {
+            continue;
+        }
+        times.push(ms);
+        det_ms.push(loc.last_timing.detect_ms);
+        match_ms.push(loc.last_timing.match_ms);
+        fit_ms.push(loc.last_timing.fit_ms);
+        let dets: Vec<_> = hits.into_iter().map(|h| h.detection).collect();
+        let (h, mm, f) = score_frame(&dets, truth);
+        n_truth += truth.len();
+        h_err.extend(h);
+        mm_err.extend(mm);
+        fp += f;
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let maxf = |v: &[f64]| v.iter().cloned().fold(0.0, f64::max);
+    let p90 = {
+        let mut t = times.clone();
+        t.sort_by(|a, b| a.total_cmp(b));
+        t.get((t.len() * 9 / 10).min(t.len().saturating_sub(1)))
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    let summary = json!({
+        "impl": "rust",
+        "frames": times.len(),
+        "median_ms": median(&mut times.clone()),
+        "p90_ms": p90,
+        "median_detect_ms": median(&mut det_ms),
+        "median_match_ms": median(&mut match_ms),
+        "median_fit_ms": median(&mut fit_ms),
+        "model_load_ms": load_ms,
+        "objects": n_truth,
+        "found": h_err.len(),
+        "false_positives": fp,
+        "centre_err_mean_px": mean(&h_err),
+        "centre_err_max_px": maxf(&h_err),
+        "minmax_err_mean_px": mean(&mm_err),
+        "minmax_err_max_px": maxf(&mm_err),
+    });
+    if a.json {
+        println!("{summary}");
+    } else {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    }
+    Ok(ExitCode::SUCCESS)
+}
