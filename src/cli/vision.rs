@@ -745,11 +745,14 @@ pub struct BenchSiftArgs {
     pub json: bool,
 }
 
+/// A true object in a frame: class and centre (px).
+type Truth = (String, [f64; 2]);
+
 /// Match detections to the truth of one frame: (centre errors homography,
 /// min/max, false positives).
 fn score_frame(
     dets: &[pickcell::vision::Detection],
-    truth: &[(String, [f64; 2])],
+    truth: &[Truth],
 ) -> (Vec<f64>, Vec<f64>, usize) {
     let mut used = vec![false; truth.len()];
     let (mut h, mut mm, mut fp) = (Vec::new(), Vec::new(), 0);
@@ -800,7 +803,7 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
     inner.workspace.keepout.clear();
     let crop = Rect::new(160, 120, 320, 240);
     std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;
-    let mut frames: Vec<(Mat, Vec<(String, [f64; 2])>)> = Vec::new();
+    let mut frames: Vec<(Mat, Vec<Truth>)> = Vec::new();
     let mut truth_json = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
     let total = a.frames + a.warmup;
