@@ -193,8 +193,12 @@ pub fn calibrate_camera(
             return Err(VisionError::Image {
                 path: path.clone(),
                 reason: format!(
-                    "is {}x{}, the others are {}x{}",
-                    s.width, s.height, prev.width, prev.height
+                    "is {}x{}, but {} is {}x{} (calibrate one camera resolution at a time)",
+                    s.width,
+                    s.height,
+                    images[0].display(),
+                    prev.width,
+                    prev.height
                 ),
             });
         }
