@@ -411,9 +411,9 @@ fn make_look(name: &str, length_cm: f64, width_cm: f64) -> Result<Look, VisionEr
         "metal-a" | "metal-b" => (
             (150.0, 155.0, 160.0),
             vec![
-                (60.0, 62.0, 66.0),
-                (210.0, 212.0, 215.0),
-                (95.0, 98.0, 100.0),
+                (35.0, 37.0, 40.0),
+                (240.0, 240.0, 242.0),
+                (70.0, 72.0, 75.0),
             ],
             rgb(120, 122, 125),
             true,
@@ -1028,7 +1028,7 @@ impl SimCamera {
                                 // Blinn-Phong on the top (normal +z)
                                 let view = -d.normalize();
                                 let half = (view + light.dir).normalize();
-                                let spec = half.z.max(0.0).powf(60.0) as f32 * 0.9;
+                                let spec = half.z.max(0.0).powf(40.0) as f32 * 0.45;
                                 for ch in &mut c {
                                     *ch += spec;
                                 }
