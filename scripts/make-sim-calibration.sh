@@ -9,8 +9,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PICKCELL=${PICKCELL:-target/release/pickcell}
 [ -x "$PICKCELL" ] || cargo build --release --quiet
-work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
+work=target/sim-calibration
+rm -rf "$work"
+mkdir -p "$work"
 "$PICKCELL" sim-camera boards --board 9x6 --square-mm 25 --count 15 --seed 1 --out "$work/boards"
 "$PICKCELL" calibrate camera --images "$work/boards/*.png" --board 9x6 --square-mm 25 --out calibration/camera.toml
 "$PICKCELL" sim-camera table-board --board 9x6 --square-mm 20 --origin-cm 7,15 --seed 1 --out "$work/table.png"
