@@ -28,7 +28,8 @@ pub struct SimCameraOpts {
     /// Seed of the simulated camera's true parameters (the shipped calibration is for seed 1)
     #[arg(long, default_value_t = 1)]
     pub camera_seed: u64,
-    /// Table surface: plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet, or a picture file
+    /// Table surface: plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet,
+    /// a picture file, or a folder of pictures (one chosen by the scene seed)
     #[arg(long, default_value = "plastic-plate")]
     pub surface: String,
     /// Sensor noise (grey levels, standard deviation)
@@ -43,11 +44,15 @@ pub struct SimCameraOpts {
 }
 
 impl SimCameraOpts {
-    pub fn build(&self, cfg: &CellConfig) -> Result<SimCamera> {
+    pub fn build(&self, cfg: &CellConfig, seed: u64) -> Result<SimCamera> {
         let surface = match Surface::from_name(&self.surface) {
             Some(s) => s,
             None => {
-                let p = PathBuf::from(&self.surface);
+                let mut p = PathBuf::from(&self.surface);
+                if p.is_dir() {
+                    let files = expand_images(&self.surface)?;
+                    p = files[(seed as usize) % files.len()].clone();
+                }
                 if !p.is_file() {
                     bail!(
                         "--surface `{}`: not a surface name (plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet) nor a picture file",
@@ -174,7 +179,7 @@ pub fn sim_camera(c: SimCameraCmd, global: Option<&Path>) -> Result<ExitCode> {
             out,
             json,
         } => {
-            let camera = cam.build(&cfg)?;
+            let camera = cam.build(&cfg, seed)?;
             let mut idx = Vec::new();
             for name in &classes {
                 match cfg.classes.iter().position(|c| &c.name == name) {
@@ -246,7 +251,7 @@ pub fn sim_camera(c: SimCameraCmd, global: Option<&Path>) -> Result<ExitCode> {
             out,
         } => {
             let spec = parse_board(&board, square_mm)?;
-            let camera = cam.build(&cfg)?;
+            let camera = cam.build(&cfg, seed)?;
             let poses =
                 camera.calibration_poses(spec.cols, spec.rows, square_mm / 10.0, count, seed);
             if poses.len() < count {
@@ -269,7 +274,7 @@ pub fn sim_camera(c: SimCameraCmd, global: Option<&Path>) -> Result<ExitCode> {
             out,
         } => {
             let spec = parse_board(&board, square_mm)?;
-            let camera = cam.build(&cfg)?;
+            let camera = cam.build(&cfg, seed)?;
             let pose = BoardPose::flat(
                 spec.cols,
                 spec.rows,

@@ -227,3 +227,21 @@ impl FrameSource for Camera {
         Frame::new(m, idx, ts, format!("camera:{}", self.device)).map(Some)
     }
 }
+
+/// Open the camera named by the config's `[camera]` (`source` = an index or a
+/// device path, resolution `width_px` x `height_px`). The simulated camera
+/// (`source = "sim"`) needs a world and lives in `sim::camera::SimFrames`.
+pub fn open_configured_camera(cfg: &crate::config::CameraConfig) -> Result<Camera, VisionError> {
+    use crate::config::CameraSource;
+    let device = match &cfg.source {
+        CameraSource::Index(i) => CameraDevice::Index(*i),
+        CameraSource::Path(p) => CameraDevice::Path(p.clone()),
+        CameraSource::Sim => {
+            return Err(VisionError::Setting {
+                key: "camera.source".into(),
+                reason: "is `sim`: the simulated camera is built from the simulated world (sim::camera::SimFrames), not opened".into(),
+            });
+        }
+    };
+    Camera::open(device, cfg.width_px, cfg.height_px)
+}
