@@ -18,10 +18,19 @@ use pickcell::vision::source::{expand_images, read_bgr, write_image};
 
 const DATA: &str = "/usr/share/doc/opencv-doc/examples/data";
 
-/// OpenCV's result for left01..14 (left_intrinsics.yml, aspect ratio fixed).
-const OPENCV_F: f64 = 535.915_733_961_632;
-const OPENCV_CX: f64 = 342.283_154_733_083_73;
-const OPENCV_CY: f64 = 235.570_829_097_881_73;
+/// OpenCV's own result for left01..14, read from the `left_intrinsics.yml`
+/// it ships beside them: (fx, fy, cx, cy, rms, flags).
+fn opencv_reference() -> (f64, f64, f64, f64, f64, i32) {
+    use opencv::core::{FileNodeTraitConst, FileStorage, FileStorageTraitConst, MatTraitConst};
+    let path = format!("{DATA}/left_intrinsics.yml");
+    let fs = FileStorage::new(&path, opencv::core::FileStorage_READ, "").unwrap();
+    assert!(fs.is_opened().unwrap(), "{path} (opencv-doc)");
+    let k = fs.get("camera_matrix").unwrap().mat().unwrap();
+    let at = |r: i32, c: i32| *k.at_2d::<f64>(r, c).unwrap();
+    let rms = fs.get("avg_reprojection_error").unwrap().real().unwrap();
+    let flags = fs.get("flags").unwrap().real().unwrap() as i32;
+    (at(0, 0), at(1, 1), at(0, 2), at(1, 2), rms, flags)
+}
 
 fn left_images() -> Vec<PathBuf> {
     let v = expand_images(&format!("{DATA}/left[0-9][0-9].jpg"))
@@ -32,19 +41,22 @@ fn left_images() -> Vec<PathBuf> {
 
 #[test]
 fn left_samples_reproduce_opencv_intrinsics() {
+    let (ref_fx, ref_fy, ref_cx, ref_cy, ref_rms, flags) = opencv_reference();
+    // OpenCV's run fixed the aspect ratio (flags = CALIB_FIX_ASPECT_RATIO)
+    assert_eq!(flags, opencv::calib3d::CALIB_FIX_ASPECT_RATIO);
     let board = BoardSpec::parse("9x6", 25.0).unwrap();
     let cal = calibrate_camera(&left_images(), &board, true).unwrap();
     eprintln!(
-        "left01..14: fx {:.3} fy {:.3} cx {:.3} cy {:.3} rms {:.4} px (OpenCV: {OPENCV_F:.3}, {OPENCV_CX:.3}, {OPENCV_CY:.3}, 0.3926)",
+        "left01..14: fx {:.3} fy {:.3} cx {:.3} cy {:.3} rms {:.4} px (OpenCV: {ref_fx:.3}, {ref_fy:.3}, {ref_cx:.3}, {ref_cy:.3}, {ref_rms:.4})",
         cal.fx, cal.fy, cal.cx, cal.cy, cal.rms_px
     );
     assert_eq!(cal.views.len(), 13);
     assert!(cal.views_rejected.is_empty());
-    assert!((cal.fx / OPENCV_F - 1.0).abs() < 0.01, "fx {}", cal.fx);
-    assert!((cal.fy / OPENCV_F - 1.0).abs() < 0.01, "fy {}", cal.fy);
+    assert!((cal.fx / ref_fx - 1.0).abs() < 0.01, "fx {}", cal.fx);
+    assert!((cal.fy / ref_fy - 1.0).abs() < 0.01, "fy {}", cal.fy);
     assert!((cal.fx - cal.fy).abs() < 1e-6, "aspect ratio fixed");
-    assert!((cal.cx - OPENCV_CX).abs() < 3.0, "cx {}", cal.cx);
-    assert!((cal.cy - OPENCV_CY).abs() < 3.0, "cy {}", cal.cy);
+    assert!((cal.cx - ref_cx).abs() < 3.0, "cx {}", cal.cx);
+    assert!((cal.cy - ref_cy).abs() < 3.0, "cy {}", cal.cy);
     assert!(cal.rms_px <= 0.45, "rms {}", cal.rms_px);
     assert_eq!(cal.dist.len(), 5);
 }

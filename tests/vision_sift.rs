@@ -327,7 +327,7 @@ fn sift_on_simulated_scenes_meets_the_centre_error_targets() {
         mm_err: Vec::new(),
         angle_err: Vec::new(),
     };
-    // 24 scenes of 6 objects, four per surface
+    // 30 scenes of 6 objects, five per surface
     for (k, surface) in surfaces.iter().enumerate() {
         let cam = SimCamera::new(
             &cfg,
@@ -338,8 +338,8 @@ fn sift_on_simulated_scenes_meets_the_centre_error_targets() {
             },
         )
         .unwrap();
-        let base = 100 + 4 * k as u64;
-        let st = run_scenes(&cfg, &cam, &mut loc, base..base + 4, 6);
+        let base = 100 + 5 * k as u64;
+        let st = run_scenes(&cfg, &cam, &mut loc, base..base + 5, 6);
         eprintln!(
             "{:<16} truth {:3} found {:3} false {:2}  homography centre mean {:.3} max {:.3} px | min/max centre mean {:.3} max {:.3} px",
             surface.name(),
@@ -375,4 +375,14 @@ fn sift_on_simulated_scenes_meets_the_centre_error_targets() {
     assert!(mean(&all.h_err) <= 1.0, "mean {}", mean(&all.h_err));
     assert!(max(&all.h_err) <= 3.0, "max {}", max(&all.h_err));
     assert_eq!(all.false_pos, 0, "false detections");
+    assert!(
+        mean(&all.angle_err) <= 0.5,
+        "angle mean {}",
+        mean(&all.angle_err)
+    );
+    assert!(
+        max(&all.angle_err) <= 3.0,
+        "angle max {}",
+        max(&all.angle_err)
+    );
 }
