@@ -22,5 +22,6 @@ for d in (r, p):
           f"max {d['centre_err_max_px']:.3f} px (min/max centre: mean {d['minmax_err_mean_px']:.2f} max {d['minmax_err_max_px']:.2f} px)")
 if "median_detect_ms" in r:
     print(f"  rust split: SIFT detect+describe {r['median_detect_ms']:.2f} ms, matching {r['median_match_ms']:.2f} ms, homographies {r['median_fit_ms']:.2f} ms")
+    print(f"  simulated camera: 640x480 render median {r['render_640x480_median_ms']:.1f} ms")
 print(f" ratio: python / rust = {p['median_ms'] / r['median_ms']:.2f}x  (target: rust <= 10 ms and >= 2.5x)")
 PYEOF

@@ -810,6 +810,7 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
     std::fs::create_dir_all(&a.out).with_context(|| a.out.display().to_string())?;
     let mut frames: Vec<(Mat, Vec<Truth>)> = Vec::new();
     let mut truth_json = Vec::new();
+    let mut render_ms = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
     let total = a.frames + a.warmup;
     while frames.len() < total {
@@ -824,7 +825,9 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
             &mut rng,
         );
         let seed = frames.len() as u64 + a.seed * 100_000;
+        let t_render = Instant::now();
         let full = cam.render(&world, None, seed)?;
+        render_ms.push(t_render.elapsed().as_secs_f64() * 1e3);
         let m = Mat::roi(&full, crop)?.try_clone()?;
         let mut truth = Vec::new();
         for (i, o) in world.objects.iter().enumerate() {
@@ -890,6 +893,7 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
         "median_match_ms": median(&mut match_ms),
         "median_fit_ms": median(&mut fit_ms),
         "model_load_ms": load_ms,
+        "render_640x480_median_ms": median(&mut render_ms),
         "objects": n_truth,
         "found": h_err.len(),
         "false_positives": fp,

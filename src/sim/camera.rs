@@ -935,37 +935,6 @@ impl SimCamera {
                     let d = Vector3::new(d[0], d[1], d[2]);
                     let mut best_t = f64::INFINITY;
                     let mut colour = [0.0f32; 3];
-                    // table
-                    if !self.options.black_background && d.z < 0.0 {
-                        let t = -o.z / d.z;
-                        let p = o + d * t;
-                        let mut c = self.surface_at(p.x, p.y);
-                        let mut shade =
-                            (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
-                        if self.options.shadows {
-                            let mut lit = 1.0f64;
-                            for ob in &prepared {
-                                let hgt = ob.z1;
-                                let sx = p.x - shadow_dx * hgt * 0.5 - ob.c.x;
-                                let sy = p.y - shadow_dy * hgt * 0.5 - ob.c.y;
-                                let lx = ob.cos * sx + ob.sin * sy;
-                                let ly = -ob.sin * sx + ob.cos * sy;
-                                let ex = (shadow_dx * hgt * 0.5).hypot(shadow_dy * hgt * 0.5);
-                                let qx = lx.abs() - ob.hl - ex * 0.5;
-                                let qy = ly.abs() - ob.hw - ex * 0.5;
-                                let sd = qx.max(qy);
-                                if sd < 0.6 {
-                                    lit = lit.min(0.55 + 0.45 * smoothstep(-0.4, 0.6, sd));
-                                }
-                            }
-                            shade *= lit as f32;
-                        }
-                        for ch in &mut c {
-                            *ch *= shade;
-                        }
-                        best_t = t;
-                        colour = c;
-                    }
                     // objects
                     for ob in &prepared {
                         let [u0, v0, u1, v1] = ob.bbox;
@@ -1067,6 +1036,36 @@ impl SimCamera {
                                 as f32;
                             colour = [k, k, k * 1.05];
                         }
+                    }
+                    // table, where nothing nearer was hit (objects and arm are above it)
+                    if best_t.is_infinite() && !self.options.black_background && d.z < 0.0 {
+                        let t = -o.z / d.z;
+                        let p = o + d * t;
+                        let mut c = self.surface_at(p.x, p.y);
+                        let mut shade =
+                            (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
+                        if self.options.shadows {
+                            let mut lit = 1.0f64;
+                            for ob in &prepared {
+                                let hgt = ob.z1;
+                                let sx = p.x - shadow_dx * hgt * 0.5 - ob.c.x;
+                                let sy = p.y - shadow_dy * hgt * 0.5 - ob.c.y;
+                                let lx = ob.cos * sx + ob.sin * sy;
+                                let ly = -ob.sin * sx + ob.cos * sy;
+                                let ex = (shadow_dx * hgt * 0.5).hypot(shadow_dy * hgt * 0.5);
+                                let qx = lx.abs() - ob.hl - ex * 0.5;
+                                let qy = ly.abs() - ob.hw - ex * 0.5;
+                                let sd = qx.max(qy);
+                                if sd < 0.6 {
+                                    lit = lit.min(0.55 + 0.45 * smoothstep(-0.4, 0.6, sd));
+                                }
+                            }
+                            shade *= lit as f32;
+                        }
+                        for ch in &mut c {
+                            *ch *= shade;
+                        }
+                        colour = c;
                     }
                     // vignetting, gain
                     let du = u as f64 - cxp;
