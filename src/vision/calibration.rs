@@ -537,14 +537,6 @@ pub fn calibrate_table(
         });
     }
     let und: Vec<[f64; 2]> = points.iter().map(|p| cam.undistort_px(p.px)).collect();
-    let src: Vector<Point2f> = und
-        .iter()
-        .map(|p| Point2f::new(p[0] as f32, p[1] as f32))
-        .collect();
-    let dst: Vector<Point2f> = points
-        .iter()
-        .map(|p| Point2f::new(p.table_cm[0] as f32, p.table_cm[1] as f32))
-        .collect();
     // f64 inputs for accuracy
     let src64 = Mat::from_exact_iter(und.iter().map(|p| opencv::core::Point2d::new(p[0], p[1])))
         .map_err(cv("points"))?;
@@ -583,7 +575,6 @@ pub fn calibrate_table(
         .iter()
         .map(|p| Point3f::new(p.table_cm[0] as f32, p.table_cm[1] as f32, 0.0))
         .collect();
-    let _ = (&src, &dst);
     let img: Vector<Point2f> = points
         .iter()
         .map(|p| Point2f::new(p.px[0] as f32, p.px[1] as f32))
@@ -756,6 +747,18 @@ impl TableMap {
         TableMap::new(
             CameraCalibration::load(camera_file)?,
             TableCalibration::load(table_file)?,
+        )
+    }
+
+    /// The calibration files the config names (`camera.calibration`,
+    /// `camera.table_calibration`), relative paths from `root`.
+    pub fn from_config(
+        cfg: &crate::config::CellConfig,
+        root: &Path,
+    ) -> Result<TableMap, VisionError> {
+        TableMap::load(
+            &root.join(&cfg.camera.calibration),
+            &root.join(&cfg.camera.table_calibration),
         )
     }
 

@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 
 use opencv::calib3d;
 use opencv::core::{DMatch, KeyPoint, Mat, MatTraitConst, Point, Point2d, Ptr, Scalar, Vector};
-use opencv::features2d::{self, FlannBasedMatcher, SIFT};
+use opencv::features2d::{FlannBasedMatcher, SIFT};
 use opencv::imgproc;
 use opencv::prelude::*;
 
@@ -362,6 +362,19 @@ impl SiftLocalizer {
         })
     }
 
+    /// The localizer the config asks for: the snapshots in `localizer.sift_models`
+    /// (relative paths from `root`) for every class, with the config's ratio and
+    /// minimum inlier count.
+    pub fn from_config(
+        cfg: &crate::config::CellConfig,
+        root: &Path,
+    ) -> Result<SiftLocalizer, VisionError> {
+        let opts = SiftOptions::from_config(cfg);
+        let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
+        let dir = root.join(&cfg.localizer.sift_models);
+        SiftLocalizer::new(load_database(&dir, &names, &opts)?, opts)
+    }
+
     /// The models, in database order.
     pub fn models(&self) -> &[SiftModel] {
         &self.models
@@ -641,7 +654,6 @@ pub fn annotate(image: &Mat, hits: &[SiftHit]) -> Result<Mat, VisionError> {
         )
         .map_err(cv("draw"))?;
     }
-    let _ = features2d::DrawMatchesFlags::DEFAULT;
     Ok(out)
 }
 
@@ -670,4 +682,49 @@ pub fn snapshot_from_rect(image: &Mat, rect: [i32; 4]) -> Result<Mat, VisionErro
         return Ok(r);
     }
     Ok(roi)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ID: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+    #[test]
+    fn plausible_views_of_a_flat_object() {
+        assert!(plausible(&ID, 320.0, 240.0));
+        // rotated by 120 degrees and scaled by 0.7: still a view of the object
+        let (s, c) = (120f64.to_radians().sin(), 120f64.to_radians().cos());
+        let r = [
+            [0.7 * c, -0.7 * s, 300.0],
+            [0.7 * s, 0.7 * c, 200.0],
+            [0.0, 0.0, 1.0],
+        ];
+        assert!(plausible(&r, 320.0, 240.0));
+        // a mirror image is not
+        let m = [[-1.0, 0.0, 320.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        assert!(!plausible(&m, 320.0, 240.0));
+        // nor a 6x blow-up, nor a collapse to a sliver
+        let big = [[6.0, 0.0, 0.0], [0.0, 6.0, 0.0], [0.0, 0.0, 1.0]];
+        assert!(!plausible(&big, 320.0, 240.0));
+        let sliver = [[1.0, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 1.0]];
+        assert!(!plausible(&sliver, 320.0, 240.0));
+    }
+
+    #[test]
+    fn homography_maps_points() {
+        let h = [[2.0, 0.0, 5.0], [0.0, 2.0, -3.0], [0.0, 0.0, 1.0]];
+        assert_eq!(apply_h(&h, [1.0, 1.0]), [7.0, -1.0]);
+        let p = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.001, 0.0, 1.0]];
+        let q = apply_h(&p, [100.0, 50.0]);
+        assert!((q[0] - 100.0 / 1.1).abs() < 1e-9 && (q[1] - 50.0 / 1.1).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        assert!(matches!(
+            SiftLocalizer::new(Vec::new(), SiftOptions::default()),
+            Err(VisionError::Setting { .. })
+        ));
+    }
 }
