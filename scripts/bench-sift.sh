@@ -17,11 +17,11 @@ py=$("$PY" scripts/bench_sift.py "$DIR" models/sift --json)
 import json, sys
 r, p = json.loads(sys.argv[1]), json.loads(sys.argv[2])
 for d in (r, p):
-    print(f"{d['impl']:>6}: median {d['median_ms']:7.2f} ms  p90 {d['p90_ms']:7.2f} ms  over {d['frames']} frames; "
+    print(f"{d['impl']:>6}: median {d['median_ms']:7.2f} ms  p90 {d['p90_ms']:7.2f} ms  CPU {d['cpu_ms_per_frame']:6.2f} ms/frame  over {d['frames']} frames; "
           f"found {d['found']}/{d['objects']}, false {d['false_positives']}; centre error mean {d['centre_err_mean_px']:.3f} "
           f"max {d['centre_err_max_px']:.3f} px (min/max centre: mean {d['minmax_err_mean_px']:.2f} max {d['minmax_err_max_px']:.2f} px)")
 if "median_detect_ms" in r:
     print(f"  rust split: SIFT detect+describe {r['median_detect_ms']:.2f} ms, matching {r['median_match_ms']:.2f} ms, homographies {r['median_fit_ms']:.2f} ms")
     print(f"  simulated camera: 640x480 render median {r['render_640x480_median_ms']:.1f} ms")
-print(f" ratio: python / rust = {p['median_ms'] / r['median_ms']:.2f}x  (target: rust <= 10 ms and >= 2.5x)")
+print(f" ratio: python / rust = {p['median_ms'] / r['median_ms']:.2f}x wall, {p['cpu_ms_per_frame'] / r['cpu_ms_per_frame']:.2f}x CPU  (target: rust <= 10 ms and >= 2.5x)")
 PYEOF

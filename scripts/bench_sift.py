@@ -3,7 +3,7 @@
 Python on Debian's python3-opencv (the same OpenCV 4.6 the Rust code links).
 
 Same steps and settings as src/vision/sift.rs: SIFT (0, 3, 0.04, 10, 1.6),
-model descriptors computed once into one FLANN kd-tree (4 trees, 64 checks),
+model descriptors computed once into one brute-force L2 matcher database,
 2-NN + Lowe's ratio 0.8, the 0.25 px keypoint offset taken off, per class
 RANSAC homography (3 px, 2000 iterations, 0.995) then least squares on the
 inliers, the same plausibility check, up to 4 instances per class, at least
@@ -59,7 +59,7 @@ class Localizer:
             self.models.append((c, img.shape[1], img.shape[0], pts))
             descs.append(d)
             self.owner += [(mi, k) for k in range(len(kps))]
-        self.matcher = cv2.FlannBasedMatcher(dict(algorithm=1, trees=4), dict(checks=64))
+        self.matcher = cv2.BFMatcher(cv2.NORM_L2)
         self.matcher.add([np.vstack(descs)])
         self.matcher.train()
 
@@ -135,15 +135,18 @@ def main():
     loc = Localizer(models_dir, classes)
     load_ms = (time.perf_counter() - t0) * 1e3
     warm = truth["warmup"]
-    times, herr, mmerr, fp, n = [], [], [], 0, 0
+    times, cpu, herr, mmerr, fp, n = [], [], [], [], 0, 0
     for k, f in enumerate(truth["frames"]):
         img = cv2.imread(str(frames_dir / f["image"]), cv2.IMREAD_COLOR)
         t = time.perf_counter()
+        c = time.process_time()
         dets = loc.locate(img)
         ms = (time.perf_counter() - t) * 1e3
+        cms = (time.process_time() - c) * 1e3
         if k < warm:
             continue
         times.append(ms)
+        cpu.append(cms)
         h, mm, f_ = score(dets, f["objects"])
         herr += h
         mmerr += mm
@@ -154,6 +157,7 @@ def main():
         "frames": len(times),
         "median_ms": float(np.median(times)),
         "p90_ms": float(np.percentile(times, 90)),
+        "cpu_ms_per_frame": float(np.mean(cpu)),
         "model_load_ms": load_ms,
         "objects": n,
         "found": len(herr),

@@ -750,6 +750,18 @@ pub struct BenchSiftArgs {
     pub json: bool,
 }
 
+/// CPU time this process has used (user + system, ms), from /proc (Linux;
+/// 10 ms ticks, so only totals over many frames mean anything).
+fn process_cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // fields after the command name in parentheses
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = f.get(11)?.parse().ok()?;
+    let stime: f64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) * 10.0)
+}
+
 /// A true object in a frame: class and centre (px).
 type Truth = (String, [f64; 2]);
 
@@ -857,7 +869,11 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
     let mut times = Vec::new();
     let (mut det_ms, mut match_ms, mut fit_ms) = (Vec::new(), Vec::new(), Vec::new());
     let (mut h_err, mut mm_err, mut fp, mut n_truth) = (Vec::new(), Vec::new(), 0, 0);
+    let mut cpu_start = None;
     for (k, (m, truth)) in frames.iter().enumerate() {
+        if k == a.warmup {
+            cpu_start = process_cpu_ms();
+        }
         let t = Instant::now();
         let hits = loc.locate_detailed(m)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
@@ -875,6 +891,10 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
         mm_err.extend(mm);
         fp += f;
     }
+    let cpu_per_frame = match (cpu_start, process_cpu_ms()) {
+        (Some(a0), Some(a1)) if !times.is_empty() => (a1 - a0) / times.len() as f64,
+        _ => f64::NAN,
+    };
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let maxf = |v: &[f64]| v.iter().cloned().fold(0.0, f64::max);
     let p90 = {
@@ -888,6 +908,7 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
         "impl": "rust",
         "frames": times.len(),
         "median_ms": median(&mut times.clone()),
+        "cpu_ms_per_frame": cpu_per_frame,
         "p90_ms": p90,
         "median_detect_ms": median(&mut det_ms),
         "median_match_ms": median(&mut match_ms),

@@ -589,11 +589,7 @@ pub fn calibrate_table(
         &mut rvec,
         &mut tvec,
         false,
-        if points.len() >= 4 {
-            calib3d::SOLVEPNP_IPPE
-        } else {
-            calib3d::SOLVEPNP_ITERATIVE
-        },
+        calib3d::SOLVEPNP_IPPE,
     )
     .map_err(cv("solvePnP"))?;
     if !ok {

@@ -6,7 +6,9 @@
 //! `((w-1)/2, (h-1)/2)`), its long axis along `+u`.
 //!
 //! Start-up: SIFT keypoints and descriptors of every model, once, into one
-//! FLANN kd-tree index. Per frame: SIFT of the frame, 2-NN matching of each
+//! matcher database (exact brute force by default: with a few hundred model
+//! descriptors it is twice as fast as a FLANN kd-tree here and exact; FLANN is
+//! the option for large databases). Per frame: SIFT of the frame, 2-NN matching of each
 //! frame descriptor against the database with Lowe's ratio test, then per
 //! class: RANSAC homography, least squares on its inliers, the model centre
 //! and axis mapped through it (centre, angle), and the SIFT paper's centre
@@ -20,7 +22,7 @@ use std::path::{Path, PathBuf};
 
 use opencv::calib3d;
 use opencv::core::{DMatch, KeyPoint, Mat, MatTraitConst, Point, Point2d, Ptr, Scalar, Vector};
-use opencv::features2d::{FlannBasedMatcher, SIFT};
+use opencv::features2d::{BFMatcher, FlannBasedMatcher, SIFT};
 use opencv::imgproc;
 use opencv::prelude::*;
 
@@ -38,6 +40,8 @@ pub struct SiftOptions {
     pub ransac_px: f64,
     /// most instances of one class in a frame
     pub max_instances: usize,
+    /// nearest-neighbour search: exact brute force, or a FLANN kd-tree
+    pub matcher: MatcherKind,
     /// FLANN kd-tree checks per query (more: exacter, slower)
     pub flann_checks: i32,
     /// SIFT contrast threshold (OpenCV default 0.04)
@@ -51,6 +55,7 @@ impl Default for SiftOptions {
             min_inliers: 10,
             ransac_px: 3.0,
             max_instances: 4,
+            matcher: MatcherKind::Brute,
             flann_checks: 64,
             contrast_threshold: 0.04,
         }
@@ -68,6 +73,30 @@ impl SiftOptions {
     }
 }
 
+/// How frame descriptors find their two nearest model descriptors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MatcherKind {
+    /// exact (OpenCV `BFMatcher`, L2)
+    Brute,
+    /// approximate (OpenCV `FlannBasedMatcher`, 4 kd-trees)
+    Flann,
+}
+
+enum Matcher {
+    Brute(BFMatcher),
+    Flann(FlannBasedMatcher),
+}
+
+impl Matcher {
+    fn knn2(&mut self, desc: &Mat, out: &mut Vector<Vector<DMatch>>) -> opencv::Result<()> {
+        let none = opencv::core::no_array();
+        match self {
+            Matcher::Brute(m) => m.knn_match(desc, out, 2, &none, false),
+            Matcher::Flann(m) => m.knn_match(desc, out, 2, &none, false),
+        }
+    }
+}
+
 /// One class's snapshot with its keypoints and descriptors.
 pub struct SiftModel {
     pub class: String,
@@ -76,6 +105,8 @@ pub struct SiftModel {
     pub height_px: i32,
     /// model keypoint positions (px in the snapshot)
     pub points: Vec<[f32; 2]>,
+    /// bounding box of the keypoints `[u0, v0, u1, v1]` (px): where the object is
+    pub extent: [f64; 4],
     descriptors: Mat,
 }
 
@@ -141,11 +172,20 @@ impl SiftModel {
                 ),
             });
         }
+        let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for k in kps.iter() {
+            let p = k.pt();
+            u0 = u0.min(p.x as f64);
+            v0 = v0.min(p.y as f64);
+            u1 = u1.max(p.x as f64);
+            v1 = v1.max(p.y as f64);
+        }
         Ok(SiftModel {
             class: class.into(),
             path: path.to_path_buf(),
             width_px: image.cols(),
             height_px: image.rows(),
+            extent: [u0, v0, u1, v1],
             points: kps
                 .iter()
                 .map(|k| [k.pt().x - SIFT_OFFSET_PX, k.pt().y - SIFT_OFFSET_PX])
@@ -213,6 +253,26 @@ pub struct SiftHit {
     pub outline_px: [[f64; 2]; 4],
     /// model -> frame homography, row by row
     pub homography: [[f64; 3]; 3],
+    /// the box around the model's keypoints (the object) mapped into the frame (px)
+    pub extent_px: [[f64; 2]; 4],
+}
+
+/// Is `p` inside the convex quadrilateral `q` (either winding)?
+fn inside(q: &[[f64; 2]; 4], p: [f64; 2]) -> bool {
+    let mut sign = 0.0f64;
+    for i in 0..4 {
+        let a = q[i];
+        let b = q[(i + 1) % 4];
+        let cr = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+        if cr != 0.0 {
+            if sign == 0.0 {
+                sign = cr.signum();
+            } else if cr.signum() != sign {
+                return false;
+            }
+        }
+    }
+    true
 }
 
 /// Timing of the last `locate` call (ms).
@@ -229,7 +289,7 @@ pub struct SiftLocalizer {
     pub opts: SiftOptions,
     models: Vec<SiftModel>,
     sift: Ptr<SIFT>,
-    matcher: FlannBasedMatcher,
+    matcher: Matcher,
     /// for each database descriptor row: (model index, keypoint index)
     owner: Vec<(usize, usize)>,
     pub last_timing: SiftTiming,
@@ -328,14 +388,6 @@ impl SiftLocalizer {
                 reason: "must be at least 4".into(),
             });
         }
-        let index =
-            Ptr::new(opencv::flann::KDTreeIndexParams::new(4).map_err(cv("FLANN index params"))?)
-                .into();
-        let search = Ptr::new(
-            opencv::flann::SearchParams::new_1(opts.flann_checks, 0.0, true)
-                .map_err(cv("FLANN search params"))?,
-        );
-        let mut matcher = FlannBasedMatcher::new(&index, &search).map_err(cv("FLANN matcher"))?;
         let mut all = Mat::default();
         let mut owner = Vec::new();
         let mut parts: Vector<Mat> = Vector::new();
@@ -348,10 +400,31 @@ impl SiftLocalizer {
         opencv::core::vconcat(&parts, &mut all).map_err(cv("vconcat"))?;
         let mut train: Vector<Mat> = Vector::new();
         train.push(all);
-        opencv::features2d::FlannBasedMatcherTrait::add(&mut matcher, &train)
-            .map_err(cv("FLANN add"))?;
-        opencv::features2d::FlannBasedMatcherTrait::train(&mut matcher)
-            .map_err(cv("FLANN train"))?;
+        let matcher = match opts.matcher {
+            MatcherKind::Brute => {
+                let mut m =
+                    BFMatcher::new(opencv::core::NORM_L2, false).map_err(cv("BFMatcher"))?;
+                m.add(&train).map_err(cv("BFMatcher add"))?;
+                m.train().map_err(cv("BFMatcher train"))?;
+                Matcher::Brute(m)
+            }
+            MatcherKind::Flann => {
+                let index = Ptr::new(
+                    opencv::flann::KDTreeIndexParams::new(4).map_err(cv("FLANN index params"))?,
+                )
+                .into();
+                let search = Ptr::new(
+                    opencv::flann::SearchParams::new_1(opts.flann_checks, 0.0, true)
+                        .map_err(cv("FLANN search params"))?,
+                );
+                let mut m = FlannBasedMatcher::new(&index, &search).map_err(cv("FLANN matcher"))?;
+                opencv::features2d::FlannBasedMatcherTrait::add(&mut m, &train)
+                    .map_err(cv("FLANN add"))?;
+                opencv::features2d::FlannBasedMatcherTrait::train(&mut m)
+                    .map_err(cv("FLANN train"))?;
+                Matcher::Flann(m)
+            }
+        };
         Ok(SiftLocalizer {
             sift: new_sift(&opts)?,
             opts,
@@ -397,9 +470,7 @@ impl SiftLocalizer {
             return Ok(hits);
         }
         let mut knn: Vector<Vector<DMatch>> = Vector::new();
-        self.matcher
-            .knn_match(&desc, &mut knn, 2, &opencv::core::no_array(), false)
-            .map_err(cv("FLANN knnMatch"))?;
+        self.matcher.knn2(&desc, &mut knn).map_err(cv("knnMatch"))?;
         // per model: (frame point, model point)
         let mut per_model: Vec<Vec<([f64; 2], [f64; 2])>> = vec![Vec::new(); self.models.len()];
         for m in knn.iter() {
@@ -443,7 +514,14 @@ impl SiftLocalizer {
                             .filter(|(_, inl)| !inl)
                             .map(|(p, _)| p)
                             .collect();
-                        hits.push(hit);
+                        // the same object found again from its leftover matches
+                        let c = hit.detection.center_px;
+                        let again = hits
+                            .iter()
+                            .any(|h: &SiftHit| h.model == mi && inside(&h.extent_px, c));
+                        if !again {
+                            hits.push(hit);
+                        }
                     }
                     None => break,
                 }
@@ -528,6 +606,8 @@ impl SiftLocalizer {
             [0.0, hh - 1.0],
         ]
         .map(|p| apply_h(&ha, p));
+        let [x0, y0, x1, y1] = model.extent;
+        let extent = [[x0, y0], [x1, y0], [x1, y1], [x0, y1]].map(|p| apply_h(&ha, p));
         let detection = Detection {
             class: model.class.clone(),
             center_px: centre,
@@ -544,6 +624,7 @@ impl SiftLocalizer {
                 inlier_px: ins.iter().map(|p| p.0).collect(),
                 outline_px: outline,
                 homography: ha,
+                extent_px: extent,
             },
             inl,
         )))
@@ -560,7 +641,7 @@ impl Localizer for SiftLocalizer {
     }
 }
 
-/// Draw detections on a copy of `image`: inlier keypoints, model outline,
+/// Draw detections on a copy of `image`: inlier keypoints, the object's extent,
 /// centre (homography: cross; min/max: circle), long axis and class.
 pub fn annotate(image: &Mat, hits: &[SiftHit]) -> Result<Mat, VisionError> {
     let cv = VisionError::cv;
@@ -584,8 +665,8 @@ pub fn annotate(image: &Mat, hits: &[SiftHit]) -> Result<Mat, VisionError> {
         for i in 0..4 {
             imgproc::line(
                 &mut out,
-                pt(h.outline_px[i]),
-                pt(h.outline_px[(i + 1) % 4]),
+                pt(h.extent_px[i]),
+                pt(h.extent_px[(i + 1) % 4]),
                 col,
                 1,
                 imgproc::LINE_AA,
@@ -709,6 +790,16 @@ mod tests {
         assert!(!plausible(&big, 320.0, 240.0));
         let sliver = [[1.0, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 1.0]];
         assert!(!plausible(&sliver, 320.0, 240.0));
+    }
+
+    #[test]
+    fn point_in_quad() {
+        let q = [[0.0, 0.0], [10.0, 0.0], [10.0, 5.0], [0.0, 5.0]];
+        assert!(inside(&q, [5.0, 2.0]));
+        assert!(!inside(&q, [11.0, 2.0]));
+        let r = [q[3], q[2], q[1], q[0]];
+        assert!(inside(&r, [5.0, 2.0]));
+        assert!(!inside(&r, [5.0, -1.0]));
     }
 
     #[test]
