@@ -33,10 +33,18 @@ enum Command {
     Workspace(cli::arm::WorkspaceArgs),
     /// Plan the pick of an object at (X, Y) cm and its place: joints and MOVE commands
     Plan(cli::arm::PlanArgs),
+    /// Run the simulated device on a pseudo-terminal until Ctrl-C (prints the pty path)
+    SimDevice(cli::link::SimDeviceArgs),
+    /// Ask a device (simulated or real) who it is and what it is doing
+    Status(cli::link::StatusArgs),
+    /// Run one motor of a device for DEG degrees (gripper: cm) or --ms milliseconds
+    Jog(cli::link::JogArgs),
+    /// The SIFT paper's repeatability test: from home to a target and back, N times
+    Repeatability(cli::cell::RepeatabilityArgs),
     /// Render pictures with the simulated camera (scenes, calibration boards)
     #[command(subcommand)]
     SimCamera(cli::vision::SimCameraCmd),
-    /// Calibrate the camera (chessboard views) or the table (pixel -> table cm)
+    /// Calibrate the camera (chessboard views), the table (pixel -> table cm) or the motors
     #[command(subcommand)]
     Calibrate(cli::vision::CalibrateCmd),
     /// Make SIFT model snapshots (from the simulated camera or a picture and a rectangle)
@@ -62,6 +70,10 @@ fn main() -> ExitCode {
         Command::Fk(a) => cli::arm::fk(a, cli.config.as_deref()),
         Command::Workspace(a) => cli::arm::workspace(a, cli.config.as_deref()),
         Command::Plan(a) => cli::arm::plan(a, cli.config.as_deref()),
+        Command::SimDevice(a) => cli::link::sim_device(a, cli.config.as_deref()),
+        Command::Status(a) => cli::link::status(a, cli.config.as_deref()),
+        Command::Jog(a) => cli::link::jog(a, cli.config.as_deref()),
+        Command::Repeatability(a) => cli::cell::repeatability_cmd(a, cli.config.as_deref()),
         Command::SimCamera(c) => cli::vision::sim_camera(c, cli.config.as_deref()),
         Command::Calibrate(c) => cli::vision::calibrate(c, cli.config.as_deref()),
         Command::SiftModel(a) => cli::vision::sift_model(a, cli.config.as_deref()),

@@ -298,6 +298,8 @@ pub fn sim_camera(c: SimCameraCmd, global: Option<&Path>) -> Result<ExitCode> {
 
 #[derive(Subcommand, Debug)]
 pub enum CalibrateCmd {
+    /// Motor rates per direction, start lag and backlash, measured on the arm
+    Motors(super::cell::CalibrateMotorsArgs),
     /// Camera intrinsics and distortion from chessboard pictures
     Camera {
         /// Pictures: a glob, a folder or one file
@@ -352,6 +354,7 @@ fn command_line() -> String {
 
 pub fn calibrate(c: CalibrateCmd, global: Option<&Path>) -> Result<ExitCode> {
     match c {
+        CalibrateCmd::Motors(a) => return super::cell::calibrate_motors_cmd(a, global),
         CalibrateCmd::Camera {
             images,
             board,

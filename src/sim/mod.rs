@@ -3,5 +3,8 @@
 //! on a real-hardware code path; the controller only learns about the twin
 //! through the same interfaces a real cell offers (serial bytes, frames).
 
+pub mod arm;
 pub mod camera;
+pub mod device;
+pub mod firmware;
 pub mod world;
