@@ -10,7 +10,7 @@ setup:
 	bash scripts/setup.sh
 
 demo: setup
-	$(CARGO) run --release --quiet -- plan 13 10
+	$(CARGO) run --release --quiet -- dry-run --cycles 3 --report report
 
 lint:
 	$(CARGO) fmt --all -- --check

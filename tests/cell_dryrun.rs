@@ -1,0 +1,66 @@
+//! A short dry run as the operator runs it: the real binary, the simulated
+//! device on a real pty, the simulated camera, the shipped calibration.
+
+use std::process::Command;
+
+#[test]
+fn short_dry_run_over_a_real_pty_writes_its_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let rep = dir.path().join("report");
+    let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "dry-run", "--cycles", "2", "--speed", "20", "--json", "--report",
+        ])
+        .arg(&rep)
+        .output()
+        .expect("runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
+    assert_eq!(v["cycles"], 2);
+    let successes = v["successes"].as_u64().unwrap();
+    let failures: u64 = v["failures"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|n| n.as_u64().unwrap())
+        .sum();
+    assert_eq!(successes + failures, 2, "every cycle has one outcome: {v}");
+    let rate = v["success_rate"].as_f64().unwrap();
+    assert!((rate - successes as f64 / 2.0).abs() < 1e-9);
+    assert!(v["median_locate_ms"].as_f64().unwrap() > 0.0);
+    for f in ["report.json", "cycles.csv", "timings.png", "table.png"] {
+        let p = rep.join(f);
+        assert!(p.is_file(), "{} written", p.display());
+    }
+    let csv = std::fs::read_to_string(rep.join("cycles.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "header + one line per cycle");
+    // the full report has the per-cycle rows with localization of the target
+    let full: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rep.join("report.json")).unwrap()).unwrap();
+    let rows = full["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        if let Some(e) = r["error_cm"].as_f64() {
+            // the localizer and calibration put the target on the object
+            assert!(e < 0.5, "target {} cm from the true object", e);
+        }
+    }
+}
+
+#[test]
+fn dry_run_rejects_bad_options_with_one_line() {
+    let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["dry-run", "--cycles", "0"])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("--cycles"), "{err}");
+}
