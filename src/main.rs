@@ -41,6 +41,8 @@ enum Command {
     Jog(cli::link::JogArgs),
     /// The main job on the embedded default: the whole cell against its digital twin
     DryRun(cli::cell::DryRunArgs),
+    /// The pick cycle against a real device and camera (Ctrl-C: e-stop)
+    Pick(cli::cell::PickArgs),
     /// The SIFT paper's repeatability test: from home to a target and back, N times
     Repeatability(cli::cell::RepeatabilityArgs),
     /// Render pictures with the simulated camera (scenes, calibration boards)
@@ -76,6 +78,7 @@ fn main() -> ExitCode {
         Command::Status(a) => cli::link::status(a, cli.config.as_deref()),
         Command::Jog(a) => cli::link::jog(a, cli.config.as_deref()),
         Command::DryRun(a) => cli::cell::dry_run_cmd(a, cli.config.as_deref()),
+        Command::Pick(a) => cli::cell::pick_cmd(a, cli.config.as_deref()),
         Command::Repeatability(a) => cli::cell::repeatability_cmd(a, cli.config.as_deref()),
         Command::SimCamera(c) => cli::vision::sim_camera(c, cli.config.as_deref()),
         Command::Calibrate(c) => cli::vision::calibrate(c, cli.config.as_deref()),

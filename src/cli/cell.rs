@@ -580,3 +580,181 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     println!("wrote {}", names.join(", "));
     Ok(ExitCode::SUCCESS)
 }
+
+#[derive(Args, Debug)]
+pub struct PickArgs {
+    /// Serial port of the device (default: serial.port of the config)
+    #[arg(long, value_name = "PATH")]
+    pub port: Option<String>,
+    /// Camera: a device index (0 = /dev/video0), a /dev/video* path, or
+    /// pictures (a file, glob or folder) for a check without a camera
+    /// (default: camera.source of the config)
+    #[arg(long, value_name = "N|PATH")]
+    pub camera: Option<String>,
+    /// Pick cycles to run
+    #[arg(long, default_value_t = 1)]
+    pub cycles: usize,
+    /// Localizer (default: localizer.kind of the config)
+    #[arg(long, value_parser = ["sift", "unet"])]
+    pub localizer: Option<String>,
+    /// Motor model from `calibrate motors` (default: the config's nominal one)
+    #[arg(long, value_name = "FILE")]
+    pub motors: Option<PathBuf>,
+    /// The arm stands at its home pose: do not ask
+    #[arg(long)]
+    pub home_confirmed: bool,
+    /// Move one motor at a time
+    #[arg(long)]
+    pub sequential: bool,
+}
+
+/// The pick cycle against a real device. Ctrl-C sends the e-stop byte at
+/// once (from the signal handler, on its own handle of the port), leaves the
+/// motors off, reports where the cycle stopped and exits non-zero.
+pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    use pickcell::arm::motion::PlanMode;
+    use pickcell::cell::cycle::Cycle;
+    use pickcell::cell::dryrun::make_localizer;
+    use pickcell::cell::eyes::VisionEyes;
+    use pickcell::cell::state::Outcome;
+    use pickcell::config::{CameraSource, LocalizerKind};
+    use pickcell::vision::FrameSource;
+    use pickcell::vision::calibration::TableMap;
+    use pickcell::vision::source::{Camera, CameraDevice, ImageFiles};
+
+    let cfg = load_config(config)?;
+    if a.cycles == 0 {
+        bail!("--cycles must be at least 1");
+    }
+    let motors = motor_model(&cfg, a.motors.as_deref())?;
+    let kind = match a.localizer.as_deref() {
+        Some("unet") => LocalizerKind::Unet,
+        Some(_) => LocalizerKind::Sift,
+        None => cfg.localizer.kind,
+    };
+    // Everything that can fail without moving anything comes first.
+    let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?;
+    let localizer = make_localizer(&cfg, kind)?;
+    let source: Box<dyn FrameSource> = match a.camera.as_deref() {
+        Some(s) if !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) => {
+            Box::new(Camera::open(
+                CameraDevice::Index(s.parse()?),
+                cfg.camera.width_px,
+                cfg.camera.height_px,
+            )?)
+        }
+        Some(s) if s.starts_with("/dev/") => Box::new(Camera::open(
+            CameraDevice::Path(PathBuf::from(s)),
+            cfg.camera.width_px,
+            cfg.camera.height_px,
+        )?),
+        Some(s) => Box::new(ImageFiles::open(s)?),
+        None => match &cfg.camera.source {
+            CameraSource::Index(i) => Box::new(Camera::open(
+                CameraDevice::Index(*i),
+                cfg.camera.width_px,
+                cfg.camera.height_px,
+            )?),
+            CameraSource::Path(p) => Box::new(Camera::open(
+                CameraDevice::Path(p.clone()),
+                cfg.camera.width_px,
+                cfg.camera.height_px,
+            )?),
+            CameraSource::Sim => bail!(
+                "{}: camera.source is `sim`: `pick` needs a real camera (--camera N) or pictures; use `dry-run` for the simulated cell",
+                cfg.source.display()
+            ),
+        },
+    };
+    let port = a.port.clone().unwrap_or_else(|| cfg.serial.port.clone());
+    let tty = open_serial(&port, cfg.serial.baud, 2)?;
+    // A second handle on the port for the e-stop byte from the Ctrl-C handler.
+    let mut estop_port = tty
+        .try_clone_native()
+        .with_context(|| format!("{port}: cannot duplicate the port handle"))?;
+    let stopped = Arc::new(AtomicBool::new(false));
+    {
+        let stopped = stopped.clone();
+        ctrlc::set_handler(move || {
+            let _ = estop_port.write_all(&[pickcell::link::protocol::ESTOP_BYTE]);
+            let _ = estop_port.flush();
+            stopped.store(true, Ordering::SeqCst);
+        })
+        .context("installing the Ctrl-C handler")?;
+    }
+    let mut link = ArmLink::new(
+        tty,
+        SystemClock::new(),
+        port.clone(),
+        LinkOptions::from_config(&cfg.serial),
+    );
+    link.hello()?;
+    let eyes = VisionEyes::new(&cfg, source, localizer, map);
+    let mut cycle = Cycle::new(&cfg, eyes, LinkDriver::new(link), SystemClock::new());
+    cycle.set_motor_model(motors);
+    cycle.mode = if a.sequential {
+        PlanMode::Sequential
+    } else {
+        PlanMode::Concurrent
+    };
+    if !a.home_confirmed {
+        print!("put the arm at its home pose and press Enter (Ctrl-C to abort): ");
+        std::io::stdout().flush()?;
+        let mut line = String::new();
+        std::io::stdin().lock().read_line(&mut line)?;
+    }
+    if stopped.load(Ordering::SeqCst) {
+        bail!("{port}: stopped by Ctrl-C before any motion (e-stop sent)");
+    }
+    cycle.confirm_home();
+    let mut failed = false;
+    for k in 1..=a.cycles {
+        let r = cycle.run_cycle();
+        let target = r
+            .target
+            .as_ref()
+            .map(|t| {
+                format!(
+                    " {} at ({:.1}, {:.1}) cm",
+                    cfg.classes[t.class].name, t.x_cm, t.y_cm
+                )
+            })
+            .unwrap_or_default();
+        println!(
+            "cycle {k}/{}: {}{target}, {} moves, {:.1} s{}",
+            a.cycles,
+            r.outcome.as_str(),
+            r.moves,
+            r.timings.complete_ms / 1000.0,
+            r.message
+                .as_ref()
+                .map(|m| format!(": {m}"))
+                .unwrap_or_default()
+        );
+        if stopped.load(Ordering::SeqCst) || r.outcome == Outcome::EStop {
+            eprintln!(
+                "pickcell: stopped by Ctrl-C in cycle {k} (state {:?}): e-stop sent, motors off; the arm's pose is unknown: RESET the device and re-home before the next run",
+                cycle.state
+            );
+            return Ok(ExitCode::from(130));
+        }
+        if r.outcome != Outcome::Success {
+            failed = true;
+        }
+        if !matches!(cycle.state, pickcell::cell::state::CellState::Ready) {
+            eprintln!(
+                "pickcell: cycle {k} ended in state {:?}: motors off; re-home the arm before the next run",
+                cycle.state
+            );
+            return Ok(ExitCode::from(1));
+        }
+    }
+    Ok(if failed {
+        ExitCode::from(3)
+    } else {
+        ExitCode::SUCCESS
+    })
+}

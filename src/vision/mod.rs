@@ -177,6 +177,12 @@ pub trait FrameSource {
     fn next_frame(&mut self) -> Result<Option<Frame>, VisionError>;
 }
 
+impl<T: FrameSource + ?Sized> FrameSource for Box<T> {
+    fn next_frame(&mut self) -> Result<Option<Frame>, VisionError> {
+        (**self).next_frame()
+    }
+}
+
 /// How a detection's centre was found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

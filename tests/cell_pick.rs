@@ -1,0 +1,149 @@
+//! `pickcell pick` against `pickcell sim-device` in another process, with
+//! pictures standing in for the camera: the cycle runs over the real serial
+//! path, and Ctrl-C sends the e-stop byte, leaves the motors off and exits
+//! non-zero.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_pickcell"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+struct Device(Child);
+impl Drop for Device {
+    fn drop(&mut self) {
+        unsafe { libc::kill(self.0.id() as i32, libc::SIGINT) };
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(5) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.0.kill();
+    }
+}
+
+fn start_device(link: &Path, speed: &str) -> Device {
+    let child = bin()
+        .args(["sim-device", "--seed", "3", "--speed", speed, "--link"])
+        .arg(link)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("sim-device starts");
+    let t = Instant::now();
+    while !link.exists() {
+        assert!(
+            t.elapsed() < Duration::from_secs(20),
+            "no pty link appeared"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Device(child)
+}
+
+fn scene(dir: &Path) -> std::path::PathBuf {
+    let p = dir.join("scene.png");
+    let out = bin()
+        .args([
+            "sim-camera",
+            "scene",
+            "--seed",
+            "2",
+            "--objects",
+            "5",
+            "--no-arm",
+            "--out",
+        ])
+        .arg(&p)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    p
+}
+
+#[test]
+fn a_pick_runs_its_moves_over_the_port_and_reports_the_outcome() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("tty");
+    let _dev = start_device(&link, "50");
+    let img = scene(dir.path());
+    let out = bin()
+        .args(["pick", "--cycles", "1", "--home-confirmed", "--port"])
+        .arg(&link)
+        .arg("--camera")
+        .arg(&img)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // One picture: the pick cannot be confirmed by a second look, so the
+    // cycle ends without success (exit 3), after real moves on the device.
+    assert_eq!(out.status.code(), Some(3), "{stdout}\n{stderr}");
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("cycle 1/1:"))
+        .expect(&stdout);
+    let moves: usize = line
+        .split(", ")
+        .find_map(|p| p.strip_suffix(" moves").and_then(|n| n.parse().ok()))
+        .expect(line);
+    assert!(moves >= 5, "{line}");
+    // the device is fine and idle afterwards
+    let st = bin()
+        .args(["status", "--port"])
+        .arg(&link)
+        .output()
+        .unwrap();
+    let s = String::from_utf8_lossy(&st.stdout);
+    assert!(s.contains("IDLE"), "{s}");
+}
+
+#[test]
+fn ctrl_c_sends_the_estop_and_exits_non_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("tty");
+    let _dev = start_device(&link, "1");
+    let img = scene(dir.path());
+    let mut child = bin()
+        .args(["pick", "--cycles", "1", "--home-confirmed", "--port"])
+        .arg(&link)
+        .arg("--camera")
+        .arg(&img)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // at speed 1 the first moves take seconds: interrupt during them
+    std::thread::sleep(Duration::from_millis(2500));
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t.elapsed() < Duration::from_secs(20), "pick did not stop");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("e-stop sent"), "{stderr}");
+    // the device latched the e-stop: motors off until RESET
+    let st = bin()
+        .args(["status", "--port"])
+        .arg(&link)
+        .output()
+        .unwrap();
+    let s = String::from_utf8_lossy(&st.stdout);
+    assert!(s.contains("ESTOP"), "{s}");
+}
