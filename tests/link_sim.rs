@@ -514,3 +514,25 @@ fn a_lost_done_of_an_estopped_move_is_an_estop_error_and_forgets_the_position() 
     }
     assert!(!l.position_known());
 }
+
+/// Regression: a real Uno resets when its port opens and answers nothing
+/// while its bootloader runs; `connect` keeps asking instead of failing.
+#[test]
+fn connect_waits_for_a_board_that_is_still_booting() {
+    let clock = VirtualClock::new();
+    let dev = device(&clock, 5, 1.0);
+    let port = SimPort::new(dev.clone(), clock.clone());
+    // the first 1.5 s of host bytes fall into the bootloader
+    let booting = FaultyTransport::new(
+        port,
+        FaultConfig {
+            stall: Some((clock.now_ms(), 1500)),
+            ..FaultConfig::default()
+        },
+        Arc::new(clock.clone()),
+    );
+    let mut l = ArmLink::new(booting, clock.clone(), "uno", LinkOptions::default());
+    assert!(matches!(l.hello(), Err(LinkError::LinkFault { .. })));
+    let info = l.connect(3000).expect("answers once booted");
+    assert_eq!(info.protocol, 1);
+}

@@ -179,7 +179,7 @@ pub fn dry_run(
         port,
         LinkOptions::from_config(&cfg.serial),
     );
-    link.hello()?;
+    link.connect(crate::link::client::CONNECT_WAIT_MS)?;
     let map = match &opts.map {
         Some(m) => m.clone(),
         None => TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?,

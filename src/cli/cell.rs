@@ -76,7 +76,7 @@ pub fn open_arm(cfg: &CellConfig, t: &ArmTarget) -> Result<Arm> {
         port.clone(),
         LinkOptions::from_config(&cfg.serial),
     );
-    link.hello()?;
+    link.connect(pickcell::link::client::CONNECT_WAIT_MS)?;
     Ok(Arm {
         driver: LinkDriver::new(link),
         sim,
@@ -691,7 +691,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
         port.clone(),
         LinkOptions::from_config(&cfg.serial),
     );
-    link.hello()?;
+    link.connect(pickcell::link::client::CONNECT_WAIT_MS)?;
     let eyes = VisionEyes::new(&cfg, source, localizer, map);
     let mut cycle = Cycle::new(&cfg, eyes, LinkDriver::new(link), SystemClock::new());
     cycle.set_motor_model(motors);

@@ -119,7 +119,7 @@ fn connect(cfg: &CellConfig, port: Option<&str>) -> Result<Link> {
         port,
         LinkOptions::from_config(&cfg.serial),
     );
-    link.hello()?;
+    link.connect(pickcell::link::client::CONNECT_WAIT_MS)?;
     Ok(link)
 }
 

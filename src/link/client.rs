@@ -65,6 +65,9 @@ impl Default for LinkOptions {
     }
 }
 
+/// How long [`ArmLink::connect`] keeps asking a freshly opened device (ms).
+pub const CONNECT_WAIT_MS: u64 = 3000;
+
 /// What `HELLO` told about the device.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DeviceInfo {
@@ -416,6 +419,21 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
 
     /// The handshake. Checks the protocol version, 5 motors and sane limits;
     /// starts a session (forgetting latches seen before).
+    /// HELLO right after opening a port, retried for up to `wait_ms`: an
+    /// Arduino Uno resets when its port opens and its bootloader takes 0.5 -
+    /// 2 s before the firmware answers, longer than one HELLO's retries.
+    pub fn connect(&mut self, wait_ms: u64) -> Result<DeviceInfo, LinkError> {
+        let t0 = self.clock.now_ms();
+        loop {
+            match self.hello() {
+                Err(LinkError::LinkFault { .. }) if self.clock.now_ms() - t0 < wait_ms => {
+                    debug!(port = %self.port_name, "no HELLO answer yet; the board may be booting");
+                }
+                other => return other,
+            }
+        }
+    }
+
     pub fn hello(&mut self) -> Result<DeviceInfo, LinkError> {
         // Drop what is already queued: lines from before this session.
         self.info = None;
