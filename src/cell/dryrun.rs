@@ -71,6 +71,24 @@ pub struct DryRunOptions {
     pub rehome: bool,
     /// measure the twin's motors first (`calibrate motors`) and use that model
     pub calibrate_motors: bool,
+    /// classes scattered on the table (indices into the config's classes);
+    /// empty: all
+    pub classes: Vec<usize>,
+}
+
+/// The classes of the localizer's source paper: the SIFT paper's textured
+/// boxes, the U-Net paper's four similar parts (those present in the config).
+pub fn paper_classes(cfg: &CellConfig, kind: LocalizerKind) -> Vec<usize> {
+    let names: &[&str] = match kind {
+        LocalizerKind::Sift => &["battery", "matchbox", "card-reader"],
+        LocalizerKind::Unet => &["aluminium", "plastic", "metal-a", "metal-b"],
+    };
+    cfg.classes
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| names.contains(&c.name.as_str()))
+        .map(|(i, _)| i)
+        .collect()
 }
 
 /// One cycle's line of the report.
@@ -214,6 +232,7 @@ pub fn dry_run(
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xD2F_2C0FFEE);
     let scatter = ScatterOptions {
         count: opts.objects,
+        classes: opts.classes.clone(),
         radial_spread_rad: Some(RADIAL_SPREAD_DEG.to_radians()),
         ..ScatterOptions::default()
     };

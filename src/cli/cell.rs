@@ -438,6 +438,10 @@ pub struct DryRunArgs {
     /// Objects scattered on the table at a time
     #[arg(long, default_value_t = 4)]
     pub objects: usize,
+    /// Classes to scatter, comma-separated, or `all` (default: the objects of
+    /// the localizer's paper: SIFT's textured boxes, the U-Net's four parts)
+    #[arg(long, value_name = "A,B,..")]
+    pub classes: Option<String>,
     /// Motor model from `calibrate motors` (default: the config's nominal one)
     #[arg(long, value_name = "FILE")]
     pub motors: Option<PathBuf>,
@@ -482,7 +486,21 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     } else {
         None
     };
+    let classes = match a.classes.as_deref() {
+        None => pickcell::cell::dryrun::paper_classes(&cfg, localizer),
+        Some("all") => Vec::new(),
+        Some(list) => list
+            .split(',')
+            .map(|n| {
+                cfg.classes
+                    .iter()
+                    .position(|c| c.name == n.trim())
+                    .with_context(|| format!("--classes: no class `{}` in {}", n.trim(), cfg.source.display()))
+            })
+            .collect::<Result<Vec<_>>>()?,
+    };
     let opts = DryRunOptions {
+        classes,
         cycles: a.cycles,
         seed: a.seed,
         camera_seed: 1,
