@@ -657,13 +657,28 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
 
     let g = &raw.grasp;
     let grasp = GraspConfig {
-        approach_height_cm: c.within("grasp.approach_height_cm", g.approach_height_cm, 0.0, 30.0)?,
+        approach_height_cm: c.within(
+            "grasp.approach_height_cm",
+            g.approach_height_cm,
+            0.0,
+            30.0,
+        )?,
         grip_margin_cm: c.within("grasp.grip_margin_cm", g.grip_margin_cm, 0.0, 4.5)?,
         angle_tolerance_rad: c
-            .within("grasp.angle_tolerance_deg", g.angle_tolerance_deg, 0.0, 90.0)?
+            .within(
+                "grasp.angle_tolerance_deg",
+                g.angle_tolerance_deg,
+                0.0,
+                90.0,
+            )?
             .to_radians(),
         pitch_preferred_rad: c
-            .within("grasp.pitch_preferred_deg", g.pitch_preferred_deg, -90.0, 0.0)?
+            .within(
+                "grasp.pitch_preferred_deg",
+                g.pitch_preferred_deg,
+                -90.0,
+                0.0,
+            )?
             .to_radians(),
         pitch_relax_rad: c
             .within("grasp.pitch_relax_deg", g.pitch_relax_deg, 0.0, 90.0)?

@@ -11,3 +11,4 @@ pub mod arm;
 pub mod config;
 pub mod plot;
 pub mod sim;
+pub mod vision;

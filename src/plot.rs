@@ -120,7 +120,13 @@ pub fn draw_workspace(cfg: &CellConfig, z_cm: f64, out: &Path) -> Result<(), Plo
     while y < y1 {
         let mut x = x0;
         while x < x1 {
-            let c = match reach_at(&model, cfg.grasp.pitch_preferred_rad, x + step / 2.0, y + step / 2.0, z_cm) {
+            let c = match reach_at(
+                &model,
+                cfg.grasp.pitch_preferred_rad,
+                x + step / 2.0,
+                y + step / 2.0,
+                z_cm,
+            ) {
                 Reach::StraightDown => Some(green),
                 Reach::Relaxed => Some(yellow),
                 Reach::No => None,
@@ -143,12 +149,18 @@ pub fn draw_workspace(cfg: &CellConfig, z_cm: f64, out: &Path) -> Result<(), Plo
         .label("workspace (camera view)")
         .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], BLACK.stroke_width(2)));
     chart
-        .draw_series(std::iter::once(Rectangle::new([(0.0, 0.0), (0.0, 0.0)], green.filled())))
+        .draw_series(std::iter::once(Rectangle::new(
+            [(0.0, 0.0), (0.0, 0.0)],
+            green.filled(),
+        )))
         .map_err(&e)?
         .label("reachable straight down")
         .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], green.filled()));
     chart
-        .draw_series(std::iter::once(Rectangle::new([(0.0, 0.0), (0.0, 0.0)], yellow.filled())))
+        .draw_series(std::iter::once(Rectangle::new(
+            [(0.0, 0.0), (0.0, 0.0)],
+            yellow.filled(),
+        )))
         .map_err(&e)?
         .label(format!(
             "reachable with pitch relaxed up to {:.0} deg",

@@ -12,8 +12,8 @@ use std::f64::consts::PI;
 use nalgebra::Point3;
 use serde::Serialize;
 
-use super::kinematics::{ArmModel, IkError, IkSolution};
 use super::Joints;
+use super::kinematics::{ArmModel, IkError, IkSolution};
 use crate::config::{CellConfig, GraspConfig, ObjectClass, Range, Workspace};
 
 /// An object's pose on the table.
@@ -120,7 +120,8 @@ impl GraspPlanner {
 
     /// Opening for a class: grip width plus margin, within the gripper's range.
     pub fn open_cm(&self, class: &ObjectClass) -> f64 {
-        (class.grip_width_cm + self.grasp.grip_margin_cm).clamp(self.gripper_cm.min, self.gripper_cm.max)
+        (class.grip_width_cm + self.grasp.grip_margin_cm)
+            .clamp(self.gripper_cm.min, self.gripper_cm.max)
     }
 
     /// Closing target for a class: a little narrower than the object so the
@@ -139,7 +140,10 @@ impl GraspPlanner {
         deviation_rad: f64,
         stages: [&'static str; 2],
     ) -> Result<GraspPlan, GraspError> {
-        let up = self.ik(stages[0], Point3::new(x, y, z_grip + self.grasp.approach_height_cm))?;
+        let up = self.ik(
+            stages[0],
+            Point3::new(x, y, z_grip + self.grasp.approach_height_cm),
+        )?;
         let at = self.ik(stages[1], Point3::new(x, y, z_grip))?;
         let with = |s: &IkSolution, g: f64| Joints {
             gripper_cm: g,
@@ -157,7 +161,11 @@ impl GraspPlanner {
     }
 
     /// Plan the pick of an object of `class` at `pose`.
-    pub fn plan_pick(&self, class: &ObjectClass, pose: &ObjectPose) -> Result<GraspPlan, GraspError> {
+    pub fn plan_pick(
+        &self,
+        class: &ObjectClass,
+        pose: &ObjectPose,
+    ) -> Result<GraspPlan, GraspError> {
         if !(self.workspace.x_cm.contains(pose.x_cm) && self.workspace.y_cm.contains(pose.y_cm)) {
             return Err(GraspError::OutsideWorkspace {
                 x_cm: pose.x_cm,

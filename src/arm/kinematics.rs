@@ -31,7 +31,9 @@ pub enum IkError {
         min_cm: f64,
         reach_cm: f64,
     },
-    #[error("joint limit: {joint} would be {angle_deg:.1} deg, limit [{min_deg:.1}, {max_deg:.1}] deg")]
+    #[error(
+        "joint limit: {joint} would be {angle_deg:.1} deg, limit [{min_deg:.1}, {max_deg:.1}] deg"
+    )]
     JointLimit {
         joint: &'static str,
         angle_deg: f64,
@@ -118,7 +120,10 @@ impl ArmModel {
         let a1 = j.shoulder_rad;
         let a2 = a1 + j.elbow_rad;
         let a3 = a2 + j.wrist_rad;
-        let e = (s.0 + g.upper_arm_cm * a1.cos(), s.1 + g.upper_arm_cm * a1.sin());
+        let e = (
+            s.0 + g.upper_arm_cm * a1.cos(),
+            s.1 + g.upper_arm_cm * a1.sin(),
+        );
         let w = (e.0 + g.forearm_cm * a2.cos(), e.1 + g.forearm_cm * a2.sin());
         let t = (w.0 + g.gripper_cm * a3.cos(), w.1 + g.gripper_cm * a3.sin());
         [s, e, w, t]

@@ -375,7 +375,11 @@ pub fn plan(a: PlanArgs, config: Option<&Path>) -> Result<ExitCode> {
             pick.deviation_rad.to_degrees(),
             cfg.place_cm[0],
             cfg.place_cm[1],
-            if a.sequential { "sequential" } else { "concurrent" }
+            if a.sequential {
+                "sequential"
+            } else {
+                "concurrent"
+            }
         );
         println!(
             "{:<15} {:>8} {:>8} {:>8} {:>8} {:>7}  {:>7}  MOVE ms",
