@@ -409,6 +409,14 @@ impl CellConfig {
     }
 }
 
+fn one_line(s: &str) -> String {
+    s.split('\n')
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 fn line_of(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())]
         .bytes()
@@ -425,7 +433,7 @@ pub fn parse_raw(text: &str, file: &Path) -> Result<raw::Cell, ConfigError> {
         ConfigError::Syntax {
             file: file.to_path_buf(),
             line,
-            reason: e.message().trim().to_string(),
+            reason: one_line(e.message()),
         }
     })?;
     let de = toml::Value::Table(value);
@@ -435,7 +443,7 @@ pub fn parse_raw(text: &str, file: &Path) -> Result<raw::Cell, ConfigError> {
         ConfigError::Key {
             file: file.to_path_buf(),
             key,
-            reason: inner.message().trim().to_string(),
+            reason: one_line(inner.message()),
         }
     })
 }
@@ -808,7 +816,7 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
     let localizer = LocalizerConfig {
         kind,
         sift_ratio: c.within("localizer.sift_ratio", l.sift_ratio, 0.1, 1.0)?,
-        sift_min_inliers: l.sift_min_inliers.max(0),
+        sift_min_inliers: l.sift_min_inliers,
         sift_models: PathBuf::from(&l.sift_models),
         unet_model: PathBuf::from(&l.unet_model),
         unet_threads: l.unet_threads,

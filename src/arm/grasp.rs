@@ -132,14 +132,13 @@ impl GraspPlanner {
 
     fn plan_at(
         &self,
-        x: f64,
-        y: f64,
-        z_grip: f64,
+        grip: [f64; 3],
         open: f64,
         actuated_cm: f64,
         deviation_rad: f64,
         stages: [&'static str; 2],
     ) -> Result<GraspPlan, GraspError> {
+        let [x, y, z_grip] = grip;
         let up = self.ik(
             stages[0],
             Point3::new(x, y, z_grip + self.grasp.approach_height_cm),
@@ -175,9 +174,7 @@ impl GraspPlanner {
         let dev = check_angle(&self.model, &self.grasp, class, pose)?;
         let z = class.height_cm * 0.5;
         self.plan_at(
-            pose.x_cm,
-            pose.y_cm,
-            z,
+            [pose.x_cm, pose.y_cm, z],
             self.open_cm(class),
             self.closed_cm(class),
             dev,
@@ -190,9 +187,7 @@ impl GraspPlanner {
         let [x, y] = self.place_cm;
         let z = class.height_cm * 0.5 + 0.2;
         self.plan_at(
-            x,
-            y,
-            z,
+            [x, y, z],
             self.closed_cm(class),
             self.open_cm(class),
             0.0,

@@ -209,7 +209,7 @@ impl ArmModel {
         let shoulder = wrap_pi(shoulder);
         let wrist = wrap_pi(pitch - shoulder - e);
         let j = Joints {
-            base_rad: base_rad,
+            base_rad,
             shoulder_rad: shoulder,
             elbow_rad: e,
             wrist_rad: wrist,
