@@ -490,7 +490,11 @@ mod tests {
                 (o.center_px[0] - c[0]).hypot(o.center_px[1] - c[1]) > 2.0 * HALF_LEN + 4.0
             }) {
                 let class = rng.gen_range(0..4);
-                objs.push(obj(class, c, rng.gen_range(-3.14..3.14)));
+                objs.push(obj(
+                    class,
+                    c,
+                    rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
+                ));
             }
         }
         objs

@@ -192,8 +192,8 @@ pub fn render_target(
         if k == usize::MAX {
             continue;
         }
-        for c in 0..3 {
-            out.data[c * plane + i] = best[i] * f32::from(colours[k][c]) / 255.0;
+        for (c, &col) in colours[k].iter().enumerate() {
+            out.data[c * plane + i] = best[i] * f32::from(col) / 255.0;
         }
     }
     out
@@ -208,7 +208,7 @@ fn paint_cone(
     best: &mut [f32],
     class_of: &mut [usize],
 ) {
-    if !(r > 0.0) || !c[0].is_finite() || !c[1].is_finite() {
+    if r.is_nan() || r <= 0.0 || !c[0].is_finite() || !c[1].is_finite() {
         return;
     }
     let u0 = (c[0] - r).floor().max(0.0) as usize;
