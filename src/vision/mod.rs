@@ -3,4 +3,5 @@
 //! branch's mod.rs at merge.)
 
 pub mod circles;
+pub mod dataset;
 pub mod targets;

@@ -15,8 +15,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Which of the paper's two target layouts.
+/// Which of the paper's two target layouts (1 or 2 in files).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(into = "u32", try_from = "u32")]
 pub enum TargetCase {
     /// big circle at one end, small circle at the other end
     One,
@@ -40,6 +41,19 @@ impl TargetCase {
             TargetCase::One => 1,
             TargetCase::Two => 2,
         }
+    }
+}
+
+impl From<TargetCase> for u32 {
+    fn from(c: TargetCase) -> u32 {
+        c.number()
+    }
+}
+
+impl TryFrom<u32> for TargetCase {
+    type Error = String;
+    fn try_from(n: u32) -> Result<TargetCase, String> {
+        TargetCase::from_number(n).ok_or_else(|| format!("target case {n}: must be 1 or 2"))
     }
 }
 

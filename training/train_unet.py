@@ -1,0 +1,447 @@
+#!/usr/bin/env python3
+"""Train the U-Net of the gradient-circle localizer and export it to ONNX.
+
+Reproduces the setup of the U-Net paper (DESIGN.md): the network maps a
+camera image to the schematic target image (two radial gradient circles per
+object in its class colour, on black). Defaults are the paper's Table I
+settings where it gives them: Adam, learning rate 0.001, convolution weights
+initialised from a normal distribution with std 0.05.
+
+Made to train on a small CPU: a U-Net of configurable depth and width
+(optionally with depthwise-separable convolutions), random crops of the
+288x288 images (a fully convolutional net trains on crops and runs on the
+full image), and a wall-clock budget.
+
+The loss is a foreground-weighted mean squared error: the targets are
+gradients (intensities that fall linearly with the distance from a circle's
+centre), so the net is asked to regress the intensity of every pixel; a plain
+MSE would be dominated by the ~97 % black pixels, so pixels inside a circle
+weigh `--fg-weight` times more. Unlike a cross-entropy on classes, a squared
+error on the ramp keeps the cone symmetric around its apex, which is what the
+locator's sub-pixel centre relies on.
+
+Validation uses the project's own evaluation: at each checkpoint the model is
+exported and `pickcell eval --dataset VAL --model ... --json` is run (the
+same code that reports the final figures); the best checkpoint by macro
+recall, then precision, then centre error, is kept.
+
+Writes the ONNX model and, beside it, `<model>.toml`: input size, classes and
+colours, target case and circle geometry, normalization, the locator's pairing
+distances and the training run's summary.
+
+Usage: see training/README.md.
+"""
+
+import argparse
+import json
+import math
+import os
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+try:
+    from PIL import Image  # noqa: F401  (Debian python3-pil, used if present)
+except ImportError:  # pragma: no cover
+    Image = None
+
+
+def read_png(path):
+    """Read an 8-bit RGB PNG as an HxWx3 uint8 array."""
+    if Image is not None:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"), dtype=np.uint8)
+    import cv2  # python3-opencv
+
+    bgr = cv2.imread(path, cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise SystemExit(f"train_unet: cannot read image {path}")
+    return bgr[:, :, ::-1].copy()
+
+
+def load_dataset(root, case):
+    """Images, targets (for the case) and labels of a `pickcell dataset` folder."""
+    meta_path = os.path.join(root, "dataset.json")
+    try:
+        with open(meta_path) as f:
+            meta = json.load(f)
+    except OSError as e:
+        raise SystemExit(f"train_unet: {meta_path}: {e}")
+    images, targets, labels = [], [], []
+    tdir = os.path.join(root, f"targets-case{case}")
+    if not os.path.isdir(tdir):
+        raise SystemExit(
+            f"train_unet: {tdir} missing; render it with "
+            f"`pickcell dataset targets --dataset {root} --case {case}`"
+        )
+    for item in meta["frames"]:
+        images.append(read_png(os.path.join(root, item["image"])))
+        targets.append(read_png(os.path.join(tdir, os.path.basename(item["image"]))))
+        with open(os.path.join(root, item["label"])) as f:
+            labels.append(json.load(f))
+    return meta, np.stack(images), np.stack(targets), labels
+
+
+class Conv(nn.Module):
+    """3x3 convolution + batch norm + ReLU; depthwise-separable when asked."""
+
+    def __init__(self, cin, cout, separable):
+        super().__init__()
+        if separable and cin > 3:
+            self.conv = nn.Sequential(
+                nn.Conv2d(cin, cin, 3, padding=1, groups=cin, bias=False),
+                nn.Conv2d(cin, cout, 1, bias=False),
+            )
+        else:
+            self.conv = nn.Conv2d(cin, cout, 3, padding=1, bias=False)
+        self.bn = nn.BatchNorm2d(cout)
+
+    def forward(self, x):
+        return F.relu(self.bn(self.conv(x)))
+
+
+class UNet(nn.Module):
+    """A U-Net: `depth` down/up levels, `width` channels at the top, doubling per level."""
+
+    def __init__(self, depth=3, width=8, separable=False, cin=3, cout=3):
+        super().__init__()
+        chans = [width * 2**i for i in range(depth + 1)]
+        self.down = nn.ModuleList()
+        c = cin
+        for ch in chans[:-1]:
+            self.down.append(nn.Sequential(Conv(c, ch, separable), Conv(ch, ch, separable)))
+            c = ch
+        self.bottom = nn.Sequential(Conv(c, chans[-1], separable), Conv(chans[-1], chans[-1], separable))
+        self.ups = nn.ModuleList()
+        self.up_convs = nn.ModuleList()
+        c = chans[-1]
+        for ch in reversed(chans[:-1]):
+            self.ups.append(nn.ConvTranspose2d(c, ch, 2, stride=2))
+            self.up_convs.append(nn.Sequential(Conv(2 * ch, ch, separable), Conv(ch, ch, separable)))
+            c = ch
+        self.head = nn.Conv2d(c, cout, 1)
+
+    def forward(self, x):
+        skips = []
+        for blk in self.down:
+            x = blk(x)
+            skips.append(x)
+            x = F.max_pool2d(x, 2)
+        x = self.bottom(x)
+        for up, blk, skip in zip(self.ups, self.up_convs, reversed(skips)):
+            x = blk(torch.cat([up(x), skip], dim=1))
+        return self.head(x)
+
+
+def init_normal(model, std):
+    """The paper's initialization: weights ~ N(0, std), biases 0."""
+    for m in model.modules():
+        if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            nn.init.normal_(m.weight, 0.0, std)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+
+def count_flops(model, size):
+    """Multiply-accumulates x 2 of the convolutions for a 1x3xSxS input."""
+    flops = 0
+
+    def hook(m, inp, out):
+        nonlocal flops
+        if isinstance(m, nn.Conv2d):
+            k = m.kernel_size[0] * m.kernel_size[1] * (m.in_channels // m.groups)
+            flops += 2 * k * out.numel()
+        elif isinstance(m, nn.ConvTranspose2d):
+            k = m.kernel_size[0] * m.kernel_size[1] * m.out_channels
+            flops += 2 * k * inp[0].numel()
+
+    hooks = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))]
+    model.eval()
+    with torch.no_grad():
+        model(torch.zeros(1, 3, size, size))
+    for h in hooks:
+        h.remove()
+    return flops
+
+
+def export_onnx(model, path, size):
+    model.eval()
+    dummy = torch.zeros(1, 3, size, size)
+    torch.onnx.export(
+        model,
+        dummy,
+        path,
+        input_names=["image"],
+        output_names=["target"],
+        dynamic_axes={"image": {0: "n", 2: "h", 3: "w"}, "target": {0: "n", 2: "h", 3: "w"}},
+        opset_version=13,
+        do_constant_folding=True,
+    )
+
+
+def pair_distances(meta, labels, spec):
+    """Per class [min, max] distance (px) between an object's two circles, widened by 25 %."""
+    f = spec["end_fraction"]
+    k = 1.0 if spec["case"] == 2 else 2.0
+    out = {c["name"]: [math.inf, 0.0] for c in meta["classes"]}
+    for lab in labels:
+        for o in lab["objects"]:
+            half = math.hypot(o["end_px"][0] - o["center_px"][0], o["end_px"][1] - o["center_px"][1])
+            d = k * f * half
+            r = out.setdefault(o["class"], [math.inf, 0.0])
+            r[0] = min(r[0], d)
+            r[1] = max(r[1], d)
+    res = {}
+    for name, (lo, hi) in out.items():
+        if math.isinf(lo):
+            continue
+        res[name] = [round(lo * 0.75, 3), round(hi * 1.25, 3)]
+    return res
+
+
+def write_meta(path, args, meta, spec, pairs, summary):
+    """`models/unet.toml`: everything the Rust side needs to run the model."""
+    lines = [
+        "# U-Net localizer model description, written by training/train_unet.py.",
+        "# Read by src/vision/unet.rs; sizes in pixels of the model's input image.",
+        "",
+        "[model]",
+        f'onnx = "{os.path.basename(args.out)}"',
+        'input_name = "image"',
+        'output_name = "target"',
+        f"input_width = {meta['size']}",
+        f"input_height = {meta['size']}",
+        "",
+        "# input = (rgb / 255 - mean) / std, per channel R, G, B",
+        "[normalization]",
+        f"mean = [{', '.join(str(x) for x in args.mean)}]",
+        f"std = [{', '.join(str(x) for x in args.std)}]",
+        "",
+        "[target]",
+        f"case = {spec['case']}",
+        f"big_radius_px = {spec['big_radius_px']}",
+        f"small_radius_px = {spec['small_radius_px']}",
+        f"end_fraction = {spec['end_fraction']}",
+        "",
+        "[locator]",
+        f"peak_threshold = {args.peak_threshold}",
+        "",
+    ]
+    for c in meta["classes"]:
+        if c["name"] not in pairs:
+            continue
+        lines += [
+            "[[classes]]",
+            f'name = "{c["name"]}"',
+            f"colour = [{', '.join(str(x) for x in c['colour'])}]",
+            f"symmetry_deg = {c['symmetry_deg']}",
+            f"pair_distance_px = [{pairs[c['name']][0]}, {pairs[c['name']][1]}]",
+            "",
+        ]
+    lines.append("[training]")
+    for k, v in summary.items():
+        if isinstance(v, str):
+            lines.append(f'{k} = "{v}"')
+        elif isinstance(v, bool):
+            lines.append(f"{k} = {'true' if v else 'false'}")
+        else:
+            lines.append(f"{k} = {v}")
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def run_eval(args, onnx_path, toml_path):
+    """The project's evaluation on the validation set; None when not configured."""
+    if not args.eval_bin or not args.val:
+        return None
+    cmd = [
+        args.eval_bin,
+        "eval",
+        "--dataset",
+        args.val,
+        "--localizer",
+        "unet",
+        "--model",
+        onnx_path,
+        "--meta",
+        toml_path,
+        "--json",
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        print(f"train_unet: eval failed: {p.stderr.strip()}", file=sys.stderr)
+        return None
+    return json.loads(p.stdout)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", required=True, help="training set (pickcell dataset generate)")
+    ap.add_argument("--val", help="validation set for the project's evaluation")
+    ap.add_argument("--case", type=int, default=2, choices=[1, 2])
+    ap.add_argument("--depth", type=int, default=3)
+    ap.add_argument("--width", type=int, default=8)
+    ap.add_argument("--separable", action="store_true", help="depthwise-separable 3x3 convolutions")
+    ap.add_argument("--lr", type=float, default=0.001, help="Adam learning rate (paper: 0.001)")
+    ap.add_argument("--init-std", type=float, default=0.05, help="normal init std (paper: 0.05)")
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--crop", type=int, default=96, help="random crop side (px); 0 = whole images")
+    ap.add_argument("--fg-weight", type=float, default=10.0)
+    ap.add_argument("--minutes", type=float, default=30.0, help="wall-clock training budget")
+    ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (0 = budget only)")
+    ap.add_argument("--eval-every", type=float, default=5.0, help="minutes between validations")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--peak-threshold", type=float, default=0.4)
+    ap.add_argument("--out", default="models/unet.onnx")
+    ap.add_argument("--eval-bin", help="the pickcell binary for validation (e.g. target/release/pickcell)")
+    args = ap.parse_args()
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+
+    t0 = time.time()
+    meta, imgs, tgts, labels = load_dataset(args.data, args.case)
+    spec = dict(meta["target"])
+    spec["case"] = args.case
+    n, size = imgs.shape[0], imgs.shape[1]
+    meta["size"] = size
+    args.mean = [round(float(imgs[..., c].mean()) / 255.0, 4) for c in range(3)]
+    args.std = [round(float(imgs[..., c].std()) / 255.0, 4) for c in range(3)]
+    pairs = pair_distances(meta, labels, spec)
+    print(f"train_unet: {n} images {size}x{size}, case {args.case}, loaded in {time.time() - t0:.1f} s", flush=True)
+
+    x_all = torch.from_numpy(imgs).permute(0, 3, 1, 2).float().div_(255.0)
+    mean = torch.tensor(args.mean).view(1, 3, 1, 1)
+    std = torch.tensor(args.std).view(1, 3, 1, 1)
+    x_all = (x_all - mean) / std
+    y_all = torch.from_numpy(tgts).permute(0, 3, 1, 2).float().div_(255.0)
+
+    model = UNet(args.depth, args.width, args.separable)
+    init_normal(model, args.init_std)
+    params = sum(p.numel() for p in model.parameters())
+    flops = count_flops(model, size)
+    print(f"train_unet: depth {args.depth} width {args.width} separable {args.separable}: "
+          f"{params} parameters, {flops / 1e9:.3f} GFLOP per {size}x{size} frame", flush=True)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix="unet-ckpt-")
+    best, best_key, best_state = None, None, None
+    step, epoch_loss, seen = 0, 0.0, 0
+    start = time.time()
+    last_eval = start
+    crop = args.crop if 0 < args.crop < size else size
+    budget = args.minutes * 60.0
+    while True:
+        model.train()
+        idx = np.random.randint(0, n, size=args.batch)
+        if crop < size:
+            xs, ys = [], []
+            for i in idx:
+                u = random.randint(0, size - crop)
+                v = random.randint(0, size - crop)
+                xs.append(x_all[i, :, v : v + crop, u : u + crop])
+                ys.append(y_all[i, :, v : v + crop, u : u + crop])
+            xb, yb = torch.stack(xs), torch.stack(ys)
+        else:
+            xb, yb = x_all[idx], y_all[idx]
+        pred = model(xb)
+        w = 1.0 + (args.fg_weight - 1.0) * (yb.amax(dim=1, keepdim=True) > 0).float()
+        loss = (w * (pred - yb) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step += 1
+        epoch_loss += loss.item()
+        seen += 1
+        now = time.time()
+        done = now - start >= budget or (args.max_steps and step >= args.max_steps)
+        if step % 50 == 0:
+            print(f"train_unet: step {step} loss {epoch_loss / seen:.5f} ({now - start:.0f} s)", flush=True)
+            epoch_loss, seen = 0.0, 0
+        if done or now - last_eval >= args.eval_every * 60.0:
+            last_eval = now
+            onnx_path = os.path.join(tmp, "unet.onnx")
+            toml_path = os.path.join(tmp, "unet.toml")
+            export_onnx(model, onnx_path, size)
+            write_meta(toml_path, args, meta, spec, pairs, {"step": step})
+            res = run_eval(args, onnx_path, toml_path)
+            if res is not None:
+                key = (res["recall"], res["precision"], -(res["mean_center_err_px"] or 99.0))
+                print(f"train_unet: step {step} validation: precision {res['precision']:.4f} "
+                      f"recall {res['recall']:.4f} angle {res['mean_angle_err_deg']} deg "
+                      f"centre {res['mean_center_err_px']} px", flush=True)
+                if best_key is None or key > best_key:
+                    best_key, best = key, res
+                    best_state = {k: v.clone() for k, v in model.state_dict().items()}
+                    best_state["__step"] = step
+            if done:
+                break
+    train_s = time.time() - start
+    best_step = step
+    if best_state is not None:
+        best_step = best_state.pop("__step")
+        model.load_state_dict(best_state)
+    export_onnx(model, args.out, size)
+    summary = {
+        "dataset": os.path.normpath(args.data),
+        "images": n,
+        "validation": os.path.normpath(args.val) if args.val else "",
+        "depth": args.depth,
+        "width": args.width,
+        "separable": args.separable,
+        "parameters": params,
+        "flops_per_frame": flops,
+        "optimizer": "Adam",
+        "lr": args.lr,
+        "init_std": args.init_std,
+        "batch": args.batch,
+        "crop_px": crop,
+        "loss": f"foreground-weighted MSE (fg weight {args.fg_weight})",
+        "steps": step,
+        "best_step": best_step,
+        "train_seconds": round(train_s, 1),
+        "threads": args.threads,
+        "torch": torch.__version__,
+        "machine": os.uname().machine,
+        "cpu": _cpu_name(),
+    }
+    if best is not None:
+        summary.update({
+            "val_precision": best["precision"],
+            "val_recall": best["recall"],
+            "val_mean_angle_err_deg": best["mean_angle_err_deg"] if best["mean_angle_err_deg"] is not None else -1,
+            "val_mean_center_err_px": best["mean_center_err_px"] if best["mean_center_err_px"] is not None else -1,
+        })
+    toml_out = os.path.splitext(args.out)[0] + ".toml"
+    write_meta(toml_out, args, meta, spec, pairs, summary)
+    shutil.rmtree(tmp, ignore_errors=True)
+    print(f"train_unet: wrote {args.out} ({os.path.getsize(args.out)} bytes) and {toml_out}; "
+          f"{step} steps in {train_s:.0f} s", flush=True)
+
+
+def _cpu_name():
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip().replace('"', "")
+    except OSError:
+        pass
+    return "unknown"
+
+
+if __name__ == "__main__":
+    main()
