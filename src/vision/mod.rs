@@ -4,4 +4,5 @@
 
 pub mod circles;
 pub mod dataset;
+pub mod eval;
 pub mod targets;

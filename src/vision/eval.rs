@@ -1,0 +1,293 @@
+//! The U-Net paper's evaluation of a localizer on a labelled dataset.
+//!
+//! A detection is correct when its class is right and its centre lies within
+//! 2 px of a labelled object's centre (each object matched at most once,
+//! nearest pairs first). Per class: precision, recall, mean angle error (of
+//! the correct detections, modulo the class's symmetry) and mean centre
+//! error; the macro average over classes is the paper's Table II figure.
+//! Pure: frames' truths and detections go in, a report comes out.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+/// The paper's correctness radius (px).
+pub const CORRECT_RADIUS_PX: f64 = 2.0;
+
+/// A labelled object of one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Truth {
+    pub class: String,
+    /// centre (px, image frame)
+    pub center_px: [f64; 2],
+    /// degrees, `atan2(-dv, du)`
+    pub angle_deg: f64,
+    /// the class looks the same after this rotation (degrees)
+    pub symmetry_deg: f64,
+}
+
+/// A localizer's detection of one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Predicted {
+    pub class: String,
+    pub center_px: [f64; 2],
+    pub angle_deg: f64,
+}
+
+/// Smallest absolute angle difference (deg) modulo `symmetry_deg`.
+pub fn angle_err_deg(a: f64, b: f64, symmetry_deg: f64) -> f64 {
+    let s = if symmetry_deg > 0.0 {
+        symmetry_deg
+    } else {
+        360.0
+    };
+    let d = (a - b).rem_euclid(s);
+    d.min(s - d)
+}
+
+/// Figures of one class.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClassReport {
+    /// labelled objects
+    pub objects: usize,
+    /// detections made
+    pub detections: usize,
+    /// correct detections
+    pub correct: usize,
+    /// correct / detections (null without detections)
+    pub precision: Option<f64>,
+    /// correct / objects (null without objects)
+    pub recall: Option<f64>,
+    /// over the correct detections (null without any)
+    pub mean_angle_err_deg: Option<f64>,
+    pub max_angle_err_deg: Option<f64>,
+    pub mean_center_err_px: Option<f64>,
+    pub max_center_err_px: Option<f64>,
+}
+
+/// The report (`pickcell eval --json` prints it).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalReport {
+    pub frames: usize,
+    pub objects: usize,
+    pub detections: usize,
+    pub correct: usize,
+    /// macro average over the classes that have objects or detections
+    pub precision: f64,
+    /// macro average over the classes that have objects
+    pub recall: f64,
+    pub per_class: BTreeMap<String, ClassReport>,
+    /// over all correct detections (null without any)
+    pub mean_angle_err_deg: Option<f64>,
+    pub mean_center_err_px: Option<f64>,
+    pub max_angle_err_deg: Option<f64>,
+    pub max_center_err_px: Option<f64>,
+}
+
+#[derive(Default)]
+struct Acc {
+    objects: usize,
+    detections: usize,
+    angle: Vec<f64>,
+    center: Vec<f64>,
+}
+
+/// Accumulates frames and makes the report.
+#[derive(Default)]
+pub struct Evaluator {
+    frames: usize,
+    classes: BTreeMap<String, Acc>,
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+fn max(v: &[f64]) -> Option<f64> {
+    v.iter().copied().reduce(f64::max)
+}
+
+impl Evaluator {
+    pub fn new() -> Evaluator {
+        Evaluator::default()
+    }
+
+    /// Add one frame; returns how many detections were correct.
+    pub fn add_frame(&mut self, truths: &[Truth], preds: &[Predicted]) -> usize {
+        self.frames += 1;
+        for t in truths {
+            self.classes.entry(t.class.clone()).or_default().objects += 1;
+        }
+        for p in preds {
+            self.classes.entry(p.class.clone()).or_default().detections += 1;
+        }
+        let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+        for (ti, t) in truths.iter().enumerate() {
+            for (pi, p) in preds.iter().enumerate() {
+                if p.class != t.class {
+                    continue;
+                }
+                let d = (p.center_px[0] - t.center_px[0]).hypot(p.center_px[1] - t.center_px[1]);
+                if d <= CORRECT_RADIUS_PX {
+                    pairs.push((d, ti, pi));
+                }
+            }
+        }
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut t_used = vec![false; truths.len()];
+        let mut p_used = vec![false; preds.len()];
+        let mut correct = 0;
+        for (d, ti, pi) in pairs {
+            if t_used[ti] || p_used[pi] {
+                continue;
+            }
+            t_used[ti] = true;
+            p_used[pi] = true;
+            correct += 1;
+            let t = &truths[ti];
+            let acc = self.classes.entry(t.class.clone()).or_default();
+            acc.center.push(d);
+            acc.angle
+                .push(angle_err_deg(preds[pi].angle_deg, t.angle_deg, t.symmetry_deg));
+        }
+        correct
+    }
+
+    /// The report over the frames added so far.
+    pub fn report(&self) -> EvalReport {
+        let mut per_class = BTreeMap::new();
+        let (mut all_angle, mut all_center) = (Vec::new(), Vec::new());
+        let (mut precisions, mut recalls) = (Vec::new(), Vec::new());
+        let (mut objects, mut detections, mut correct) = (0, 0, 0);
+        for (name, a) in &self.classes {
+            let ok = a.center.len();
+            let precision = if a.detections > 0 {
+                Some(ok as f64 / a.detections as f64)
+            } else if a.objects > 0 {
+                // no detections at all: nothing wrong was said
+                Some(1.0)
+            } else {
+                None
+            };
+            let recall = (a.objects > 0).then(|| ok as f64 / a.objects as f64);
+            if let Some(p) = precision {
+                precisions.push(p);
+            }
+            if let Some(r) = recall {
+                recalls.push(r);
+            }
+            objects += a.objects;
+            detections += a.detections;
+            correct += ok;
+            all_angle.extend_from_slice(&a.angle);
+            all_center.extend_from_slice(&a.center);
+            per_class.insert(
+                name.clone(),
+                ClassReport {
+                    objects: a.objects,
+                    detections: a.detections,
+                    correct: ok,
+                    precision,
+                    recall,
+                    mean_angle_err_deg: mean(&a.angle),
+                    max_angle_err_deg: max(&a.angle),
+                    mean_center_err_px: mean(&a.center),
+                    max_center_err_px: max(&a.center),
+                },
+            );
+        }
+        EvalReport {
+            frames: self.frames,
+            objects,
+            detections,
+            correct,
+            precision: mean(&precisions).unwrap_or(1.0),
+            recall: mean(&recalls).unwrap_or(1.0),
+            per_class,
+            mean_angle_err_deg: mean(&all_angle),
+            mean_center_err_px: mean(&all_center),
+            max_angle_err_deg: max(&all_angle),
+            max_center_err_px: max(&all_center),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(class: &str, u: f64, v: f64, a: f64) -> Truth {
+        Truth {
+            class: class.into(),
+            center_px: [u, v],
+            angle_deg: a,
+            symmetry_deg: 180.0,
+        }
+    }
+
+    fn p(class: &str, u: f64, v: f64, a: f64) -> Predicted {
+        Predicted {
+            class: class.into(),
+            center_px: [u, v],
+            angle_deg: a,
+        }
+    }
+
+    #[test]
+    fn angle_error_respects_symmetry() {
+        assert!((angle_err_deg(179.0, -179.0, 360.0) - 2.0).abs() < 1e-9);
+        assert!(angle_err_deg(10.0, -170.0, 180.0).abs() < 1e-9);
+        assert!((angle_err_deg(10.0, -170.0, 360.0) - 180.0).abs() < 1e-9);
+        assert!((angle_err_deg(89.5, -89.5, 180.0) - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_paper_metrics_on_a_hand_made_case() {
+        let mut ev = Evaluator::new();
+        // frame 1: a correct, b off by 2.5 px (wrong), c with the wrong class
+        let ok = ev.add_frame(
+            &[t("a", 10.0, 10.0, 0.0), t("b", 50.0, 50.0, 30.0)],
+            &[
+                p("a", 11.0, 10.0, 0.5),
+                p("b", 52.5, 50.0, 30.0),
+                p("c", 10.0, 10.0, 0.0),
+            ],
+        );
+        assert_eq!(ok, 1);
+        // frame 2: b found twice: one correct (angle off by 180 = 0), one extra
+        let ok = ev.add_frame(
+            &[t("b", 100.0, 100.0, 45.0)],
+            &[p("b", 100.0, 101.0, -135.0), p("b", 100.5, 100.0, 45.0)],
+        );
+        assert_eq!(ok, 1);
+        let r = ev.report();
+        assert_eq!((r.frames, r.objects, r.detections, r.correct), (2, 3, 5, 2));
+        let a = &r.per_class["a"];
+        assert_eq!((a.precision, a.recall), (Some(1.0), Some(1.0)));
+        assert!((a.mean_angle_err_deg.expect("angle") - 0.5).abs() < 1e-12);
+        let b = &r.per_class["b"];
+        assert_eq!(b.precision, Some(1.0 / 3.0));
+        assert_eq!(b.recall, Some(0.5));
+        // nearest first: the 0.5 px detection is the match, angle error 0
+        assert!((b.mean_center_err_px.expect("centre") - 0.5).abs() < 1e-12);
+        assert!(b.mean_angle_err_deg.expect("angle").abs() < 1e-12);
+        let c = &r.per_class["c"];
+        assert_eq!((c.precision, c.recall), (Some(0.0), None));
+        // macro: precision over a, b, c; recall over a, b
+        assert!((r.precision - (1.0 + 1.0 / 3.0 + 0.0) / 3.0).abs() < 1e-12);
+        assert!((r.recall - 0.75).abs() < 1e-12);
+        assert!((r.mean_center_err_px.expect("centre") - 0.75).abs() < 1e-12);
+        let json = serde_json::to_value(&r).expect("json");
+        for k in [
+            "frames",
+            "objects",
+            "precision",
+            "recall",
+            "per_class",
+            "mean_angle_err_deg",
+            "mean_center_err_px",
+        ] {
+            assert!(json.get(k).is_some(), "{k}");
+        }
+    }
+}
