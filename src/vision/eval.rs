@@ -147,8 +147,11 @@ impl Evaluator {
             let t = &truths[ti];
             let acc = self.classes.entry(t.class.clone()).or_default();
             acc.center.push(d);
-            acc.angle
-                .push(angle_err_deg(preds[pi].angle_deg, t.angle_deg, t.symmetry_deg));
+            acc.angle.push(angle_err_deg(
+                preds[pi].angle_deg,
+                t.angle_deg,
+                t.symmetry_deg,
+            ));
         }
         correct
     }
