@@ -33,6 +33,13 @@ enum Command {
     Workspace(cli::arm::WorkspaceArgs),
     /// Plan the pick of an object at (X, Y) cm and its place: joints and MOVE commands
     Plan(cli::arm::PlanArgs),
+    /// U-Net datasets: generate from the simulated camera, render targets from labels
+    #[command(subcommand)]
+    Dataset(cli::unet::DatasetCmd),
+    /// Evaluate a localizer on a labelled dataset (the U-Net paper's metrics)
+    Eval(cli::unet::EvalArgs),
+    /// Time the whole U-Net localization of one frame (median over many)
+    BenchUnet(cli::unet::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +57,9 @@ fn main() -> ExitCode {
         Command::Fk(a) => cli::arm::fk(a, cli.config.as_deref()),
         Command::Workspace(a) => cli::arm::workspace(a, cli.config.as_deref()),
         Command::Plan(a) => cli::arm::plan(a, cli.config.as_deref()),
+        Command::Dataset(c) => cli::unet::dataset_cmd(c, cli.config.as_deref()),
+        Command::Eval(a) => cli::unet::eval(a, cli.config.as_deref()),
+        Command::BenchUnet(a) => cli::unet::bench(a, cli.config.as_deref()),
     };
     match result {
         Ok(code) => code,

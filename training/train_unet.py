@@ -124,7 +124,9 @@ class UNet(nn.Module):
         self.up_convs = nn.ModuleList()
         c = chans[-1]
         for ch in reversed(chans[:-1]):
-            self.ups.append(nn.ConvTranspose2d(c, ch, 2, stride=2))
+            # nearest 2x upsampling + 1x1 convolution: on this CPU much faster
+            # to train than a transposed convolution, and the same to ONNX Runtime
+            self.ups.append(nn.Sequential(nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(c, ch, 1)))
             self.up_convs.append(nn.Sequential(Conv(2 * ch, ch, separable), Conv(ch, ch, separable)))
             c = ch
         self.head = nn.Conv2d(c, cout, 1)
@@ -173,6 +175,7 @@ def count_flops(model, size):
 
 
 def export_onnx(model, path, size):
+    model = model.to(memory_format=torch.contiguous_format)
     model.eval()
     dummy = torch.zeros(1, 3, size, size)
     torch.onnx.export(
@@ -292,7 +295,7 @@ def main():
     ap.add_argument("--separable", action="store_true", help="depthwise-separable 3x3 convolutions")
     ap.add_argument("--lr", type=float, default=0.001, help="Adam learning rate (paper: 0.001)")
     ap.add_argument("--init-std", type=float, default=0.05, help="normal init std (paper: 0.05)")
-    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--crop", type=int, default=96, help="random crop side (px); 0 = whole images")
     ap.add_argument("--fg-weight", type=float, default=10.0)
     ap.add_argument("--minutes", type=float, default=30.0, help="wall-clock training budget")
@@ -329,6 +332,8 @@ def main():
 
     model = UNet(args.depth, args.width, args.separable)
     init_normal(model, args.init_std)
+    # channels-last tensors take oneDNN's convolutions (3-5x faster here)
+    model = model.to(memory_format=torch.channels_last)
     params = sum(p.numel() for p in model.parameters())
     flops = count_flops(model, size)
     print(f"train_unet: depth {args.depth} width {args.width} separable {args.separable}: "
@@ -357,6 +362,7 @@ def main():
             xb, yb = torch.stack(xs), torch.stack(ys)
         else:
             xb, yb = x_all[idx], y_all[idx]
+        xb = xb.contiguous(memory_format=torch.channels_last)
         pred = model(xb)
         w = 1.0 + (args.fg_weight - 1.0) * (yb.amax(dim=1, keepdim=True) > 0).float()
         loss = (w * (pred - yb) ** 2).mean()

@@ -2,6 +2,7 @@
 //! Each returns `anyhow::Result<ExitCode>`; `main` prints errors.
 
 pub mod arm;
+pub mod unet;
 
 use std::path::Path;
 

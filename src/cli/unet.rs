@@ -1,0 +1,583 @@
+//! `pickcell dataset generate|targets`, `pickcell eval` and
+//! `pickcell bench-unet`: the U-Net localizer's datasets, the paper's
+//! evaluation and the per-frame bench. Bodies only; the work is in
+//! `pickcell::vision::{dataset, eval, unet}`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use pickcell::config::CellConfig;
+use pickcell::sim::camera::Surface;
+use pickcell::vision::dataset::{
+    DATASET_FORMAT, Dataset, DatasetClass, DatasetIndex, FrameEntry, FrameLabel, GenerateOptions,
+    generate_sim, labelme_objects, scale_object, write_json,
+};
+use pickcell::vision::eval::{Evaluator, Predicted, Truth};
+use pickcell::vision::targets::{TargetCase, TargetSpec};
+use pickcell::vision::unet::{ChannelOrder, UnetLocalizer, UnetOptions, resample_to_chw};
+
+#[derive(Subcommand, Debug)]
+pub enum DatasetCmd {
+    /// Generate a U-Net dataset from the simulated camera (images, labels, targets)
+    Generate(GenerateArgs),
+    /// Render target images from labels; optionally import labelme point annotations first
+    Targets(TargetsArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct GenerateArgs {
+    /// output folder
+    #[arg(long)]
+    out: PathBuf,
+    /// number of frames
+    #[arg(long)]
+    count: usize,
+    /// seed of scenes, lighting and noise
+    #[arg(long)]
+    seed: u64,
+    /// target case (1: big and small circle at the ends; 2: big at the centre)
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=2))]
+    case: u32,
+    /// stored image side (px)
+    #[arg(long, default_value_t = 288)]
+    size: u32,
+    /// folder of pictures used as table surfaces (instead of the procedural ones)
+    #[arg(long)]
+    backgrounds: Option<PathBuf>,
+    /// procedural surfaces to use, comma-separated (default: all six)
+    #[arg(long, value_delimiter = ',')]
+    surfaces: Vec<String>,
+    /// classes that may appear, comma-separated names (default: the first four, the U-Net paper's)
+    #[arg(long, value_delimiter = ',')]
+    classes: Vec<String>,
+    /// at most this many objects a frame
+    #[arg(long, default_value_t = 4)]
+    max_objects: usize,
+    /// seed of the true simulated camera
+    #[arg(long, default_value_t = 1)]
+    camera_seed: u64,
+    /// draw the arm at its home pose
+    #[arg(long)]
+    arm: bool,
+    /// big circle radius (px of the stored image)
+    #[arg(long, default_value_t = 6.0)]
+    big_radius: f64,
+    /// small circle radius (px)
+    #[arg(long, default_value_t = 3.5)]
+    small_radius: f64,
+    /// end circles at this fraction of the centre-to-end distance
+    #[arg(long, default_value_t = 0.65)]
+    end_fraction: f64,
+}
+
+#[derive(Args, Debug)]
+pub struct TargetsArgs {
+    /// dataset folder (with dataset.json; created by --from-labelme)
+    #[arg(long)]
+    dataset: PathBuf,
+    /// target case to render
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=2))]
+    case: u32,
+    /// import labelme point annotations (*.json beside their images) from this folder first
+    #[arg(long)]
+    from_labelme: Option<PathBuf>,
+    /// image side for imported photos (px)
+    #[arg(long, default_value_t = 288)]
+    size: u32,
+    /// circle geometry for imported photos: big radius, small radius (px), end fraction
+    #[arg(long, num_args = 3, value_names = ["BIG", "SMALL", "FRACTION"], default_values_t = [6.0, 3.5, 0.65])]
+    circles: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LocalizerChoice {
+    Unet,
+    Sift,
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// labelled dataset folder
+    #[arg(long)]
+    dataset: PathBuf,
+    /// which localizer
+    #[arg(long, value_enum, default_value_t = LocalizerChoice::Unet)]
+    localizer: LocalizerChoice,
+    /// print the report as JSON
+    #[arg(long)]
+    json: bool,
+    /// U-Net model (default: config `localizer.unet_model`)
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// its description (default: the model path with .toml)
+    #[arg(long)]
+    meta: Option<PathBuf>,
+    /// evaluate only the first N frames
+    #[arg(long)]
+    limit: Option<usize>,
+    /// write the network's output images here (U-Net)
+    #[arg(long)]
+    save_outputs: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// dataset whose images are the frames
+    #[arg(long)]
+    dataset: PathBuf,
+    /// frames to time (the dataset is cycled)
+    #[arg(long, default_value_t = 200)]
+    frames: usize,
+    /// U-Net model (default: config `localizer.unet_model`)
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// print JSON
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_case(n: u32) -> Result<TargetCase> {
+    TargetCase::from_number(n).with_context(|| format!("--case {n}: must be 1 or 2"))
+}
+
+fn class_indices(cfg: &CellConfig, names: &[String]) -> Result<Vec<usize>> {
+    if names.is_empty() {
+        return Ok((0..cfg.classes.len().min(4)).collect());
+    }
+    names
+        .iter()
+        .map(|n| {
+            cfg.classes.iter().position(|c| &c.name == n).with_context(|| {
+                format!(
+                    "--classes: `{n}` is not a class of {} ({})",
+                    cfg.source.display(),
+                    cfg.classes
+                        .iter()
+                        .map(|c| c.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })
+        })
+        .collect()
+}
+
+fn pictures_in(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).with_context(|| format!("--backgrounds {}", dir.display()))? {
+        let p = e?.path();
+        let ext = p
+            .extension()
+            .and_then(|x| x.to_str())
+            .map(|x| x.to_ascii_lowercase());
+        if matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg")) {
+            out.push(p);
+        }
+    }
+    out.sort();
+    if out.is_empty() {
+        bail!("--backgrounds {}: no .png or .jpg pictures", dir.display());
+    }
+    Ok(out)
+}
+
+fn progress(n: usize, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(n as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({eta} left)")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+pub fn dataset_cmd(cmd: DatasetCmd, config: Option<&Path>) -> Result<ExitCode> {
+    let cfg = super::load_config(config)?;
+    match cmd {
+        DatasetCmd::Generate(a) => generate(a, &cfg),
+        DatasetCmd::Targets(a) => targets(a, &cfg),
+    }
+}
+
+fn generate(a: GenerateArgs, cfg: &CellConfig) -> Result<ExitCode> {
+    let surfaces = if let Some(dir) = &a.backgrounds {
+        pictures_in(dir)?.into_iter().map(Surface::Picture).collect()
+    } else if a.surfaces.is_empty() {
+        Surface::PROCEDURAL.to_vec()
+    } else {
+        a.surfaces
+            .iter()
+            .map(|s| {
+                Surface::from_name(s).with_context(|| {
+                    format!(
+                        "--surfaces: unknown surface `{s}` (plastic-plate, anti-slip-grey, \
+                         anti-slip-green, wooden-slats, old-desk, carpet)"
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>>>()?
+    };
+    let opts = GenerateOptions {
+        out: a.out.clone(),
+        count: a.count,
+        seed: a.seed,
+        case: parse_case(a.case)?,
+        size: a.size,
+        target: TargetSpec {
+            case: parse_case(a.case)?,
+            big_radius_px: a.big_radius,
+            small_radius_px: a.small_radius,
+            end_fraction: a.end_fraction,
+        },
+        surfaces,
+        classes: class_indices(cfg, &a.classes)?,
+        max_objects: a.max_objects,
+        camera_seed: a.camera_seed,
+        arm: a.arm,
+    };
+    let bar = progress(a.count, "dataset generate");
+    let index = generate_sim(cfg, &opts, &mut |n| bar.set_position(n as u64))?;
+    bar.finish();
+    println!(
+        "wrote {} frames ({}x{} px, case {}) to {}",
+        index.frames.len(),
+        index.size,
+        index.size,
+        a.case,
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn targets(a: TargetsArgs, cfg: &CellConfig) -> Result<ExitCode> {
+    let case = parse_case(a.case)?;
+    if let Some(src) = &a.from_labelme {
+        import_labelme(src, &a, cfg)?;
+    }
+    let ds = Dataset::open(&a.dataset)?;
+    let n = ds.render_targets(case)?;
+    println!(
+        "rendered {n} case-{} targets into {}",
+        a.case,
+        a.dataset
+            .join(pickcell::vision::dataset::targets_dir_name(case))
+            .display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn import_labelme(src: &Path, a: &TargetsArgs, cfg: &CellConfig) -> Result<()> {
+    let classes: Vec<DatasetClass> = cfg
+        .classes
+        .iter()
+        .map(|c| DatasetClass {
+            name: c.name.clone(),
+            colour: c.colour,
+            symmetry_deg: c.symmetry_rad.to_degrees(),
+        })
+        .collect();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(src)
+        .with_context(|| format!("--from-labelme {}", src.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!("--from-labelme {}: no labelme .json files", src.display());
+    }
+    for sub in ["images", "labels"] {
+        std::fs::create_dir_all(a.dataset.join(sub))
+            .with_context(|| format!("{}", a.dataset.join(sub).display()))?;
+    }
+    let mut frames = Vec::new();
+    for (i, f) in files.iter().enumerate() {
+        let (img_name, objects) = labelme_objects(f, &classes)?;
+        let img_path = f.parent().unwrap_or(Path::new(".")).join(&img_name);
+        let img = image::open(&img_path)
+            .with_context(|| format!("{} (imagePath of {})", img_path.display(), f.display()))?
+            .to_rgb8();
+        let (w, h) = (img.width(), img.height());
+        let chw = resample_to_chw(
+            img.as_raw(),
+            w as usize,
+            h as usize,
+            ChannelOrder::Rgb,
+            a.size as usize,
+            a.size as usize,
+        )?;
+        let out = pickcell::vision::targets::ChwImage {
+            width: a.size as usize,
+            height: a.size as usize,
+            data: chw,
+        };
+        let stem = format!("{i:06}");
+        let label = FrameLabel {
+            image: format!("images/{stem}.png"),
+            width: a.size,
+            height: a.size,
+            objects: objects
+                .iter()
+                .map(|o| scale_object(o, [w, h], [a.size, a.size]))
+                .collect(),
+        };
+        let p = a.dataset.join(&label.image);
+        out.to_rgb8()
+            .save(&p)
+            .with_context(|| format!("{}", p.display()))?;
+        let label_rel = format!("labels/{stem}.json");
+        write_json(&a.dataset.join(&label_rel), &label)?;
+        frames.push(FrameEntry {
+            image: label.image,
+            label: label_rel,
+        });
+    }
+    let c = &a.circles;
+    let index = DatasetIndex {
+        format: DATASET_FORMAT.into(),
+        source: "photos".into(),
+        size: a.size,
+        seed: None,
+        backgrounds: vec![],
+        classes,
+        target: TargetSpec {
+            case: parse_case(a.case)?,
+            big_radius_px: c.first().copied().unwrap_or(6.0),
+            small_radius_px: c.get(1).copied().unwrap_or(3.5),
+            end_fraction: c.get(2).copied().unwrap_or(0.65),
+        },
+        frames,
+    };
+    write_json(&a.dataset.join("dataset.json"), &index)?;
+    println!(
+        "imported {} labelme files from {} into {}",
+        files.len(),
+        src.display(),
+        a.dataset.display()
+    );
+    Ok(())
+}
+
+fn unet_options(cfg: &CellConfig, model: Option<PathBuf>, meta: Option<PathBuf>) -> UnetOptions {
+    let mut o = UnetOptions::from_config(&cfg.localizer);
+    if let Some(m) = model {
+        o.model = m;
+    }
+    o.meta = meta;
+    o
+}
+
+fn truths(ds: &Dataset, label: &FrameLabel) -> Vec<Truth> {
+    label
+        .objects
+        .iter()
+        .map(|o| Truth {
+            class: o.class.clone(),
+            center_px: o.center_px,
+            angle_deg: o.angle_deg,
+            symmetry_deg: ds
+                .class_index(&o.class)
+                .map(|i| ds.index.classes[i].symmetry_deg)
+                .unwrap_or(360.0),
+        })
+        .collect()
+}
+
+pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
+    let cfg = super::load_config(config)?;
+    let ds = Dataset::open(&a.dataset)?;
+    let n = a.limit.unwrap_or(usize::MAX).min(ds.index.frames.len());
+    let mut ev = Evaluator::new();
+    match a.localizer {
+        LocalizerChoice::Unet => {
+            let mut loc = UnetLocalizer::new(&unet_options(&cfg, a.model.clone(), a.meta.clone()))?;
+            if let Some(dir) = &a.save_outputs {
+                std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
+            }
+            let bar = progress(n, "eval unet");
+            if a.json {
+                bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+            }
+            for (i, entry) in ds.index.frames.iter().take(n).enumerate() {
+                let label = ds.label(entry)?;
+                let img = ds.image(entry)?;
+                let found = loc.locate_pixels(
+                    img.as_raw(),
+                    img.width() as usize,
+                    img.height() as usize,
+                    ChannelOrder::Rgb,
+                )?;
+                if let Some(dir) = &a.save_outputs {
+                    save_output(&mut loc, &img, &dir.join(format!("{i:06}.png")))?;
+                }
+                let preds: Vec<Predicted> = found
+                    .iter()
+                    .filter_map(|o| {
+                        Some(Predicted {
+                            class: loc.meta().classes.get(o.class)?.name.clone(),
+                            center_px: o.center_px,
+                            angle_deg: o.angle_deg,
+                        })
+                    })
+                    .collect();
+                ev.add_frame(&truths(&ds, &label), &preds);
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+        }
+        LocalizerChoice::Sift => {
+            bail!(
+                "--localizer sift: the SIFT localizer is not in this build yet (it comes with the vision branch)"
+            );
+        }
+    }
+    let r = ev.report();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!(
+            "{} frames, {} objects, {} detections, {} correct (centre within 2 px, right class)",
+            r.frames, r.objects, r.detections, r.correct
+        );
+        println!(
+            "precision {:.2} %  recall {:.2} %  (macro over classes)",
+            100.0 * r.precision,
+            100.0 * r.recall
+        );
+        let f = |x: Option<f64>, d: usize| x.map_or("-".to_string(), |v| format!("{v:.d$}"));
+        println!(
+            "mean angle error {} deg (max {}), mean centre error {} px (max {})",
+            f(r.mean_angle_err_deg, 3),
+            f(r.max_angle_err_deg, 2),
+            f(r.mean_center_err_px, 3),
+            f(r.max_center_err_px, 2)
+        );
+        println!("class            objects  found  precision  recall  angle deg  centre px");
+        for (name, c) in &r.per_class {
+            println!(
+                "{name:<16} {:>7} {:>6}  {:>9}  {:>6}  {:>9}  {:>9}",
+                c.objects,
+                c.detections,
+                c.precision.map_or("-".into(), |v| format!("{:.2}%", 100.0 * v)),
+                c.recall.map_or("-".into(), |v| format!("{:.2}%", 100.0 * v)),
+                f(c.mean_angle_err_deg, 3),
+                f(c.mean_center_err_px, 3)
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn save_output(loc: &mut UnetLocalizer, img: &image::RgbImage, path: &Path) -> Result<()> {
+    let (w, h) = (loc.meta().input_width, loc.meta().input_height);
+    let mut input = resample_to_chw(
+        img.as_raw(),
+        img.width() as usize,
+        img.height() as usize,
+        ChannelOrder::Rgb,
+        w,
+        h,
+    )?;
+    loc.normalize(&mut input);
+    let out = loc.infer(&input)?;
+    let chw = pickcell::vision::targets::ChwImage {
+        width: w,
+        height: h,
+        data: out,
+    };
+    chw.to_rgb8()
+        .save(path)
+        .with_context(|| format!("{}", path.display()))?;
+    Ok(())
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v[v.len() / 2]
+}
+
+pub fn bench(a: BenchArgs, config: Option<&Path>) -> Result<ExitCode> {
+    let cfg = super::load_config(config)?;
+    let ds = Dataset::open(&a.dataset)?;
+    if ds.index.frames.is_empty() {
+        bail!("{}: no frames", a.dataset.display());
+    }
+    let opts = unet_options(&cfg, a.model.clone(), None);
+    let mut loc = UnetLocalizer::new(&opts)?;
+    let images = ds
+        .index
+        .frames
+        .iter()
+        .take(a.frames)
+        .map(|e| ds.image(e))
+        .collect::<Result<Vec<_>, _>>()?;
+    // warm-up: the first runs allocate and tune
+    for img in images.iter().take(5) {
+        loc.locate_pixels(
+            img.as_raw(),
+            img.width() as usize,
+            img.height() as usize,
+            ChannelOrder::Rgb,
+        )?;
+    }
+    let (mut total, mut pre, mut infer, mut decode) = (vec![], vec![], vec![], vec![]);
+    let (w, h) = (loc.meta().input_width, loc.meta().input_height);
+    for i in 0..a.frames {
+        let img = &images[i % images.len()];
+        let t0 = Instant::now();
+        let mut input = resample_to_chw(
+            img.as_raw(),
+            img.width() as usize,
+            img.height() as usize,
+            ChannelOrder::Rgb,
+            w,
+            h,
+        )?;
+        loc.normalize(&mut input);
+        let t1 = Instant::now();
+        let out = loc.infer(&input)?;
+        let t2 = Instant::now();
+        let found = loc.decode(&out)?;
+        let t3 = Instant::now();
+        std::hint::black_box(found);
+        pre.push((t1 - t0).as_secs_f64() * 1e3);
+        infer.push((t2 - t1).as_secs_f64() * 1e3);
+        decode.push((t3 - t2).as_secs_f64() * 1e3);
+        total.push((t3 - t0).as_secs_f64() * 1e3);
+    }
+    let m = median(&mut total);
+    let res = serde_json::json!({
+        "frames": a.frames,
+        "image_px": [images[0].width(), images[0].height()],
+        "threads": opts.threads,
+        "median_ms": m,
+        "fps": 1000.0 / m,
+        "median_preprocess_ms": median(&mut pre),
+        "median_inference_ms": median(&mut infer),
+        "median_decode_ms": median(&mut decode),
+        "model": opts.model,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&res)?);
+    } else {
+        println!(
+            "rust ort: median {:.2} ms/frame ({:.1} fps) over {} frames: preprocess {:.2} ms, \
+             inference {:.2} ms, decode {:.2} ms ({} threads)",
+            m,
+            1000.0 / m,
+            a.frames,
+            res["median_preprocess_ms"].as_f64().unwrap_or(f64::NAN),
+            res["median_inference_ms"].as_f64().unwrap_or(f64::NAN),
+            res["median_decode_ms"].as_f64().unwrap_or(f64::NAN),
+            opts.threads
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
