@@ -143,6 +143,20 @@ class UNet(nn.Module):
         return self.head(x)
 
 
+def crop_origin(label, size, crop, p_object):
+    """Top-left corner of a random crop. With probability `p_object` the crop
+    holds a random labelled object's centre in its middle half (objects cover
+    a few per cent of a frame, so uniform crops would mostly show the table)."""
+    objs = label["objects"]
+    if objs and random.random() < p_object:
+        o = random.choice(objs)
+        cu, cv = o["center_px"]
+        u = int(round(cu - random.uniform(crop / 4, 3 * crop / 4)))
+        v = int(round(cv - random.uniform(crop / 4, 3 * crop / 4)))
+        return min(max(u, 0), size - crop), min(max(v, 0), size - crop)
+    return random.randint(0, size - crop), random.randint(0, size - crop)
+
+
 def init_normal(model, std):
     """The paper's initialization: weights ~ N(0, std), biases 0."""
     for m in model.modules():
@@ -298,6 +312,8 @@ def main():
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--crop", type=int, default=96, help="random crop side (px); 0 = whole images")
     ap.add_argument("--fg-weight", type=float, default=10.0)
+    ap.add_argument("--object-crops", type=float, default=0.8,
+                    help="share of crops centred near a labelled object")
     ap.add_argument("--minutes", type=float, default=30.0, help="wall-clock training budget")
     ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps (0 = budget only)")
     ap.add_argument("--eval-every", type=float, default=5.0, help="minutes between validations")
@@ -355,8 +371,7 @@ def main():
         if crop < size:
             xs, ys = [], []
             for i in idx:
-                u = random.randint(0, size - crop)
-                v = random.randint(0, size - crop)
+                u, v = crop_origin(labels[i], size, crop, args.object_crops)
                 xs.append(x_all[i, :, v : v + crop, u : u + crop])
                 ys.append(y_all[i, :, v : v + crop, u : u + crop])
             xb, yb = torch.stack(xs), torch.stack(ys)
@@ -415,6 +430,7 @@ def main():
         "init_std": args.init_std,
         "batch": args.batch,
         "crop_px": crop,
+        "object_crops": args.object_crops,
         "loss": f"foreground-weighted MSE (fg weight {args.fg_weight})",
         "steps": step,
         "best_step": best_step,

@@ -151,17 +151,20 @@ fn class_indices(cfg: &CellConfig, names: &[String]) -> Result<Vec<usize>> {
     names
         .iter()
         .map(|n| {
-            cfg.classes.iter().position(|c| &c.name == n).with_context(|| {
-                format!(
-                    "--classes: `{n}` is not a class of {} ({})",
-                    cfg.source.display(),
-                    cfg.classes
-                        .iter()
-                        .map(|c| c.name.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            })
+            cfg.classes
+                .iter()
+                .position(|c| &c.name == n)
+                .with_context(|| {
+                    format!(
+                        "--classes: `{n}` is not a class of {} ({})",
+                        cfg.source.display(),
+                        cfg.classes
+                            .iter()
+                            .map(|c| c.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                })
         })
         .collect()
 }
@@ -206,7 +209,10 @@ pub fn dataset_cmd(cmd: DatasetCmd, config: Option<&Path>) -> Result<ExitCode> {
 
 fn generate(a: GenerateArgs, cfg: &CellConfig) -> Result<ExitCode> {
     let surfaces = if let Some(dir) = &a.backgrounds {
-        pictures_in(dir)?.into_iter().map(Surface::Picture).collect()
+        pictures_in(dir)?
+            .into_iter()
+            .map(Surface::Picture)
+            .collect()
     } else if a.surfaces.is_empty() {
         Surface::PROCEDURAL.to_vec()
     } else {
@@ -462,8 +468,10 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                 "{name:<16} {:>7} {:>6}  {:>9}  {:>6}  {:>9}  {:>9}",
                 c.objects,
                 c.detections,
-                c.precision.map_or("-".into(), |v| format!("{:.2}%", 100.0 * v)),
-                c.recall.map_or("-".into(), |v| format!("{:.2}%", 100.0 * v)),
+                c.precision
+                    .map_or("-".into(), |v| format!("{:.2}%", 100.0 * v)),
+                c.recall
+                    .map_or("-".into(), |v| format!("{:.2}%", 100.0 * v)),
                 f(c.mean_angle_err_deg, 3),
                 f(c.mean_center_err_px, 3)
             );

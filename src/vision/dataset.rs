@@ -465,7 +465,8 @@ pub fn generate_sim(
             "need at least one surface, one class and a size of 16 px or more".into(),
         ));
     }
-    let mut camera = SimCamera::for_cell(cfg, opts.camera_seed).map_err(|e| render_err(e.to_string()))?;
+    let mut camera =
+        SimCamera::for_cell(cfg, opts.camera_seed).map_err(|e| render_err(e.to_string()))?;
     camera.options.draw_arm = opts.arm;
     let (fw, fh) = (camera.truth.width_px, camera.truth.height_px);
     let size = opts.size as usize;
@@ -497,7 +498,9 @@ pub fn generate_sim(
         if !used_surfaces.contains(&name) {
             used_surfaces.push(name);
         }
-        camera.set_surface(surface).map_err(|e| render_err(e.to_string()))?;
+        camera
+            .set_surface(surface)
+            .map_err(|e| render_err(e.to_string()))?;
         let scatter = ScatterOptions {
             count: rng.gen_range(1..=opts.max_objects.max(1)),
             classes: opts.classes.clone(),
@@ -510,8 +513,15 @@ pub fn generate_sim(
             .map_err(|e| render_err(e.to_string()))?;
         let frame = Frame::new(mat, i as u64, 0.0, "sim").map_err(|e| render_err(e.to_string()))?;
         let bgr = frame.bgr_bytes().map_err(|e| render_err(e.to_string()))?;
-        let chw = resample_to_chw(&bgr, fw as usize, fh as usize, ChannelOrder::Bgr, size, size)
-            .map_err(|e| render_err(e.to_string()))?;
+        let chw = resample_to_chw(
+            &bgr,
+            fw as usize,
+            fh as usize,
+            ChannelOrder::Bgr,
+            size,
+            size,
+        )
+        .map_err(|e| render_err(e.to_string()))?;
         let img = ChwImage {
             width: size,
             height: size,
@@ -525,7 +535,11 @@ pub fn generate_sim(
             let z = o.z_cm + class.height_cm;
             let (s, c) = o.angle_rad.sin_cos();
             let hl = class.length_cm / 2.0;
-            let p = |k: f64| camera.truth.project([o.x_cm + k * hl * c, o.y_cm + k * hl * s, z]);
+            let p = |k: f64| {
+                camera
+                    .truth
+                    .project([o.x_cm + k * hl * c, o.y_cm + k * hl * s, z])
+            };
             let (Some(cp), Some(ep), Some(op)) = (p(0.0), p(1.0), p(-1.0)) else {
                 continue;
             };
@@ -546,10 +560,12 @@ pub fn generate_sim(
             objects,
         };
         let img_path = opts.out.join(&label.image);
-        img.to_rgb8().save(&img_path).map_err(|e| DatasetError::Image {
-            path: img_path.clone(),
-            reason: e.to_string(),
-        })?;
+        img.to_rgb8()
+            .save(&img_path)
+            .map_err(|e| DatasetError::Image {
+                path: img_path.clone(),
+                reason: e.to_string(),
+            })?;
         let objs: Vec<TargetObject> = label
             .objects
             .iter()
@@ -566,10 +582,13 @@ pub fn generate_sim(
             .out
             .join(targets_dir_name(opts.case))
             .join(format!("{stem}.png"));
-        target.to_rgb8().save(&t_path).map_err(|e| DatasetError::Image {
-            path: t_path.clone(),
-            reason: e.to_string(),
-        })?;
+        target
+            .to_rgb8()
+            .save(&t_path)
+            .map_err(|e| DatasetError::Image {
+                path: t_path.clone(),
+                reason: e.to_string(),
+            })?;
         let label_rel = format!("labels/{stem}.json");
         write_json(&opts.out.join(&label_rel), &label)?;
         frames.push(FrameEntry {

@@ -1,0 +1,234 @@
+#!/usr/bin/env python3
+"""Baseline for `pickcell bench-unet`: the same U-Net localization of one
+frame (preprocessing, inference, decoding) from Python's onnxruntime with the
+circle locator written in numpy, timed the same way (median over N frames).
+
+The decoding follows src/vision/circles.rs step by step (colour decoding by
+least residual, 3x3 local maxima above the threshold, non-maximum
+suppression, mean-shift sub-pixel centres, radius by a line fit, big-small
+pairing at the expected distance), so both sides do the same work.
+
+Usage: scripts/bench_unet.py --dataset DIR [--model models/unet.onnx] [--frames 200] [--threads 2] [--json]
+"""
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+import tomllib
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+
+
+def load_meta(path):
+    with open(path, "rb") as f:
+        return tomllib.load(f)
+
+
+def preprocess(rgb, meta):
+    """Area resampling to the model size (as resample_to_chw), normalize, NCHW."""
+    w, h = meta["model"]["input_width"], meta["model"]["input_height"]
+    if rgb.shape[1] != w or rgb.shape[0] != h:
+        rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+    x = rgb.astype(np.float32) * (1.0 / 255.0)
+    mean = np.asarray(meta["normalization"]["mean"], np.float32)
+    std = np.asarray(meta["normalization"]["std"], np.float32)
+    x = (x - mean) / std
+    return np.ascontiguousarray(x.transpose(2, 0, 1)[None])
+
+
+class Decoder:
+    def __init__(self, meta):
+        self.cols = np.asarray([c["colour"] for c in meta["classes"]], np.float32) / 255.0
+        self.norms = (self.cols**2).sum(1)
+        self.pairs = [c["pair_distance_px"] for c in meta["classes"]]
+        t = meta["target"]
+        self.case = t["case"]
+        self.rb, self.rs = t["big_radius_px"], t["small_radius_px"]
+        self.thr = meta["locator"]["peak_threshold"]
+        self.background = 0.05
+
+    def decode_classes(self, out):
+        o = out  # 3 x H x W
+        proj = np.einsum("kc,chw->khw", self.cols, o) / self.norms[:, None, None]
+        t = np.maximum(proj, 0.0)
+        o2 = (o**2).sum(0)
+        # residual |o - t k|^2 = |o|^2 - 2 t (k.o) + t^2 |k|^2
+        res = o2[None] - 2 * t * proj * self.norms[:, None, None] + t**2 * self.norms[:, None, None]
+        cls = res.argmin(0)
+        val = np.take_along_axis(t, cls[None], 0)[0]
+        bg = o.max(0) < self.background
+        cls = np.where(bg, -1, cls)
+        val = np.where(bg, 0.0, val)
+        return cls, val
+
+    def peaks(self, cls, val):
+        h, w = val.shape
+        found = []
+        for k in range(len(self.cols)):
+            m = np.where(cls == k, val, 0.0)
+            p = np.pad(m, 1)
+            nb = np.stack([p[1 + dv : 1 + dv + h, 1 + du : 1 + du + w]
+                           for dv in (-1, 0, 1) for du in (-1, 0, 1) if (du, dv) != (0, 0)])
+            # strict against earlier neighbours (raster order), >= against later ones
+            earlier = nb[:4]
+            later = nb[4:]
+            ismax = (m >= self.thr) & (m > earlier.max(0)) & (m >= later.max(0))
+            vs, us = np.nonzero(ismax)
+            order = np.argsort(-m[vs, us], kind="stable")
+            kept = []
+            for i in order:
+                u, v = us[i], vs[i]
+                if all((u - a) ** 2 + (v - b) ** 2 >= max(self.rs, 1.0) ** 2 for a, b, _ in kept):
+                    kept.append((u, v, m[v, u]))
+            for u, v, pk in kept:
+                c = self.mean_shift(m, (float(u), float(v)), 0.8 * self.rs)
+                r = self.fit_radius(m, c, 0.8 * self.rs)
+                big = r > (self.rs * self.rb) ** 0.5
+                if big:
+                    c = self.mean_shift(m, c, 0.8 * self.rb)
+                found.append((k, c, pk, big))
+        return found
+
+    @staticmethod
+    def window(m, c, rho):
+        h, w = m.shape
+        u0, u1 = int(np.floor(c[0] - rho)), int(np.ceil(c[0] + rho))
+        v0, v1 = int(np.floor(c[1] - rho)), int(np.ceil(c[1] + rho))
+        uu, vv = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
+        inside = (uu >= 0) & (vv >= 0) & (uu < w) & (vv < h)
+        vals = np.zeros(uu.shape, np.float64)
+        vals[inside] = m[vv[inside], uu[inside]]
+        return uu, vv, vals
+
+    def mean_shift(self, m, start, rho):
+        rho = max(rho, 1.0)
+        c = start
+        for _ in range(30):
+            uu, vv, vals = self.window(m, c, rho)
+            s2 = ((uu - c[0]) ** 2 + (vv - c[1]) ** 2) / (rho * rho)
+            wgt = np.where((vals > 0) & (s2 < 1.0), vals * (1.0 - s2) ** 2, 0.0)
+            sw = wgt.sum()
+            if sw <= 0:
+                return c
+            nxt = ((wgt * uu).sum() / sw, (wgt * vv).sum() / sw)
+            if np.hypot(nxt[0] - start[0], nxt[1] - start[1]) > rho:
+                return c
+            moved = np.hypot(nxt[0] - c[0], nxt[1] - c[1])
+            c = nxt
+            if moved < 1e-5:
+                break
+        return c
+
+    def fit_radius(self, m, c, rho):
+        rho = max(rho, 1.5)
+        uu, vv, vals = self.window(m, c, rho)
+        r = np.hypot(uu - c[0], vv - c[1])
+        sel = r <= rho
+        r, i = r[sel], vals[sel]
+        n = len(r)
+        den = n * (r * r).sum() - r.sum() ** 2
+        if n < 3 or abs(den) < 1e-12:
+            return 0.0
+        b = -(n * (r * i).sum() - r.sum() * i.sum()) / den
+        a = (i.sum() + b * r.sum()) / n
+        return a / b if b > 1e-9 else float("inf")
+
+    def pair(self, peaks):
+        cands = []
+        for bi, (kb, cb, pb, big) in enumerate(peaks):
+            if not big:
+                continue
+            lo, hi = self.pairs[kb]
+            mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+            for si, (ks, cs, ps, bs) in enumerate(peaks):
+                if bs or ks != kb:
+                    continue
+                d = np.hypot(cs[0] - cb[0], cs[1] - cb[1])
+                if lo <= d <= hi:
+                    cands.append((abs(d - mid) / max(half, 1e-9), bi, si))
+        cands.sort()
+        used = set()
+        out = []
+        for _, bi, si in cands:
+            if bi in used or si in used:
+                continue
+            used.update((bi, si))
+            kb, cb, pb, _ = peaks[bi]
+            _, cs, ps, _ = peaks[si]
+            centre = cb if self.case == 2 else ((cb[0] + cs[0]) / 2, (cb[1] + cs[1]) / 2)
+            angle = np.degrees(np.arctan2(-(cs[1] - cb[1]), cs[0] - cb[0]))
+            out.append((kb, centre, angle, min(pb, ps)))
+        return out
+
+    def __call__(self, out):
+        cls, val = self.decode_classes(out)
+        return self.pair(self.peaks(cls, val))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--model", default="models/unet.onnx")
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    meta = load_meta(os.path.splitext(args.model)[0] + ".toml")
+    with open(os.path.join(args.dataset, "dataset.json")) as f:
+        index = json.load(f)
+    images = []
+    for e in index["frames"][: args.frames]:
+        bgr = cv2.imread(os.path.join(args.dataset, e["image"]), cv2.IMREAD_COLOR)
+        if bgr is None:
+            sys.exit(f"bench_unet: cannot read {e['image']}")
+        images.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = args.threads
+    so.inter_op_num_threads = 1
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    sess = ort.InferenceSession(args.model, so, providers=["CPUExecutionProvider"])
+    iname, oname = meta["model"]["input_name"], meta["model"]["output_name"]
+    dec = Decoder(meta)
+    for img in images[:5]:
+        dec(sess.run([oname], {iname: preprocess(img, meta)})[0][0])
+    tot, pre, inf, de = [], [], [], []
+    for i in range(args.frames):
+        img = images[i % len(images)]
+        t0 = time.perf_counter()
+        x = preprocess(img, meta)
+        t1 = time.perf_counter()
+        y = sess.run([oname], {iname: x})[0][0]
+        t2 = time.perf_counter()
+        found = dec(y)
+        t3 = time.perf_counter()
+        del found
+        pre.append((t1 - t0) * 1e3)
+        inf.append((t2 - t1) * 1e3)
+        de.append((t3 - t2) * 1e3)
+        tot.append((t3 - t0) * 1e3)
+    med = statistics.median(tot)
+    res = {
+        "frames": args.frames,
+        "threads": args.threads,
+        "median_ms": med,
+        "fps": 1000.0 / med,
+        "median_preprocess_ms": statistics.median(pre),
+        "median_inference_ms": statistics.median(inf),
+        "median_decode_ms": statistics.median(de),
+        "onnxruntime": ort.__version__,
+    }
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(f"python onnxruntime+numpy: median {med:.2f} ms/frame ({1000 / med:.1f} fps): "
+              f"preprocess {res['median_preprocess_ms']:.2f}, inference {res['median_inference_ms']:.2f}, "
+              f"decode {res['median_decode_ms']:.2f} ms ({args.threads} threads)")
+
+
+if __name__ == "__main__":
+    main()

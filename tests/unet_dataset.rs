@@ -1,0 +1,140 @@
+//! Dataset generation from the simulated camera, end to end without a
+//! network: the stored targets, decoded by the circle locator, must give
+//! back the labels (right class, centre within a fraction of a pixel, the
+//! right angle), for both cases. This pins the geometry shared by the
+//! generator, the target renderer, the locator and the evaluation.
+
+use std::process::Command;
+
+use pickcell::config::CellConfig;
+use pickcell::sim::camera::Surface;
+use pickcell::vision::circles::{ChwView, LocatorParams, locate_circles};
+use pickcell::vision::dataset::{Dataset, GenerateOptions, generate_sim, targets_dir_name};
+use pickcell::vision::eval::{Evaluator, Predicted, Truth};
+use pickcell::vision::targets::{ChwImage, TargetCase, TargetSpec};
+
+fn pair_ranges(ds: &Dataset, spec: &TargetSpec) -> Vec<[f64; 2]> {
+    let mut r = vec![[f64::INFINITY, 0.0f64]; ds.index.classes.len()];
+    for e in &ds.index.frames {
+        for o in ds.label(e).expect("label").objects {
+            let k = ds.class_index(&o.class).expect("class");
+            let half = (o.end_px[0] - o.center_px[0]).hypot(o.end_px[1] - o.center_px[1]);
+            let d = spec.circle_distance(half);
+            r[k] = [r[k][0].min(d), r[k][1].max(d)];
+        }
+    }
+    r.into_iter()
+        .map(|x| {
+            if x[0].is_finite() {
+                [0.75 * x[0], 1.25 * x[1]]
+            } else {
+                [1.0, 2.0]
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn generated_targets_decode_back_to_the_labels() {
+    let cfg = CellConfig::default_cell().expect("default cell");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let opts = GenerateOptions {
+        out: dir.path().to_path_buf(),
+        count: 4,
+        seed: 42,
+        case: TargetCase::Two,
+        size: 288,
+        target: TargetSpec {
+            case: TargetCase::Two,
+            big_radius_px: 6.0,
+            small_radius_px: 3.5,
+            end_fraction: 0.65,
+        },
+        surfaces: vec![Surface::WoodenSlats, Surface::Carpet],
+        classes: vec![0, 1, 2, 3],
+        max_objects: 4,
+        camera_seed: 1,
+        arm: false,
+    };
+    let mut calls = 0;
+    let index = generate_sim(&cfg, &opts, &mut |_| calls += 1).expect("generate");
+    assert_eq!(calls, 4);
+    assert_eq!(index.frames.len(), 4);
+    let ds = Dataset::open(dir.path()).expect("open");
+    assert_eq!(ds.render_targets(TargetCase::One).expect("case 1"), 4);
+    let mut objects = 0;
+    for case in [TargetCase::One, TargetCase::Two] {
+        let spec = TargetSpec {
+            case,
+            ..ds.index.target
+        };
+        let params = LocatorParams::new(
+            spec,
+            ds.index.classes.iter().map(|c| c.colour).collect(),
+            pair_ranges(&ds, &spec),
+        );
+        let mut ev = Evaluator::new();
+        for e in &ds.index.frames {
+            let label = ds.label(e).expect("label");
+            let img = ds.image(e).expect("image");
+            assert_eq!((img.width(), img.height()), (288, 288));
+            let name = std::path::Path::new(&e.image).file_name().expect("name");
+            let t = image::open(dir.path().join(targets_dir_name(case)).join(name))
+                .expect("target")
+                .to_rgb8();
+            let chw = ChwImage::from_rgb8(&t);
+            let view = ChwView {
+                width: chw.width,
+                height: chw.height,
+                data: &chw.data,
+            };
+            let found = locate_circles(&view, &params).expect("locate");
+            let truths: Vec<Truth> = label
+                .objects
+                .iter()
+                .map(|o| Truth {
+                    class: o.class.clone(),
+                    center_px: o.center_px,
+                    angle_deg: o.angle_deg,
+                    symmetry_deg: 360.0,
+                })
+                .collect();
+            let preds: Vec<Predicted> = found
+                .iter()
+                .map(|f| Predicted {
+                    class: ds.index.classes[f.class].name.clone(),
+                    center_px: f.center_px,
+                    angle_deg: (-(f.small_px[1] - f.big_px[1]))
+                        .atan2(f.small_px[0] - f.big_px[0])
+                        .to_degrees(),
+                })
+                .collect();
+            ev.add_frame(&truths, &preds);
+            if case == TargetCase::Two {
+                objects += label.objects.len();
+            }
+        }
+        let r = ev.report();
+        assert_eq!(r.precision, 1.0, "{case:?}: {r:?}");
+        assert_eq!(r.recall, 1.0, "{case:?}: {r:?}");
+        // 8-bit targets: sub-pixel centres survive quantization
+        let ce = r.max_center_err_px.expect("matches");
+        assert!(ce < 0.15, "{case:?}: max centre error {ce} px");
+        // with no symmetry allowed: the canonical end is found, not its opposite
+        let ae = r.max_angle_err_deg.expect("matches");
+        assert!(ae < 1.5, "{case:?}: max angle error {ae} deg");
+    }
+    assert!(objects >= 4, "at least one object a frame");
+}
+
+#[test]
+fn dataset_cli_errors_are_one_line_naming_the_file() {
+    let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .args(["eval", "--dataset", "/nonexistent/ds"])
+        .output()
+        .expect("run pickcell");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("/nonexistent/ds/dataset.json"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}

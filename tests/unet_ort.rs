@@ -1,0 +1,157 @@
+//! The U-Net localizer with the committed model (models/unet.onnx) through
+//! ONNX Runtime (fetched by scripts/fetch-onnxruntime.sh, which `make test`
+//! runs first): clear errors for a missing library or model, and accuracy on
+//! fresh simulated frames, both on stored 288x288 dataset images and on full
+//! camera frames through the `Localizer` trait (resize there and back).
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use pickcell::config::CellConfig;
+use pickcell::sim::camera::{SimCamera, Surface};
+use pickcell::sim::world::{ScatterOptions, World};
+use pickcell::vision::dataset::{Dataset, GenerateOptions, generate_sim};
+use pickcell::vision::eval::{Evaluator, Predicted, Truth};
+use pickcell::vision::targets::TargetCase;
+use pickcell::vision::unet::{ChannelOrder, UnetLocalizer, UnetOptions};
+use pickcell::vision::{Frame, Localizer, angle_diff_deg};
+use rand::SeedableRng;
+
+fn options(cfg: &CellConfig) -> UnetOptions {
+    let mut o = UnetOptions::from_config(&cfg.localizer);
+    o.model = PathBuf::from("models/unet.onnx");
+    o
+}
+
+fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize) -> Dataset {
+    let cfg = CellConfig::default_cell().expect("cell");
+    let meta = pickcell::vision::unet::UnetMeta::load(std::path::Path::new("models/unet.toml"))
+        .expect("models/unet.toml");
+    let opts = GenerateOptions {
+        out: dir.to_path_buf(),
+        count,
+        seed,
+        case: meta.target.case,
+        size: meta.input_width as u32,
+        target: meta.target,
+        surfaces: Surface::PROCEDURAL.to_vec(),
+        classes: vec![0, 1, 2, 3],
+        max_objects: 4,
+        camera_seed: 1,
+        arm: false,
+    };
+    generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
+    Dataset::open(dir).expect("open")
+}
+
+#[test]
+fn missing_library_and_model_are_one_line_naming_path_and_setting() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    tiny_dataset(dir.path(), 5, 1);
+    let run = |args: &[&str], env: Option<&str>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_pickcell"));
+        c.args(["eval", "--dataset"]).arg(dir.path()).args(args);
+        if let Some(p) = env {
+            c.env("ORT_DYLIB_PATH", p);
+        }
+        let out = c.output().expect("run");
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).trim().to_string()
+    };
+    let e = run(&[], Some("/nonexistent/libonnxruntime.so"));
+    assert!(
+        e.contains("/nonexistent/libonnxruntime.so") && e.contains("ORT_DYLIB_PATH"),
+        "{e}"
+    );
+    assert_eq!(e.lines().count(), 1, "{e}");
+    let e = run(&["--model", "/nonexistent/net.onnx"], None);
+    assert!(
+        e.contains("/nonexistent/net.onnx") && e.contains("localizer.unet_model"),
+        "{e}"
+    );
+    assert_eq!(e.lines().count(), 1, "{e}");
+}
+
+#[test]
+fn committed_model_finds_objects_in_fresh_frames() {
+    let cfg = CellConfig::default_cell().expect("cell");
+    let mut loc = UnetLocalizer::new(&options(&cfg)).expect("model and library");
+    assert_eq!(loc.meta().target.case, TargetCase::Two);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ds = tiny_dataset(dir.path(), 777, 12);
+    let mut ev = Evaluator::new();
+    for e in &ds.index.frames {
+        let label = ds.label(e).expect("label");
+        let img = ds.image(e).expect("image");
+        let found = loc
+            .locate_pixels(img.as_raw(), 288, 288, ChannelOrder::Rgb)
+            .expect("locate");
+        let truths: Vec<Truth> = label
+            .objects
+            .iter()
+            .map(|o| Truth {
+                class: o.class.clone(),
+                center_px: o.center_px,
+                angle_deg: o.angle_deg,
+                symmetry_deg: 180.0,
+            })
+            .collect();
+        let preds: Vec<Predicted> = found
+            .iter()
+            .map(|o| Predicted {
+                class: loc.meta().classes[o.class].name.clone(),
+                center_px: o.center_px,
+                angle_deg: o.angle_deg,
+            })
+            .collect();
+        ev.add_frame(&truths, &preds);
+    }
+    let r = ev.report();
+    assert!(r.objects >= 12, "{r:?}");
+    assert!(r.precision >= 0.9, "precision {r:?}");
+    assert!(r.recall >= 0.9, "recall {r:?}");
+    assert!(r.mean_center_err_px.expect("matches") < 1.0, "{r:?}");
+}
+
+#[test]
+fn localizer_trait_maps_full_camera_frames_back() {
+    let cfg = CellConfig::default_cell().expect("cell");
+    let mut loc = UnetLocalizer::new(&options(&cfg)).expect("model and library");
+    let mut cam = SimCamera::for_cell(&cfg, 1).expect("camera");
+    cam.options.draw_arm = false;
+    cam.set_surface(Surface::OldDesk).expect("surface");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31);
+    let (mut found_ok, mut total) = (0, 0);
+    for k in 0..4u64 {
+        let world = World::scatter(
+            &cfg,
+            &ScatterOptions {
+                count: 3,
+                classes: vec![0, 1, 2, 3],
+                ..ScatterOptions::default()
+            },
+            &mut rng,
+        );
+        let mat = cam.render(&world, None, 1000 + k).expect("render");
+        let frame = Frame::new(mat, k, 0.0, "sim").expect("frame");
+        assert_eq!(frame.width_px(), 640);
+        let dets = loc.locate(&frame).expect("locate");
+        for i in 0..world.objects.len() {
+            let (c, a) = cam.true_object_px(&world, i).expect("in view");
+            let name = &cfg.classes[world.objects[i].class].name;
+            total += 1;
+            // 2 px of the 288 px model image, in 640 x 480 frame pixels
+            if dets.iter().any(|d| {
+                &d.class == name
+                    && (d.center_px[0] - c[0]).hypot(d.center_px[1] - c[1]) < 4.5
+                    && angle_diff_deg(d.angle_deg, a, 180.0) < 5.0
+            }) {
+                found_ok += 1;
+            }
+        }
+    }
+    assert!(
+        found_ok as f64 >= 0.85 * total as f64,
+        "{found_ok} of {total} objects found in frame pixels"
+    );
+}
