@@ -15,9 +15,11 @@
 //!   angles with [`angle_diff_deg`].
 //! - frames are BGR, 8 bits per channel (OpenCV's `CV_8UC3`).
 
+pub mod calibration;
 pub mod circles;
 pub mod dataset;
 pub mod eval;
+pub mod sift;
 pub mod source;
 pub mod targets;
 pub mod unet;
