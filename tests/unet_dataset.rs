@@ -55,6 +55,7 @@ fn generated_targets_decode_back_to_the_labels() {
         max_objects: 4,
         camera_seed: 1,
         arm: false,
+        keep_frames: false,
     };
     let mut calls = 0;
     let index = generate_sim(&cfg, &opts, &mut |_| calls += 1).expect("generate");

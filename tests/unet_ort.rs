@@ -39,6 +39,7 @@ fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize) -> Dataset {
         max_objects: 4,
         camera_seed: 1,
         arm: false,
+        keep_frames: false,
     };
     generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
     Dataset::open(dir).expect("open")

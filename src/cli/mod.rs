@@ -2,8 +2,8 @@
 //! Each returns `anyhow::Result<ExitCode>`; `main` prints errors.
 
 pub mod arm;
-pub mod vision;
 pub mod unet;
+pub mod vision;
 
 use std::path::Path;
 

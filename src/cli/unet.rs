@@ -17,8 +17,11 @@ use pickcell::vision::dataset::{
     generate_sim, labelme_objects, scale_object, write_json,
 };
 use pickcell::vision::eval::{Evaluator, Predicted, Truth};
+use pickcell::vision::sift::{SiftLocalizer, SiftOptions, load_database};
+use pickcell::vision::source::read_bgr;
 use pickcell::vision::targets::{TargetCase, TargetSpec};
 use pickcell::vision::unet::{ChannelOrder, UnetLocalizer, UnetOptions, resample_to_chw};
+use pickcell::vision::{Frame, Localizer};
 
 #[derive(Subcommand, Debug)]
 pub enum DatasetCmd {
@@ -63,6 +66,9 @@ pub struct GenerateArgs {
     /// draw the arm at its home pose
     #[arg(long)]
     arm: bool,
+    /// also keep the full-resolution camera frames (frames/*.png; for `eval --localizer sift`)
+    #[arg(long)]
+    keep_frames: bool,
     /// big circle radius (px of the stored image)
     #[arg(long, default_value_t = 6.0)]
     big_radius: f64,
@@ -245,6 +251,7 @@ fn generate(a: GenerateArgs, cfg: &CellConfig) -> Result<ExitCode> {
         max_objects: a.max_objects,
         camera_seed: a.camera_seed,
         arm: a.arm,
+        keep_frames: a.keep_frames,
     };
     let bar = progress(a.count, "dataset generate");
     let index = generate_sim(cfg, &opts, &mut |n| bar.set_position(n as u64))?;
@@ -340,6 +347,7 @@ fn import_labelme(src: &Path, a: &TargetsArgs, cfg: &CellConfig) -> Result<()> {
         frames.push(FrameEntry {
             image: label.image,
             label: label_rel,
+            frame: None,
         });
     }
     let c = &a.circles;
@@ -436,9 +444,44 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
             bar.finish_and_clear();
         }
         LocalizerChoice::Sift => {
-            bail!(
-                "--localizer sift: the SIFT localizer is not in this build yet (it comes with the vision branch)"
-            );
+            let names: Vec<String> = ds.class_names();
+            let opts = SiftOptions::from_config(&cfg);
+            let models = load_database(&cfg.localizer.sift_models, &names, &opts)?;
+            let mut loc = SiftLocalizer::new(models, opts)?;
+            let bar = progress(n, "eval sift");
+            if a.json {
+                bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+            }
+            for (i, entry) in ds.index.frames.iter().take(n).enumerate() {
+                let label = ds.label(entry)?;
+                // SIFT runs on the full camera frame when the dataset kept it,
+                // and its detections are mapped to the dataset image's pixels
+                let path = ds.dir.join(entry.frame.as_deref().unwrap_or(&entry.image));
+                let mat = read_bgr(&path)?;
+                let frame = Frame::new(mat, i as u64, 0.0, path.display().to_string())?;
+                let (fw, fh) = (f64::from(frame.width_px()), f64::from(frame.height_px()));
+                let (sx, sy) = (f64::from(label.width) / fw, f64::from(label.height) / fh);
+                let dets = loc.locate(&frame)?;
+                let preds: Vec<Predicted> = dets
+                    .iter()
+                    .map(|d| {
+                        let c = [
+                            (d.center_px[0] + 0.5) * sx - 0.5,
+                            (d.center_px[1] + 0.5) * sy - 0.5,
+                        ];
+                        // the angle of the axis direction after the same anisotropic scaling
+                        let (s, co) = d.angle_deg.to_radians().sin_cos();
+                        Predicted {
+                            class: d.class.clone(),
+                            center_px: c,
+                            angle_deg: (s * sy).atan2(co * sx).to_degrees(),
+                        }
+                    })
+                    .collect();
+                ev.add_frame(&truths(&ds, &label), &preds);
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
         }
     }
     let r = ev.report();

@@ -110,6 +110,10 @@ pub struct FrameEntry {
     pub image: String,
     /// label path relative to the dataset folder
     pub label: String,
+    /// the full-resolution camera frame (BGR PNG) the image was resampled
+    /// from, when kept (`--keep-frames`; the SIFT evaluation uses it)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<String>,
 }
 
 /// `dataset.json`.
@@ -447,6 +451,8 @@ pub struct GenerateOptions {
     pub camera_seed: u64,
     /// draw the arm at its home pose (it may hide objects)
     pub arm: bool,
+    /// also store the full-resolution camera frames in `frames/`
+    pub keep_frames: bool,
 }
 
 /// Generate a dataset from the simulated camera: random scenes of up to
@@ -484,7 +490,15 @@ pub fn generate_sim(
         })
         .collect();
     let colours: Vec<[u8; 3]> = classes.iter().map(|c| c.colour).collect();
-    for sub in ["images", "labels", &targets_dir_name(opts.case)] {
+    let mut subs = vec![
+        "images".to_string(),
+        "labels".into(),
+        targets_dir_name(opts.case),
+    ];
+    if opts.keep_frames {
+        subs.push("frames".into());
+    }
+    for sub in &subs {
         let d = opts.out.join(sub);
         std::fs::create_dir_all(&d).map_err(|e| io_err(&d, e))?;
     }
@@ -513,6 +527,21 @@ pub fn generate_sim(
             .map_err(|e| render_err(e.to_string()))?;
         let frame = Frame::new(mat, i as u64, 0.0, "sim").map_err(|e| render_err(e.to_string()))?;
         let bgr = frame.bgr_bytes().map_err(|e| render_err(e.to_string()))?;
+        let frame_rel = if opts.keep_frames {
+            let rel = format!("frames/{i:06}.png");
+            let path = opts.out.join(&rel);
+            let rgb: Vec<u8> = bgr.chunks(3).flat_map(|p| [p[2], p[1], p[0]]).collect();
+            image::RgbImage::from_raw(fw, fh, rgb)
+                .ok_or_else(|| render_err("frame size mismatch".into()))?
+                .save(&path)
+                .map_err(|e| DatasetError::Image {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?;
+            Some(rel)
+        } else {
+            None
+        };
         let chw = resample_to_chw(
             &bgr,
             fw as usize,
@@ -594,6 +623,7 @@ pub fn generate_sim(
         frames.push(FrameEntry {
             image: label.image.clone(),
             label: label_rel,
+            frame: frame_rel,
         });
         progress(i + 1);
     }
@@ -732,6 +762,7 @@ mod tests {
             frames: vec![FrameEntry {
                 image: "images/000000.png".into(),
                 label: "labels/000000.json".into(),
+                frame: None,
             }],
         };
         write_json(&dir.path().join("dataset.json"), &index).expect("index");
