@@ -33,6 +33,7 @@ Usage: see training/README.md.
 """
 
 import argparse
+import copy
 import json
 import math
 import os
@@ -189,7 +190,8 @@ def count_flops(model, size):
 
 
 def export_onnx(model, path, size):
-    model = model.to(memory_format=torch.contiguous_format)
+    # a copy: Module.to() works in place, and training goes on channels-last
+    model = copy.deepcopy(model).to(memory_format=torch.contiguous_format)
     model.eval()
     dummy = torch.zeros(1, 3, size, size)
     torch.onnx.export(
