@@ -52,7 +52,7 @@ def main():
     with open(meta_path, "rb") as f:
         meta = tomllib.load(f)
     pre = args.out + ".pre.onnx"
-    quant_pre_process(args.model, pre)
+    quant_pre_process(args.model, pre, skip_symbolic_shape=True)
     quantize_static(
         pre,
         args.out,
