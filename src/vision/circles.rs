@@ -72,6 +72,8 @@ pub struct LocatorParams {
     pub peak_threshold: f32,
     /// pixels whose brightest channel is below this are background
     pub background: f32,
+    /// the mean shift's window radius as a fraction of the circle's radius
+    pub window_fraction: f64,
 }
 
 impl LocatorParams {
@@ -87,6 +89,7 @@ impl LocatorParams {
             pair_distance_px,
             peak_threshold: 0.4,
             background: 0.05,
+            window_fraction: 0.8,
         }
     }
 }
@@ -270,15 +273,12 @@ fn peaks_of(d: &Decoded, params: &LocatorParams) -> Vec<CirclePeak> {
     kept.iter()
         .map(|&(k, u, v, val)| {
             let start = [u as f64, v as f64];
-            let c = mean_shift(d, k, start, 0.8 * rs);
+            let wf = params.window_fraction;
+            let c = mean_shift(d, k, start, wf * rs);
             let radius = fit_radius(d, k, c, 0.8 * rs);
             let big = radius > split;
             // a big circle's wider top gives a steadier centre
-            let c = if big {
-                mean_shift(d, k, c, 0.8 * rb)
-            } else {
-                c
-            };
+            let c = if big { mean_shift(d, k, c, wf * rb) } else { c };
             CirclePeak {
                 class: k as usize,
                 center_px: c,

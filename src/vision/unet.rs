@@ -72,6 +72,8 @@ struct RawTarget {
 #[serde(deny_unknown_fields)]
 struct RawLocator {
     peak_threshold: f32,
+    #[serde(default)]
+    window_fraction: Option<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -110,6 +112,8 @@ pub struct UnetMeta {
     pub std: [f32; 3],
     pub target: TargetSpec,
     pub peak_threshold: f32,
+    /// the locator's mean-shift window (fraction of a circle's radius)
+    pub window_fraction: Option<f64>,
     pub classes: Vec<UnetClass>,
     /// the training run's summary, as written
     pub training: toml::Table,
@@ -153,6 +157,13 @@ impl UnetMeta {
                 "target radii: need 0 < small_radius_px < big_radius_px".into(),
             ));
         }
+        if let Some(w) = raw.locator.window_fraction
+            && !(w > 0.1 && w <= 2.0)
+        {
+            return Err(bad(format!(
+                "locator.window_fraction = {w}: must be in (0.1, 2]"
+            )));
+        }
         if raw.classes.is_empty() {
             return Err(bad("no [[classes]]".into()));
         }
@@ -181,6 +192,7 @@ impl UnetMeta {
                 end_fraction: t.end_fraction,
             },
             peak_threshold: raw.locator.peak_threshold,
+            window_fraction: raw.locator.window_fraction,
             classes: raw
                 .classes
                 .iter()
@@ -203,6 +215,9 @@ impl UnetMeta {
             self.classes.iter().map(|c| c.pair_distance_px).collect(),
         );
         p.peak_threshold = self.peak_threshold;
+        if let Some(w) = self.window_fraction {
+            p.window_fraction = w;
+        }
         p
     }
 }
@@ -632,6 +647,16 @@ pair_distance_px = [8.0, 20.0]
         assert!(e.contains("m.toml") && e.contains("case"), "{e}");
         std::fs::write(&p, SAMPLE_META.replace("[8.0, 20.0]", "[20.0, 8.0]")).expect("write");
         assert!(UnetMeta::load(&p).is_err());
+        let with_window = SAMPLE_META.replace(
+            "peak_threshold = 0.4",
+            "peak_threshold = 0.4\nwindow_fraction = 1.1",
+        );
+        std::fs::write(&p, &with_window).expect("write");
+        let m = UnetMeta::load(&p).expect("valid window");
+        assert_eq!(m.locator_params().window_fraction, 1.1);
+        std::fs::write(&p, with_window.replace("1.1", "0.0")).expect("write");
+        let e = UnetMeta::load(&p).expect_err("bad window").to_string();
+        assert!(e.contains("window_fraction"), "{e}");
     }
 
     #[test]
