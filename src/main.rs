@@ -33,16 +33,26 @@ enum Command {
     Workspace(cli::arm::WorkspaceArgs),
     /// Plan the pick of an object at (X, Y) cm and its place: joints and MOVE commands
     Plan(cli::arm::PlanArgs),
+    /// Run the simulated device on a pseudo-terminal until Ctrl-C (prints the pty path)
+    SimDevice(cli::link::SimDeviceArgs),
+    /// Ask a device (simulated or real) who it is and what it is doing
+    Status(cli::link::StatusArgs),
+    /// Run one motor of a device for DEG degrees (gripper: cm) or --ms milliseconds
+    Jog(cli::link::JogArgs),
+    /// The SIFT paper's repeatability test: from home to a target and back, N times
+    Repeatability(cli::cell::RepeatabilityArgs),
     /// Render pictures with the simulated camera (scenes, calibration boards)
     #[command(subcommand)]
     SimCamera(cli::vision::SimCameraCmd),
-    /// Calibrate the camera (chessboard views) or the table (pixel -> table cm)
+    /// Calibrate the camera (chessboard views), the table (pixel -> table cm) or the motors
     #[command(subcommand)]
     Calibrate(cli::vision::CalibrateCmd),
     /// Make SIFT model snapshots (from the simulated camera or a picture and a rectangle)
     SiftModel(cli::vision::SiftModelArgs),
     /// Locate objects in pictures with the SIFT localizer
     Locate(cli::vision::LocateArgs),
+    /// Time the SIFT localizer on 320x240 simulated frames (models cached); see scripts/bench-sift.sh
+    BenchSift(cli::vision::BenchSiftArgs),
     /// U-Net datasets: generate from the simulated camera, render targets from labels
     #[command(subcommand)]
     Dataset(cli::unet::DatasetCmd),
@@ -67,10 +77,15 @@ fn main() -> ExitCode {
         Command::Fk(a) => cli::arm::fk(a, cli.config.as_deref()),
         Command::Workspace(a) => cli::arm::workspace(a, cli.config.as_deref()),
         Command::Plan(a) => cli::arm::plan(a, cli.config.as_deref()),
+        Command::SimDevice(a) => cli::link::sim_device(a, cli.config.as_deref()),
+        Command::Status(a) => cli::link::status(a, cli.config.as_deref()),
+        Command::Jog(a) => cli::link::jog(a, cli.config.as_deref()),
+        Command::Repeatability(a) => cli::cell::repeatability_cmd(a, cli.config.as_deref()),
         Command::SimCamera(c) => cli::vision::sim_camera(c, cli.config.as_deref()),
         Command::Calibrate(c) => cli::vision::calibrate(c, cli.config.as_deref()),
         Command::SiftModel(a) => cli::vision::sift_model(a, cli.config.as_deref()),
         Command::Locate(a) => cli::vision::locate(a, cli.config.as_deref()),
+        Command::BenchSift(a) => cli::vision::bench_sift(a, cli.config.as_deref()),
         Command::Dataset(c) => cli::unet::dataset_cmd(c, cli.config.as_deref()),
         Command::Eval(a) => cli::unet::eval(a, cli.config.as_deref()),
         Command::BenchUnet(a) => cli::unet::bench(a, cli.config.as_deref()),

@@ -2,6 +2,9 @@
 //! Each returns `anyhow::Result<ExitCode>`; `main` prints errors.
 
 pub mod arm;
+pub mod cell;
+pub mod firmware;
+pub mod link;
 pub mod unet;
 pub mod vision;
 
