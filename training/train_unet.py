@@ -323,6 +323,7 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--peak-threshold", type=float, default=0.4)
     ap.add_argument("--out", default="models/unet.onnx")
+    ap.add_argument("--init-from", help="start from these PyTorch weights (a previous run's .pt)")
     ap.add_argument("--eval-bin", help="the pickcell binary for validation (e.g. target/release/pickcell)")
     args = ap.parse_args()
 
@@ -350,6 +351,8 @@ def main():
 
     model = UNet(args.depth, args.width, args.separable)
     init_normal(model, args.init_std)
+    if args.init_from:
+        model.load_state_dict(torch.load(args.init_from))
     # channels-last tensors take oneDNN's convolutions (3-5x faster here)
     model = model.to(memory_format=torch.channels_last)
     params = sum(p.numel() for p in model.parameters())
@@ -418,6 +421,8 @@ def main():
         best_step = best_state.pop("__step")
         model.load_state_dict(best_state)
     export_onnx(model, args.out, size)
+    # the PyTorch weights too, so a later run can fine-tune (--init-from)
+    torch.save(model.state_dict(), os.path.splitext(args.out)[0] + ".pt")
     summary = {
         "dataset": os.path.normpath(args.data),
         "images": n,
@@ -430,6 +435,7 @@ def main():
         "optimizer": "Adam",
         "lr": args.lr,
         "init_std": args.init_std,
+        "init_from": args.init_from or "",
         "batch": args.batch,
         "crop_px": crop,
         "object_crops": args.object_crops,
