@@ -13,6 +13,7 @@ import argparse
 import json
 import os
 import shutil
+import tempfile
 import tomllib
 
 import cv2
@@ -48,6 +49,11 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--frames", type=int, default=64)
     args = ap.parse_args()
+    args.model, args.data, args.out = (os.path.abspath(p) for p in (args.model, args.data, args.out))
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    # ONNX Runtime's quantizer leaves temporary files in the working folder
+    work = tempfile.mkdtemp(prefix="unet-quant-")
+    os.chdir(work)
     meta_path = os.path.splitext(args.model)[0] + ".toml"
     with open(meta_path, "rb") as f:
         meta = tomllib.load(f)
@@ -64,6 +70,7 @@ def main():
     )
     os.remove(pre)
     shutil.copy(meta_path, os.path.splitext(args.out)[0] + ".toml")
+    shutil.rmtree(work, ignore_errors=True)
     print(f"quantize: wrote {args.out} ({os.path.getsize(args.out)} bytes)")
 
 
