@@ -57,6 +57,13 @@ enum Command {
     Locate(cli::vision::LocateArgs),
     /// Time the SIFT localizer on 320x240 simulated frames (models cached); see scripts/bench-sift.sh
     BenchSift(cli::vision::BenchSiftArgs),
+    /// U-Net datasets: generate from the simulated camera, render targets from labels
+    #[command(subcommand)]
+    Dataset(cli::unet::DatasetCmd),
+    /// Evaluate a localizer on a labelled dataset (the U-Net paper's metrics)
+    Eval(cli::unet::EvalArgs),
+    /// Time the whole U-Net localization of one frame (median over many)
+    BenchUnet(cli::unet::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -85,6 +92,9 @@ fn main() -> ExitCode {
         Command::SiftModel(a) => cli::vision::sift_model(a, cli.config.as_deref()),
         Command::Locate(a) => cli::vision::locate(a, cli.config.as_deref()),
         Command::BenchSift(a) => cli::vision::bench_sift(a, cli.config.as_deref()),
+        Command::Dataset(c) => cli::unet::dataset_cmd(c, cli.config.as_deref()),
+        Command::Eval(a) => cli::unet::eval(a, cli.config.as_deref()),
+        Command::BenchUnet(a) => cli::unet::bench(a, cli.config.as_deref()),
     };
     match result {
         Ok(code) => code,

@@ -5,6 +5,7 @@ pub mod arm;
 pub mod cell;
 pub mod firmware;
 pub mod link;
+pub mod unet;
 pub mod vision;
 
 use std::path::Path;
