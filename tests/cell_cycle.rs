@@ -244,6 +244,7 @@ fn pick_not_confirmed_retries_once_then_gives_up() {
             look(vec![a.clone()]), // still there
             look(vec![a.clone()]), // retry: look again
             look(vec![a.clone()]), // still there again
+            look(vec![a.clone()]), // next cycle: the same object, still there
         ],
         None,
     );
@@ -252,6 +253,9 @@ fn pick_not_confirmed_retries_once_then_gives_up() {
     assert_eq!(r.outcome, Outcome::PickNotConfirmed);
     assert_eq!(r.attempts, 2);
     assert_eq!(cy.state, CellState::Ready);
+    // an object whose pick failed is left alone while it stays where it was
+    let r2 = cy.run_cycle();
+    assert_eq!(r2.outcome, Outcome::NoObject, "{:?}", r2.target);
 }
 
 #[test]

@@ -18,6 +18,7 @@ else
   # --no-deps: newer onnx pulls ml_dtypes and numpy 2, which break Debian's
   # torch and cv2 (built against numpy 1.24); onnx 1.16 works with numpy 1.24.
   "${VENV}/bin/pip" install --quiet --no-deps "onnx==1.16.2" "onnxruntime==1.31.1" \
-    "protobuf>=4.25,<8" "flatbuffers>=23" "packaging>=23" "typing_extensions>=4.7"
+    "protobuf>=4.25,<8" "flatbuffers>=23" "packaging>=23" "typing_extensions>=4.7" \
+    "ml_dtypes==0.4.1"
 fi
 "${VENV}/bin/python" -c "import torch, numpy, onnx, onnxruntime; print('training/setup: torch', torch.__version__, 'numpy', numpy.__version__, 'onnx', onnx.__version__, 'onnxruntime', onnxruntime.__version__)"

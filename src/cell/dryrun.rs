@@ -153,10 +153,10 @@ pub fn make_localizer(cfg: &CellConfig, kind: LocalizerKind) -> Result<CellLocal
     }
 }
 
-fn make_unet(_cfg: &CellConfig) -> Result<CellLocalizer, DryRunError> {
-    Err(DryRunError::Setting(
-        "localizer `unet` is not available in this build".into(),
-    ))
+fn make_unet(cfg: &CellConfig) -> Result<CellLocalizer, DryRunError> {
+    use crate::vision::unet::{UnetLocalizer, UnetOptions};
+    let u = UnetLocalizer::new(&UnetOptions::from_config(&cfg.localizer))?;
+    Ok(CellLocalizer::Other(Box::new(u)))
 }
 
 /// The twin's operator lays parts with their long axis within this angle of

@@ -495,7 +495,13 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
                 cfg.classes
                     .iter()
                     .position(|c| c.name == n.trim())
-                    .with_context(|| format!("--classes: no class `{}` in {}", n.trim(), cfg.source.display()))
+                    .with_context(|| {
+                        format!(
+                            "--classes: no class `{}` in {}",
+                            n.trim(),
+                            cfg.source.display()
+                        )
+                    })
             })
             .collect::<Result<Vec<_>>>()?,
     };
