@@ -52,6 +52,31 @@ pub fn draw_err<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> PlotError + 
     }
 }
 
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// Draw the legend in the upper right and write the picture.
+fn finish<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    root: &DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    out: &Path,
+) -> Result<(), PlotError> {
+    let e = draw_err(out);
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(&e)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
 /// Reachability of one table point at a given tip height.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Reach {
@@ -201,16 +226,7 @@ pub fn draw_workspace(cfg: &CellConfig, z_cm: f64, out: &Path) -> Result<(), Plo
             )))
             .map_err(&e)?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(&e)?;
-    root.present().map_err(&e)?;
-    Ok(())
+    finish(&mut chart, &root, out)
 }
 
 /// One bar of the cycle timing plot: phase times in seconds.
@@ -276,16 +292,7 @@ pub fn draw_timing_bars(bars: &[TimingBar], title: &str, out: &Path) -> Result<(
             .label(*name)
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], col.filled()));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(&e)?;
-    root.present().map_err(&e)?;
-    Ok(())
+    finish(&mut chart, &root, out)
 }
 
 /// One pick drawn on the table plot.
@@ -381,16 +388,7 @@ pub fn draw_table_picks(cfg: &CellConfig, picks: &[PickMark], out: &Path) -> Res
         .map_err(&e)?
         .label("arm base")
         .legend(|(x, y)| Circle::new((x + 6, y), 5, BLACK.filled()));
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(&e)?;
-    root.present().map_err(&e)?;
-    Ok(())
+    finish(&mut chart, &root, out)
 }
 
 /// Achieved tip positions around the target (like the SIFT paper's Fig. 7).
@@ -452,14 +450,5 @@ pub fn draw_repeatability(
         .map_err(&e)?
         .label("target")
         .legend(|(x, y)| Cross::new((x + 6, y), 5, RED.stroke_width(2)));
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(&e)?;
-    root.present().map_err(&e)?;
-    Ok(())
+    finish(&mut chart, &root, out)
 }
