@@ -93,11 +93,26 @@ pub fn operator_homes(arm: &Arm, cfg: &CellConfig) -> Result<()> {
         cell.arm.set_joints(cfg.home);
         return Ok(());
     }
+    ask_home()
+}
+
+/// Ask the operator at the terminal to put the arm at home.
+fn ask_home() -> Result<()> {
     print!("put the arm at its home pose and press Enter (Ctrl-C to abort): ");
     std::io::stdout().flush()?;
     let mut line = String::new();
     std::io::stdin().lock().read_line(&mut line)?;
     Ok(())
+}
+
+/// `--localizer`, else the config's `localizer.kind`.
+fn localizer_kind(cfg: &CellConfig, arg: Option<&str>) -> pickcell::config::LocalizerKind {
+    use pickcell::config::LocalizerKind;
+    match arg {
+        Some("unet") => LocalizerKind::Unet,
+        Some(_) => LocalizerKind::Sift,
+        None => cfg.localizer.kind,
+    }
 }
 
 /// The `[motors]` keys of a cell file, as `calibrate motors` writes them.
@@ -464,16 +479,11 @@ pub struct DryRunArgs {
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::arm::motion::PlanMode;
     use pickcell::cell::dryrun::{DryRunOptions, dry_run, write_report};
-    use pickcell::config::LocalizerKind;
     let cfg = load_config(config)?;
     if a.cycles == 0 {
         bail!("--cycles must be at least 1");
     }
-    let localizer = match a.localizer.as_deref() {
-        Some("unet") => LocalizerKind::Unet,
-        Some(_) => LocalizerKind::Sift,
-        None => cfg.localizer.kind,
-    };
+    let localizer = localizer_kind(&cfg, a.localizer.as_deref());
     let motors = match &a.motors {
         Some(p) => Some(motor_model(&cfg, Some(p))?),
         None => None,
@@ -644,7 +654,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::cell::dryrun::make_localizer;
     use pickcell::cell::eyes::VisionEyes;
     use pickcell::cell::state::Outcome;
-    use pickcell::config::{CameraSource, LocalizerKind};
+    use pickcell::config::CameraSource;
     use pickcell::vision::FrameSource;
     use pickcell::vision::calibration::TableMap;
     use pickcell::vision::source::{Camera, CameraDevice, ImageFiles};
@@ -654,11 +664,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
         bail!("--cycles must be at least 1");
     }
     let motors = motor_model(&cfg, a.motors.as_deref())?;
-    let kind = match a.localizer.as_deref() {
-        Some("unet") => LocalizerKind::Unet,
-        Some(_) => LocalizerKind::Sift,
-        None => cfg.localizer.kind,
-    };
+    let kind = localizer_kind(&cfg, a.localizer.as_deref());
     // Everything that can fail without moving anything comes first.
     let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?;
     let localizer = make_localizer(&cfg, kind)?;
@@ -725,10 +731,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
         PlanMode::Concurrent
     };
     if !a.home_confirmed {
-        print!("put the arm at its home pose and press Enter (Ctrl-C to abort): ");
-        std::io::stdout().flush()?;
-        let mut line = String::new();
-        std::io::stdin().lock().read_line(&mut line)?;
+        ask_home()?;
     }
     if stopped.load(Ordering::SeqCst) {
         bail!("{port}: stopped by Ctrl-C before any motion (e-stop sent)");
