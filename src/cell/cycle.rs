@@ -151,13 +151,22 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     place: Option<GraspPlan>,
     /// objects of the chosen class near the place spot before the pick
     place_count_before: usize,
-    /// objects whose pick failed in an earlier cycle: left alone while they
-    /// are still seen where they were
-    failed: Vec<Sighting>,
+    /// objects whose pick failed in an earlier cycle, with how many looks in
+    /// a row missed them: left alone until they are missed [`FAILED_MISSES`]
+    /// times (the arm can hide a part from one look)
+    failed: Vec<(Sighting, u8)>,
     report: CycleReport,
     /// events queued by actions
     pending: Vec<Event>,
 }
+
+/// An object whose pick failed is left alone while an object of its class is
+/// seen within this distance of where it was (cm): a partly occluded part
+/// can be located a little off.
+pub const FAILED_RADIUS_CM: f64 = 2.0;
+
+/// Looks in a row that must miss a failed object before it may be picked again.
+pub const FAILED_MISSES: u8 = 3;
 
 fn blank_report() -> CycleReport {
     CycleReport {
@@ -294,11 +303,14 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                             self.report.timings.matching_ms = look.matching_ms;
                         }
                         // forget failed objects that are no longer there
-                        self.failed.retain(|f| {
-                            look.sightings.iter().any(|s| {
-                                s.class == f.class && (s.x_cm - f.x_cm).hypot(s.y_cm - f.y_cm) < 1.0
-                            })
-                        });
+                        for (f, misses) in self.failed.iter_mut() {
+                            let seen = look.sightings.iter().any(|s| {
+                                s.class == f.class
+                                    && (s.x_cm - f.x_cm).hypot(s.y_cm - f.y_cm) < FAILED_RADIUS_CM
+                            });
+                            *misses = if seen { 0 } else { *misses + 1 };
+                        }
+                        self.failed.retain(|(_, m)| *m < FAILED_MISSES);
                         self.look = Some(look);
                         self.pending.push(Event::FrameCaptured);
                     }
@@ -317,6 +329,11 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             }
             Action::ChooseObject => {
                 let c = self.candidates();
+                tracing::debug!(
+                    failed = ?self.failed.iter().map(|(f, m)| (f.class, f.x_cm, f.y_cm, *m)).collect::<Vec<_>>(),
+                    candidates = ?c.iter().map(|f| (f.class, f.x_cm, f.y_cm)).collect::<Vec<_>>(),
+                    "choosing"
+                );
                 match c.into_iter().next() {
                     Some(s) => {
                         self.chosen = Some(s);
@@ -358,7 +375,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 if outcome == Outcome::PickNotConfirmed
                     && let Some(c) = &self.chosen
                 {
-                    self.failed.push(c.clone());
+                    self.failed.push((c.clone(), 0));
                 }
                 r.target = self.chosen.clone();
                 r.skipped = self.skipped.clone();
@@ -387,7 +404,12 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 let near = |k: &Sighting| {
                     k.class == s.class && (k.x_cm - s.x_cm).hypot(k.y_cm - s.y_cm) < 1.0
                 };
-                !self.skipped.iter().any(|(k, _)| near(k)) && !self.failed.iter().any(near)
+                let near_failed = |k: &Sighting| {
+                    k.class == s.class
+                        && (k.x_cm - s.x_cm).hypot(k.y_cm - s.y_cm) < FAILED_RADIUS_CM
+                };
+                !self.skipped.iter().any(|(k, _)| near(k))
+                    && !self.failed.iter().any(|(k, _)| near_failed(k))
             })
             .cloned()
             .collect();
