@@ -160,8 +160,9 @@ fn make_unet(cfg: &CellConfig) -> Result<CellLocalizer, DryRunError> {
 }
 
 /// The twin's operator lays parts with their long axis within this angle of
-/// radial (the grasp tolerance is 25 deg, so some are correctly left alone).
-pub const RADIAL_SPREAD_DEG: f64 = 35.0;
+/// radial, as a careful operator or a feeder would (wide boxes turned further
+/// do not fit the 4.5 cm opening and are correctly left alone).
+pub const RADIAL_SPREAD_DEG: f64 = 15.0;
 
 /// Objects the operator would consider "still to pick": outside the place zone.
 fn pickable(cfg: &CellConfig, w: &World) -> usize {

@@ -115,6 +115,9 @@ pub struct SimArm {
     on_time_s: f64,
     moves: u64,
     held: Option<Held>,
+    /// gripper opening when the current move began (cm): closing fingers
+    /// gather a part that lay between them at that opening
+    open_at_move_start: f64,
     classes: Vec<ObjectClass>,
     rng: ChaCha8Rng,
 }
@@ -147,6 +150,7 @@ impl SimArm {
             on_time_s: 0.0,
             moves: 0,
             held: None,
+            open_at_move_start: 0.0,
             classes: cfg.classes.clone(),
             params,
             rng,
@@ -197,6 +201,7 @@ impl SimArm {
     /// A new move starts: draw this move's noise.
     pub fn begin_move(&mut self) {
         self.moves += 1;
+        self.open_at_move_start = self.joints[4];
         for i in 0..MOTORS {
             let f = 1.0 + self.params.rate_noise_sd * normal(&mut self.rng);
             self.move_factor[i] = f.clamp(0.9, 1.1);
@@ -335,7 +340,10 @@ impl SimArm {
             let dy = o.y_cm - tip[1];
             let d_r = dx * cb + dy * sb;
             let d_t = -dx * sb + dy * cb;
-            if d_t.abs() + across / 2.0 > before / 2.0 + 0.1 {
+            // the part must lie between the fingers as they were when this
+            // close began; the closing fingers then centre it
+            let opening = self.open_at_move_start.max(before);
+            if d_t.abs() + across / 2.0 > opening / 2.0 + 0.1 {
                 continue;
             }
             if d_r.abs() > (along / 2.0 - 0.2).max(0.2) {
