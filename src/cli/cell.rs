@@ -657,7 +657,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::config::CameraSource;
     use pickcell::vision::FrameSource;
     use pickcell::vision::calibration::TableMap;
-    use pickcell::vision::source::{Camera, CameraDevice, ImageFiles};
+    use pickcell::vision::source::{Camera, CameraDevice, ImageFiles, open_configured_camera};
 
     let cfg = load_config(config)?;
     if a.cycles == 0 {
@@ -682,21 +682,12 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
             cfg.camera.height_px,
         )?),
         Some(s) => Box::new(ImageFiles::open(s)?),
-        None => match &cfg.camera.source {
-            CameraSource::Index(i) => Box::new(Camera::open(
-                CameraDevice::Index(*i),
-                cfg.camera.width_px,
-                cfg.camera.height_px,
-            )?),
-            CameraSource::Path(p) => Box::new(Camera::open(
-                CameraDevice::Path(p.clone()),
-                cfg.camera.width_px,
-                cfg.camera.height_px,
-            )?),
+        None => match cfg.camera.source {
             CameraSource::Sim => bail!(
                 "{}: camera.source is `sim`: `pick` needs a real camera (--camera N) or pictures; use `dry-run` for the simulated cell",
                 cfg.source.display()
             ),
+            _ => Box::new(open_configured_camera(&cfg.camera)?),
         },
     };
     let port = a.port.clone().unwrap_or_else(|| cfg.serial.port.clone());
