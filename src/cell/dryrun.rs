@@ -23,9 +23,8 @@ use super::eyes::{CellLocalizer, LiveSimCamera, VisionEyes};
 use super::state::{CellState, Outcome};
 use crate::arm::motion::{MotorModel, PlanMode};
 use crate::config::{CellConfig, LocalizerKind};
-use crate::link::client::{ArmLink, LinkError, LinkOptions};
+use crate::link::client::ConnectError;
 use crate::link::clock::SystemClock;
-use crate::link::transport::{TransportError, open_serial};
 use crate::sim::arm::SimCell;
 use crate::sim::camera::SimCamera;
 use crate::sim::device::{SimError, spawn_pty};
@@ -39,9 +38,7 @@ pub enum DryRunError {
     #[error("simulated device: {0}")]
     Sim(#[from] SimError),
     #[error(transparent)]
-    Transport(#[from] TransportError),
-    #[error(transparent)]
-    Link(#[from] LinkError),
+    Connect(#[from] ConnectError),
     #[error(transparent)]
     Vision(#[from] VisionError),
     #[error("{0}")]
@@ -191,14 +188,7 @@ pub fn dry_run(
     }
     let handle = spawn_pty(cfg, opts.seed, opts.speed)?;
     let port = handle.path.display().to_string();
-    let tty = open_serial(&port, cfg.serial.baud, 2)?;
-    let mut link = ArmLink::new(
-        tty,
-        SystemClock::new(),
-        port,
-        LinkOptions::from_config(&cfg.serial),
-    );
-    link.connect(crate::link::client::CONNECT_WAIT_MS)?;
+    let link = crate::link::client::connect_serial(&port, &cfg.serial)?;
     let map = match &opts.map {
         Some(m) => m.clone(),
         None => TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?,

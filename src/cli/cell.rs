@@ -19,7 +19,7 @@ use pickcell::cell::measure::{
     MotorCalibration, ProbeError, RepeatSpec, TipProbe, calibrate_motors, repeatability,
 };
 use pickcell::config::{CellConfig, MOTOR_NAMES, MotorModelConfig};
-use pickcell::link::client::{ArmLink, LinkOptions};
+use pickcell::link::client::{connect_serial, connect_tty};
 use pickcell::link::clock::SystemClock;
 use pickcell::link::transport::open_serial;
 use pickcell::sim::device::{SimHandle, spawn_pty};
@@ -69,14 +69,7 @@ pub fn open_arm(cfg: &CellConfig, t: &ArmTarget) -> Result<Arm> {
             None,
         )
     };
-    let tty = open_serial(&port, cfg.serial.baud, 2)?;
-    let mut link = ArmLink::new(
-        tty,
-        SystemClock::new(),
-        port.clone(),
-        LinkOptions::from_config(&cfg.serial),
-    );
-    link.connect(pickcell::link::client::CONNECT_WAIT_MS)?;
+    let link = connect_serial(&port, &cfg.serial)?;
     Ok(Arm {
         driver: LinkDriver::new(link),
         sim,
@@ -706,13 +699,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
         })
         .context("installing the Ctrl-C handler")?;
     }
-    let mut link = ArmLink::new(
-        tty,
-        SystemClock::new(),
-        port.clone(),
-        LinkOptions::from_config(&cfg.serial),
-    );
-    link.connect(pickcell::link::client::CONNECT_WAIT_MS)?;
+    let link = connect_tty(tty, &port, &cfg.serial)?;
     let eyes = VisionEyes::new(&cfg, source, localizer, map);
     let mut cycle = Cycle::new(&cfg, eyes, LinkDriver::new(link), SystemClock::new());
     cycle.set_motor_model(motors);

@@ -12,9 +12,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use pickcell::config::{CellConfig, MOTOR_NAMES};
-use pickcell::link::client::{ArmLink, LinkOptions};
+use pickcell::link::client::connect_serial;
 use pickcell::link::clock::{Clock, SystemClock};
-use pickcell::link::transport::open_serial;
 use pickcell::sim::device::spawn_pty;
 
 use super::load_config;
@@ -108,19 +107,11 @@ pub struct StatusArgs {
     led: Option<u8>,
 }
 
-type Link = ArmLink<serialport::TTYPort, SystemClock>;
+type Link = pickcell::link::client::SerialLink;
 
 fn connect(cfg: &CellConfig, port: Option<&str>) -> Result<Link> {
     let port = port.unwrap_or(&cfg.serial.port).to_string();
-    let tty = open_serial(&port, cfg.serial.baud, 2)?;
-    let mut link = ArmLink::new(
-        tty,
-        SystemClock::new(),
-        port,
-        LinkOptions::from_config(&cfg.serial),
-    );
-    link.connect(pickcell::link::client::CONNECT_WAIT_MS)?;
-    Ok(link)
+    Ok(connect_serial(&port, &cfg.serial)?)
 }
 
 /// HELLO and STATUS: what the device is and what it is doing.

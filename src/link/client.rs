@@ -711,3 +711,40 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
         }
     }
 }
+
+/// The host's link over a serial port (real, or a simulated device's pty).
+pub type SerialLink = ArmLink<serialport::TTYPort, super::clock::SystemClock>;
+
+/// Why a device could not be opened and greeted.
+#[derive(Debug, thiserror::Error)]
+pub enum ConnectError {
+    #[error(transparent)]
+    Transport(#[from] super::transport::TransportError),
+    #[error(transparent)]
+    Link(#[from] LinkError),
+}
+
+/// HELLO over an opened port (waiting for a booting board, see [`ArmLink::connect`]).
+pub fn connect_tty(
+    tty: serialport::TTYPort,
+    port: &str,
+    serial: &crate::config::SerialConfig,
+) -> Result<SerialLink, LinkError> {
+    let mut link = ArmLink::new(
+        tty,
+        super::clock::SystemClock::new(),
+        port.to_string(),
+        LinkOptions::from_config(serial),
+    );
+    link.connect(CONNECT_WAIT_MS)?;
+    Ok(link)
+}
+
+/// Open `port` exclusively at the configured baud and greet the device.
+pub fn connect_serial(
+    port: &str,
+    serial: &crate::config::SerialConfig,
+) -> Result<SerialLink, ConnectError> {
+    let tty = super::transport::open_serial(port, serial.baud, 2)?;
+    Ok(connect_tty(tty, port, serial)?)
+}
