@@ -64,6 +64,7 @@ pub mod raw {
         pub classes: Vec<Class>,
         pub serial: Serial,
         pub camera: Camera,
+        pub marker: Marker,
         pub localizer: Localizer,
     }
 
@@ -107,6 +108,9 @@ pub mod raw {
         pub up_deg_s: f64,
         pub down_deg_s: f64,
         pub backlash_deg: f64,
+        /// this motor's start lag; `motors.start_lag_ms` when absent
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pub lag_ms: Option<f64>,
     }
 
     #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -114,6 +118,8 @@ pub mod raw {
     pub struct GripperMotor {
         pub open_cm_s: f64,
         pub close_cm_s: f64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        pub lag_ms: Option<f64>,
     }
 
     #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -214,6 +220,17 @@ pub mod raw {
 
     #[derive(Debug, Clone, Deserialize, Serialize)]
     #[serde(deny_unknown_fields)]
+    pub struct Marker {
+        pub colour: [u8; 3],
+        pub radius_cm: f64,
+        pub offset_cm: f64,
+        pub search_px: f64,
+        pub servo_steps: u32,
+        pub servo_tolerance_cm: f64,
+    }
+
+    #[derive(Debug, Clone, Deserialize, Serialize)]
+    #[serde(deny_unknown_fields)]
     pub struct Localizer {
         pub kind: String,
         pub sift_ratio: f64,
@@ -270,6 +287,8 @@ pub struct MotorRate {
     pub down_per_s: f64,
     /// joint travel lost on a direction reversal (rad or cm)
     pub backlash: f64,
+    /// time from power on to motion (ms)
+    pub lag_ms: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -374,6 +393,25 @@ pub struct CameraConfig {
     pub table_calibration: PathBuf,
 }
 
+/// The gripper marker: a painted ball on a short post on the gripper's back,
+/// on the gripper axis, that the camera sees from above (docs/marker.md).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MarkerConfig {
+    /// RGB of the ball
+    pub colour: [u8; 3],
+    /// ball radius (cm)
+    pub radius_cm: f64,
+    /// ball centre from the wrist axis, along the gripper axis away from the
+    /// fingers (cm)
+    pub offset_cm: f64,
+    /// search this far around the pixel where dead reckoning puts the ball (px)
+    pub search_px: f64,
+    /// corrections at the approach before descending; 0 = open loop
+    pub servo_steps: u32,
+    /// stop correcting when the tip is seen this close to its target (cm)
+    pub servo_tolerance_cm: f64,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LocalizerKind {
@@ -411,6 +449,7 @@ pub struct CellConfig {
     pub classes: Vec<ObjectClass>,
     pub serial: SerialConfig,
     pub camera: CameraConfig,
+    pub marker: MarkerConfig,
     pub localizer: LocalizerConfig,
 }
 
@@ -588,8 +627,16 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
     }
 
     let m = &raw.motors;
+    let start_lag_ms = c.within("motors.start_lag_ms", m.start_lag_ms, 0.0, 2000.0)?;
+    let lag = |name: &str, v: Option<f64>| -> Result<f64, ConfigError> {
+        match v {
+            Some(v) => c.within(&format!("motors.{name}.lag_ms"), v, 0.0, 2000.0),
+            None => Ok(start_lag_ms),
+        }
+    };
     let joint_rate = |name: &str, jm: &raw::JointMotor| -> Result<MotorRate, ConfigError> {
         Ok(MotorRate {
+            lag_ms: lag(name, jm.lag_ms)?,
             up_per_s: c
                 .positive(&format!("motors.{name}.up_deg_s"), jm.up_deg_s)?
                 .to_radians(),
@@ -616,9 +663,10 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
                 up_per_s: c.positive("motors.gripper.open_cm_s", m.gripper.open_cm_s)?,
                 down_per_s: c.positive("motors.gripper.close_cm_s", m.gripper.close_cm_s)?,
                 backlash: 0.0,
+                lag_ms: lag("gripper", m.gripper.lag_ms)?,
             },
         ],
-        start_lag_ms: c.within("motors.start_lag_ms", m.start_lag_ms, 0.0, 2000.0)?,
+        start_lag_ms,
         max_move_ms: m.max_move_ms,
         split_long_moves: m.split_long_moves,
     };
@@ -633,6 +681,14 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
             "motors.max_move_ms",
             "must be longer than motors.start_lag_ms, or no move can make progress",
         ));
+    }
+    for (i, r) in motors.rates.iter().enumerate() {
+        if (motors.max_move_ms as f64) <= r.lag_ms {
+            return Err(c.err(
+                &format!("motors.{}.lag_ms", MOTOR_NAMES[i]),
+                "must be shorter than motors.max_move_ms, or no move can make progress",
+            ));
+        }
     }
 
     let t = &raw.table;
@@ -859,6 +915,41 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         table_calibration: PathBuf::from(&cam.table_calibration),
     };
 
+    let m = &raw.marker;
+    if m.servo_steps > 10 {
+        return Err(c.err(
+            "marker.servo_steps",
+            format!("must be at most 10, got {}", m.servo_steps),
+        ));
+    }
+    let marker = MarkerConfig {
+        colour: m.colour,
+        radius_cm: c.within("marker.radius_cm", m.radius_cm, 0.2, 5.0)?,
+        offset_cm: c.within("marker.offset_cm", m.offset_cm, 0.0, 10.0)?,
+        search_px: c.within("marker.search_px", m.search_px, 5.0, 2000.0)?,
+        servo_steps: m.servo_steps,
+        servo_tolerance_cm: c.within(
+            "marker.servo_tolerance_cm",
+            m.servo_tolerance_cm,
+            0.01,
+            5.0,
+        )?,
+    };
+    {
+        let [r, g, b] = m.colour.map(f64::from);
+        let sum = r + g + b;
+        let spread = r.max(g).max(b) - r.min(g).min(b);
+        if sum < 150.0 || spread < 100.0 {
+            return Err(c.err(
+                "marker.colour",
+                format!(
+                    "{:?} is too dark or too grey to be told from the table and the parts: use a saturated colour",
+                    m.colour
+                ),
+            ));
+        }
+    }
+
     let l = &raw.localizer;
     let kind = match l.kind.as_str() {
         "sift" => LocalizerKind::Sift,
@@ -903,6 +994,7 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         classes,
         serial,
         camera,
+        marker,
         localizer,
     };
     Ok(cfg)

@@ -129,6 +129,20 @@ impl ArmModel {
         [s, e, w, t]
     }
 
+    /// Centre of the gripper marker (table frame, cm): `offset_cm` from the
+    /// wrist axis along the gripper axis, on the side away from the fingers
+    /// (straight above the tip when the gripper points down).
+    pub fn marker_table(&self, j: &Joints, offset_cm: f64) -> [f64; 3] {
+        let [_, _, w, t] = self.planar_chain(j);
+        let (dr, dz) = (w.0 - t.0, w.1 - t.1);
+        let len = dr.hypot(dz).max(1e-9);
+        let r = w.0 + dr / len * offset_cm;
+        let z = w.1 + dz / len * offset_cm;
+        let (sb, cb) = j.base_rad.sin_cos();
+        let p = self.base_to_table(Point3::new(r * cb, r * sb, z));
+        [p.x, p.y, p.z]
+    }
+
     /// Forward kinematics in the arm base frame.
     pub fn fk_base(&self, j: &Joints) -> TipPose {
         let [_, _, _, (r, z)] = self.planar_chain(j);

@@ -16,6 +16,7 @@
 pub mod grasp;
 pub mod kinematics;
 pub mod motion;
+pub mod path;
 
 use serde::{Deserialize, Serialize};
 

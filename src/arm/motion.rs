@@ -1,7 +1,7 @@
 //! The motor timing model: the OWI arm has no encoders, so a joint move is a
 //! motor on-time. Going from the dead-reckoned joint state to a target takes
 //!
-//!   ms = start lag + angle change / rate(joint, direction)
+//!   ms = start lag(motor) + angle change / rate(motor, direction)
 //!        (+ backlash / rate when the joint reverses direction)
 //!
 //! per motor. Moves longer than the device's max are split (or refused), and
@@ -142,9 +142,9 @@ impl MotorModel {
         let start = from.joints.to_array();
         // per motor: list of signed chunk ms
         let mut chunks: Vec<Vec<i32>> = vec![Vec::new(); MOTORS];
-        let lag = self.cfg.start_lag_ms;
         let max = self.cfg.max_move_ms as f64;
         for i in 0..MOTORS {
+            let lag = self.cfg.rates[i].lag_ms;
             if !target[i].is_finite() {
                 return Err(MotionError::NotFinite {
                     motor: MOTOR_NAMES[i],
@@ -251,8 +251,8 @@ impl JointTracker {
     pub fn apply(&self, state: &JointState, ran_ms: &MotorCommand) -> JointState {
         let mut a = state.joints.to_array();
         let mut dirs = state.last_dir;
-        let lag = self.model.cfg.start_lag_ms;
         for i in 0..MOTORS {
+            let lag = self.model.cfg.rates[i].lag_ms;
             let ms = ran_ms[i];
             if ms == 0 {
                 continue;

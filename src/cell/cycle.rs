@@ -14,11 +14,11 @@
 use serde::Serialize;
 
 use super::state::{Action, CellState, Event, Motion, Outcome, SkipReason, step};
-use crate::arm::Joints;
 use crate::arm::grasp::{GraspError, GraspPlan, GraspPlanner, ObjectPose};
 use crate::arm::motion::{
     JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
 };
+use crate::arm::{ArmModel, Joints, path};
 use crate::config::{CellConfig, PickPolicy};
 use crate::link::clock::Clock;
 
@@ -48,9 +48,28 @@ pub struct Look {
     pub matching_ms: f64,
 }
 
+/// The gripper marker as the camera saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MarkerFix {
+    /// where its centre is (table frame, cm), on the pixel's ray at the
+    /// height it was expected at
+    pub x_cm: f64,
+    pub y_cm: f64,
+    /// its centre in the image (px)
+    pub center_px: [f64; 2],
+}
+
 /// Capture, localize and map to table cm.
 pub trait Eyes {
     fn look(&mut self) -> Result<Look, EyesError>;
+    /// Look for the gripper marker near where dead reckoning puts it
+    /// (`expect_cm`, table frame); `Ok(None)` when it is not seen. Eyes that
+    /// cannot see a marker (no camera model, test fakes) keep this default,
+    /// and the cycle then runs open loop.
+    fn find_marker(&mut self, expect_cm: [f64; 3]) -> Result<Option<MarkerFix>, EyesError> {
+        let _ = expect_cm;
+        Ok(None)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -126,6 +145,11 @@ pub struct CycleReport {
     pub timings: CycleTimings,
     /// one line for the operator when something went wrong
     pub message: Option<String>,
+    /// the tip's distance from its approach target as the marker showed it
+    /// at each look of the last approach (cm); empty when open loop
+    pub servo_cm: Vec<f64>,
+    /// approaches at which the marker was not seen (ran open loop)
+    pub marker_missed: u32,
 }
 
 /// The executor: owns the state machine's state and the dead-reckoned pose.
@@ -135,6 +159,7 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     pub driver: D,
     pub clock: S,
     planner: GraspPlanner,
+    model: ArmModel,
     motors: MotorModel,
     tracker: JointTracker,
     cfg: CellConfig,
@@ -160,6 +185,15 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     pending: Vec<Event>,
 }
 
+/// Why a chosen object cannot be planned.
+#[derive(Debug, thiserror::Error)]
+enum PlanFailure {
+    #[error(transparent)]
+    Grasp(GraspError),
+    #[error("no safe way to the approach: {0}")]
+    Path(path::PathError),
+}
+
 /// An object whose pick failed is left alone while an object of its class is
 /// seen within this distance of where it was (cm): a partly occluded part
 /// can be located a little off.
@@ -177,6 +211,8 @@ fn blank_report() -> CycleReport {
         moves: 0,
         timings: CycleTimings::default(),
         message: None,
+        servo_cm: Vec::new(),
+        marker_missed: 0,
     }
 }
 
@@ -193,6 +229,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             driver,
             clock,
             planner: GraspPlanner::from_config(cfg),
+            model: ArmModel::from_config(cfg),
             tracker: JointTracker::new(motors.clone()),
             motors,
             cfg: cfg.clone(),
@@ -457,6 +494,13 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             .planner
             .plan_pick(&class, &pose)
             .and_then(|pick| Ok((pick, self.planner.plan_place(&class)?)));
+        // every move of the pick and the place must keep the tip off the table
+        let planned = planned
+            .map_err(PlanFailure::Grasp)
+            .and_then(|(pick, place)| {
+                self.check_paths(&pick, &place).map_err(PlanFailure::Path)?;
+                Ok((pick, place))
+            });
         match planned {
             Ok((pick, place)) => {
                 self.place_count_before = self
@@ -470,17 +514,43 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             }
             Err(e) => {
                 let reason = match e {
-                    GraspError::AngleInfeasible { .. } | GraspError::TooWide { .. } => {
-                        SkipReason::GraspInfeasible
-                    }
-                    GraspError::OutsideWorkspace { .. } | GraspError::Unreachable { .. } => {
-                        SkipReason::OutOfReach
-                    }
+                    PlanFailure::Grasp(
+                        GraspError::AngleInfeasible { .. } | GraspError::TooWide { .. },
+                    ) => SkipReason::GraspInfeasible,
+                    PlanFailure::Grasp(
+                        GraspError::OutsideWorkspace { .. } | GraspError::Unreachable { .. },
+                    )
+                    | PlanFailure::Path(_) => SkipReason::OutOfReach,
                 };
                 tracing::info!(class = %class.name, x = s.x_cm, y = s.y_cm, "left alone: {e}");
                 self.pending.push(Event::Skipped { reason });
             }
         }
+    }
+
+    /// The whole pick and place, from the dead-reckoned pose, in legs that
+    /// keep the tip off the table (what [`Self::move_to`] will run).
+    fn check_paths(&self, pick: &GraspPlan, place: &GraspPlan) -> Result<(), path::PathError> {
+        let Some(mut cur) = self.pose else {
+            return Ok(());
+        };
+        let points = [
+            pick.approach,
+            pick.at,
+            pick.actuated,
+            pick.lift,
+            place.approach,
+            place.at,
+            place.actuated,
+            place.lift,
+            self.cfg.home,
+        ];
+        for target in &points {
+            for leg in path::legs(&self.model, &self.motors, &cur, target, self.mode)? {
+                cur = self.motors.plan(&cur, &leg, self.mode)?.expected;
+            }
+        }
+        Ok(())
     }
 
     fn waypoints(&self, m: Motion) -> Option<Vec<Joints>> {
@@ -499,47 +569,166 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         })
     }
 
-    /// Execute a motion; on failure returns the event for the machine.
+    /// Execute a motion; on failure returns the event for the machine. A
+    /// pick stops at its approach to correct it with the gripper marker,
+    /// then runs the rest of the (corrected) plan.
     fn execute(&mut self, m: Motion) -> Result<(), Event> {
         let Some(points) = self.waypoints(m) else {
             self.report.message = Some(format!("{m:?}: nothing planned"));
             return Err(Event::MotionRefused);
         };
-        for target in points {
-            let Some(pose) = self.pose else {
-                self.report.message = Some("the arm's pose is not known".into());
+        if m == Motion::Pick && self.cfg.marker.servo_steps > 0 {
+            self.move_to(&points[0])?;
+            self.servo()?;
+            let rest = self.waypoints(m).unwrap_or_default();
+            for target in rest.iter().skip(1) {
+                self.move_to(target)?;
+            }
+            return Ok(());
+        }
+        for target in &points {
+            self.move_to(target)?;
+        }
+        Ok(())
+    }
+
+    /// Plan and run the moves from the dead-reckoned pose to `target`, in
+    /// legs that keep the fingertips off the table ([`crate::arm::path`]).
+    fn move_to(&mut self, target: &Joints) -> Result<(), Event> {
+        let Some(pose) = self.pose else {
+            self.report.message = Some("the arm's pose is not known".into());
+            return Err(Event::MotionRefused);
+        };
+        let legs = match path::legs(&self.model, &self.motors, &pose, target, self.mode) {
+            Ok(l) => l,
+            Err(e) => {
+                self.report.message = Some(e.to_string());
                 return Err(Event::MotionRefused);
-            };
-            let plan = match self.motors.plan(&pose, &target, self.mode) {
-                Ok(p) => p,
-                Err(
-                    e @ (MotionError::TooLong { .. }
-                    | MotionError::OutOfLimits { .. }
-                    | MotionError::NotFinite { .. }),
-                ) => {
+            }
+        };
+        if legs.len() > 1 {
+            tracing::debug!(
+                legs = legs.len(),
+                "move split to keep the tip off the table"
+            );
+        }
+        for leg in &legs {
+            self.run_leg(leg)?;
+        }
+        Ok(())
+    }
+
+    fn run_leg(&mut self, target: &Joints) -> Result<(), Event> {
+        let Some(pose) = self.pose else {
+            self.report.message = Some("the arm's pose is not known".into());
+            return Err(Event::MotionRefused);
+        };
+        let plan = match self.motors.plan(&pose, target, self.mode) {
+            Ok(p) => p,
+            Err(
+                e @ (MotionError::TooLong { .. }
+                | MotionError::OutOfLimits { .. }
+                | MotionError::NotFinite { .. }),
+            ) => {
+                self.report.message = Some(e.to_string());
+                return Err(Event::MotionRefused);
+            }
+        };
+        let mut cur = pose;
+        for cmd in &plan.moves {
+            self.report.moves += 1;
+            match self.driver.run_move(cmd) {
+                Ok(ran) => {
+                    cur = self.tracker.apply(&cur, &ran);
+                    self.pose = Some(cur);
+                    tracing::trace!(
+                        joints_deg = ?cur.joints.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
+                        "dead-reckoned pose after the move"
+                    );
+                }
+                Err(e) => {
                     self.report.message = Some(e.to_string());
-                    return Err(Event::MotionRefused);
+                    return Err(match e {
+                        DriveError::LinkFault(_) | DriveError::Refused(_) | DriveError::Stopped => {
+                            Event::LinkFault
+                        }
+                        DriveError::DeviceReset => Event::DeviceReset,
+                        DriveError::Watchdog => Event::Watchdog,
+                        DriveError::EStop => Event::EStop,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// At the pick's approach: look at the gripper marker, and while the tip
+    /// is seen farther than the tolerance from where the plan wanted it,
+    /// shift the plan's aim by the error and move to the shifted approach
+    /// (at most `marker.servo_steps` corrections). The rest of the pick then
+    /// runs from the corrected plan. A marker not seen, or a shifted plan
+    /// that is not feasible, leaves the plan as it is (open loop), logged.
+    fn servo(&mut self) -> Result<(), Event> {
+        let (Some(chosen), Some(first)) = (self.chosen.clone(), self.pick) else {
+            return Ok(());
+        };
+        let Some(class) = self.cfg.classes.get(chosen.class).cloned() else {
+            return Ok(());
+        };
+        let mk = self.cfg.marker;
+        let want = self.model.tip_table(&first.approach);
+        let mut aim = [chosen.x_cm, chosen.y_cm];
+        self.report.servo_cm.clear();
+        for step in 0..=mk.servo_steps {
+            let Some(pose) = self.pose else {
+                return Ok(());
+            };
+            let expect = self.model.marker_table(&pose.joints, mk.offset_cm);
+            let tip = self.model.tip_table(&pose.joints);
+            let fix = match self.eyes.find_marker(expect) {
+                Ok(Some(f)) => f,
+                Ok(None) => {
+                    tracing::warn!(
+                        step,
+                        "gripper marker not seen near ({:.1}, {:.1}, {:.1}) cm: the approach runs open loop",
+                        expect[0],
+                        expect[1],
+                        expect[2]
+                    );
+                    self.report.marker_missed += 1;
+                    return Ok(());
+                }
+                Err(e) => {
+                    tracing::warn!(step, "gripper marker: {e}: the approach runs open loop");
+                    self.report.marker_missed += 1;
+                    return Ok(());
                 }
             };
-            let mut cur = pose;
-            for cmd in &plan.moves {
-                self.report.moves += 1;
-                match self.driver.run_move(cmd) {
-                    Ok(ran) => {
-                        cur = self.tracker.apply(&cur, &ran);
-                        self.pose = Some(cur);
-                    }
-                    Err(e) => {
-                        self.report.message = Some(e.to_string());
-                        return Err(match e {
-                            DriveError::LinkFault(_)
-                            | DriveError::Refused(_)
-                            | DriveError::Stopped => Event::LinkFault,
-                            DriveError::DeviceReset => Event::DeviceReset,
-                            DriveError::Watchdog => Event::Watchdog,
-                            DriveError::EStop => Event::EStop,
-                        });
-                    }
+            // the tip is where the marker is seen, offset as the model says
+            let seen = [fix.x_cm + tip.x - expect[0], fix.y_cm + tip.y - expect[1]];
+            let err = [want.x - seen[0], want.y - seen[1]];
+            let dist = err[0].hypot(err[1]);
+            self.report.servo_cm.push(dist);
+            tracing::debug!(step, ?seen, want = ?[want.x, want.y], dist, "servo look");
+            if dist <= mk.servo_tolerance_cm || step == mk.servo_steps {
+                return Ok(());
+            }
+            aim = [aim[0] + err[0], aim[1] + err[1]];
+            let pose_aim = ObjectPose {
+                x_cm: aim[0],
+                y_cm: aim[1],
+                angle_rad: chosen.angle_rad,
+            };
+            match self.planner.plan_pick(&class, &pose_aim) {
+                Ok(p) => {
+                    self.pick = Some(p);
+                    self.move_to(&p.approach)?;
+                }
+                Err(e) => {
+                    tracing::warn!(
+                        "servo: the corrected pick is not feasible ({e}): keeping the plan"
+                    );
+                    return Ok(());
                 }
             }
         }

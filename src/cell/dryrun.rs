@@ -21,6 +21,7 @@ use super::cycle::{Cycle, CycleReport, CycleTimings};
 use super::drive::LinkDriver;
 use super::eyes::{CellLocalizer, LiveSimCamera, VisionEyes};
 use super::state::{CellState, Outcome};
+use crate::arm::grasp::across_cm;
 use crate::arm::motion::{MotorModel, PlanMode};
 use crate::config::{CellConfig, LocalizerKind};
 use crate::link::client::ConnectError;
@@ -71,6 +72,10 @@ pub struct DryRunOptions {
     /// classes scattered on the table (indices into the config's classes);
     /// empty: all
     pub classes: Vec<usize>,
+    /// the operator lays each part within the angle of radial at which the
+    /// gripper can take it ([`fit_spread_rad`]); false: any part within
+    /// [`RADIAL_SPREAD_DEG`], so wide boxes are often left alone
+    pub fit_layout: bool,
 }
 
 /// The classes of the localizer's source paper: the SIFT paper's textured
@@ -161,6 +166,39 @@ fn make_unet(cfg: &CellConfig) -> Result<CellLocalizer, DryRunError> {
 /// do not fit the 4.5 cm opening and are correctly left alone).
 pub const RADIAL_SPREAD_DEG: f64 = 15.0;
 
+/// Per class, how far from radial the operator lays it (rad): the largest
+/// deviation at which its width across the fingers plus the grip margin
+/// still fits the opening and the angle tolerance holds, less a quarter for
+/// the localizer's angle error, at most [`RADIAL_SPREAD_DEG`].
+pub fn fit_spread_rad(cfg: &CellConfig) -> Vec<f64> {
+    let open = cfg.limits.gripper_cm.max;
+    let cap = RADIAL_SPREAD_DEG
+        .to_radians()
+        .min(cfg.grasp.angle_tolerance_rad);
+    cfg.classes
+        .iter()
+        .map(|c| {
+            let fits = |d: f64| across_cm(c, d) + cfg.grasp.grip_margin_cm <= open;
+            if !fits(0.0) {
+                return 0.0;
+            }
+            if fits(cap) {
+                return cap * 0.75;
+            }
+            let (mut lo, mut hi) = (0.0, cap);
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if fits(mid) {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            lo * 0.75
+        })
+        .collect()
+}
+
 /// Objects the operator would consider "still to pick": outside the place zone.
 fn pickable(cfg: &CellConfig, w: &World) -> usize {
     let [px, py] = cfg.place_cm;
@@ -225,6 +263,11 @@ pub fn dry_run(
         count: opts.objects,
         classes: opts.classes.clone(),
         radial_spread_rad: Some(RADIAL_SPREAD_DEG.to_radians()),
+        class_spread_rad: if opts.fit_layout {
+            fit_spread_rad(cfg)
+        } else {
+            Vec::new()
+        },
         ..ScatterOptions::default()
     };
     {

@@ -7,11 +7,12 @@
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use super::cycle::{Eyes, EyesError, Look, Sighting};
+use super::cycle::{Eyes, EyesError, Look, MarkerFix, Sighting};
 use crate::config::CellConfig;
 use crate::sim::arm::SimCell;
 use crate::sim::camera::SimCamera;
 use crate::vision::calibration::TableMap;
+use crate::vision::marker::{MarkerSearch, find_marker};
 use crate::vision::sift::SiftLocalizer;
 use crate::vision::{Detection, Frame, FrameSource, Localizer, VisionError};
 
@@ -94,18 +95,21 @@ impl<F: FrameSource> VisionEyes<F> {
     }
 }
 
+/// The next frame, or why there is none.
+fn next_frame<F: FrameSource>(source: &mut F) -> Result<Frame, EyesError> {
+    match source.next_frame() {
+        Ok(Some(f)) => Ok(f),
+        Ok(None) => Err(EyesError::Camera(
+            "the frame source has no more frames".into(),
+        )),
+        Err(e) => Err(EyesError::Camera(e.to_string())),
+    }
+}
+
 impl<F: FrameSource> Eyes for VisionEyes<F> {
     fn look(&mut self) -> Result<Look, EyesError> {
         let t0 = Instant::now();
-        let frame = match self.source.next_frame() {
-            Ok(Some(f)) => f,
-            Ok(None) => {
-                return Err(EyesError::Camera(
-                    "the frame source has no more frames".into(),
-                ));
-            }
-            Err(e) => return Err(EyesError::Camera(e.to_string())),
-        };
+        let frame = next_frame(&mut self.source)?;
         let capture_ms = t0.elapsed().as_secs_f64() * 1000.0;
         let (dets, descriptors_ms, matching_ms) = self
             .localizer
@@ -122,6 +126,38 @@ impl<F: FrameSource> Eyes for VisionEyes<F> {
             descriptors_ms,
             matching_ms,
         })
+    }
+
+    fn find_marker(&mut self, expect_cm: [f64; 3]) -> Result<Option<MarkerFix>, EyesError> {
+        let frame = next_frame(&mut self.source)?;
+        let Some(near) = self.map.project(expect_cm) else {
+            return Ok(None);
+        };
+        let mk = &self.cfg.marker;
+        // the ball's expected size in the picture; a third of it must show
+        let r_px = self.map.camera.fx * mk.radius_cm / self.map.distance_cm(expect_cm).max(1.0);
+        let min_area = (std::f64::consts::PI * r_px * r_px / 3.0).max(4.0) as usize;
+        let bytes = frame
+            .bgr_bytes()
+            .map_err(|e| EyesError::Camera(e.to_string()))?;
+        let search = MarkerSearch {
+            colour: mk.colour,
+            near_px: near,
+            search_px: mk.search_px,
+            min_area_px: min_area,
+        };
+        let (w, h) = (frame.width_px() as usize, frame.height_px() as usize);
+        let Some(blob) = find_marker(&bytes, w, h, &search) else {
+            return Ok(None);
+        };
+        Ok(self
+            .map
+            .px_to_table_at(blob.center_px, expect_cm[2])
+            .map(|[x, y]| MarkerFix {
+                x_cm: x,
+                y_cm: y,
+                center_px: blob.center_px,
+            }))
     }
 }
 

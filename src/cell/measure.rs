@@ -175,6 +175,7 @@ impl MotorCalibration {
                 up_per_s: self.fits[i].up_per_s,
                 down_per_s: self.fits[i].down_per_s,
                 backlash: if i < 4 { self.fits[i].backlash } else { 0.0 },
+                lag_ms: (self.fits[i].lag_up_ms + self.fits[i].lag_down_ms) / 2.0,
             };
         }
         m.start_lag_ms = self.start_lag_ms;
@@ -212,7 +213,7 @@ pub fn pulses_ms(i: usize, dir: i32, nominal: &MotorModelConfig) -> [i32; 3] {
     } else {
         nominal.rates[i].down_per_s
     };
-    pulse_travel(i, nominal).map(|t| (nominal.start_lag_ms + t / r * 1000.0).round() as i32)
+    pulse_travel(i, nominal).map(|t| (nominal.rates[i].lag_ms + t / r * 1000.0).round() as i32)
 }
 
 fn pulse<D: ArmDriver, P: JointProbe>(

@@ -137,6 +137,7 @@ fn to_raw_motors(m: &MotorModelConfig) -> pickcell::config::raw::Motors {
         up_deg_s: round3(m.rates[i].up_per_s.to_degrees()),
         down_deg_s: round3(m.rates[i].down_per_s.to_degrees()),
         backlash_deg: round3(m.rates[i].backlash.to_degrees()),
+        lag_ms: Some(m.rates[i].lag_ms.round()),
     };
     Motors {
         start_lag_ms: m.start_lag_ms.round(),
@@ -149,6 +150,7 @@ fn to_raw_motors(m: &MotorModelConfig) -> pickcell::config::raw::Motors {
         gripper: GripperMotor {
             open_cm_s: round3(m.rates[4].up_per_s),
             close_cm_s: round3(m.rates[4].down_per_s),
+            lag_ms: Some(m.rates[4].lag_ms.round()),
         },
     }
 }
@@ -460,6 +462,10 @@ pub struct DryRunArgs {
     /// (dead-reckoning drift then accumulates over the run)
     #[arg(long)]
     pub no_rehome: bool,
+    /// Have the operator lay parts at any angle within 15 deg of radial, not
+    /// only at angles the gripper can take (wide boxes are then often left alone)
+    #[arg(long)]
+    pub any_layout: bool,
     /// Write report.json, cycles.csv, timings.png and table.png here
     #[arg(long, value_name = "DIR", default_value = "report")]
     pub report: PathBuf,
@@ -524,6 +530,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         motors,
         map,
         rehome: !a.no_rehome,
+        fit_layout: !a.any_layout,
         calibrate_motors: a.calibrate_motors,
     };
     let quiet = a.json;

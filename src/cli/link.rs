@@ -211,7 +211,7 @@ fn jog_ms(cfg: &CellConfig, motor: usize, amount: f64) -> Result<i32> {
     } else {
         r.down_per_s
     };
-    let ms = cfg.motors.start_lag_ms + travel.abs() / rate * 1000.0;
+    let ms = r.lag_ms + travel.abs() / rate * 1000.0;
     let max = cfg.motors.max_move_ms as f64;
     if ms > max {
         bail!(

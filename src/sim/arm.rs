@@ -261,6 +261,7 @@ impl SimArm {
         if self.tip_z_with(i, after) >= 0.0 {
             return after;
         }
+        tracing::trace!(joint = i, tip = ?self.tip_table_cm(), "twin: the fingertips touch the table, the joint stalls");
         if self.tip_z_with(i, before) < 0.0 {
             // already touching (or started below): do not dig further in
             return before;
@@ -302,6 +303,28 @@ impl SimArm {
             }
             self.held = Some(h);
             return h.width_cm.min(before);
+        }
+        // once per close, as it begins
+        if before == self.open_at_move_start {
+            let tip = self.tip_table_cm();
+            let base_dir = self.model.table.base_yaw_rad + self.true_joints().base_rad;
+            let (sb, cb) = base_dir.sin_cos();
+            let nearest = world
+                .objects
+                .iter()
+                .filter(|o| !o.held)
+                .map(|o| {
+                    let (dx, dy) = (o.x_cm - tip[0], o.y_cm - tip[1]);
+                    (dx * cb + dy * sb, -dx * sb + dy * cb, o.z_cm - tip[2])
+                })
+                .min_by(|a, b| a.0.hypot(a.1).total_cmp(&b.0.hypot(b.1)));
+            tracing::debug!(
+                ?tip,
+                pitch_deg = self.true_joints().pitch_rad().to_degrees(),
+                opening = self.open_at_move_start.max(before),
+                ?nearest,
+                "twin: the fingers close (nearest part: radial, tangential, height off the tip, cm)"
+            );
         }
         after
     }

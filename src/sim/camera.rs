@@ -627,6 +627,8 @@ struct Capsule {
     b: Vector3<f64>,
     r: f64,
     bbox: [i32; 4],
+    /// painted colour (RGB 0..1); `None`: the arm's dark plastic
+    paint: Option<[f32; 3]>,
 }
 
 impl SimCamera {
@@ -776,8 +778,16 @@ impl SimCamera {
         let half = (j.gripper_cm / 2.0 + 0.3).max(0.3);
         segs.push((pts[2], pts[3] + side * half, 0.45));
         segs.push((pts[2], pts[3] - side * half, 0.45));
+        let mut paints = vec![None; segs.len()];
+        // the gripper marker: a painted ball (a capsule of zero length)
+        let mk = &self.cfg.marker;
+        let m = self.arm.marker_table(j, mk.offset_cm);
+        let m = Vector3::new(m[0], m[1], m[2]);
+        segs.push((m, m, mk.radius_cm));
+        paints.push(Some(rgb(mk.colour[0], mk.colour[1], mk.colour[2])));
         segs.into_iter()
-            .map(|(a, b, r)| {
+            .zip(paints)
+            .map(|((a, b, r), paint)| {
                 let mut corners = Vec::new();
                 for e in [a, b] {
                     for dx in [-r, r] {
@@ -793,6 +803,7 @@ impl SimCamera {
                     b,
                     r,
                     bbox: self.bbox_of(&corners, 2),
+                    paint,
                 }
             })
             .collect()
@@ -1032,9 +1043,14 @@ impl SimCamera {
                             let view = -d.normalize();
                             let half = (view + light.dir).normalize();
                             let spec = n.dot(&half).max(0.0).powf(30.0) * 0.25;
-                            let k = (0.09 * (light.ambient + (1.0 - light.ambient) * lam) + spec)
-                                as f32;
-                            colour = [k, k, k * 1.05];
+                            let diffuse = light.ambient + (1.0 - light.ambient) * lam;
+                            colour = match cap.paint {
+                                Some(p) => p.map(|c| c * diffuse as f32 + spec as f32),
+                                None => {
+                                    let k = (0.09 * diffuse + spec) as f32;
+                                    [k, k, k * 1.05]
+                                }
+                            };
                         }
                     }
                     // table, where nothing nearer was hit (objects and arm are above it)

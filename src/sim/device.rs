@@ -235,6 +235,19 @@ impl SimDevice {
     fn end_move(&mut self, why: DoneReason) {
         if let Some(mv) = self.mv.take() {
             let actual_ms = Self::actual(&mv);
+            if tracing::enabled!(tracing::Level::TRACE) {
+                let c = self.cell.lock().unwrap_or_else(|p| p.into_inner());
+                let j = c.true_joints();
+                tracing::trace!(
+                    seq = mv.seq,
+                    tip = ?c.arm.tip_table_cm(),
+                    pitch_deg = j.pitch_rad().to_degrees(),
+                    joints_deg = ?j.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
+                    held = ?c.arm.held().map(|h| h.index),
+                    battery = c.arm.battery_factor(),
+                    "twin after the move"
+                );
+            }
             self.event(&Event::Done {
                 seq: mv.seq,
                 actual_ms,

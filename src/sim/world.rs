@@ -46,6 +46,9 @@ pub struct ScatterOptions {
     /// radial direction (rad), as an operator or a feeder would for an arm
     /// without wrist roll; None: any orientation
     pub radial_spread_rad: Option<f64>,
+    /// per class (config index): lay it no further than this from radial
+    /// (rad), tighter than `radial_spread_rad` where given
+    pub class_spread_rad: Vec<f64>,
 }
 
 impl Default for ScatterOptions {
@@ -57,6 +60,7 @@ impl Default for ScatterOptions {
             gap_cm: 0.5,
             place_clear_cm: 5.0,
             radial_spread_rad: None,
+            class_spread_rad: Vec::new(),
         }
     }
 }
@@ -90,7 +94,13 @@ impl World {
                 }
                 let x = rng.gen_range(ws.x_cm.min + m..ws.x_cm.max - m);
                 let y = rng.gen_range(ws.y_cm.min + m..ws.y_cm.max - m);
-                let angle = match opts.radial_spread_rad {
+                let spread =
+                    opts.radial_spread_rad
+                        .map(|s| match opts.class_spread_rad.get(class) {
+                            Some(&c) => s.min(c.max(0.0)),
+                            None => s,
+                        });
+                let angle = match spread {
                     Some(s) if s > 0.0 => {
                         let radial = (y - cfg.table.base_y_cm).atan2(x - cfg.table.base_x_cm);
                         let flip = if rng.gen_bool(0.5) {

@@ -768,6 +768,25 @@ impl TableMap {
         self.camera.distort_px(apply_h(&self.h_inv, cm))
     }
 
+    /// A table-frame point (cm, any height) -> the pixel of the picture;
+    /// `None` when it is behind the camera.
+    pub fn project(&self, p_cm: [f64; 3]) -> Option<[f64; 2]> {
+        let q = self.r_wc.transpose() * (Vector3::new(p_cm[0], p_cm[1], p_cm[2]) - self.centre);
+        if q.z.is_nan() || q.z <= 1e-9 {
+            return None;
+        }
+        let [xd, yd] = self.camera.distort_normalized(q.x / q.z, q.y / q.z);
+        Some([
+            self.camera.fx * xd + self.camera.cx,
+            self.camera.fy * yd + self.camera.cy,
+        ])
+    }
+
+    /// Distance from the camera centre to a table-frame point (cm).
+    pub fn distance_cm(&self, p_cm: [f64; 3]) -> f64 {
+        (Vector3::new(p_cm[0], p_cm[1], p_cm[2]) - self.centre).norm()
+    }
+
     /// A pixel -> the table point (cm) at height `z_cm` above the table on
     /// that pixel's ray (for object tops). `None` if the ray misses the plane.
     pub fn px_to_table_at(&self, px: [f64; 2], z_cm: f64) -> Option<[f64; 2]> {

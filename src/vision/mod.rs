@@ -19,6 +19,7 @@ pub mod calibration;
 pub mod circles;
 pub mod dataset;
 pub mod eval;
+pub mod marker;
 pub mod sift;
 pub mod source;
 pub mod targets;

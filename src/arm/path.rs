@@ -1,0 +1,225 @@
+//! Paths that keep the fingertips off the table and above the parts.
+//!
+//! The motors are on/off: in a concurrent move every joint runs at its own
+//! rate and stops when its time is up, so the tip does not follow a straight
+//! line between two poses; a long move from home down to an approach can
+//! sweep the fingers through the table (the real arm's clutch then slips and
+//! the dead-reckoned pose is lost without a sign). Before a move runs, its
+//! tip path is simulated with the motor model; where it dips below the
+//! clearance, the move is split at the joint-space midpoint of its ends and
+//! each half is checked again: shorter legs stay closer to the straight line
+//! in joint space, whose poses lie between the two ends. (Cartesian
+//! midpoints were tried first: near full reach they pass through poses that
+//! dip more.)
+
+use super::motion::{JointState, JointTracker, MotionError, MotorModel, PlanMode};
+use super::{ArmModel, Joints, MOTORS};
+
+/// Halvings of one move at most (so at most `2^MAX_SPLITS` legs).
+pub const MAX_SPLITS: u32 = 4;
+
+/// Samples of the tip path per MOVE.
+const SAMPLES: usize = 16;
+
+/// A tip path must stay above the lower of its two ends (capped at
+/// `TRANSIT_CM`, the height at which the fingers pass over the parts) less
+/// `MARGIN_CM`.
+pub const TRANSIT_CM: f64 = 3.0;
+const MARGIN_CM: f64 = 0.2;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PathError {
+    #[error(transparent)]
+    Motion(#[from] MotionError),
+    #[error(
+        "the tip would dip to {lowest_cm:.2} cm above the table, below the {clearance_cm:.2} cm clearance, even split into {legs} legs"
+    )]
+    Dips {
+        lowest_cm: f64,
+        clearance_cm: f64,
+        legs: usize,
+    },
+}
+
+/// The clearance a move between tip heights `z_from` and `z_to` must keep (cm).
+/// Never below the table by more than the margin, whatever the ends say.
+pub fn clearance_cm(z_from: f64, z_to: f64) -> f64 {
+    (z_from.min(z_to).min(TRANSIT_CM) - MARGIN_CM).max(-MARGIN_CM)
+}
+
+/// The lowest tip height (cm, table frame) on the way from `from` to `to`
+/// as the motor model runs it, and the state it ends in.
+pub fn lowest_tip_cm(
+    arm: &ArmModel,
+    motors: &MotorModel,
+    from: &JointState,
+    to: &Joints,
+    mode: PlanMode,
+) -> Result<(f64, JointState), MotionError> {
+    let plan = motors.plan(from, to, mode)?;
+    let tracker = JointTracker::new(motors.clone());
+    let mut lowest = arm.tip_table(&from.joints).z;
+    let mut cur = *from;
+    for m in &plan.moves {
+        let longest = m.iter().map(|v| v.unsigned_abs()).max().unwrap_or(0);
+        for k in 1..=SAMPLES {
+            let t = (longest as f64 * k as f64 / SAMPLES as f64).round() as u32;
+            let mut part = [0i32; MOTORS];
+            for i in 0..MOTORS {
+                part[i] = m[i].signum() * m[i].unsigned_abs().min(t) as i32;
+            }
+            let j = tracker.apply(&cur, &part).joints;
+            lowest = lowest.min(arm.tip_table(&j).z);
+        }
+        cur = tracker.apply(&cur, m);
+    }
+    Ok((lowest, plan.expected))
+}
+
+/// The legs (targets, in order) that take the arm from `from` to `to`
+/// with the tip above the clearance all the way; `[to]` when the direct
+/// move is clear.
+pub fn legs(
+    arm: &ArmModel,
+    motors: &MotorModel,
+    from: &JointState,
+    to: &Joints,
+    mode: PlanMode,
+) -> Result<Vec<Joints>, PathError> {
+    let clearance = clearance_cm(arm.tip_table(&from.joints).z, arm.tip_table(to).z);
+    let mut out = Vec::new();
+    split(arm, motors, from, to, mode, clearance, MAX_SPLITS, &mut out)?;
+    Ok(out)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn split(
+    arm: &ArmModel,
+    motors: &MotorModel,
+    from: &JointState,
+    to: &Joints,
+    mode: PlanMode,
+    clearance: f64,
+    depth: u32,
+    out: &mut Vec<Joints>,
+) -> Result<JointState, PathError> {
+    let (lowest, end) = lowest_tip_cm(arm, motors, from, to, mode)?;
+    if lowest >= clearance {
+        out.push(*to);
+        return Ok(end);
+    }
+    if depth == 0 {
+        return Err(PathError::Dips {
+            lowest_cm: lowest,
+            clearance_cm: clearance,
+            legs: 1usize << MAX_SPLITS,
+        });
+    }
+    let (a, b) = (from.joints.to_array(), to.to_array());
+    let mut m = [0.0; MOTORS];
+    for k in 0..MOTORS {
+        m[k] = (a[k] + b[k]) / 2.0;
+    }
+    let via = Joints::from_array(m);
+    let half = split(arm, motors, from, &via, mode, clearance, depth - 1, out)?;
+    split(arm, motors, &half, to, mode, clearance, depth - 1, out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arm::grasp::{GraspPlanner, ObjectPose};
+    use crate::config::CellConfig;
+
+    fn setup() -> (CellConfig, ArmModel, MotorModel, GraspPlanner) {
+        let cfg = CellConfig::default_cell().expect("default config");
+        let arm = ArmModel::from_config(&cfg);
+        let motors = MotorModel::new(cfg.motors, cfg.limits);
+        let planner = GraspPlanner::from_config(&cfg);
+        (cfg, arm, motors, planner)
+    }
+
+    fn approach(cfg: &CellConfig, planner: &GraspPlanner, x: f64, y: f64) -> Joints {
+        let radial = (y - cfg.table.base_y_cm).atan2(x - cfg.table.base_x_cm);
+        planner
+            .plan_pick(
+                &cfg.classes[4],
+                &ObjectPose {
+                    x_cm: x,
+                    y_cm: y,
+                    angle_rad: radial,
+                },
+            )
+            .expect("pickable")
+            .approach
+    }
+
+    #[test]
+    fn clearance_is_the_lower_end_capped_at_the_transit_height() {
+        assert!((clearance_cm(11.0, 5.3) - (TRANSIT_CM - MARGIN_CM)).abs() < 1e-12);
+        assert!((clearance_cm(5.3, 0.2) - (0.2 - MARGIN_CM)).abs() < 1e-12);
+        assert!((clearance_cm(0.0, 6.0) + MARGIN_CM).abs() < 1e-12);
+        assert!((clearance_cm(-3.0, 6.0) + MARGIN_CM).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_far_approach_from_home_is_split_and_every_leg_keeps_the_clearance() {
+        let (cfg, arm, motors, planner) = setup();
+        let to = approach(&cfg, &planner, 12.6, 16.7);
+        let from = JointState::at(cfg.home);
+        // straight from home the fingers would sweep through the table
+        let (direct, _) = lowest_tip_cm(&arm, &motors, &from, &to, PlanMode::Concurrent).unwrap();
+        assert!(direct < 0.0, "direct path lowest {direct}");
+        let l = legs(&arm, &motors, &from, &to, PlanMode::Concurrent).expect("a safe path");
+        assert!(
+            l.len() > 1 && l.len() <= 1 << MAX_SPLITS,
+            "{} legs",
+            l.len()
+        );
+        assert_eq!(l.last(), Some(&to));
+        let clearance = clearance_cm(arm.tip_table(&cfg.home).z, arm.tip_table(&to).z);
+        let mut cur = from;
+        for leg in &l {
+            let (low, end) = lowest_tip_cm(&arm, &motors, &cur, leg, PlanMode::Concurrent).unwrap();
+            assert!(low >= clearance, "leg dips to {low}, clearance {clearance}");
+            cur = end;
+        }
+    }
+
+    #[test]
+    fn a_clear_move_is_one_leg() {
+        let (cfg, arm, motors, planner) = setup();
+        let to = approach(&cfg, &planner, 18.9, 9.1);
+        let from = JointState::at(cfg.home);
+        let l = legs(&arm, &motors, &from, &to, PlanMode::Concurrent).unwrap();
+        assert_eq!(l, vec![to]);
+    }
+
+    #[test]
+    fn a_target_under_the_table_has_no_safe_path() {
+        let (cfg, arm, motors, _) = setup();
+        // the gripper straight down with the shoulder lowered: tip far below the surface
+        let mut to = cfg.home;
+        to.shoulder_rad = 10f64.to_radians();
+        to.wrist_rad = -60f64.to_radians();
+        assert!(arm.tip_table(&to).z < -1.0);
+        let from = JointState::at(cfg.home);
+        let r = legs(&arm, &motors, &from, &to, PlanMode::Concurrent);
+        assert!(matches!(r, Err(PathError::Dips { .. })), "{r:?}");
+    }
+
+    #[test]
+    fn a_target_out_of_limits_is_a_motion_error() {
+        let (cfg, arm, motors, _) = setup();
+        let mut to = cfg.home;
+        to.wrist_rad = 170f64.to_radians();
+        let r = legs(
+            &arm,
+            &motors,
+            &JointState::at(cfg.home),
+            &to,
+            PlanMode::Concurrent,
+        );
+        assert!(matches!(r, Err(PathError::Motion(_))), "{r:?}");
+    }
+}
