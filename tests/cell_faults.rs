@@ -769,6 +769,28 @@ fn a_cut_cable_mid_move_is_a_link_fault_and_the_device_watchdog_stops_the_motors
     // the host's STOP never arrived: the device's watchdog switched the
     // motors off and latched its fault
     assert_eq!(lock_dev(&rig.dev).state(), DeviceState::Fault);
+    // The product's own fault injector, stalling the line at the same
+    // instant for a minute, does the same to the same twin.
+    let (at, _) = rig.tap.borrow().injected.expect("injected");
+    let stall = FaultConfig {
+        stall: Some((at, 60_000)),
+        ..FaultConfig::default()
+    };
+    let mut again = Rig::new(23, stall, LinkOptions::default(), None);
+    let r = again.cycle.run_cycle();
+    assert_eq!(r.outcome, Outcome::LinkFault);
+    assert_eq!(r.message.as_deref(), Some(&msg[..]));
+    assert_eq!(again.cycle.state, LINK_FAULTED);
+    assert_eq!(
+        again.drive.borrow().moves.len(),
+        rig.drive.borrow().moves.len()
+    );
+    again.idle(1_000);
+    assert_eq!(lock_dev(&again.dev).state(), DeviceState::Fault);
+    assert_eq!(
+        lock_dev(&again.dev).executed_moves(),
+        lock_dev(&rig.dev).executed_moves()
+    );
 }
 
 #[test]

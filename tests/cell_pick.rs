@@ -1,7 +1,8 @@
 //! `pickcell pick` against `pickcell sim-device` in another process, with
 //! pictures standing in for the camera: the cycle runs over the real serial
-//! path, and Ctrl-C sends the e-stop byte, leaves the motors off and exits
-//! non-zero.
+//! path, Ctrl-C sends the e-stop byte, leaves the motors off and exits
+//! non-zero, and a device that dies mid-cycle ends the pick with a link
+//! fault naming the port.
 
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -16,6 +17,9 @@ fn bin() -> Command {
 struct Device(Child);
 impl Drop for Device {
     fn drop(&mut self) {
+        if let Ok(Some(_)) = self.0.try_wait() {
+            return; // already ended (a test killed it)
+        }
         unsafe { libc::kill(self.0.id() as i32, libc::SIGINT) };
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(5) {
@@ -146,4 +150,51 @@ fn ctrl_c_sends_the_estop_and_exits_non_zero() {
         .unwrap();
     let s = String::from_utf8_lossy(&st.stdout);
     assert!(s.contains("ESTOP"), "{s}");
+}
+
+#[test]
+fn a_device_killed_mid_cycle_ends_the_pick_with_a_link_fault_naming_the_port() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("tty");
+    let mut dev = start_device(&link, "1");
+    let img = scene(dir.path());
+    let mut child = bin()
+        .args(["pick", "--cycles", "2", "--home-confirmed", "--port"])
+        .arg(&link)
+        .arg("--camera")
+        .arg(&img)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // at speed 1 the first moves take seconds: the device dies during them
+    std::thread::sleep(Duration::from_millis(2500));
+    dev.0.kill().unwrap();
+    dev.0.wait().unwrap();
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t.elapsed() < Duration::from_secs(20), "pick hung");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(status.code(), Some(1), "{stdout}\n{stderr}");
+    // one cycle line with the fault, naming the port; no second cycle
+    let port = link.display().to_string();
+    let lines: Vec<&str> = stdout.lines().filter(|l| l.starts_with("cycle ")).collect();
+    assert_eq!(lines.len(), 1, "{stdout}");
+    assert!(lines[0].starts_with("cycle 1/2: link_fault"), "{stdout}");
+    assert!(lines[0].contains(&port), "{stdout}");
+    // and one line on stderr saying where the cell stopped
+    let errs: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("pickcell:"))
+        .collect();
+    assert_eq!(errs.len(), 1, "{stderr}");
+    assert!(errs[0].contains("LinkFault"), "{stderr}");
+    eprintln!("device killed: {}\n{}", lines[0], errs[0]);
 }
