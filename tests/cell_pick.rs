@@ -112,24 +112,27 @@ fn a_pick_runs_its_moves_over_the_port_and_reports_the_outcome() {
     assert!(s.contains("IDLE"), "{s}");
 }
 
-#[test]
-fn ctrl_c_sends_the_estop_and_exits_non_zero() {
-    let dir = tempfile::tempdir().unwrap();
-    let link = dir.path().join("tty");
-    let _dev = start_device(&link, "1");
-    let img = scene(dir.path());
+/// Start `pickcell pick --cycles N` on `link` with `img` as the camera, let
+/// it run 2.5 s (at speed 1 the first moves take seconds), do `interrupt`
+/// to it (given its pid), and wait at most 20 s for it to exit. Returns the
+/// exit code, stdout and stderr.
+fn pick_interrupted(
+    link: &Path,
+    img: &Path,
+    cycles: &str,
+    interrupt: impl FnOnce(u32),
+) -> (Option<i32>, String, String) {
     let mut child = bin()
-        .args(["pick", "--cycles", "1", "--home-confirmed", "--port"])
-        .arg(&link)
+        .args(["pick", "--cycles", cycles, "--home-confirmed", "--port"])
+        .arg(link)
         .arg("--camera")
-        .arg(&img)
+        .arg(img)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // at speed 1 the first moves take seconds: interrupt during them
     std::thread::sleep(Duration::from_millis(2500));
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    interrupt(child.id());
     let t = Instant::now();
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
@@ -139,8 +142,23 @@ fn ctrl_c_sends_the_estop_and_exits_non_zero() {
         std::thread::sleep(Duration::from_millis(20));
     };
     let out = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(status.code(), Some(130), "{stderr}");
+    (
+        status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn ctrl_c_sends_the_estop_and_exits_non_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("tty");
+    let _dev = start_device(&link, "1");
+    let img = scene(dir.path());
+    let (code, _, stderr) = pick_interrupted(&link, &img, "1", |pid| unsafe {
+        libc::kill(pid as i32, libc::SIGINT);
+    });
+    assert_eq!(code, Some(130), "{stderr}");
     assert!(stderr.contains("e-stop sent"), "{stderr}");
     // the device latched the e-stop: motors off until RESET
     let st = bin()
@@ -158,31 +176,11 @@ fn a_device_killed_mid_cycle_ends_the_pick_with_a_link_fault_naming_the_port() {
     let link = dir.path().join("tty");
     let mut dev = start_device(&link, "1");
     let img = scene(dir.path());
-    let mut child = bin()
-        .args(["pick", "--cycles", "2", "--home-confirmed", "--port"])
-        .arg(&link)
-        .arg("--camera")
-        .arg(&img)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // at speed 1 the first moves take seconds: the device dies during them
-    std::thread::sleep(Duration::from_millis(2500));
-    dev.0.kill().unwrap();
-    dev.0.wait().unwrap();
-    let t = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        assert!(t.elapsed() < Duration::from_secs(20), "pick hung");
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let out = child.wait_with_output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(status.code(), Some(1), "{stdout}\n{stderr}");
+    let (code, stdout, stderr) = pick_interrupted(&link, &img, "2", |_| {
+        dev.0.kill().unwrap();
+        dev.0.wait().unwrap();
+    });
+    assert_eq!(code, Some(1), "{stdout}\n{stderr}");
     // one cycle line with the fault, naming the port; no second cycle
     let port = link.display().to_string();
     let lines: Vec<&str> = stdout.lines().filter(|l| l.starts_with("cycle ")).collect();
