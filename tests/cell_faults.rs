@@ -839,3 +839,31 @@ fn a_host_that_stops_talking_mid_move_gets_the_watchdog_outcome() {
     assert_eq!(ran, &Err(DriveError::Watchdog));
     assert!(cmd.iter().map(|m| m.abs()).max().unwrap() >= 800);
 }
+
+/// Every fault's operator message names the port, as the link fault's does
+/// ("link fault: faulty-sim: ..."), so the operator knows which arm stopped.
+#[test]
+#[ignore = "bug: DriveError::{DeviceReset, Watchdog, EStop} (src/cell/cycle.rs) carry no port, so the cycle's message for these faults is a fixed text without it"]
+fn every_fault_message_names_the_port() {
+    let cases = [
+        (
+            Inject::Reboot,
+            Outcome::DeviceReset,
+            CellState::Faulted {
+                outcome: Outcome::DeviceReset,
+            },
+        ),
+        (Inject::DeviceEStop, Outcome::EStop, CellState::EStopped),
+        (
+            Inject::HostPause(800),
+            Outcome::Watchdog,
+            CellState::Faulted {
+                outcome: Outcome::Watchdog,
+            },
+        ),
+    ];
+    for (inject, outcome, state) in cases {
+        let (_, msg) = fault_mid_move(28, inject, outcome, state);
+        assert!(msg.contains(PORT), "{inject:?}: {msg}");
+    }
+}
