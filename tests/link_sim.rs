@@ -536,3 +536,80 @@ fn connect_waits_for_a_board_that_is_still_booting() {
     let info = l.connect(3000).expect("answers once booted");
     assert_eq!(info.protocol, 1);
 }
+
+/// The device's side of the line with its `DONE` events lost.
+struct LoseDones<T> {
+    inner: T,
+    line: Vec<u8>,
+    ready: std::collections::VecDeque<u8>,
+}
+
+impl<T: std::io::Read> std::io::Read for LoseDones<T> {
+    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+        let mut buf = [0u8; 256];
+        if let Ok(n) = self.inner.read(&mut buf) {
+            for &b in &buf[..n] {
+                self.line.push(b);
+                if b == b'\n' {
+                    let line = std::mem::take(&mut self.line);
+                    if !line.starts_with(b"! DONE") {
+                        self.ready.extend(line);
+                    }
+                }
+            }
+        }
+        if self.ready.is_empty() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::WouldBlock,
+                "no data",
+            ));
+        }
+        let n = out.len().min(self.ready.len());
+        for (o, b) in out.iter_mut().zip(self.ready.drain(..n)) {
+            *o = b;
+        }
+        Ok(n)
+    }
+}
+
+impl<T: std::io::Write> std::io::Write for LoseDones<T> {
+    fn write(&mut self, data: &[u8]) -> std::io::Result<usize> {
+        self.inner.write(data)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Regression: `stop()` remembered the seq of the last request (a PING of
+/// the heartbeat, during any move longer than watchdog/4) instead of the
+/// running move's, so a stopped move whose `DONE ... STOPPED` was lost was
+/// taken from `STATUS IDLE` to have run in full.
+#[test]
+fn a_lost_done_of_a_stopped_move_is_not_taken_for_a_full_move() {
+    let clock = VirtualClock::new();
+    let dev = device(&clock, 17, 1.0);
+    let port = LoseDones {
+        inner: SimPort::new(dev.clone(), clock.clone()),
+        line: Vec::new(),
+        ready: Default::default(),
+    };
+    let mut l = ArmLink::new(port, clock.clone(), "lossy", LinkOptions::default());
+    l.hello().unwrap();
+    l.set_position_known();
+    let t = l.start_move([3000, 0, 0, 0, 0]).unwrap();
+    // the heartbeat runs while the move does
+    for _ in 0..3 {
+        clock.advance(100);
+        l.ping().unwrap();
+    }
+    l.stop().unwrap();
+    assert_eq!(dev.lock().unwrap().state(), DeviceState::Idle);
+    match l.wait_move(t) {
+        Ok(out) => panic!("a stopped move was reported as {out:?}"),
+        Err(LinkError::Timeout { .. }) => {}
+        Err(e) => panic!("expected a timeout, got {e}"),
+    }
+    assert_eq!(l.stats().inferred_dones, 0);
+    assert!(!l.position_known());
+}

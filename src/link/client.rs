@@ -186,6 +186,9 @@ pub struct ArmLink<T: Read + Write, C: Clock> {
     estop_latched: bool,
     fault: Option<String>,
     position_known: bool,
+    /// seq of the last MOVE the device accepted
+    last_move: Option<u8>,
+    /// seq of the move that was running when STOP was sent
     stop_sent_for: Option<u8>,
     stats: LinkStats,
 }
@@ -216,6 +219,7 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             estop_latched: false,
             fault: None,
             position_known: false,
+            last_move: None,
             stop_sent_for: None,
             stats: LinkStats::default(),
         }
@@ -513,6 +517,9 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             }
         }
         self.request(&Request::Move(cmd))?;
+        // a new move: no STOP has been sent for it
+        self.last_move = Some(self.seq);
+        self.stop_sent_for = None;
         Ok(MoveTicket {
             seq: self.seq,
             cmd,
@@ -622,7 +629,8 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
 
     /// All motors off now; a running move ends with `DONE ... STOPPED`.
     pub fn stop(&mut self) -> Result<(), LinkError> {
-        self.stop_sent_for = Some(self.seq);
+        // the move's seq, not the last request's (a heartbeat PING's)
+        self.stop_sent_for = self.last_move;
         self.request(&Request::Stop).map(|_| ())
     }
 
