@@ -64,12 +64,19 @@ struct TrueEyes {
     cell: Arc<Mutex<SimCell>>,
     clock: VirtualClock,
     looks: usize,
+    /// the device resets during this look (counted from 1), while no move runs
+    reboot_at_look: Option<(usize, Arc<Mutex<SimDevice>>)>,
 }
 
 impl Eyes for TrueEyes {
     fn look(&mut self) -> Result<Look, EyesError> {
         self.clock.advance(40);
         self.looks += 1;
+        if let Some((n, dev)) = &self.reboot_at_look
+            && *n == self.looks
+        {
+            lock_dev(dev).reboot(self.clock.now_ms());
+        }
         let c = lock_cell(&self.cell);
         let sightings = c
             .world
@@ -332,6 +339,7 @@ impl Rig {
             cell: cell.clone(),
             clock: clock.clone(),
             looks: 0,
+            reboot_at_look: None,
         };
         let cycle = Cycle::new(&cfg, eyes, driver, clock.clone());
         let mut rig = Rig {
@@ -866,4 +874,40 @@ fn every_fault_message_names_the_port() {
         let (_, msg) = fault_mid_move(28, inject, outcome, state);
         assert!(msg.contains(PORT), "{inject:?}: {msg}");
     }
+}
+
+/// A reset while the host looks at the table (between two motions, no move
+/// running): the next request meets the BOOT, and the cell ends the cycle
+/// as a device reset without the rebooted device running any MOVE.
+#[test]
+fn a_device_reset_between_moves_runs_no_move_on_the_rebooted_device() {
+    let mut rig = Rig::new(25, FaultConfig::default(), LinkOptions::default(), None);
+    // look 2 is the pick's confirmation, between the pick and the next motion
+    rig.cycle.eyes.reboot_at_look = Some((2, rig.dev.clone()));
+    let r = rig.cycle.run_cycle();
+    assert_eq!(rig.cycle.eyes.looks, 2, "{}", describe(&r));
+    assert_eq!(r.outcome, Outcome::DeviceReset, "{}", describe(&r));
+    assert_eq!(
+        rig.cycle.state,
+        CellState::Faulted {
+            outcome: Outcome::DeviceReset
+        }
+    );
+    let sent = rig.sent_seqs();
+    let d = lock_dev(&rig.dev);
+    eprintln!(
+        "reset between moves: {}; host sent {} MOVEs, device ran {}",
+        describe(&r),
+        sent.len(),
+        d.counters().moves
+    );
+    // every MOVE the device ran came before the reset and ran to its DONE
+    let drive = rig.drive.borrow();
+    let ok = drive.moves.iter().filter(|(_, r)| r.is_ok()).count();
+    assert_eq!(
+        d.counters().moves as usize,
+        ok,
+        "the rebooted device ran a MOVE"
+    );
+    assert_eq!(d.state(), DeviceState::Idle);
 }

@@ -613,3 +613,32 @@ fn a_lost_done_of_a_stopped_move_is_not_taken_for_a_full_move() {
     assert_eq!(l.stats().inferred_dones, 0);
     assert!(!l.position_known());
 }
+
+/// Regression: a device that reset while no move ran (its `BOOT` waiting
+/// unread) was sent the next MOVE before the host read the `BOOT`, and the
+/// rebooted device ran it. The host now takes in what is waiting first.
+#[test]
+fn a_boot_waiting_between_moves_stops_the_next_move_before_it_is_sent() {
+    let clock = VirtualClock::new();
+    let dev = device(&clock, 18, 1.0);
+    let mut l = link(&dev, &clock);
+    l.hello().unwrap();
+    l.set_position_known();
+    assert_eq!(
+        l.move_and_wait([100, 0, 0, 0, 0]).unwrap().why,
+        DoneReason::Ok
+    );
+    clock.advance(50);
+    dev.lock().unwrap().reboot(clock.now_ms());
+    match l.move_and_wait([100, 0, 0, 0, 0]) {
+        Err(LinkError::DeviceReset { .. }) => {}
+        other => panic!("expected DeviceReset, got {other:?}"),
+    }
+    assert_eq!(
+        dev.lock().unwrap().counters().moves,
+        1,
+        "the rebooted device ran a MOVE"
+    );
+    assert_eq!(dev.lock().unwrap().state(), DeviceState::Idle);
+    assert!(!l.position_known());
+}

@@ -338,6 +338,23 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
         Ok(())
     }
 
+    /// Take in what the device sent before a new request goes out, so that a
+    /// `BOOT` already waiting (the device reset while no move ran, e.g. while
+    /// the host looked at the table) ends the session before a MOVE reaches
+    /// the rebooted device, and a latch is known before anything is sent.
+    /// Replies waiting here answer earlier requests (stale); a `NAK` here is
+    /// about an earlier line, not the one about to go out.
+    fn take_in_before_sending(&mut self) -> Result<(), LinkError> {
+        while self.pump()? {}
+        while let Some(line) = self.inbox.pop_front() {
+            match line {
+                DeviceLine::Reply(_) => self.stats.stale += 1,
+                DeviceLine::Event(ev) => self.on_event(ev)?,
+            }
+        }
+        Ok(())
+    }
+
     /// Send a request and wait for its response, retransmitting on timeout
     /// or NAK. `ERR` responses become errors. Low level: most callers want
     /// the named methods.
@@ -347,6 +364,9 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             return Err(LinkError::NotConnected {
                 port: self.port_name.clone(),
             });
+        }
+        if verb != Verb::Hello {
+            self.take_in_before_sending()?;
         }
         let seq = self.next_seq();
         let line = protocol::encode_request(seq, req);
