@@ -911,3 +911,36 @@ fn a_device_reset_between_moves_runs_no_move_on_the_rebooted_device() {
     );
     assert_eq!(d.state(), DeviceState::Idle);
 }
+
+/// A slow line (answers arrive 80 ms late, past the 67 ms response
+/// timeout): every request is sent again before its answer comes, and the
+/// device answers the copies from memory. The cell cannot tell: the same
+/// outcomes, commands and final pose as over a fast line.
+#[test]
+fn a_slow_link_answered_after_the_timeout_runs_the_same_cycles() {
+    let cycles = 6;
+    let slow = FaultConfig {
+        delay_ms: 80,
+        ..FaultConfig::default()
+    };
+    let mut rig = Rig::new(TWIN, slow, LinkOptions::default(), None);
+    let run = run_cycles(&mut rig, cycles, "slow link");
+    let stats = rig.link_stats();
+    let dev = lock_dev(&rig.dev);
+    assert_eq!(run.exhausted, 0, "{:?}", run.outcomes);
+    assert!(stats.retransmissions >= stats.requests / 2, "{stats:?}");
+    assert!(dev.counters().retransmissions > 0);
+    assert_eq!(dev.executed_moves(), &rig.sent_seqs()[..]);
+    let mut fast = Rig::new(TWIN, FaultConfig::default(), LinkOptions::default(), None);
+    let base = run_cycles(&mut fast, cycles, "fast link");
+    assert_eq!(run.outcomes, base.outcomes);
+    assert_eq!(run.commands, base.commands);
+    for (a, b) in run.joints.iter().zip(&base.joints) {
+        assert!(
+            (a - b).abs() < 1e-9,
+            "{:?} vs {:?}",
+            run.joints,
+            base.joints
+        );
+    }
+}
