@@ -444,6 +444,22 @@ impl Rig {
     }
 }
 
+/// How many of the MOVEs `sent` the device did not execute, checking that
+/// it executed no other (none twice, none unsent), in the order sent.
+fn unexecuted(executed: &[u8], sent: &[u8]) -> usize {
+    let mut e = executed.iter().peekable();
+    let mut missing = 0;
+    for s in sent {
+        if e.peek() == Some(&s) {
+            e.next();
+        } else {
+            missing += 1;
+        }
+    }
+    assert!(e.next().is_none(), "the device ran a MOVE nobody sent");
+    missing
+}
+
 /// Outcomes of a cycle that ran without a fault of the link or the device.
 fn non_fault(o: Outcome) -> bool {
     matches!(
@@ -663,17 +679,7 @@ fn noisy_link_with_the_shipped_retries_faults_only_when_they_run_out() {
     assert!(run.exhausted < cycles, "{:?}", run.outcomes);
     // none run twice, none that nobody sent; a MOVE missing on the device
     // can only be one whose every copy was lost, ending its cycle
-    let executed = dev.executed_moves().to_vec();
-    let mut e = executed.iter().peekable();
-    let mut missing = 0;
-    for s in &rig.sent_seqs() {
-        if e.peek() == Some(&s) {
-            e.next();
-        } else {
-            missing += 1;
-        }
-    }
-    assert!(e.next().is_none(), "the device ran a MOVE nobody sent");
+    let missing = unexecuted(dev.executed_moves(), &rig.sent_seqs());
     assert!(missing <= run.exhausted, "{missing} MOVEs lost");
     let ok = drive.moves.iter().filter(|(_, r)| r.is_ok()).count();
     assert!(ok <= c.moves as usize && c.moves as usize <= drive.moves.len());
@@ -943,4 +949,54 @@ fn a_slow_link_answered_after_the_timeout_runs_the_same_cycles() {
             base.joints
         );
     }
+}
+
+/// A line that can also corrupt a byte into the e-stop byte 0x18 (as a
+/// real one can): the device takes the emergency stop, fail-safe. Such a
+/// cycle ends as an e-stop with the cell in `EStopped` and the device
+/// latched, never as a fault of another kind, and no MOVE runs after it.
+#[test]
+fn a_noisy_link_that_makes_an_estop_byte_stops_the_cell_safely() {
+    let noisy = FaultConfig {
+        spare_estop: false,
+        seed: 5,
+        ..NOISY
+    };
+    let opts = LinkOptions {
+        retries: 12,
+        ..LinkOptions::default()
+    };
+    let mut rig = Rig::new(TWIN, noisy, opts, None);
+    let mut outcomes = Vec::new();
+    for k in 0..12 {
+        if let Some(&last) = outcomes.last() {
+            if rig.cycle.state == CellState::Ready {
+                rig.tidy(last);
+            } else {
+                rig.recover(last);
+            }
+        }
+        let sent_before = rig.sent_seqs().len();
+        let r = rig.cycle.run_cycle();
+        outcomes.push(r.outcome);
+        if non_fault(r.outcome) {
+            continue;
+        }
+        assert_eq!(r.outcome, Outcome::EStop, "cycle {k}: {}", describe(&r));
+        assert_eq!(rig.cycle.state, CellState::EStopped);
+        assert_eq!(lock_dev(&rig.dev).state(), DeviceState::Estop);
+        // the device took it during the cycle's last MOVE, or refused that
+        // MOVE as latched: nothing was sent after it
+        let drive = rig.drive.borrow();
+        let (_, last) = drive.moves.last().expect("a move");
+        assert_eq!(last, &Err(DriveError::EStop), "cycle {k}");
+        let sent = rig.sent_seqs().len();
+        assert_eq!(sent - sent_before, r.moves, "cycle {k}");
+    }
+    let estops = outcomes.iter().filter(|o| **o == Outcome::EStop).count();
+    eprintln!("e-stop byte from noise: outcomes {outcomes:?}; {estops} e-stops");
+    assert!(estops >= 1, "{outcomes:?}");
+    // only a MOVE refused as latched may be missing on the device
+    let missing = unexecuted(lock_dev(&rig.dev).executed_moves(), &rig.sent_seqs());
+    assert!(missing <= estops, "{missing} MOVEs not run");
 }
