@@ -112,26 +112,50 @@ fn a_pick_runs_its_moves_over_the_port_and_reports_the_outcome() {
     assert!(s.contains("IDLE"), "{s}");
 }
 
-/// Start `pickcell pick --cycles N` on `link` with `img` as the camera, let
-/// it run 2.5 s (at speed 1 the first moves take seconds), do `interrupt`
-/// to it (given its pid), and wait at most 20 s for it to exit. Returns the
-/// exit code, stdout and stderr.
+/// Start `pickcell pick --cycles N` on `link` with `img` as the camera, do
+/// `interrupt` to it (given its pid) `into_pick` after its cycle started the
+/// pick motion (seen in its debug log, however long it took to load its
+/// models; at speed 1 the first moves take seconds), and wait at most 20 s
+/// for it to exit. Returns the exit code, stdout and stderr.
 fn pick_interrupted(
     link: &Path,
     img: &Path,
     cycles: &str,
+    into_pick: Duration,
     interrupt: impl FnOnce(u32),
 ) -> (Option<i32>, String, String) {
+    use std::io::BufRead;
     let mut child = bin()
         .args(["pick", "--cycles", cycles, "--home-confirmed", "--port"])
         .arg(link)
         .arg("--camera")
         .arg(img)
+        .env("RUST_LOG", "warn,pickcell::cell::cycle=debug")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(2500));
+    let stderr = child.stderr.take().unwrap();
+    let (moving_tx, moving) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let mut kept = String::new();
+        for line in std::io::BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            if line.contains("Execute(Pick)") {
+                let _ = moving_tx.send(());
+            }
+            // the cycle's debug log is not part of what the operator reads
+            if !line.contains("DEBUG") {
+                kept.push_str(&line);
+                kept.push('\n');
+            }
+        }
+        kept
+    });
+    moving
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the pick motion started");
+    std::thread::sleep(into_pick);
     interrupt(child.id());
     let t = Instant::now();
     let status = loop {
@@ -145,7 +169,7 @@ fn pick_interrupted(
     (
         status.code(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
+        reader.join().unwrap(),
     )
 }
 
@@ -155,7 +179,9 @@ fn ctrl_c_sends_the_estop_and_exits_non_zero() {
     let link = dir.path().join("tty");
     let _dev = start_device(&link, "1");
     let img = scene(dir.path());
-    let (code, _, stderr) = pick_interrupted(&link, &img, "1", |pid| unsafe {
+    // interrupt during the first move
+    let half_s = Duration::from_millis(500);
+    let (code, _, stderr) = pick_interrupted(&link, &img, "1", half_s, |pid| unsafe {
         libc::kill(pid as i32, libc::SIGINT);
     });
     assert_eq!(code, Some(130), "{stderr}");
@@ -176,7 +202,9 @@ fn a_device_killed_mid_cycle_ends_the_pick_with_a_link_fault_naming_the_port() {
     let link = dir.path().join("tty");
     let mut dev = start_device(&link, "1");
     let img = scene(dir.path());
-    let (code, stdout, stderr) = pick_interrupted(&link, &img, "2", |_| {
+    // the device dies during the first move
+    let half_s = Duration::from_millis(500);
+    let (code, stdout, stderr) = pick_interrupted(&link, &img, "2", half_s, |_| {
         dev.0.kill().unwrap();
         dev.0.wait().unwrap();
     });
