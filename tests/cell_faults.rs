@@ -542,6 +542,13 @@ fn run_cycles(rig: &mut Rig, cycles: usize, label: &str) -> Run {
                 .iter()
                 .all(|(_, r)| r.is_ok())
         );
+        drop(drive);
+        // the motors are off: the host's STOP got through, or the device's
+        // watchdog stopped them
+        rig.idle(1_000);
+        let st = lock_dev(&rig.dev).state();
+        eprintln!("{label}, cycle {k}: device {st:?} after the fault");
+        assert_ne!(st, DeviceState::Moving, "cycle {k}");
         exhausted += 1;
     }
     let commands: Vec<MotorCommand> = rig.drive.borrow().moves.iter().map(|m| m.0).collect();
