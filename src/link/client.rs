@@ -338,10 +338,10 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
         Ok(())
     }
 
-    /// Take in what the device sent before a new request goes out, so that a
-    /// `BOOT` already waiting (the device reset while no move ran, e.g. while
-    /// the host looked at the table) ends the session before a MOVE reaches
-    /// the rebooted device, and a latch is known before anything is sent.
+    /// Take in what the device sent before a MOVE goes out, so that a `BOOT`
+    /// already waiting (the device reset while no move ran, e.g. while the
+    /// host looked at the table) ends the session before the MOVE reaches
+    /// the rebooted device.
     /// Replies waiting here answer earlier requests (stale); a `NAK` here is
     /// about an earlier line, not the one about to go out.
     fn take_in_before_sending(&mut self) -> Result<(), LinkError> {
@@ -365,7 +365,9 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
                 port: self.port_name.clone(),
             });
         }
-        if verb != Verb::Hello {
+        if verb == Verb::Move {
+            // only a MOVE can do harm on a device that reset unseen; other
+            // requests see a BOOT in their wait, without this read's delay
             self.take_in_before_sending()?;
         }
         let seq = self.next_seq();
