@@ -186,6 +186,9 @@ pub struct ArmLink<T: Read + Write, C: Clock> {
     estop_latched: bool,
     fault: Option<String>,
     position_known: bool,
+    /// seq of the last MOVE the device accepted
+    last_move: Option<u8>,
+    /// seq of the move that was running when STOP was sent
     stop_sent_for: Option<u8>,
     stats: LinkStats,
 }
@@ -216,6 +219,7 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             estop_latched: false,
             fault: None,
             position_known: false,
+            last_move: None,
             stop_sent_for: None,
             stats: LinkStats::default(),
         }
@@ -334,6 +338,23 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
         Ok(())
     }
 
+    /// Take in what the device sent before a MOVE goes out, so that a `BOOT`
+    /// already waiting (the device reset while no move ran, e.g. while the
+    /// host looked at the table) ends the session before the MOVE reaches
+    /// the rebooted device.
+    /// Replies waiting here answer earlier requests (stale); a `NAK` here is
+    /// about an earlier line, not the one about to go out.
+    fn take_in_before_sending(&mut self) -> Result<(), LinkError> {
+        while self.pump()? {}
+        while let Some(line) = self.inbox.pop_front() {
+            match line {
+                DeviceLine::Reply(_) => self.stats.stale += 1,
+                DeviceLine::Event(ev) => self.on_event(ev)?,
+            }
+        }
+        Ok(())
+    }
+
     /// Send a request and wait for its response, retransmitting on timeout
     /// or NAK. `ERR` responses become errors. Low level: most callers want
     /// the named methods.
@@ -343,6 +364,11 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             return Err(LinkError::NotConnected {
                 port: self.port_name.clone(),
             });
+        }
+        if verb == Verb::Move {
+            // only a MOVE can do harm on a device that reset unseen; other
+            // requests see a BOOT in their wait, without this read's delay
+            self.take_in_before_sending()?;
         }
         let seq = self.next_seq();
         let line = protocol::encode_request(seq, req);
@@ -513,6 +539,9 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             }
         }
         self.request(&Request::Move(cmd))?;
+        // a new move: no STOP has been sent for it
+        self.last_move = Some(self.seq);
+        self.stop_sent_for = None;
         Ok(MoveTicket {
             seq: self.seq,
             cmd,
@@ -622,7 +651,8 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
 
     /// All motors off now; a running move ends with `DONE ... STOPPED`.
     pub fn stop(&mut self) -> Result<(), LinkError> {
-        self.stop_sent_for = Some(self.seq);
+        // the move's seq, not the last request's (a heartbeat PING's)
+        self.stop_sent_for = self.last_move;
         self.request(&Request::Stop).map(|_| ())
     }
 
