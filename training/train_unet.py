@@ -68,6 +68,56 @@ def read_png(path):
     return bgr[:, :, ::-1].copy()
 
 
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def dataset_name(root):
+    """How `<model>.toml` names a dataset: its path relative to the repository
+    when it lies inside it (e.g. `data/train`), else only its folder's name, so
+    that no machine-local path is committed; `dataset_command` says how to
+    make it again."""
+    path = os.path.abspath(root)
+    rel = os.path.relpath(path, REPO)
+    if rel == os.pardir or rel.startswith(os.pardir + os.sep):
+        return os.path.basename(os.path.normpath(path))
+    return rel
+
+
+def read_index(root):
+    """`dataset.json` of a dataset folder."""
+    path = os.path.join(root, "dataset.json")
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"train_unet: {path}: {e}")
+
+
+PROCEDURAL = ("plastic-plate", "anti-slip-grey", "anti-slip-green", "wooden-slats", "old-desk", "carpet")
+
+
+def dataset_command(meta):
+    """The command that makes the dataset again (without `--out`) and whether
+    it is exact: the one `pickcell dataset generate` recorded in
+    `dataset.json` (`command`), else one rebuilt from the index's seed, frame
+    count, size and surfaces (older datasets; options the index does not
+    record are left at their defaults), or "" for imported photos."""
+    if meta.get("command"):
+        return meta["command"], True
+    if meta.get("source") != "sim" or meta.get("seed") is None:
+        return "", False
+    cmd = (f"pickcell dataset generate --count {len(meta['frames'])} --seed {meta['seed']} "
+           f"--size {meta['size']}")
+    bg = meta.get("backgrounds") or []
+    if bg and all(b in PROCEDURAL for b in bg):
+        # the order of first use; the generator draws from the order given,
+        # so the same frames need the original order (hence `exact = false`)
+        cmd += f" --surfaces {','.join(bg)}"
+    elif bg:
+        cmd += f" --backgrounds {os.path.basename(os.path.dirname(bg[0]))}"
+    return cmd, False
+
+
 def load_dataset(root, case):
     """Images, targets (for the case) and labels of a `pickcell dataset` folder."""
     meta_path = os.path.join(root, "dataset.json")
@@ -423,10 +473,16 @@ def main():
     export_onnx(model, args.out, size)
     # the PyTorch weights too, so a later run can fine-tune (--init-from)
     torch.save(model.state_dict(), os.path.splitext(args.out)[0] + ".pt")
+    train_cmd = dataset_command(meta)
+    val_cmd = dataset_command(read_index(args.val)) if args.val else ("", False)
     summary = {
-        "dataset": os.path.normpath(args.data),
+        "dataset": dataset_name(args.data),
+        "dataset_command": train_cmd[0],
+        "dataset_command_exact": train_cmd[1],
         "images": n,
-        "validation": os.path.normpath(args.val) if args.val else "",
+        "validation": dataset_name(args.val) if args.val else "",
+        "validation_command": val_cmd[0],
+        "validation_command_exact": val_cmd[1],
         "depth": args.depth,
         "width": args.width,
         "separable": args.separable,

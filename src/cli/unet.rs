@@ -365,6 +365,7 @@ fn import_labelme(src: &Path, a: &TargetsArgs, cfg: &CellConfig) -> Result<()> {
             end_fraction: c.get(2).copied().unwrap_or(0.65),
         },
         frames,
+        command: None,
     };
     write_json(&a.dataset.join("dataset.json"), &index)?;
     println!(

@@ -135,6 +135,12 @@ pub struct DatasetIndex {
     /// target circle geometry (its `case` is the one rendered first)
     pub target: TargetSpec,
     pub frames: Vec<FrameEntry>,
+    /// the `pickcell dataset generate` command that makes this dataset again
+    /// (all options spelt out, without `--out`), for recording a model's
+    /// training data without a machine-local path (sim; absent in older
+    /// datasets and for imported photos)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<String>,
 }
 
 /// A dataset folder with its index loaded.
@@ -325,7 +331,9 @@ struct LabelmeShape {
 /// image. Convention (docs/unet.md): per object two points, labelled
 /// `<class>` (its centre) and `<class>:end` (the end of its long axis);
 /// points of one object share a `group_id`, or, without group ids, each
-/// centre takes the nearest unused end of its class. Centres without an end
+/// centre takes the nearest unused end of its class. For a class that looks
+/// the same after a half turn the end is made canonical (angle in (-90, 90],
+/// [`canonical_end`]), whichever end was clicked. Centres without an end
 /// are an error naming the file and the class.
 pub fn labelme_objects(
     path: &Path,
@@ -397,11 +405,20 @@ pub fn labelme_objects(
             });
         };
         used[j] = true;
+        // a symmetric part may be labelled at either end: take the one
+        // generated labels use, so that photos and simulated frames agree
+        let e = pts[j].p;
+        let other = [2.0 * c.p[0] - e[0], 2.0 * c.p[1] - e[1]];
+        let symmetry = classes
+            .iter()
+            .find(|k| k.name == c.class)
+            .map_or(360.0, |k| k.symmetry_deg);
+        let end_px = canonical_end(symmetry, e, other);
         objects.push(LabelObject {
             class: c.class.clone(),
             center_px: c.p,
-            end_px: pts[j].p,
-            angle_deg: label_angle_deg(c.p, pts[j].p),
+            end_px,
+            angle_deg: label_angle_deg(c.p, end_px),
         });
     }
     Ok((lm.image_path, objects))
@@ -453,6 +470,60 @@ pub struct GenerateOptions {
     pub arm: bool,
     /// also store the full-resolution camera frames in `frames/`
     pub keep_frames: bool,
+}
+
+/// The `pickcell dataset generate` command line (without `--out`) that
+/// repeats `opts`, every option spelt out. `None` when the options have no
+/// command line: pictures from several folders, or pictures mixed with
+/// procedural surfaces, or a class index outside the config.
+pub fn generate_command(cfg: &CellConfig, opts: &GenerateOptions) -> Option<String> {
+    let pictures: Vec<&Path> = opts
+        .surfaces
+        .iter()
+        .filter_map(|s| match s {
+            Surface::Picture(p) => Some(p.as_path()),
+            _ => None,
+        })
+        .collect();
+    let surfaces = if pictures.is_empty() {
+        let names: Vec<String> = opts.surfaces.iter().map(Surface::name).collect();
+        format!("--surfaces {}", names.join(","))
+    } else {
+        let dir = pictures[0].parent()?;
+        if pictures.len() != opts.surfaces.len() || pictures.iter().any(|p| p.parent() != Some(dir))
+        {
+            return None;
+        }
+        format!("--backgrounds {}", dir.display())
+    };
+    let classes = opts
+        .classes
+        .iter()
+        .map(|&i| cfg.classes.get(i).map(|c| c.name.as_str()))
+        .collect::<Option<Vec<_>>>()?
+        .join(",");
+    let t = &opts.target;
+    let mut cmd = format!(
+        "pickcell dataset generate --count {} --seed {} --case {} --size {} {surfaces} \
+         --classes {classes} --max-objects {} --camera-seed {} --big-radius {} \
+         --small-radius {} --end-fraction {}",
+        opts.count,
+        opts.seed,
+        opts.case.number(),
+        opts.size,
+        opts.max_objects,
+        opts.camera_seed,
+        t.big_radius_px,
+        t.small_radius_px,
+        t.end_fraction,
+    );
+    if opts.arm {
+        cmd.push_str(" --arm");
+    }
+    if opts.keep_frames {
+        cmd.push_str(" --keep-frames");
+    }
+    Some(cmd)
 }
 
 /// Generate a dataset from the simulated camera: random scenes of up to
@@ -636,6 +707,7 @@ pub fn generate_sim(
         classes,
         target: spec,
         frames,
+        command: generate_command(cfg, opts),
     };
     write_json(&opts.out.join("dataset.json"), &index)?;
     Ok(index)
@@ -699,7 +771,10 @@ mod tests {
         assert_eq!(objs.len(), 3);
         // group ids win over distance
         assert_eq!(objs[0].end_px, [205.0, 130.0]);
-        assert_eq!(objs[1].end_px, [120.0, 100.0]);
+        // group 2's end (120, 100) is its left-hand end: a symmetric part
+        // takes the right-hand one, mirrored through the centre
+        assert_eq!(objs[1].end_px, [280.0, 100.0]);
+        assert!(objs[1].angle_deg.abs() < 1e-9);
         assert!((objs[2].angle_deg - 90.0).abs() < 1e-9);
     }
 
@@ -759,6 +834,7 @@ mod tests {
             backgrounds: vec![],
             classes: classes(),
             target: TargetSpec::default(),
+            command: None,
             frames: vec![FrameEntry {
                 image: "images/000000.png".into(),
                 label: "labels/000000.json".into(),
