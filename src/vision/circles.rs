@@ -522,6 +522,57 @@ mod tests {
     }
 
     #[test]
+    fn no_bias_over_sub_pixel_phases() {
+        // the angle target needs centres good to a few hundredths of a pixel:
+        // the locator's own error must be far below that at every phase
+        for case in [TargetCase::One, TargetCase::Two] {
+            let p = params(case);
+            let (mut ce, mut ae) = (0.0f64, 0.0f64);
+            for i in 0..8 {
+                for j in 0..8 {
+                    let c = [60.0 + i as f64 / 8.0, 50.0 + j as f64 / 8.0];
+                    let a = 0.37 * (i * 8 + j) as f64;
+                    let objs = [obj(0, c, a)];
+                    let img = render_target(120, 100, &p.spec, &COLOURS, &objs);
+                    let found = locate_circles(&img.view(), &p).expect("valid input");
+                    assert_eq!(found.len(), 1, "{case:?} {c:?}: {found:?}");
+                    let (e, ea) = worst(&found, &objs);
+                    ce = ce.max(e);
+                    ae = ae.max(ea);
+                }
+            }
+            assert!(ce < 0.01, "{case:?}: centre error {ce} px");
+            // worst case here 0.074 deg (case 2, circles 12.6 px apart: the
+            // small circle's 4 px cone is off by up to ~0.016 px); the issue's
+            // whole budget is 0.1 deg, so the locator must stay below it
+            assert!(ae.to_degrees() < 0.1, "{case:?}: angle {}", ae.to_degrees());
+        }
+    }
+
+    #[test]
+    fn a_haze_under_the_cones_does_not_move_them() {
+        // network outputs are rarely black between circles: a uniform haze
+        // of the class colour (above the background level) is symmetric
+        // about each apex, so the centres stay put
+        let p = params(TargetCase::Two);
+        let objs = [obj(3, [70.3, 60.6], 0.8), obj(3, [130.7, 62.2], -2.1)];
+        let mut img = render_target(200, 120, &p.spec, &COLOURS, &objs);
+        let plane = 200 * 120;
+        for i in 0..plane {
+            for c in 0..2 {
+                // yellow = red + green
+                let x = &mut img.data[c * plane + i];
+                *x = (*x + 0.1).min(1.0);
+            }
+        }
+        let found = locate_circles(&img.view(), &p).expect("valid input");
+        assert_eq!(found.len(), 2, "{found:?}");
+        let (ce, ae) = worst(&found, &objs);
+        assert!(ce < 0.02, "centre error {ce} px");
+        assert!(ae.to_degrees() < 0.1, "angle {}", ae.to_degrees());
+    }
+
+    #[test]
     fn peaks_are_told_apart_by_radius() {
         let p = params(TargetCase::Two);
         let objs = [obj(2, [100.3, 80.7], 0.4)];
