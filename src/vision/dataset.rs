@@ -421,7 +421,8 @@ pub fn labelme_objects(
             angle_deg: label_angle_deg(c.p, end_px),
         });
     }
-    Ok((lm.image_path, objects))
+    // labelme on Windows writes `..\images\a.jpg`
+    Ok((lm.image_path.replace('\\', "/"), objects))
 }
 
 /// Scale a label's pixel coordinates from an image of `from` (w, h) to one
@@ -796,6 +797,21 @@ mod tests {
         .expect("write");
         let e = labelme_objects(&p, &classes()).expect_err("unknown class");
         assert!(matches!(e, DatasetError::UnknownClass { ref class, .. } if class == "glass"));
+    }
+
+    #[test]
+    fn labelme_windows_image_paths_use_slashes() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let p = dir.path().join("c.json");
+        std::fs::write(
+            &p,
+            r#"{"imagePath":"..\\photos\\c.png","shapes":[
+              {"label":"plastic","points":[[10,20]]},{"label":"plastic:end","points":[[30,20]]}]}"#,
+        )
+        .expect("write");
+        let (img, objs) = labelme_objects(&p, &classes()).expect("import");
+        assert_eq!(img, "../photos/c.png");
+        assert_eq!(objs.len(), 1);
     }
 
     #[test]
