@@ -217,9 +217,12 @@ fn device_reset_and_estop_end_the_cycle_with_their_outcome() {
     let c = cfg();
     let a = sighting(&c, 0, 13.0, 10.0, 0.0);
     for (err, outcome) in [
-        (DriveError::DeviceReset, Outcome::DeviceReset),
-        (DriveError::Watchdog, Outcome::Watchdog),
-        (DriveError::EStop, Outcome::EStop),
+        (
+            DriveError::DeviceReset { port: "p".into() },
+            Outcome::DeviceReset,
+        ),
+        (DriveError::Watchdog { port: "p".into() }, Outcome::Watchdog),
+        (DriveError::EStop { port: "p".into() }, Outcome::EStop),
     ] {
         let (mut cy, log) = make(vec![look(vec![a.clone()])], Some((1, err)));
         cy.confirm_home();

@@ -857,14 +857,16 @@ fn a_host_that_stops_talking_mid_move_gets_the_watchdog_outcome() {
     assert_eq!(lock_dev(&rig.dev).state(), DeviceState::Fault);
     let drive = rig.drive.borrow();
     let (cmd, ran) = drive.moves.last().unwrap();
-    assert_eq!(ran, &Err(DriveError::Watchdog));
+    assert!(
+        matches!(ran, Err(DriveError::Watchdog { port }) if port == PORT),
+        "{ran:?}"
+    );
     assert!(cmd.iter().map(|m| m.abs()).max().unwrap() >= 800);
 }
 
 /// Every fault's operator message names the port, as the link fault's does
 /// ("link fault: faulty-sim: ..."), so the operator knows which arm stopped.
 #[test]
-#[ignore = "bug: DriveError::{DeviceReset, Watchdog, EStop} (src/cell/cycle.rs) carry no port, so the cycle's message for these faults is a fixed text without it"]
 fn every_fault_message_names_the_port() {
     let cases = [
         (
@@ -996,7 +998,10 @@ fn a_noisy_link_that_makes_an_estop_byte_stops_the_cell_safely() {
         // MOVE as latched: nothing was sent after it
         let drive = rig.drive.borrow();
         let (_, last) = drive.moves.last().expect("a move");
-        assert_eq!(last, &Err(DriveError::EStop), "cycle {k}");
+        assert!(
+            matches!(last, Err(DriveError::EStop { .. })),
+            "cycle {k}: {last:?}"
+        );
         let sent = rig.sent_seqs().len();
         assert_eq!(sent - sent_before, r.moves, "cycle {k}");
     }

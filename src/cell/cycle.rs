@@ -85,12 +85,12 @@ pub enum EyesError {
 pub enum DriveError {
     #[error("link fault: {0}")]
     LinkFault(String),
-    #[error("the device reset (BOOT): the arm's position is no longer known")]
-    DeviceReset,
-    #[error("the device's watchdog stopped the move")]
-    Watchdog,
-    #[error("emergency stop")]
-    EStop,
+    #[error("{port}: the device reset (BOOT): the arm's position is no longer known")]
+    DeviceReset { port: String },
+    #[error("{port}: the device's watchdog stopped the move")]
+    Watchdog { port: String },
+    #[error("{port}: emergency stop")]
+    EStop { port: String },
     #[error("the device refused the move: {0}")]
     Refused(String),
     #[error("the move was stopped before it ended")]
@@ -652,9 +652,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                         DriveError::LinkFault(_) | DriveError::Refused(_) | DriveError::Stopped => {
                             Event::LinkFault
                         }
-                        DriveError::DeviceReset => Event::DeviceReset,
-                        DriveError::Watchdog => Event::Watchdog,
-                        DriveError::EStop => Event::EStop,
+                        DriveError::DeviceReset { .. } => Event::DeviceReset,
+                        DriveError::Watchdog { .. } => Event::Watchdog,
+                        DriveError::EStop { .. } => Event::EStop,
                     });
                 }
             }
@@ -714,10 +714,14 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 return Ok(());
             }
             aim = [aim[0] + err[0], aim[1] + err[1]];
+            // the part has not moved, only the aim: keep its deviation from
+            // radial as it was (the radial direction turns with the aim)
+            let turn = self.model.radial_dir_table(aim[0], aim[1])
+                - self.model.radial_dir_table(chosen.x_cm, chosen.y_cm);
             let pose_aim = ObjectPose {
                 x_cm: aim[0],
                 y_cm: aim[1],
-                angle_rad: chosen.angle_rad,
+                angle_rad: chosen.angle_rad + turn,
             };
             match self.planner.plan_pick(&class, &pose_aim) {
                 Ok(p) => {

@@ -38,33 +38,22 @@ impl<T: Read + Write, C: Clock> LinkDriver<T, C> {
     }
 }
 
-/// Map a link error to what the cell must do about it.
+/// Map a link error to what the cell must do about it (one mapping, in
+/// `link::driver`).
 pub fn drive_error(e: LinkError) -> DriveError {
-    match e {
-        LinkError::DeviceReset { .. } => DriveError::DeviceReset,
-        LinkError::Estop { .. } => DriveError::EStop,
-        LinkError::Fault { name, .. } if name.as_deref() == Some("WATCHDOG") => {
-            DriveError::Watchdog
-        }
-        LinkError::Range { .. } | LinkError::DeviceError { .. } => {
-            DriveError::Refused(e.to_string())
-        }
-        other => DriveError::LinkFault(other.to_string()),
-    }
+    DriveError::from(e)
 }
 
 impl<T: Read + Write, C: Clock> ArmDriver for LinkDriver<T, C> {
     fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError> {
-        let out = self
-            .link
-            .borrow_mut()
-            .move_and_wait(*cmd)
-            .map_err(drive_error)?;
+        let mut link = self.link.borrow_mut();
+        let out = link.move_and_wait(*cmd).map_err(drive_error)?;
+        let port = || link.port_name().to_string();
         match out.why {
             DoneReason::Ok => Ok(out.actual_ms),
             DoneReason::Stopped => Err(DriveError::Stopped),
-            DoneReason::Watchdog => Err(DriveError::Watchdog),
-            DoneReason::Estop => Err(DriveError::EStop),
+            DoneReason::Watchdog => Err(DriveError::Watchdog { port: port() }),
+            DoneReason::Estop => Err(DriveError::EStop { port: port() }),
         }
     }
     fn motors_off(&mut self) -> Result<(), DriveError> {

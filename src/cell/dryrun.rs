@@ -300,7 +300,16 @@ pub fn dry_run(
             // After a fault the operator clears the device, puts the arm at
             // home by hand and confirms it, as on a real cell.
             lock(&handle.cell).arm.set_joints(cfg.home);
-            let reset = cycle.driver.link.borrow_mut().reset();
+            let reset = {
+                let mut link = cycle.driver.link.borrow_mut();
+                // a device that rebooted has no session: greet it again first
+                if link.info().is_none()
+                    && let Err(e) = link.hello()
+                {
+                    tracing::warn!("dry run: HELLO after a fault: {e}");
+                }
+                link.reset()
+            };
             if let Err(e) = reset {
                 tracing::warn!("dry run: RESET after a fault: {e}");
             }

@@ -13,10 +13,10 @@ use crate::cell::cycle::{ArmDriver, DriveError};
 impl From<LinkError> for DriveError {
     fn from(e: LinkError) -> Self {
         match e {
-            LinkError::DeviceReset { .. } => DriveError::DeviceReset,
-            LinkError::Estop { .. } => DriveError::EStop,
-            LinkError::Fault { name, .. } if name.as_deref() == Some("WATCHDOG") => {
-                DriveError::Watchdog
+            LinkError::DeviceReset { port } => DriveError::DeviceReset { port },
+            LinkError::Estop { port } => DriveError::EStop { port },
+            LinkError::Fault { port, name } if name.as_deref() == Some("WATCHDOG") => {
+                DriveError::Watchdog { port }
             }
             e @ (LinkError::DeviceError { .. }
             | LinkError::Range { .. }
@@ -31,8 +31,12 @@ impl<T: Read + Write, C: Clock> ArmDriver for ArmLink<T, C> {
         let out = self.move_and_wait(*cmd)?;
         match out.why {
             DoneReason::Ok => Ok(out.actual_ms),
-            DoneReason::Watchdog => Err(DriveError::Watchdog),
-            DoneReason::Estop => Err(DriveError::EStop),
+            DoneReason::Watchdog => Err(DriveError::Watchdog {
+                port: self.port_name().to_string(),
+            }),
+            DoneReason::Estop => Err(DriveError::EStop {
+                port: self.port_name().to_string(),
+            }),
             DoneReason::Stopped => Err(DriveError::Refused(format!(
                 "move stopped after {:?} ms",
                 out.actual_ms
@@ -82,13 +86,13 @@ mod tests {
         d.estop().unwrap();
         assert!(matches!(
             d.run_move(&[10, 0, 0, 0, 0]),
-            Err(DriveError::EStop)
+            Err(DriveError::EStop { .. })
         ));
         d.motors_off().unwrap();
         dev.lock().unwrap().reboot(clock.now_ms());
         assert!(matches!(
             d.run_move(&[10, 0, 0, 0, 0]),
-            Err(DriveError::DeviceReset)
+            Err(DriveError::DeviceReset { .. })
         ));
     }
 }
