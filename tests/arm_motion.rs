@@ -35,7 +35,7 @@ fn each_direction_has_its_sign_and_rate() {
     assert_eq!(p.moves, vec![[0, -650, 0, 0, 0]]);
     // base counter-clockwise is +; gripper opening 1.5 cm at 1.5 cm/s is +1150
     let t = Joints {
-        base_rad: deg(12.0),
+        base_rad: cfg.home.base_rad + deg(12.0),
         gripper_cm: cfg.home.gripper_cm + 1.5,
         ..cfg.home
     };
@@ -75,7 +75,10 @@ fn tracker_lands_on_the_planned_target() {
     let tracker = JointTracker::new(m.clone());
     let mut s = JointState::at(cfg.home);
     s.last_dir = [1, -1, 1, -1, 1];
-    let tgt = Joints::from_deg(30.0, 60.0, -70.0, -50.0, 3.0);
+    // every joint moves the way it last ran (no backlash): base +, shoulder
+    // -, elbow +, wrist -, gripper + from home
+    let h = cfg.home.to_deg_array();
+    let tgt = Joints::from_deg(h[0] + 25.0, 60.0, -70.0, -50.0, 3.0);
     let p = m.plan(&s, &tgt, PlanMode::Concurrent).unwrap();
     let mut t = s;
     for mv in &p.moves {

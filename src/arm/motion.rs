@@ -106,6 +106,17 @@ impl MotorModel {
         MotorModel { cfg, limits }
     }
 
+    /// The same model with every motor's rates multiplied by `k` (a battery
+    /// that sags slows all motors alike); lags and backlash unchanged.
+    pub fn scaled(&self, k: f64) -> MotorModel {
+        let mut m = self.clone();
+        for r in m.cfg.rates.iter_mut() {
+            r.up_per_s *= k;
+            r.down_per_s *= k;
+        }
+        m
+    }
+
     fn limit(&self, i: usize) -> crate::config::Range {
         if i < 4 {
             self.limits.rotary_rad[i]

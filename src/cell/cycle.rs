@@ -150,6 +150,8 @@ pub struct CycleReport {
     pub servo_cm: Vec<f64>,
     /// approaches at which the marker was not seen (ran open loop)
     pub marker_missed: u32,
+    /// the motors' rate factor the cell used (1 = as calibrated)
+    pub rate_factor: f64,
 }
 
 /// The executor: owns the state machine's state and the dead-reckoned pose.
@@ -160,6 +162,14 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     pub clock: S,
     planner: GraspPlanner,
     model: ArmModel,
+    /// the motor model as calibrated; `motors` is it scaled by `rate_factor`
+    calibrated: MotorModel,
+    /// all motors' rates relative to the calibrated model, as the marker
+    /// showed them (the battery sags as the cell works)
+    pub rate_factor: f64,
+    /// the pose last set home, and the moves run since (ms each motor ran)
+    home_state: Option<JointState>,
+    since_home: Vec<MotorCommand>,
     motors: MotorModel,
     tracker: JointTracker,
     cfg: CellConfig,
@@ -199,6 +209,14 @@ enum PlanFailure {
 /// can be located a little off.
 pub const FAILED_RADIUS_CM: f64 = 2.0;
 
+/// The motors' rate factor is searched within this range (1 = as calibrated).
+pub const RATE_FACTOR_RANGE: (f64, f64) = (0.7, 1.2);
+/// Weight of one look's rate factor against the running estimate.
+pub const RATE_SMOOTHING: f64 = 0.5;
+/// Joint motor time since home (ms, summed over motors) below which a look
+/// says too little about the rates.
+pub const RATE_FIT_MIN_MS: u64 = 3000;
+
 /// Looks in a row that must miss a failed object before it may be picked again.
 pub const FAILED_MISSES: u8 = 3;
 
@@ -213,6 +231,7 @@ fn blank_report() -> CycleReport {
         message: None,
         servo_cm: Vec::new(),
         marker_missed: 0,
+        rate_factor: 1.0,
     }
 }
 
@@ -231,6 +250,10 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             planner: GraspPlanner::from_config(cfg),
             model: ArmModel::from_config(cfg),
             tracker: JointTracker::new(motors.clone()),
+            calibrated: motors.clone(),
+            rate_factor: 1.0,
+            home_state: None,
+            since_home: Vec::new(),
             motors,
             cfg: cfg.clone(),
             mode: PlanMode::Concurrent,
@@ -250,8 +273,50 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
 
     /// Replace the motor model (after `calibrate motors`).
     pub fn set_motor_model(&mut self, m: MotorModel) {
-        self.tracker = JointTracker::new(m.clone());
-        self.motors = m;
+        self.calibrated = m;
+        self.rate_factor = 1.0;
+        self.apply_rate_factor();
+    }
+
+    fn apply_rate_factor(&mut self) {
+        self.motors = self.calibrated.scaled(self.rate_factor);
+        self.tracker = JointTracker::new(self.motors.clone());
+    }
+
+    /// The rate factor that best explains where the marker was seen after
+    /// the moves run since home (a 1-D search over `RATE_FACTOR_RANGE`);
+    /// None when those moves are too short to tell.
+    fn fit_rate_factor(&self, seen: [f64; 2]) -> Option<f64> {
+        let home = self.home_state?;
+        let total: u64 = self
+            .since_home
+            .iter()
+            .flat_map(|m| m[..4].iter().map(|v| v.unsigned_abs() as u64))
+            .sum();
+        if total < RATE_FIT_MIN_MS {
+            return None;
+        }
+        let off = self.cfg.marker.offset_cm;
+        let miss = |k: f64| {
+            let t = JointTracker::new(self.calibrated.scaled(k));
+            let mut s = home;
+            for m in &self.since_home {
+                s = t.apply(&s, m);
+            }
+            let p = self.model.marker_table(&s.joints, off);
+            (p[0] - seen[0]).hypot(p[1] - seen[1])
+        };
+        let (lo, hi) = RATE_FACTOR_RANGE;
+        let n = 120;
+        let mut best = (f64::INFINITY, 1.0);
+        for i in 0..=n {
+            let k = lo + (hi - lo) * i as f64 / n as f64;
+            let e = miss(k);
+            if e < best.0 {
+                best = (e, k);
+            }
+        }
+        Some(best.1)
     }
 
     /// The operator confirms the arm stands at home.
@@ -324,8 +389,17 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     tracing::warn!("e-stop byte: {e}");
                 }
             }
-            Action::ForgetPose => self.pose = None,
-            Action::SetPoseHome => self.pose = Some(JointState::at(self.cfg.home)),
+            Action::ForgetPose => {
+                self.pose = None;
+                self.home_state = None;
+                self.since_home.clear();
+            }
+            Action::SetPoseHome => {
+                let home = JointState::at(self.cfg.home);
+                self.pose = Some(home);
+                self.home_state = Some(home);
+                self.since_home.clear();
+            }
             Action::ClearSkips => {
                 self.skipped.clear();
                 self.report.attempts += 1;
@@ -416,6 +490,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 }
                 r.target = self.chosen.clone();
                 r.skipped = self.skipped.clone();
+                r.rate_factor = self.rate_factor;
                 r.timings.pick_and_place_ms = r.timings.picking_ms + r.timings.placing_ms;
                 r.timings.complete_ms =
                     self.now() - cycle_t0 + r.timings.motion_wall_ms * (self.speed - 1.0);
@@ -641,6 +716,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 Ok(ran) => {
                     cur = self.tracker.apply(&cur, &ran);
                     self.pose = Some(cur);
+                    if self.home_state.is_some() {
+                        self.since_home.push(ran);
+                    }
                     tracing::trace!(
                         joints_deg = ?cur.joints.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
                         "dead-reckoned pose after the move"
@@ -683,8 +761,8 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             let Some(pose) = self.pose else {
                 return Ok(());
             };
-            let expect = self.model.marker_table(&pose.joints, mk.offset_cm);
-            let tip = self.model.tip_table(&pose.joints);
+            let mut expect = self.model.marker_table(&pose.joints, mk.offset_cm);
+            let mut tip = self.model.tip_table(&pose.joints);
             let fix = match self.eyes.find_marker(expect) {
                 Ok(Some(f)) => f,
                 Ok(None) => {
@@ -704,6 +782,29 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     return Ok(());
                 }
             };
+            if step == 0
+                && let Some(k) = self.fit_rate_factor([fix.x_cm, fix.y_cm])
+            {
+                // smooth over cycles (gear play makes one look noisy), then
+                // re-track this cycle's moves with the new rates
+                self.rate_factor = (1.0 - RATE_SMOOTHING) * self.rate_factor + RATE_SMOOTHING * k;
+                self.apply_rate_factor();
+                if let Some(home) = self.home_state {
+                    let mut s = home;
+                    for m in &self.since_home {
+                        s = self.tracker.apply(&s, m);
+                    }
+                    self.pose = Some(s);
+                    expect = self.model.marker_table(&s.joints, mk.offset_cm);
+                    tip = self.model.tip_table(&s.joints);
+                }
+                tracing::debug!(
+                    fit = k,
+                    factor = self.rate_factor,
+                    "motor rate factor from the marker"
+                );
+            }
+            self.report.rate_factor = self.rate_factor;
             // the tip is where the marker is seen, offset as the model says
             let seen = [fix.x_cm + tip.x - expect[0], fix.y_cm + tip.y - expect[1]];
             let err = [want.x - seen[0], want.y - seen[1]];
