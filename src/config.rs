@@ -766,7 +766,12 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         )?,
         grip_margin_cm: c.within("grasp.grip_margin_cm", g.grip_margin_cm, 0.0, 4.5)?,
         open_extra_cm: c.within("grasp.open_extra_cm", g.open_extra_cm, 0.0, 4.5)?,
-        grip_height_cm: c.within("grasp.grip_height_cm", g.grip_height_cm, 0.0, 10.0)?,
+        grip_height_cm: c.within(
+            "grasp.grip_height_cm",
+            g.grip_height_cm,
+            -crate::arm::kinematics::MAX_PRESS_CM,
+            10.0,
+        )?,
         angle_tolerance_rad: c
             .within(
                 "grasp.angle_tolerance_deg",

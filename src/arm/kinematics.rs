@@ -48,6 +48,12 @@ pub enum IkError {
     NotFinite,
 }
 
+/// A tip target may lie this far below the table surface (cm): a grasp
+/// aims a little into the table so that the table, not dead reckoning,
+/// decides how low the fingers end (the joints stall there, the gear
+/// clutch slips).
+pub const MAX_PRESS_CM: f64 = 0.5;
+
 /// Gripper tip position and approach pitch.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct TipPose {
@@ -249,7 +255,7 @@ impl ArmModel {
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite() && pitch_pref.is_finite()) {
             return Err(IkError::NotFinite);
         }
-        if p.z < 0.0 {
+        if p.z < -MAX_PRESS_CM {
             return Err(IkError::BelowTable {
                 link: "tip",
                 z_cm: -p.z,

@@ -42,9 +42,10 @@ pub enum PathError {
 }
 
 /// The clearance a move between tip heights `z_from` and `z_to` must keep (cm).
-/// Never below the table by more than the margin, whatever the ends say.
+/// Never deeper into the table than a grasp may press
+/// ([`super::kinematics::MAX_PRESS_CM`]) plus the margin, whatever the ends say.
 pub fn clearance_cm(z_from: f64, z_to: f64) -> f64 {
-    (z_from.min(z_to).min(TRANSIT_CM) - MARGIN_CM).max(-MARGIN_CM)
+    (z_from.min(z_to).min(TRANSIT_CM) - MARGIN_CM).max(-super::kinematics::MAX_PRESS_CM - MARGIN_CM)
 }
 
 /// The lowest tip height (cm, table frame) on the way from `from` to `to`
@@ -159,7 +160,8 @@ mod tests {
         assert!((clearance_cm(11.0, 5.3) - (TRANSIT_CM - MARGIN_CM)).abs() < 1e-12);
         assert!((clearance_cm(5.3, 0.2) - (0.2 - MARGIN_CM)).abs() < 1e-12);
         assert!((clearance_cm(0.0, 6.0) + MARGIN_CM).abs() < 1e-12);
-        assert!((clearance_cm(-3.0, 6.0) + MARGIN_CM).abs() < 1e-12);
+        let floor = -crate::arm::kinematics::MAX_PRESS_CM - MARGIN_CM;
+        assert!((clearance_cm(-3.0, 6.0) - floor).abs() < 1e-12);
     }
 
     #[test]

@@ -14,7 +14,7 @@
 use serde::Serialize;
 
 use super::state::{Action, CellState, Event, Motion, Outcome, SkipReason, step};
-use crate::arm::grasp::{GraspError, GraspPlan, GraspPlanner, ObjectPose};
+use crate::arm::grasp::{GraspError, GraspPlan, GraspPlanner, ObjectPose, across_cm};
 use crate::arm::motion::{
     JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
 };
@@ -186,6 +186,11 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     place: Option<GraspPlan>,
     /// objects of the chosen class near the place spot before the pick
     place_count_before: usize,
+    /// where the pick plan aims the tip (table cm): the chosen part's
+    /// centre, shifted by what the marker showed
+    aim: [f64; 2],
+    /// whether this pick's looks at the marker fitted the rate factor yet
+    fitted: bool,
     /// objects whose pick failed in an earlier cycle, with how many looks in
     /// a row missed them: left alone until they are missed [`FAILED_MISSES`]
     /// times (the arm can hide a part from one look)
@@ -193,6 +198,15 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     report: CycleReport,
     /// events queued by actions
     pending: Vec<Event>,
+}
+
+/// Where the pick looks at the marker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ServoStage {
+    /// above the part, before the descent
+    Approach,
+    /// down at the part, fingers open around it, before they close
+    Grasp,
 }
 
 /// Why a chosen object cannot be planned.
@@ -265,6 +279,8 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             pick: None,
             place: None,
             place_count_before: 0,
+            aim: [0.0, 0.0],
+            fitted: false,
             failed: Vec::new(),
             report: blank_report(),
             pending: Vec::new(),
@@ -435,7 +451,17 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 }
             }
             Action::Locate => {
-                let n = self.candidates().len();
+                // parts seen outside the place zone: when all of them are
+                // left alone (a failed pick) the cycle ends as nothing
+                // pickable, not as nothing seen
+                let [px, py] = self.cfg.place_cm;
+                let zone = self.cfg.cycle.place_zone_cm;
+                let n = self.look.as_ref().map_or(0, |l| {
+                    l.sightings
+                        .iter()
+                        .filter(|s| (s.x_cm - px).hypot(s.y_cm - py) > zone)
+                        .count()
+                });
                 self.pending.push(Event::Located { count: n });
             }
             Action::ChooseObject => {
@@ -585,6 +611,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     .unwrap_or(0);
                 self.pick = Some(pick);
                 self.place = Some(place);
+                self.aim = [s.x_cm, s.y_cm];
                 self.pending.push(Event::Planned);
             }
             Err(e) => {
@@ -654,9 +681,15 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         };
         if m == Motion::Pick && self.cfg.marker.servo_steps > 0 {
             self.move_to(&points[0])?;
-            self.servo()?;
+            self.report.servo_cm.clear();
+            self.fitted = false;
+            self.servo(ServoStage::Approach)?;
+            if let Some(p) = self.pick {
+                self.move_to(&p.at)?;
+            }
+            self.servo(ServoStage::Grasp)?;
             let rest = self.waypoints(m).unwrap_or_default();
-            for target in rest.iter().skip(1) {
+            for target in rest.iter().skip(2) {
                 self.move_to(target)?;
             }
             return Ok(());
@@ -740,23 +773,24 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         Ok(())
     }
 
-    /// At the pick's approach: look at the gripper marker, and while the tip
-    /// is seen farther than the tolerance from where the plan wanted it,
-    /// shift the plan's aim by the error and move to the shifted approach
-    /// (at most `marker.servo_steps` corrections). The rest of the pick then
-    /// runs from the corrected plan. A marker not seen, or a shifted plan
-    /// that is not feasible, leaves the plan as it is (open loop), logged.
-    fn servo(&mut self) -> Result<(), Event> {
-        let (Some(chosen), Some(first)) = (self.chosen.clone(), self.pick) else {
+    /// Look at the gripper marker at a stage of the pick (above the part,
+    /// or down at it with the fingers open), and while the tip is seen
+    /// farther than the tolerance from the part's centre, shift the plan's
+    /// aim by the error and move to the shifted pose (at most
+    /// `marker.servo_steps` corrections per stage). Down at the part a shift
+    /// larger than the fingers' clearance lifts first, so no finger is
+    /// dragged across the part. The first look of a pick also fits the
+    /// motors' rate factor. A marker not seen, or a shifted plan that is not
+    /// feasible, leaves the plan as it is (open loop), logged.
+    fn servo(&mut self, stage: ServoStage) -> Result<(), Event> {
+        let (Some(chosen), Some(_)) = (self.chosen.clone(), self.pick) else {
             return Ok(());
         };
         let Some(class) = self.cfg.classes.get(chosen.class).cloned() else {
             return Ok(());
         };
         let mk = self.cfg.marker;
-        let want = self.model.tip_table(&first.approach);
-        let mut aim = [chosen.x_cm, chosen.y_cm];
-        self.report.servo_cm.clear();
+        let want = nalgebra::Vector2::new(chosen.x_cm, chosen.y_cm);
         for step in 0..=mk.servo_steps {
             let Some(pose) = self.pose else {
                 return Ok(());
@@ -782,9 +816,10 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     return Ok(());
                 }
             };
-            if step == 0
+            if !self.fitted
                 && let Some(k) = self.fit_rate_factor([fix.x_cm, fix.y_cm])
             {
+                self.fitted = true;
                 // smooth over cycles (gear play makes one look noisy), then
                 // re-track this cycle's moves with the new rates
                 self.rate_factor = (1.0 - RATE_SMOOTHING) * self.rate_factor + RATE_SMOOTHING * k;
@@ -810,11 +845,11 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             let err = [want.x - seen[0], want.y - seen[1]];
             let dist = err[0].hypot(err[1]);
             self.report.servo_cm.push(dist);
-            tracing::debug!(step, ?seen, want = ?[want.x, want.y], dist, "servo look");
+            tracing::debug!(?stage, step, ?seen, want = ?[want.x, want.y], dist, "servo look");
             if dist <= mk.servo_tolerance_cm || step == mk.servo_steps {
                 return Ok(());
             }
-            aim = [aim[0] + err[0], aim[1] + err[1]];
+            let aim = [self.aim[0] + err[0], self.aim[1] + err[1]];
             // the part has not moved, only the aim: keep its deviation from
             // radial as it was (the radial direction turns with the aim)
             let turn = self.model.radial_dir_table(aim[0], aim[1])
@@ -826,8 +861,24 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             };
             match self.planner.plan_pick(&class, &pose_aim) {
                 Ok(p) => {
+                    let before = self.pick;
+                    self.aim = aim;
                     self.pick = Some(p);
-                    self.move_to(&p.approach)?;
+                    match stage {
+                        ServoStage::Approach => self.move_to(&p.approach)?,
+                        ServoStage::Grasp => {
+                            let across = across_cm(&class, p.deviation_rad);
+                            let clearance = (p.at.gripper_cm - across) / 2.0 * 0.8;
+                            if dist > clearance {
+                                // up first: a finger may stand on the part
+                                if let Some(b) = before {
+                                    self.move_to(&b.approach)?;
+                                }
+                                self.move_to(&p.approach)?;
+                            }
+                            self.move_to(&p.at)?;
+                        }
+                    }
                 }
                 Err(e) => {
                     tracing::warn!(
