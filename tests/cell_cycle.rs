@@ -256,9 +256,11 @@ fn pick_not_confirmed_retries_once_then_gives_up() {
     assert_eq!(r.outcome, Outcome::PickNotConfirmed);
     assert_eq!(r.attempts, 2);
     assert_eq!(cy.state, CellState::Ready);
-    // an object whose pick failed is left alone while it stays where it was
+    // an object whose pick failed is left alone while it stays where it was:
+    // it is seen, so the cycle ends as nothing pickable, not nothing seen
     let r2 = cy.run_cycle();
-    assert_eq!(r2.outcome, Outcome::NoObject, "{:?}", r2.target);
+    assert_eq!(r2.outcome, Outcome::NothingPickable, "{:?}", r2.target);
+    assert_eq!(r2.moves, 0);
 }
 
 #[test]
@@ -278,4 +280,90 @@ fn place_is_confirmed_only_by_a_new_object_at_the_place_spot() {
     cy.confirm_home();
     let r = cy.run_cycle();
     assert_eq!(r.outcome, Outcome::PlaceNotConfirmed);
+}
+
+/// Scripted looks, and a gripper marker seen where dead reckoning expects it
+/// plus `offset` (cm, table frame): an arm that is truly off by that much
+/// until the cycle corrects its aim.
+struct MarkerEyes {
+    looks: ScriptEyes,
+    offset: Option<[f64; 2]>,
+    asked: Vec<[f64; 3]>,
+}
+
+impl Eyes for MarkerEyes {
+    fn look(&mut self) -> Result<Look, EyesError> {
+        self.looks.look()
+    }
+    fn find_marker(
+        &mut self,
+        expect_cm: [f64; 3],
+    ) -> Result<Option<pickcell::cell::cycle::MarkerFix>, EyesError> {
+        self.asked.push(expect_cm);
+        let Some(d) = self.offset else {
+            return Ok(None);
+        };
+        // the true arm is off by `d` until the first correction takes it out
+        let k = if self.asked.len() == 1 { 1.0 } else { 0.0 };
+        Ok(Some(pickcell::cell::cycle::MarkerFix {
+            x_cm: expect_cm[0] + k * d[0],
+            y_cm: expect_cm[1] + k * d[1],
+            center_px: [0.0, 0.0],
+        }))
+    }
+}
+
+fn marker_cycle(offset: Option<[f64; 2]>) -> (pickcell::cell::cycle::CycleReport, usize) {
+    let c = cfg();
+    let a = sighting(&c, 0, 18.0, 9.0, 0.0);
+    let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
+    let log = Rc::new(RefCell::new(Log::default()));
+    let mut cy = Cycle::new(
+        &c,
+        MarkerEyes {
+            looks: ScriptEyes(vec![look(vec![a]), look(vec![]), look(vec![placed])].into()),
+            offset,
+            asked: Vec::new(),
+        },
+        RecDriver {
+            log: log.clone(),
+            fail_at: None,
+        },
+        Tick(VirtualClock::new()),
+    );
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    assert_eq!(r.outcome, Outcome::Success, "{:?}", r.message);
+    let n = cy.eyes.asked.len();
+    (r, n)
+}
+
+#[test]
+fn the_marker_where_expected_changes_nothing() {
+    let (open, asked_open) = marker_cycle(None);
+    assert_eq!(asked_open, 2, "one look above the part, one down at it");
+    assert_eq!(open.marker_missed, 2);
+    assert!(open.servo_cm.is_empty());
+    let (r, asked) = marker_cycle(Some([0.0, 0.0]));
+    assert_eq!(asked, 2);
+    assert_eq!(r.marker_missed, 0);
+    assert_eq!(r.servo_cm.len(), 2);
+    assert!(r.servo_cm.iter().all(|&d| d < 0.02), "{:?}", r.servo_cm);
+    assert!((r.rate_factor - 1.0).abs() < 0.01, "{}", r.rate_factor);
+    assert_eq!(r.moves, open.moves, "no correction moves");
+}
+
+#[test]
+fn a_marker_seen_off_target_moves_the_aim_until_it_is_on() {
+    let (open, _) = marker_cycle(None);
+    let (r, asked) = marker_cycle(Some([0.0, 1.0]));
+    assert!(asked >= 3, "looked again after the correction: {asked}");
+    assert!(r.servo_cm[0] > 0.3, "{:?}", r.servo_cm);
+    let tol = cfg().marker.servo_tolerance_cm;
+    assert!(
+        r.servo_cm.last().is_some_and(|&d| d <= tol),
+        "{:?}",
+        r.servo_cm
+    );
+    assert!(r.moves > open.moves, "{} vs {}", r.moves, open.moves);
 }
