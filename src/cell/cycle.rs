@@ -859,7 +859,20 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 y_cm: aim[1],
                 angle_rad: chosen.angle_rad + turn,
             };
-            match self.planner.plan_pick(&class, &pose_aim) {
+            let planned = self
+                .planner
+                .plan_pick(&class, &pose_aim)
+                .map_err(|e| e.to_string());
+            // a correction whose moves would dip into the table is not made
+            // (the rest of the pick and the place are checked from here)
+            let planned = planned.and_then(|p| match self.place {
+                Some(q) => self
+                    .check_paths(&p, &q)
+                    .map(|_| p)
+                    .map_err(|e| e.to_string()),
+                None => Ok(p),
+            });
+            match planned {
                 Ok(p) => {
                     let before = self.pick;
                     self.aim = aim;
