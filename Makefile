@@ -10,7 +10,7 @@ setup:
 	bash scripts/setup.sh
 
 demo: setup
-	$(CARGO) run --release --quiet -- dry-run --cycles 3 --report report
+	$(CARGO) run --release --quiet -- dry-run --cycles 3 --calibrate-motors --report report
 
 lint:
 	$(CARGO) fmt --all -- --check
