@@ -241,13 +241,22 @@ fn device_reset_and_estop_end_the_cycle_with_their_outcome() {
 fn pick_not_confirmed_retries_once_then_gives_up() {
     let c = cfg();
     let a = sighting(&c, 0, 13.0, 10.0, 0.0);
-    let (mut cy, _) = make(
+    let b = sighting(&c, 0, 20.0, 6.0, 0.0);
+    let still = |v: Vec<Sighting>| look(v);
+    let (mut cy, log) = make(
         vec![
-            look(vec![a.clone()]),
-            look(vec![a.clone()]), // still there
-            look(vec![a.clone()]), // retry: look again
-            look(vec![a.clone()]), // still there again
-            look(vec![a.clone()]), // next cycle: the same object, still there
+            still(vec![a.clone()]),            // cycle 1: a
+            still(vec![a.clone()]),            // still there
+            still(vec![a.clone()]),            // retry: look again
+            still(vec![a.clone()]),            // still there again
+            still(vec![a.clone(), b.clone()]), // cycle 2: b appears, a waits
+            still(vec![a.clone()]),            // b picked
+            still(vec![a.clone()]),            // ... but not placed
+            still(vec![a.clone()]),            // cycle 3: a is all that is left: tried again
+            still(vec![a.clone()]),
+            still(vec![a.clone()]),
+            still(vec![a.clone()]),
+            still(vec![a.clone()]), // cycle 4: a failed two cycles: left alone
         ],
         None,
     );
@@ -256,11 +265,21 @@ fn pick_not_confirmed_retries_once_then_gives_up() {
     assert_eq!(r.outcome, Outcome::PickNotConfirmed);
     assert_eq!(r.attempts, 2);
     assert_eq!(cy.state, CellState::Ready);
-    // an object whose pick failed is left alone while it stays where it was:
-    // it is seen, so the cycle ends as nothing pickable, not nothing seen
+    // while another part can be picked, the failed one waits
     let r2 = cy.run_cycle();
-    assert_eq!(r2.outcome, Outcome::NothingPickable, "{:?}", r2.target);
-    assert_eq!(r2.moves, 0);
+    let t2 = r2.target.clone().expect("a target");
+    assert!((t2.x_cm - b.x_cm).abs() < 1e-9, "{t2:?}");
+    // when it is all that is left it is tried once more ...
+    let r3 = cy.run_cycle();
+    assert_eq!(r3.outcome, Outcome::PickNotConfirmed, "{:?}", r3.message);
+    assert!(r3.moves > 0);
+    // ... and then left alone: it is seen, so the cycle ends as nothing
+    // pickable, not nothing seen, and nothing moves
+    let before = log.borrow().moves.len();
+    let r4 = cy.run_cycle();
+    assert_eq!(r4.outcome, Outcome::NothingPickable, "{:?}", r4.target);
+    assert_eq!(r4.moves, 0);
+    assert_eq!(log.borrow().moves.len(), before);
 }
 
 #[test]

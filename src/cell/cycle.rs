@@ -191,10 +191,8 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     aim: [f64; 2],
     /// whether this pick's looks at the marker fitted the rate factor yet
     fitted: bool,
-    /// objects whose pick failed in an earlier cycle, with how many looks in
-    /// a row missed them: left alone until they are missed [`FAILED_MISSES`]
-    /// times (the arm can hide a part from one look)
-    failed: Vec<(Sighting, u8)>,
+    /// objects whose pick failed in an earlier cycle
+    failed: Vec<FailedPart>,
     report: CycleReport,
     /// events queued by actions
     pending: Vec<Event>,
@@ -207,6 +205,11 @@ enum ServoStage {
     Approach,
     /// down at the part, fingers open around it, before they close
     Grasp,
+}
+
+/// Whether a sighting is (probably) the part seen as `f` in an earlier look.
+fn near_part(f: &Sighting, s: &Sighting) -> bool {
+    f.class == s.class && (f.x_cm - s.x_cm).hypot(f.y_cm - s.y_cm) < FAILED_RADIUS_CM
 }
 
 /// Why a chosen object cannot be planned.
@@ -230,6 +233,23 @@ pub const RATE_SMOOTHING: f64 = 0.5;
 /// Joint motor time since home (ms, summed over motors) below which a look
 /// says too little about the rates.
 pub const RATE_FIT_MIN_MS: u64 = 3000;
+
+/// A part whose pick failed: left alone while other parts can be picked;
+/// tried again when it is all that is left, until it has failed
+/// [`FAILED_CYCLES`] cycles; forgotten once [`FAILED_MISSES`] looks in a
+/// row miss it (the arm can hide a part from one look).
+#[derive(Debug, Clone)]
+struct FailedPart {
+    seen: Sighting,
+    /// looks in a row that did not see it
+    misses: u8,
+    /// cycles whose pick of it failed
+    fails: u8,
+}
+
+/// Cycles whose pick of a part may fail before it is left alone for good
+/// (each cycle tries it twice).
+pub const FAILED_CYCLES: u8 = 2;
 
 /// Looks in a row that must miss a failed object before it may be picked again.
 pub const FAILED_MISSES: u8 = 3;
@@ -430,14 +450,17 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                             self.report.timings.matching_ms = look.matching_ms;
                         }
                         // forget failed objects that are no longer there
-                        for (f, misses) in self.failed.iter_mut() {
+                        for FailedPart {
+                            seen: f, misses, ..
+                        } in self.failed.iter_mut()
+                        {
                             let seen = look.sightings.iter().any(|s| {
                                 s.class == f.class
                                     && (s.x_cm - f.x_cm).hypot(s.y_cm - f.y_cm) < FAILED_RADIUS_CM
                             });
                             *misses = if seen { 0 } else { *misses + 1 };
                         }
-                        self.failed.retain(|(_, m)| *m < FAILED_MISSES);
+                        self.failed.retain(|f| f.misses < FAILED_MISSES);
                         self.look = Some(look);
                         self.pending.push(Event::FrameCaptured);
                     }
@@ -467,7 +490,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             Action::ChooseObject => {
                 let c = self.candidates();
                 tracing::debug!(
-                    failed = ?self.failed.iter().map(|(f, m)| (f.class, f.x_cm, f.y_cm, *m)).collect::<Vec<_>>(),
+                    failed = ?self.failed.iter().map(|f| (f.seen.class, f.seen.x_cm, f.seen.y_cm, f.misses, f.fails)).collect::<Vec<_>>(),
                     candidates = ?c.iter().map(|f| (f.class, f.x_cm, f.y_cm)).collect::<Vec<_>>(),
                     "choosing"
                 );
@@ -512,7 +535,18 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 if outcome == Outcome::PickNotConfirmed
                     && let Some(c) = &self.chosen
                 {
-                    self.failed.push((c.clone(), 0));
+                    match self.failed.iter_mut().find(|f| near_part(&f.seen, c)) {
+                        Some(f) => {
+                            f.fails = f.fails.saturating_add(1);
+                            f.misses = 0;
+                            f.seen = c.clone();
+                        }
+                        None => self.failed.push(FailedPart {
+                            seen: c.clone(),
+                            misses: 0,
+                            fails: 1,
+                        }),
+                    }
                 }
                 r.target = self.chosen.clone();
                 r.skipped = self.skipped.clone();
@@ -534,7 +568,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         };
         let [px, py] = self.cfg.place_cm;
         let zone = self.cfg.cycle.place_zone_cm;
-        let mut v: Vec<Sighting> = look
+        let open: Vec<&Sighting> = look
             .sightings
             .iter()
             .filter(|s| (s.x_cm - px).hypot(s.y_cm - py) > zone)
@@ -542,15 +576,29 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 let near = |k: &Sighting| {
                     k.class == s.class && (k.x_cm - s.x_cm).hypot(k.y_cm - s.y_cm) < 1.0
                 };
-                let near_failed = |k: &Sighting| {
-                    k.class == s.class
-                        && (k.x_cm - s.x_cm).hypot(k.y_cm - s.y_cm) < FAILED_RADIUS_CM
-                };
                 !self.skipped.iter().any(|(k, _)| near(k))
-                    && !self.failed.iter().any(|(k, _)| near_failed(k))
             })
-            .cloned()
             .collect();
+        // parts whose pick failed wait until nothing else is left, and are
+        // left alone for good after FAILED_CYCLES failed cycles
+        let fresh = |s: &&&Sighting, max_fails: u8| {
+            !self
+                .failed
+                .iter()
+                .any(|f| f.fails >= max_fails && near_part(&f.seen, s))
+        };
+        let mut v: Vec<Sighting> = open
+            .iter()
+            .filter(|s| fresh(s, 1))
+            .map(|s| (*s).clone())
+            .collect();
+        if v.is_empty() {
+            v = open
+                .iter()
+                .filter(|s| fresh(s, FAILED_CYCLES))
+                .map(|s| (*s).clone())
+                .collect();
+        }
         let bx = self.cfg.table.base_x_cm;
         let by = self.cfg.table.base_y_cm;
         let d = |s: &Sighting| (s.x_cm - bx).hypot(s.y_cm - by);
