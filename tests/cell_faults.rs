@@ -673,7 +673,9 @@ fn noisy_link_cycles_run_every_move_exactly_once() {
 /// MOVE is ever run twice; the operator re-homes and the next cycle runs.
 #[test]
 fn noisy_link_with_the_shipped_retries_faults_only_when_they_run_out() {
-    let cycles = 10;
+    // enough cycles that the retries run out at least once whatever the
+    // cell's moves are (about one cycle in three or four did at 1 % noise)
+    let cycles = 30;
     let opts = LinkOptions::from_config(&cfg().serial);
     assert_eq!(opts.retries, 5);
     let mut rig = Rig::new(TWIN, NOISY, opts, None);
@@ -681,7 +683,7 @@ fn noisy_link_with_the_shipped_retries_faults_only_when_they_run_out() {
     let dev = lock_dev(&rig.dev);
     let c = dev.counters();
     let drive = rig.drive.borrow();
-    // this seed does run out of retries, so the fault path is exercised
+    // the retries do run out, so the fault path is exercised
     assert!(run.exhausted >= 1, "{:?}", run.outcomes);
     assert!(run.exhausted < cycles, "{:?}", run.outcomes);
     // none run twice, none that nobody sent; a MOVE missing on the device
