@@ -109,7 +109,9 @@ pub fn check_angle(
 
 /// Check that the object, turned `dev` off radial, fits the open gripper
 /// with the margin.
-fn check_fits(
+/// Whether a part of `class` turned `dev` from radial fits the opening with
+/// the grip margin.
+pub fn check_fits(
     grasp: &GraspConfig,
     gripper_cm: Range,
     class: &ObjectClass,

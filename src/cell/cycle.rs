@@ -477,12 +477,10 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 // parts seen outside the place zone: when all of them are
                 // left alone (a failed pick) the cycle ends as nothing
                 // pickable, not as nothing seen
-                let [px, py] = self.cfg.place_cm;
-                let zone = self.cfg.cycle.place_zone_cm;
                 let n = self.look.as_ref().map_or(0, |l| {
                     l.sightings
                         .iter()
-                        .filter(|s| (s.x_cm - px).hypot(s.y_cm - py) > zone)
+                        .filter(|s| self.outside_place_zone(s))
                         .count()
                 });
                 self.pending.push(Event::Located { count: n });
@@ -560,18 +558,22 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         None
     }
 
+    /// Whether a sighting lies outside the place zone (the bin is not picked).
+    fn outside_place_zone(&self, s: &Sighting) -> bool {
+        let [px, py] = self.cfg.place_cm;
+        (s.x_cm - px).hypot(s.y_cm - py) > self.cfg.cycle.place_zone_cm
+    }
+
     /// Sightings that may be picked: not in the place zone, not left alone
     /// this cycle, ordered by the configured policy.
     fn candidates(&self) -> Vec<Sighting> {
         let Some(look) = &self.look else {
             return Vec::new();
         };
-        let [px, py] = self.cfg.place_cm;
-        let zone = self.cfg.cycle.place_zone_cm;
         let open: Vec<&Sighting> = look
             .sightings
             .iter()
-            .filter(|s| (s.x_cm - px).hypot(s.y_cm - py) > zone)
+            .filter(|s| self.outside_place_zone(s))
             .filter(|s| {
                 let near = |k: &Sighting| {
                     k.class == s.class && (k.x_cm - s.x_cm).hypot(k.y_cm - s.y_cm) < 1.0
@@ -850,7 +852,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 Ok(None) => {
                     tracing::warn!(
                         step,
-                        "gripper marker not seen near ({:.1}, {:.1}, {:.1}) cm: the approach runs open loop",
+                        "gripper marker not seen near ({:.1}, {:.1}, {:.1}) cm: this look runs open loop (set marker.servo_steps = 0 if no marker is fitted)",
                         expect[0],
                         expect[1],
                         expect[2]
@@ -887,7 +889,6 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     "motor rate factor from the marker"
                 );
             }
-            self.report.rate_factor = self.rate_factor;
             // the tip is where the marker is seen, offset as the model says
             let seen = [fix.x_cm + tip.x - expect[0], fix.y_cm + tip.y - expect[1]];
             let err = [want.x - seen[0], want.y - seen[1]];

@@ -38,16 +38,10 @@ impl<T: Read + Write, C: Clock> LinkDriver<T, C> {
     }
 }
 
-/// Map a link error to what the cell must do about it (one mapping, in
-/// `link::driver`).
-pub fn drive_error(e: LinkError) -> DriveError {
-    DriveError::from(e)
-}
-
 impl<T: Read + Write, C: Clock> ArmDriver for LinkDriver<T, C> {
     fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError> {
         let mut link = self.link.borrow_mut();
-        let out = link.move_and_wait(*cmd).map_err(drive_error)?;
+        let out = link.move_and_wait(*cmd).map_err(DriveError::from)?;
         let port = || link.port_name().to_string();
         match out.why {
             DoneReason::Ok => Ok(out.actual_ms),
@@ -57,10 +51,10 @@ impl<T: Read + Write, C: Clock> ArmDriver for LinkDriver<T, C> {
         }
     }
     fn motors_off(&mut self) -> Result<(), DriveError> {
-        self.link.borrow_mut().stop().map_err(drive_error)
+        self.link.borrow_mut().stop().map_err(DriveError::from)
     }
     fn estop(&mut self) -> Result<(), DriveError> {
-        self.link.borrow_mut().estop().map_err(drive_error)
+        self.link.borrow_mut().estop().map_err(DriveError::from)
     }
 }
 

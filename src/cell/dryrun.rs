@@ -21,7 +21,7 @@ use super::cycle::{Cycle, CycleReport, CycleTimings};
 use super::drive::LinkDriver;
 use super::eyes::{CellLocalizer, LiveSimCamera, VisionEyes};
 use super::state::{CellState, Outcome};
-use crate::arm::grasp::across_cm;
+use crate::arm::grasp::check_fits;
 use crate::arm::motion::{MotorModel, PlanMode};
 use crate::config::{CellConfig, LocalizerKind};
 use crate::link::client::ConnectError;
@@ -171,14 +171,13 @@ pub const RADIAL_SPREAD_DEG: f64 = 15.0;
 /// still fits the opening and the angle tolerance holds, less a quarter for
 /// the localizer's angle error, at most [`RADIAL_SPREAD_DEG`].
 pub fn fit_spread_rad(cfg: &CellConfig) -> Vec<f64> {
-    let open = cfg.limits.gripper_cm.max;
     let cap = RADIAL_SPREAD_DEG
         .to_radians()
         .min(cfg.grasp.angle_tolerance_rad);
     cfg.classes
         .iter()
         .map(|c| {
-            let fits = |d: f64| across_cm(c, d) + cfg.grasp.grip_margin_cm <= open;
+            let fits = |d: f64| check_fits(&cfg.grasp, cfg.limits.gripper_cm, c, d).is_ok();
             if !fits(0.0) {
                 return 0.0;
             }

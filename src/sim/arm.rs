@@ -305,7 +305,7 @@ impl SimArm {
             return h.width_cm.min(before);
         }
         // once per close, as it begins
-        if before == self.open_at_move_start {
+        if before == self.open_at_move_start && tracing::enabled!(tracing::Level::DEBUG) {
             let tip = self.tip_table_cm();
             let base_dir = self.model.table.base_yaw_rad + self.true_joints().base_rad;
             let (sb, cb) = base_dir.sin_cos();
