@@ -13,8 +13,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use pickcell::config::CellConfig;
 use pickcell::sim::camera::Surface;
 use pickcell::vision::dataset::{
-    DATASET_FORMAT, Dataset, DatasetClass, DatasetIndex, FrameEntry, FrameLabel, GenerateOptions,
-    generate_sim, labelme_objects, scale_object, write_json,
+    DATASET_FORMAT, Dataset, DatasetIndex, FrameEntry, FrameLabel, GenerateOptions,
+    dataset_classes, generate_sim, labelme_objects, scale_object, write_json,
 };
 use pickcell::vision::eval::{Evaluator, Predicted, Truth};
 use pickcell::vision::sift::{SiftLocalizer, SiftOptions, load_database};
@@ -285,15 +285,7 @@ fn targets(a: TargetsArgs, cfg: &CellConfig) -> Result<ExitCode> {
 }
 
 fn import_labelme(src: &Path, a: &TargetsArgs, cfg: &CellConfig) -> Result<()> {
-    let classes: Vec<DatasetClass> = cfg
-        .classes
-        .iter()
-        .map(|c| DatasetClass {
-            name: c.name.clone(),
-            colour: c.colour,
-            symmetry_deg: c.symmetry_rad.to_degrees(),
-        })
-        .collect();
+    let classes = dataset_classes(cfg);
     let mut files: Vec<PathBuf> = std::fs::read_dir(src)
         .with_context(|| format!("--from-labelme {}", src.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))

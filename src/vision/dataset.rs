@@ -473,6 +473,18 @@ pub struct GenerateOptions {
     pub keep_frames: bool,
 }
 
+/// The config's classes as a dataset records them.
+pub fn dataset_classes(cfg: &CellConfig) -> Vec<DatasetClass> {
+    cfg.classes
+        .iter()
+        .map(|c| DatasetClass {
+            name: c.name.clone(),
+            colour: c.colour,
+            symmetry_deg: c.symmetry_rad.to_degrees(),
+        })
+        .collect()
+}
+
 /// The `pickcell dataset generate` command line (without `--out`) that
 /// repeats `opts`, every option spelt out. `None` when the options have no
 /// command line: pictures from several folders, or pictures mixed with
@@ -552,15 +564,7 @@ pub fn generate_sim(
         case: opts.case,
         ..opts.target
     };
-    let classes: Vec<DatasetClass> = cfg
-        .classes
-        .iter()
-        .map(|c| DatasetClass {
-            name: c.name.clone(),
-            colour: c.colour,
-            symmetry_deg: c.symmetry_rad.to_degrees(),
-        })
-        .collect();
+    let classes = dataset_classes(cfg);
     let colours: Vec<[u8; 3]> = classes.iter().map(|c| c.colour).collect();
     let mut subs = vec![
         "images".to_string(),
