@@ -3,9 +3,10 @@
 
 use std::sync::{Arc, Mutex};
 
+use pickcell::arm::ArmModel;
 use pickcell::arm::motion::MotorModel;
 use pickcell::cell::drive::LinkDriver;
-use pickcell::cell::measure::{RepeatSpec, calibrate_motors, repeatability};
+use pickcell::cell::measure::{CalibrationPlan, RepeatSpec, calibrate_motors, repeatability};
 use pickcell::config::CellConfig;
 use pickcell::link::client::{ArmLink, LinkOptions};
 use pickcell::link::clock::{Clock, VirtualClock};
@@ -67,7 +68,18 @@ fn motor_calibration_recovers_the_twins_true_parameters() {
         .clone();
     let mut probe = drv.sim_probe();
     let nominal = MotorModel::new(cfg.motors, cfg.limits);
-    let cal = calibrate_motors(&mut drv, &mut probe, &nominal, &cfg.home, |_| {}).unwrap();
+    let arm = ArmModel::from_config(&cfg);
+    let plan = CalibrationPlan::raised(&nominal.cfg);
+    let cal = calibrate_motors(
+        &mut drv,
+        &mut probe,
+        &arm,
+        &nominal,
+        &cfg.home,
+        &plan,
+        |_| {},
+    )
+    .unwrap();
     for i in 0..5 {
         let f = cal.fits[i];
         for (k, got) in [f.up_per_s, f.down_per_s].into_iter().enumerate() {

@@ -116,3 +116,82 @@ fn plan_prints_a_full_pick_and_place() {
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("grasp angle infeasible"));
 }
+
+#[test]
+fn calibrate_motors_by_the_marker_against_the_twin() {
+    let dir = std::env::temp_dir().join(format!("pickcell-cal-{}", std::process::id()));
+    let out_file = dir.join("motors.toml");
+    let out = pickcell(&[
+        "calibrate",
+        "motors",
+        "--sim",
+        "--seed",
+        "4",
+        "--speed",
+        "40",
+        "--probe",
+        "marker",
+        "--out",
+        out_file.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let j = json(&out);
+    assert_eq!(j["probe"], "marker");
+    let fits = j["fits"].as_array().unwrap();
+    assert_eq!(fits.len(), 5);
+    assert!(fits[..4].iter().all(|f| f["measured"] == true));
+    // the marker is on the hand: the fingers keep the config's timing
+    assert_eq!(fits[4]["measured"], false);
+    let rms = j["refinement"]["rms_px"].as_f64().unwrap();
+    assert!(rms < 3.0, "RMS {rms} px");
+    // the file it wrote is a motor model the other commands accept
+    let text = std::fs::read_to_string(&out_file).unwrap();
+    assert!(text.contains("[motors.wrist]"), "{text}");
+    let rep = pickcell(&[
+        "repeatability",
+        "--sim",
+        "--seed",
+        "4",
+        "--speed",
+        "40",
+        "--iterations",
+        "3",
+        "--motors",
+        out_file.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        rep.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rep.stderr)
+    );
+    assert_eq!(json(&rep)["errors_cm"].as_array().unwrap().len(), 3);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn calibrate_motors_refuses_what_cannot_work_before_moving() {
+    // the operator cannot type in joint angles
+    let out = pickcell(&["calibrate", "motors", "--sim", "--probe", "operator"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--probe operator"), "{err}");
+    // no such port: one line naming it
+    let out = pickcell(&[
+        "calibrate",
+        "motors",
+        "--port",
+        "/dev/null-no-such-port",
+        "--probe",
+        "marker",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.lines().count() == 1, "{err}");
+    assert!(err.contains("/dev/null-no-such-port"), "{err}");
+}

@@ -69,22 +69,20 @@ pub struct SimPoseProbe<T: Read + Write, C: Clock> {
 }
 
 impl<T: Read + Write, C: Clock> TipProbe for SimPoseProbe<T, C> {
-    fn tip_cm(&mut self) -> Result<[f64; 3], ProbeError> {
+    fn tip_cm(&mut self, _planned: &Joints) -> Result<[f64; 3], ProbeError> {
         let p = self.link.borrow_mut().sim_pose().map_err(probe_err)?;
         Ok(p.tip_um.map(|v| v as f64 / 10_000.0))
     }
 }
 
 impl<T: Read + Write, C: Clock> JointProbe for SimPoseProbe<T, C> {
-    fn joints(&mut self) -> Result<Joints, ProbeError> {
+    fn joint(&mut self, i: usize, _guess: &Joints) -> Result<f64, ProbeError> {
         let p = self.link.borrow_mut().sim_pose().map_err(probe_err)?;
         let d = p.joints_mdeg.map(|v| v as f64 / 1000.0);
-        Ok(Joints::from_deg(
-            d[0],
-            d[1],
-            d[2],
-            d[3],
-            p.gripper_um as f64 / 10_000.0,
-        ))
+        let j = Joints::from_deg(d[0], d[1], d[2], d[3], p.gripper_um as f64 / 10_000.0);
+        j.to_array()
+            .get(i)
+            .copied()
+            .ok_or_else(|| ProbeError(format!("there is no motor {i}")))
     }
 }

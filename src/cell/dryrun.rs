@@ -20,6 +20,8 @@ use serde::Serialize;
 use super::cycle::{Cycle, CycleReport, CycleTimings};
 use super::drive::LinkDriver;
 use super::eyes::{CellLocalizer, LiveSimCamera, VisionEyes};
+use super::marker_cal::{MarkerProbe, marker_plan};
+use super::measure::{CalibrationPlan, JointProbe};
 use super::state::{CellState, Outcome};
 use crate::arm::grasp::check_fits;
 use crate::arm::motion::{MotorModel, PlanMode};
@@ -69,6 +71,9 @@ pub struct DryRunOptions {
     pub rehome: bool,
     /// measure the twin's motors first (`calibrate motors`) and use that model
     pub calibrate_motors: bool,
+    /// measure them by the gripper marker through the simulated camera, as
+    /// on a real arm (false: by `SIM POSE`)
+    pub calibrate_by_marker: bool,
     /// classes scattered on the table (indices into the config's classes);
     /// empty: all
     pub classes: Vec<usize>,
@@ -243,10 +248,39 @@ pub fn dry_run(
         let nominal = motors
             .clone()
             .unwrap_or_else(|| MotorModel::new(cfg.motors, cfg.limits));
-        let mut probe = driver.sim_probe();
-        let cal =
-            super::measure::calibrate_motors(&mut driver, &mut probe, &nominal, &cfg.home, |_| {})
-                .map_err(|e| DryRunError::Setting(format!("motor calibration: {e}")))?;
+        let arm = crate::arm::ArmModel::from_config(cfg);
+        let failed = |e: super::measure::MeasureError| {
+            DryRunError::Setting(format!("motor calibration: {e}"))
+        };
+        let (mut probe, plan): (Box<dyn JointProbe>, CalibrationPlan) = if opts.calibrate_by_marker
+        {
+            // a second view of the same camera, with its own sensor noise
+            let frames = LiveSimCamera::new(
+                SimCamera::for_cell(cfg, opts.camera_seed)?,
+                handle.cell.clone(),
+                opts.seed ^ 0x3A7C,
+            );
+            let plan = marker_plan(cfg, &eyes.map, &nominal.cfg).map_err(failed)?;
+            (
+                Box::new(MarkerProbe::new(cfg, frames, eyes.map.clone())),
+                plan,
+            )
+        } else {
+            (
+                Box::new(driver.sim_probe()),
+                CalibrationPlan::raised(&nominal.cfg),
+            )
+        };
+        let cal = super::measure::calibrate_motors(
+            &mut driver,
+            &mut probe,
+            &arm,
+            &nominal,
+            &cfg.home,
+            &plan,
+            |_| {},
+        )
+        .map_err(failed)?;
         motors = Some(MotorModel::new(cal.apply(&nominal.cfg), cfg.limits));
         // the operator puts the arm back at home after calibrating
         lock(&handle.cell).arm.set_joints(cfg.home);

@@ -8,11 +8,11 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use super::cycle::{Eyes, EyesError, Look, MarkerFix, Sighting};
-use crate::config::CellConfig;
+use crate::config::{CellConfig, MarkerConfig};
 use crate::sim::arm::SimCell;
 use crate::sim::camera::SimCamera;
 use crate::vision::calibration::TableMap;
-use crate::vision::marker::{MarkerSearch, find_marker};
+use crate::vision::marker::{MarkerBlob, MarkerSearch, find_marker};
 use crate::vision::sift::SiftLocalizer;
 use crate::vision::{Detection, Frame, FrameSource, Localizer, VisionError};
 
@@ -95,17 +95,6 @@ impl<F: FrameSource> VisionEyes<F> {
     }
 }
 
-/// The next frame, or why there is none.
-fn next_frame<F: FrameSource>(source: &mut F) -> Result<Frame, EyesError> {
-    match source.next_frame() {
-        Ok(Some(f)) => Ok(f),
-        Ok(None) => Err(EyesError::Camera(
-            "the frame source has no more frames".into(),
-        )),
-        Err(e) => Err(EyesError::Camera(e.to_string())),
-    }
-}
-
 impl<F: FrameSource> Eyes for VisionEyes<F> {
     fn look(&mut self) -> Result<Look, EyesError> {
         let t0 = Instant::now();
@@ -130,24 +119,7 @@ impl<F: FrameSource> Eyes for VisionEyes<F> {
 
     fn find_marker(&mut self, expect_cm: [f64; 3]) -> Result<Option<MarkerFix>, EyesError> {
         let frame = next_frame(&mut self.source)?;
-        let Some(near) = self.map.project(expect_cm) else {
-            return Ok(None);
-        };
-        let mk = &self.cfg.marker;
-        // the ball's expected size in the picture; a third of it must show
-        let r_px = self.map.camera.fx * mk.radius_cm / self.map.distance_cm(expect_cm).max(1.0);
-        let min_area = (std::f64::consts::PI * r_px * r_px / 3.0).max(4.0) as usize;
-        let bytes = frame
-            .bgr_bytes()
-            .map_err(|e| EyesError::Camera(e.to_string()))?;
-        let search = MarkerSearch {
-            colour: mk.colour,
-            near_px: near,
-            search_px: mk.search_px,
-            min_area_px: min_area,
-        };
-        let (w, h) = (frame.width_px() as usize, frame.height_px() as usize);
-        let Some(blob) = find_marker(&bytes, w, h, &search) else {
+        let Some(blob) = marker_blob(&frame, &self.map, &self.cfg.marker, expect_cm)? else {
             return Ok(None);
         };
         Ok(self
@@ -158,6 +130,46 @@ impl<F: FrameSource> Eyes for VisionEyes<F> {
                 y_cm: y,
                 center_px: blob.center_px,
             }))
+    }
+}
+
+/// The gripper marker in a frame, looked for around where the table point
+/// `expect_cm` shows (the ball's centre as dead reckoning puts it); `None`
+/// when that point is behind the camera or no blob of the ball's colour and
+/// at least a third of its expected size is there.
+pub fn marker_blob(
+    frame: &Frame,
+    map: &TableMap,
+    mk: &MarkerConfig,
+    expect_cm: [f64; 3],
+) -> Result<Option<MarkerBlob>, EyesError> {
+    let Some(near) = map.project(expect_cm) else {
+        return Ok(None);
+    };
+    // the ball's expected size in the picture; a third of it must show
+    let r_px = map.camera.fx * mk.radius_cm / map.distance_cm(expect_cm).max(1.0);
+    let min_area = (std::f64::consts::PI * r_px * r_px / 3.0).max(4.0) as usize;
+    let bytes = frame
+        .bgr_bytes()
+        .map_err(|e| EyesError::Camera(e.to_string()))?;
+    let search = MarkerSearch {
+        colour: mk.colour,
+        near_px: near,
+        search_px: mk.search_px,
+        min_area_px: min_area,
+    };
+    let (w, h) = (frame.width_px() as usize, frame.height_px() as usize);
+    Ok(find_marker(&bytes, w, h, &search))
+}
+
+/// The next frame, or why there is none.
+pub fn next_frame<F: FrameSource + ?Sized>(source: &mut F) -> Result<Frame, EyesError> {
+    match source.next_frame() {
+        Ok(Some(f)) => Ok(f),
+        Ok(None) => Err(EyesError::Camera(
+            "the frame source has no more frames".into(),
+        )),
+        Err(e) => Err(EyesError::Camera(e.to_string())),
     }
 }
 

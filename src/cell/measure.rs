@@ -12,18 +12,109 @@ use nalgebra::Point3;
 use serde::Serialize;
 
 use super::cycle::{ArmDriver, DriveError};
-use crate::arm::motion::{JointState, JointTracker, MotionError, MotorModel, PlanMode};
+use crate::arm::motion::{
+    JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
+};
 use crate::arm::{ArmModel, IkError, Joints, MOTORS};
 use crate::config::{CellConfig, MotorModelConfig, MotorRate};
 
 /// Measures where the gripper tip is (table frame, cm).
 pub trait TipProbe {
-    fn tip_cm(&mut self) -> Result<[f64; 3], ProbeError>;
+    /// The tip now; `planned` is the pose the arm was sent to (a camera
+    /// looks for the marker where that pose puts it).
+    fn tip_cm(&mut self, planned: &Joints) -> Result<[f64; 3], ProbeError>;
 }
 
 /// Measures the arm's joint angles (rad; gripper cm).
 pub trait JointProbe {
-    fn joints(&mut self) -> Result<Joints, ProbeError>;
+    /// Joint `i` now; `guess` is where dead reckoning puts the whole arm
+    /// (a camera fits joint `i` with the others held at their guesses).
+    fn joint(&mut self, i: usize, guess: &Joints) -> Result<f64, ProbeError>;
+    /// Whether joint `i` can be measured at all (a marker on the hand does
+    /// not see the fingers open).
+    fn measures(&self, _i: usize) -> bool {
+        true
+    }
+    /// The pixel the last [`JointProbe::joint`] saw, for a camera probe.
+    fn last_px(&self) -> Option<[f64; 2]> {
+        None
+    }
+    /// Refine the pulse fits from the whole record of the calibration (what
+    /// ran and what was seen, in order, from `start`); `None` when this
+    /// probe has nothing to add.
+    fn refine(
+        &self,
+        _start: &Joints,
+        _record: &[CalEvent],
+        _base: &MotorModelConfig,
+        _fits: &mut [MotorFit; MOTORS],
+    ) -> Option<Refinement> {
+        None
+    }
+}
+
+/// One step of the calibration's record.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CalEvent {
+    /// a MOVE as the device reports it ran (signed ms per motor)
+    Ran(MotorCommand),
+    /// the marker seen at this pixel
+    Seen([f64; 2]),
+}
+
+/// What a refinement over the whole record did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Refinement {
+    pub sightings: usize,
+    /// RMS distance (px) between the seen marker and where the refined
+    /// model puts it, replaying the record from home
+    pub rms_px: f64,
+}
+
+/// Replay a record with a motor model from `start`, calling `seen` with
+/// the dead-reckoned joints at each sighting; the final state.
+pub fn replay(
+    model: &MotorModel,
+    start: &Joints,
+    record: &[CalEvent],
+    mut seen: impl FnMut(&Joints, [f64; 2]),
+) -> JointState {
+    let tracker = JointTracker::new(model.clone());
+    let mut state = JointState::at(*start);
+    for e in record {
+        match e {
+            CalEvent::Ran(cmd) => state = tracker.apply(&state, cmd),
+            CalEvent::Seen(px) => seen(&state.joints, *px),
+        }
+    }
+    state
+}
+
+impl<T: TipProbe + ?Sized> TipProbe for Box<T> {
+    fn tip_cm(&mut self, planned: &Joints) -> Result<[f64; 3], ProbeError> {
+        (**self).tip_cm(planned)
+    }
+}
+
+impl<T: JointProbe + ?Sized> JointProbe for Box<T> {
+    fn joint(&mut self, i: usize, guess: &Joints) -> Result<f64, ProbeError> {
+        (**self).joint(i, guess)
+    }
+    fn measures(&self, i: usize) -> bool {
+        (**self).measures(i)
+    }
+    fn last_px(&self) -> Option<[f64; 2]> {
+        (**self).last_px()
+    }
+    fn refine(
+        &self,
+        start: &Joints,
+        record: &[CalEvent],
+        base: &MotorModelConfig,
+        fits: &mut [MotorFit; MOTORS],
+    ) -> Option<Refinement> {
+        (**self).refine(start, record, base, fits)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -48,6 +139,10 @@ pub enum MeasureError {
     Probe(#[from] ProbeError),
     #[error("{joint}: calibration pulse moved {moved_deg:.2} deg, too little to measure")]
     NoMotion { joint: &'static str, moved_deg: f64 },
+    #[error(transparent)]
+    Path(#[from] crate::arm::path::PathError),
+    #[error("motor calibration by the marker: {0}")]
+    NoPose(String),
 }
 
 /// Result of the repeatability test.
@@ -65,20 +160,27 @@ pub struct Repeatability {
 
 /// Drive a plan from the dead-reckoned state to a target, updating the state
 /// from what the device reports it ran.
+/// The move is split into legs that keep the fingertips off the table
+/// ([`crate::arm::path::legs`]).
 pub fn drive_to<D: ArmDriver>(
     driver: &mut D,
+    arm: &ArmModel,
     motors: &MotorModel,
     state: &mut JointState,
     target: &Joints,
     mode: PlanMode,
-) -> Result<(), MeasureError> {
+) -> Result<Vec<MotorCommand>, MeasureError> {
     let tracker = JointTracker::new(motors.clone());
-    let plan = motors.plan(state, target, mode)?;
-    for cmd in &plan.moves {
-        let ran = driver.run_move(cmd)?;
-        *state = tracker.apply(state, &ran);
+    let mut ran_all = Vec::new();
+    for leg in crate::arm::path::legs(arm, motors, state, target, mode)? {
+        let plan = motors.plan(state, &leg, mode)?;
+        for cmd in &plan.moves {
+            let ran = driver.run_move(cmd)?;
+            *state = tracker.apply(state, &ran);
+            ran_all.push(ran);
+        }
     }
-    Ok(())
+    Ok(ran_all)
 }
 
 /// What the repeatability test does.
@@ -125,13 +227,27 @@ pub fn repeatability<D: ArmDriver, P: TipProbe>(
     let mut achieved = Vec::new();
     let mut errors = Vec::new();
     for i in 0..iterations {
-        drive_to(driver, motors, &mut state, &target, PlanMode::Concurrent)?;
-        let t = probe.tip_cm()?;
+        drive_to(
+            driver,
+            &model,
+            motors,
+            &mut state,
+            &target,
+            PlanMode::Concurrent,
+        )?;
+        let t = probe.tip_cm(&target)?;
         let e = (t[0] - target_cm[0]).hypot(t[1] - target_cm[1]);
         achieved.push(t);
         errors.push(e);
         progress(i + 1, e);
-        drive_to(driver, motors, &mut state, &cfg.home, PlanMode::Concurrent)?;
+        drive_to(
+            driver,
+            &model,
+            motors,
+            &mut state,
+            &cfg.home,
+            PlanMode::Concurrent,
+        )?;
     }
     let n = errors.len().max(1) as f64;
     Ok(Repeatability {
@@ -156,21 +272,31 @@ pub struct MotorFit {
     pub lag_down_ms: f64,
     /// travel lost on reversal (rad or cm)
     pub backlash: f64,
+    /// false: the probe cannot measure this motor and these are the
+    /// nominal values, kept
+    pub measured: bool,
 }
 
 /// Result of the motor calibration.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MotorCalibration {
     pub fits: [MotorFit; MOTORS],
-    /// a single start lag for the model: the mean over motors and directions
+    /// a single start lag for the model: the mean over the measured motors
+    /// and directions
     pub start_lag_ms: f64,
+    /// the probe's refinement over the whole record, if it made one
+    pub refinement: Option<Refinement>,
 }
 
 impl MotorCalibration {
-    /// The motor model config with the measured values.
+    /// The motor model config with the measured values (motors that were
+    /// not measured keep the base's).
     pub fn apply(&self, base: &MotorModelConfig) -> MotorModelConfig {
         let mut m = *base;
         for i in 0..MOTORS {
+            if !self.fits[i].measured {
+                continue;
+            }
             m.rates[i] = MotorRate {
                 up_per_s: self.fits[i].up_per_s,
                 down_per_s: self.fits[i].down_per_s,
@@ -183,8 +309,9 @@ impl MotorCalibration {
     }
 }
 
-/// Where the motor calibration runs its pulses: upper arm up, forearm up,
-/// wrist bent down 40 deg (room both ways for every joint, far from the table).
+/// Where the motor calibration with `SIM POSE` runs its pulses: upper arm
+/// up, forearm up, wrist bent down 40 deg (room both ways for every joint,
+/// far from the table).
 pub const CALIBRATION_POSE: Joints = Joints {
     base_rad: 0.0,
     shoulder_rad: std::f64::consts::FRAC_PI_2,
@@ -193,102 +320,233 @@ pub const CALIBRATION_POSE: Joints = Joints {
     gripper_cm: 2.0,
 };
 
-/// Travel of the calibration pulses per motor (rad; gripper cm): take-up
-/// (beyond twice the nominal backlash), short and long. From home every
-/// joint has room for their sum both ways.
-fn pulse_travel(i: usize, nominal: &MotorModelConfig) -> [f64; 3] {
-    if i < 4 {
+/// Where and how far the calibration pulses run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CalibrationPlan {
+    /// per motor: the pose its pulses start from
+    pub poses: [Joints; MOTORS],
+    /// per motor: take-up, short and long travel (rad; gripper cm)
+    pub travel: [[f64; 3]; MOTORS],
+}
+
+impl CalibrationPlan {
+    /// Pulses from `poses`: take-up beyond twice the nominal backlash,
+    /// short 4 deg, long `long_deg` per rotary joint (30 with `SIM POSE`,
+    /// which measures anywhere).
+    pub fn new(poses: [Joints; MOTORS], long_deg: [f64; 4], nominal: &MotorModelConfig) -> Self {
         let d = std::f64::consts::PI / 180.0;
-        [2.0 * nominal.rates[i].backlash + 2.0 * d, 4.0 * d, 30.0 * d]
-    } else {
-        [0.3, 0.4, 1.2]
+        let mut travel = [[0.3, 0.4, 1.2]; MOTORS];
+        for (i, t) in travel.iter_mut().enumerate().take(4) {
+            *t = [
+                2.0 * nominal.rates[i].backlash + 2.0 * d,
+                4.0 * d,
+                long_deg[i] * d,
+            ];
+        }
+        CalibrationPlan { poses, travel }
+    }
+
+    /// The plan for `SIM POSE`: every motor from [`CALIBRATION_POSE`].
+    pub fn raised(nominal: &MotorModelConfig) -> Self {
+        CalibrationPlan::new([CALIBRATION_POSE; MOTORS], [30.0; 4], nominal)
+    }
+
+    /// How far joint `i` goes from the pose during its pulses (below, above;
+    /// nominal travel): the + pulses run first, so it reaches take-up +
+    /// short + long above, and long below after the - pulses.
+    pub fn excursion(&self, i: usize) -> (f64, f64) {
+        let [t, s, l] = self.travel[i];
+        (-l, t + s + l)
+    }
+
+    /// Pulse lengths (ms) for motor `i` running `dir` (+1 / -1), from the
+    /// nominal model, so that each direction travels about the same.
+    pub fn pulses_ms(&self, i: usize, dir: i32, nominal: &MotorModelConfig) -> [i32; 3] {
+        let r = if dir > 0 {
+            nominal.rates[i].up_per_s
+        } else {
+            nominal.rates[i].down_per_s
+        };
+        self.travel[i].map(|t| (nominal.rates[i].lag_ms + t / r * 1000.0).round() as i32)
     }
 }
 
-/// Pulse lengths (ms) for motor `i` running `dir` (+1 / -1), from the
-/// nominal model, so that each direction travels about the same.
-pub fn pulses_ms(i: usize, dir: i32, nominal: &MotorModelConfig) -> [i32; 3] {
-    let r = if dir > 0 {
-        nominal.rates[i].up_per_s
-    } else {
-        nominal.rates[i].down_per_s
+/// Where dead reckoning puts joint `i` after `ms` of on-time (nominal rate,
+/// backlash ignored): only a guess for the probe.
+fn predicted(nominal: &MotorModelConfig, i: usize, from: f64, ms: i32) -> f64 {
+    let r = &nominal.rates[i];
+    let rate = if ms > 0 { r.up_per_s } else { r.down_per_s };
+    let on = (ms.unsigned_abs() as f64 - r.lag_ms).max(0.0);
+    from + ms.signum() as f64 * rate * on / 1000.0
+}
+
+/// The model dead reckoning uses during the calibration: what has been
+/// measured so far, and once a probe has refined, its refit of the motors
+/// not yet pulsed too.
+fn tracking_model(fits: &[MotorFit; MOTORS], refined: bool, nominal: &MotorModel) -> MotorModel {
+    let mut f = *fits;
+    if refined {
+        for m in f.iter_mut().take(4) {
+            m.measured = true;
+        }
+    }
+    let so_far = MotorCalibration {
+        fits: f,
+        start_lag_ms: nominal.cfg.start_lag_ms,
+        refinement: None,
     };
-    pulse_travel(i, nominal).map(|t| (nominal.rates[i].lag_ms + t / r * 1000.0).round() as i32)
+    MotorModel::new(so_far.apply(&nominal.cfg), nominal.limits)
 }
 
-fn pulse<D: ArmDriver, P: JointProbe>(
-    driver: &mut D,
-    probe: &mut P,
-    i: usize,
-    ms: i32,
-) -> Result<f64, MeasureError> {
-    let before = probe.joints()?.to_array()[i];
-    let mut cmd = [0; MOTORS];
-    cmd[i] = ms;
-    driver.run_move(&cmd)?;
-    let after = probe.joints()?.to_array()[i];
-    Ok(after - before)
+/// Runs pulses on one motor and measures the joint after each.
+struct Pulser<'a, D, P> {
+    driver: &'a mut D,
+    probe: &'a mut P,
+    nominal: &'a MotorModelConfig,
+    /// the arm as last measured (joint under test) and dead-reckoned (others)
+    est: Joints,
+    /// everything that ran and was seen, in order
+    log: Vec<CalEvent>,
 }
 
-/// Calibrate every motor: for each direction, a take-up pulse, then a short
-/// and a long pulse give rate (difference of travel over difference of time)
-/// and lag (time axis intercept); a reversal after the long pulse, compared
-/// with the travel the fitted rate and lag predict, gives the backlash. The
-/// arm is returned to its start pose between joints and must start at home
-/// (where every joint has room both ways).
+impl<D: ArmDriver, P: JointProbe> Pulser<'_, D, P> {
+    fn set(&mut self, i: usize, v: f64) {
+        let mut a = self.est.to_array();
+        a[i] = v;
+        self.est = Joints::from_array(a);
+    }
+
+    fn measure(&mut self, i: usize) -> Result<f64, MeasureError> {
+        let v = self.probe.joint(i, &self.est)?;
+        if let Some(px) = self.probe.last_px() {
+            self.log.push(CalEvent::Seen(px));
+        }
+        self.set(i, v);
+        Ok(v)
+    }
+
+    fn run(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, MeasureError> {
+        let ran = self.driver.run_move(cmd)?;
+        self.log.push(CalEvent::Ran(ran));
+        Ok(ran)
+    }
+
+    /// Run `ms` on motor `i`; the signed travel measured.
+    fn pulse(&mut self, i: usize, ms: i32) -> Result<f64, MeasureError> {
+        let before = self.est.to_array()[i];
+        let mut cmd = [0; MOTORS];
+        cmd[i] = ms;
+        let ran = self.run(&cmd)?;
+        self.set(i, predicted(self.nominal, i, before, ran[i]));
+        Ok(self.measure(i)? - before)
+    }
+}
+
+/// Calibrate every motor the probe can measure: for each direction, a
+/// take-up pulse, then a short and a long pulse give rate (difference of
+/// travel over difference of time) and lag (time axis intercept); a reversal
+/// after the long pulse, compared with the travel the fitted rate and lag
+/// predict, gives the backlash. The arm starts at home, goes to each motor's
+/// pose in the plan (with what has been measured so far), is returned there
+/// after its pulses and ends at home again (driven there with the measured
+/// model).
 pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
     driver: &mut D,
     probe: &mut P,
+    arm: &ArmModel,
     nominal_model: &MotorModel,
     home: &Joints,
+    plan: &CalibrationPlan,
     mut progress: impl FnMut(&str),
 ) -> Result<MotorCalibration, MeasureError> {
-    // Pulses run from a pose with the arm raised, so that no joint meets the
-    // table or an end stop; the arm goes there and back with the nominal model.
-    let mut state = JointState::at(*home);
-    drive_to(
-        driver,
-        nominal_model,
-        &mut state,
-        &CALIBRATION_POSE,
-        PlanMode::Concurrent,
-    )?;
     let nominal = &nominal_model.cfg;
     let names = crate::config::MOTOR_NAMES;
-    let mut fits = [MotorFit {
+    let mut fits = [0; MOTORS].map(|_| MotorFit {
         up_per_s: 0.0,
         down_per_s: 0.0,
         lag_up_ms: 0.0,
         lag_down_ms: 0.0,
         backlash: 0.0,
-    }; MOTORS];
+        measured: false,
+    });
+    for (i, r) in nominal.rates.iter().enumerate() {
+        fits[i] = MotorFit {
+            up_per_s: r.up_per_s,
+            down_per_s: r.down_per_s,
+            lag_up_ms: r.lag_ms,
+            lag_down_ms: r.lag_ms,
+            backlash: r.backlash,
+            measured: false,
+        };
+    }
+    let mut p = Pulser {
+        driver,
+        probe,
+        nominal,
+        est: *home,
+        log: Vec::new(),
+    };
+    let mut state = JointState::at(*home);
+    let mut refined = false;
     for i in 0..MOTORS {
+        if !p.probe.measures(i) {
+            progress(&format!("{} (not measurable: nominal kept)", names[i]));
+            continue;
+        }
         progress(names[i]);
+        // to this motor's pose with what has been measured so far
+        if i == 0 || plan.poses[i] != plan.poses[i - 1] {
+            let model = tracking_model(&fits, refined, nominal_model);
+            state.joints = p.est;
+            let ran = drive_to(
+                p.driver,
+                arm,
+                &model,
+                &mut state,
+                &plan.poses[i],
+                PlanMode::Concurrent,
+            )?;
+            p.log.extend(ran.into_iter().map(CalEvent::Ran));
+            p.est = state.joints;
+        }
         let mut rate = [0.0; 2];
         let mut lag = [0.0; 2];
         let mut backlash = Vec::new();
-        let start = probe.joints()?.to_array()[i];
+        let start = p.measure(i)?;
         let mut longs = [0i32; 2];
         for (k, dir) in [1i32, -1].into_iter().enumerate() {
-            let [take_up, short, long] = pulses_ms(i, dir, nominal);
+            let [take_up, short, long] = plan.pulses_ms(i, dir, nominal);
             // the reversal pulse after the long one runs the other way
-            let rev = pulses_ms(i, -dir, nominal)[2];
+            let rev = plan.pulses_ms(i, -dir, nominal)[2];
             longs[1 - k] = rev;
             // take up backlash in this direction
-            pulse(driver, probe, i, dir * take_up)?;
-            let d1 = pulse(driver, probe, i, dir * short)?.abs();
-            let d2 = pulse(driver, probe, i, dir * long)?.abs();
-            if d2 - d1 <= 1e-6 {
+            p.pulse(i, dir * take_up)?;
+            let d1 = p.pulse(i, dir * short)?.abs();
+            let d2 = p.pulse(i, dir * long)?.abs();
+            let [_, t_short, t_long] = plan.travel[i];
+            if d2 < 0.25 * t_long {
                 return Err(MeasureError::NoMotion {
                     joint: names[i],
                     moved_deg: if i < 4 { d2.to_degrees() } else { d2 },
                 });
             }
-            let r = (d2 - d1) / ((long - short) as f64 / 1000.0);
+            let nominal_rate = if dir > 0 {
+                nominal.rates[i].up_per_s
+            } else {
+                nominal.rates[i].down_per_s
+            };
+            // A camera that sees this joint poorly may not tell the two
+            // pulses apart: start from the nominal rate (its refinement fits
+            // every sighting at once).
+            let r = if d2 - d1 > 0.25 * (t_long - t_short) {
+                (d2 - d1) / ((long - short) as f64 / 1000.0)
+            } else {
+                nominal_rate
+            };
             rate[k] = r;
             lag[k] = (short as f64 - d1 / r * 1000.0).max(0.0);
             // reverse: the first pulse the other way loses the backlash
-            let back = pulse(driver, probe, i, -dir * rev)?.abs();
+            let back = p.pulse(i, -dir * rev)?.abs();
             backlash.push((back, -dir));
         }
         // Each reversal pulse ran the *other* direction, whose rate and lag we
@@ -306,10 +564,11 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
             lag_up_ms: lag[0],
             lag_down_ms: lag[1],
             backlash: bl,
+            measured: true,
         };
         // Return the joint to where it started with the fitted model (the
         // last pulse ran +, so a move back - pays the backlash).
-        let now = probe.joints()?.to_array()[i];
+        let now = p.est.to_array()[i];
         let delta = start - now;
         let k = if delta > 0.0 { 0 } else { 1 };
         let mut ms = lag[k] + delta.abs() / rate[k] * 1000.0;
@@ -320,15 +579,54 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         if delta.abs() > 1e-4 && ms > 0 {
             let mut cmd = [0; MOTORS];
             cmd[i] = if delta > 0.0 { ms } else { -ms };
-            driver.run_move(&cmd)?;
+            p.run(&cmd)?;
+            p.set(i, start);
+            p.measure(i)?;
+        }
+        // the motor last ran towards its start
+        state.last_dir[i] = if delta > 0.0 { 1 } else { -1 };
+        // A camera probe refits the motors so far to all it has seen: the
+        // replay then says where the arm is better than the pulse fits did,
+        // and the next pose is reached closer to plan.
+        // (It refits the motors not yet pulsed as well, from the moves to the
+        // poses: left at nominal, their errors would be blamed on the others.)
+        if p.probe.refine(home, &p.log, nominal, &mut fits).is_some() {
+            refined = true;
+            let model = tracking_model(&fits, refined, nominal_model);
+            state = replay(&model, home, &p.log, |_, _| {});
+            p.est = state.joints;
         }
     }
+    let refinement = p.probe.refine(home, &p.log, nominal, &mut fits);
     let lags: Vec<f64> = fits
         .iter()
+        .filter(|f| f.measured)
         .flat_map(|f| [f.lag_up_ms, f.lag_down_ms])
         .collect();
-    Ok(MotorCalibration {
-        start_lag_ms: lags.iter().sum::<f64>() / lags.len() as f64,
+    let cal = MotorCalibration {
+        start_lag_ms: if lags.is_empty() {
+            nominal.start_lag_ms
+        } else {
+            lags.iter().sum::<f64>() / lags.len() as f64
+        },
         fits,
-    })
+        refinement,
+    };
+    // Home again with what was learnt, from where the record puts the arm
+    // with it (or, without a record, where the last measurements put it).
+    let measured = MotorModel::new(cal.apply(nominal), nominal_model.limits);
+    if refinement.is_some() {
+        state = replay(&measured, home, &p.log, |_, _| {});
+    } else {
+        state.joints = p.est;
+    }
+    drive_to(
+        p.driver,
+        arm,
+        &measured,
+        &mut state,
+        home,
+        PlanMode::Concurrent,
+    )?;
+    Ok(cal)
 }

@@ -5,5 +5,6 @@ pub mod cycle;
 pub mod drive;
 pub mod dryrun;
 pub mod eyes;
+pub mod marker_cal;
 pub mod measure;
 pub mod state;

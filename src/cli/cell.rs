@@ -13,10 +13,14 @@ use clap::Args;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
+use pickcell::arm::ArmModel;
+use pickcell::arm::Joints;
 use pickcell::arm::motion::MotorModel;
 use pickcell::cell::drive::LinkDriver;
+use pickcell::cell::marker_cal::{MarkerProbe, marker_plan};
 use pickcell::cell::measure::{
-    MotorCalibration, ProbeError, RepeatSpec, TipProbe, calibrate_motors, repeatability,
+    CalibrationPlan, JointProbe, MotorCalibration, ProbeError, RepeatSpec, TipProbe,
+    calibrate_motors, repeatability,
 };
 use pickcell::config::{CellConfig, MOTOR_NAMES, MotorModelConfig};
 use pickcell::link::client::{connect_serial, connect_tty};
@@ -159,11 +163,132 @@ fn round3(v: f64) -> f64 {
     (v * 1000.0).round() / 1000.0
 }
 
+/// How the arm's pose is measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ProbeKind {
+    /// SIMULATOR ONLY: the twin's true pose (`SIM POSE`)
+    Pose,
+    /// the gripper marker seen by the calibrated camera (docs/marker.md)
+    Marker,
+    /// the operator measures the tip and types it in (repeatability only)
+    Operator,
+}
+
+/// How the dry run's motor calibration measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DryRunProbe {
+    /// the gripper marker through the simulated camera, as on a real arm
+    Marker,
+    /// SIMULATOR ONLY: the twin's true pose
+    Pose,
+}
+
+/// `--probe`, else SIM POSE with `--sim` and the marker on a real port.
+fn probe_kind(t: &ArmTarget, arg: Option<ProbeKind>) -> ProbeKind {
+    arg.unwrap_or(if t.sim {
+        ProbeKind::Pose
+    } else {
+        ProbeKind::Marker
+    })
+}
+
+/// A probe of either kind.
+pub trait ArmProbe: JointProbe + TipProbe {}
+impl<T: JointProbe + TipProbe> ArmProbe for T {}
+
+/// The camera for the marker: the simulated one looking at the twin with
+/// `--sim`, else `--camera` or the config's camera.
+fn marker_frames(
+    cfg: &CellConfig,
+    arm: &Arm,
+    camera: Option<&str>,
+    seed: u64,
+) -> Result<Box<dyn pickcell::vision::FrameSource>> {
+    if let Some(h) = &arm.sim {
+        let cam = pickcell::sim::camera::SimCamera::for_cell(cfg, 1)?;
+        return Ok(Box::new(pickcell::cell::eyes::LiveSimCamera::new(
+            cam,
+            h.cell.clone(),
+            seed,
+        )));
+    }
+    open_frames(cfg, camera)
+}
+
+/// A camera by `--camera` (index, /dev/video* path, or pictures), else the
+/// config's `[camera]`; the simulated camera cannot look at a device in
+/// another process.
+pub fn open_frames(
+    cfg: &CellConfig,
+    camera: Option<&str>,
+) -> Result<Box<dyn pickcell::vision::FrameSource>> {
+    use pickcell::config::CameraSource;
+    use pickcell::vision::source::{Camera, CameraDevice, ImageFiles, open_configured_camera};
+    Ok(match camera {
+        Some(s) if !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) => {
+            Box::new(Camera::open(
+                CameraDevice::Index(s.parse()?),
+                cfg.camera.width_px,
+                cfg.camera.height_px,
+            )?)
+        }
+        Some(s) if s.starts_with("/dev/") => Box::new(Camera::open(
+            CameraDevice::Path(PathBuf::from(s)),
+            cfg.camera.width_px,
+            cfg.camera.height_px,
+        )?),
+        Some(s) => Box::new(ImageFiles::open(s)?),
+        None => match cfg.camera.source {
+            CameraSource::Sim => bail!(
+                "{}: camera.source is `sim`, which cannot look at a device in another process: give a real camera (--camera N) or pictures (the simulated cell runs with `dry-run` or `--sim`)",
+                cfg.source.display()
+            ),
+            _ => Box::new(open_configured_camera(&cfg.camera)?),
+        },
+    })
+}
+
+/// The probe `kind` on `arm`.
+fn make_probe(
+    cfg: &CellConfig,
+    arm: &Arm,
+    kind: ProbeKind,
+    camera: Option<&str>,
+    seed: u64,
+) -> Result<Box<dyn ArmProbe>> {
+    Ok(match kind {
+        ProbeKind::Pose => Box::new(arm.driver.sim_probe()),
+        ProbeKind::Operator => Box::new(OperatorProbe),
+        ProbeKind::Marker => {
+            let map = pickcell::vision::calibration::TableMap::load(
+                &cfg.camera.calibration,
+                &cfg.camera.table_calibration,
+            )?;
+            Box::new(MarkerProbe::new(
+                cfg,
+                marker_frames(cfg, arm, camera, seed)?,
+                map,
+            ))
+        }
+    })
+}
+
 /// The operator measures the tip with a ruler and types it in.
 struct OperatorProbe;
 
+impl JointProbe for OperatorProbe {
+    fn joint(&mut self, _i: usize, _guess: &Joints) -> Result<f64, ProbeError> {
+        Err(ProbeError(
+            "the operator types in tip positions, not joint angles: use --probe marker".into(),
+        ))
+    }
+    fn measures(&self, _i: usize) -> bool {
+        false
+    }
+}
+
 impl TipProbe for OperatorProbe {
-    fn tip_cm(&mut self) -> Result<[f64; 3], ProbeError> {
+    fn tip_cm(&mut self, _planned: &Joints) -> Result<[f64; 3], ProbeError> {
         print!("measured tip position x,y (table cm): ");
         std::io::stdout()
             .flush()
@@ -198,6 +323,13 @@ pub struct RepeatabilityArgs {
     pub iterations: usize,
     #[command(flatten)]
     pub arm: ArmTarget,
+    /// How the tip is measured (default: pose with --sim, marker on a port)
+    #[arg(long, value_enum)]
+    pub probe: Option<ProbeKind>,
+    /// Camera for the marker: an index, a /dev/video* path or pictures
+    /// (default: camera.source of the config; with --sim the simulated camera)
+    #[arg(long, value_name = "N|PATH")]
+    pub camera: Option<String>,
     /// Write report.json and repeatability.png here
     #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
@@ -238,19 +370,9 @@ pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<
             eprintln!("  move {i:>2}/{}: error {e:.3} cm", a.iterations);
         }
     };
-    let r = if arm.sim.is_some() {
-        let mut probe = arm.driver.sim_probe();
-        repeatability(&cfg, &motors, &mut arm.driver, &mut probe, spec, progress)?
-    } else {
-        repeatability(
-            &cfg,
-            &motors,
-            &mut arm.driver,
-            &mut OperatorProbe,
-            spec,
-            progress,
-        )?
-    };
+    let kind = probe_kind(&a.arm, a.probe);
+    let mut probe = make_probe(&cfg, &arm, kind, a.camera.as_deref(), a.arm.seed)?;
+    let r = repeatability(&cfg, &motors, &mut arm.driver, &mut probe, spec, progress)?;
     let out = json!({
         "target_cm": r.target_cm,
         "iterations": r.iterations,
@@ -259,6 +381,7 @@ pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<
         "max_error_cm": r.max_error_cm,
         "achieved_cm": r.achieved_cm,
         "port": arm.port,
+        "probe": format!("{kind:?}").to_lowercase(),
         "motor_model": a.arm.motors.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "nominal".into()),
     });
     if let Some(dir) = &a.report {
@@ -303,10 +426,19 @@ pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<
 pub struct CalibrateMotorsArgs {
     #[command(flatten)]
     pub arm: ArmTarget,
+    /// How the joints are measured (default: pose with --sim, marker on a
+    /// port). The marker does not see the fingers open: the gripper keeps
+    /// its timing from the config
+    #[arg(long, value_enum)]
+    pub probe: Option<ProbeKind>,
+    /// Camera for the marker: an index, a /dev/video* path or pictures
+    /// (default: camera.source of the config; with --sim the simulated camera)
+    #[arg(long, value_name = "N|PATH")]
+    pub camera: Option<String>,
     /// Where to write the measured motor model
     #[arg(long, value_name = "FILE", default_value = "calibration/motors.toml")]
     pub out: PathBuf,
-    /// Also measure repeatability at (13, 10) cm before and after
+    /// Also measure repeatability at (13, 10) cm before and after (with the same probe)
     #[arg(long)]
     pub check: bool,
     /// Print JSON
@@ -314,43 +446,95 @@ pub struct CalibrateMotorsArgs {
     pub json: bool,
 }
 
+/// The repeatability check of `calibrate motors --check`. An open-loop arm
+/// can miss so far that the marker is not seen (or is hidden by the arm):
+/// that check is then reported as not measured, and the operator re-homes.
+fn check_repeatability(
+    cfg: &CellConfig,
+    motors: &MotorModel,
+    arm: &mut Arm,
+    probe: &mut Box<dyn ArmProbe>,
+    spec: RepeatSpec,
+    when: &str,
+) -> Result<Option<pickcell::cell::measure::Repeatability>> {
+    use pickcell::cell::measure::MeasureError;
+    match repeatability(cfg, motors, &mut arm.driver, probe, spec, |_, _| {}) {
+        Ok(r) => Ok(Some(r)),
+        Err(MeasureError::Probe(e)) => {
+            eprintln!("pickcell: warning: repeatability {when} calibration not measured: {e}");
+            operator_homes(arm, cfg)?;
+            Ok(None)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
 /// Measure each joint's rate per direction, start lag and backlash.
 pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(config)?;
-    if !a.arm.sim {
+    let kind = probe_kind(&a.arm, a.probe);
+    if kind == ProbeKind::Operator {
         bail!(
-            "calibrate motors needs measured joint angles: only the simulator's SIM POSE provides them so far (use --sim); a camera-observed marker for real arms is not built yet"
+            "--probe operator: calibrate motors needs joint angles, which the operator cannot type in: use --probe marker (or pose with --sim)"
         );
     }
     let nominal = motor_model(&cfg, a.arm.motors.as_deref())?;
+    // Everything that can fail without moving anything comes first.
+    let plan = match kind {
+        ProbeKind::Marker => {
+            let map = pickcell::vision::calibration::TableMap::load(
+                &cfg.camera.calibration,
+                &cfg.camera.table_calibration,
+            )?;
+            marker_plan(&cfg, &map, &nominal.cfg)?
+        }
+        _ => CalibrationPlan::raised(&nominal.cfg),
+    };
     let spec = RepeatSpec {
         target_cm: [13.0, 10.0],
         z_cm: 1.0,
         iterations: 12,
     };
     let mut arm = open_arm(&cfg, &a.arm)?;
-    let mut probe = arm.driver.sim_probe();
+    let mut probe = make_probe(&cfg, &arm, kind, a.camera.as_deref(), a.arm.seed)?;
     // every phase starts from an established home pose
     let before = if a.check {
-        Some(repeatability(
-            &cfg,
-            &nominal,
-            &mut arm.driver,
-            &mut probe,
-            spec,
-            |_, _| {},
-        )?)
+        check_repeatability(&cfg, &nominal, &mut arm, &mut probe, spec, "before")?
     } else {
         None
     };
     let quiet = a.json;
     operator_homes(&arm, &cfg)?;
-    let cal: MotorCalibration =
-        calibrate_motors(&mut arm.driver, &mut probe, &nominal, &cfg.home, |m| {
+    if !quiet {
+        eprintln!(
+            "  measured by {}; pulses from (base, shoulder, elbow, wrist deg):",
+            match kind {
+                ProbeKind::Marker => "the gripper marker",
+                _ => "SIM POSE",
+            }
+        );
+        for (i, pose) in plan.poses.iter().enumerate().take(4) {
+            let d = pose.to_deg_array();
+            eprintln!(
+                "    {:<9} ({:.0}, {:.0}, {:.0}, {:.0})",
+                MOTOR_NAMES[i], d[0], d[1], d[2], d[3]
+            );
+        }
+    }
+    let model = ArmModel::from_config(&cfg);
+    let cal: MotorCalibration = calibrate_motors(
+        &mut arm.driver,
+        &mut probe,
+        &model,
+        &nominal,
+        &cfg.home,
+        &plan,
+        |m| {
             if !quiet {
                 eprintln!("  calibrating {m} ...");
             }
-        })?;
+        },
+    )?;
     let measured = cal.apply(&nominal.cfg);
     let file = MotorsFile {
         motors: to_raw_motors(&measured),
@@ -369,14 +553,7 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
     let calibrated = MotorModel::new(measured, cfg.limits);
     operator_homes(&arm, &cfg)?;
     let after = if a.check {
-        Some(repeatability(
-            &cfg,
-            &calibrated,
-            &mut arm.driver,
-            &mut probe,
-            spec,
-            |_, _| {},
-        )?)
+        check_repeatability(&cfg, &calibrated, &mut arm, &mut probe, spec, "after")?
     } else {
         None
     };
@@ -387,6 +564,9 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
                 "out": a.out.display().to_string(),
                 "fits": cal.fits,
                 "start_lag_ms": cal.start_lag_ms,
+                "probe": format!("{kind:?}").to_lowercase(),
+                "refinement": cal.refinement,
+                "poses_deg": plan.poses.map(|p| p.to_deg_array()),
                 "repeatability_before_cm": before.as_ref().map(|r| r.mean_error_cm),
                 "repeatability_after_cm": after.as_ref().map(|r| r.mean_error_cm),
             })
@@ -403,20 +583,42 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
                 (1.0, "cm")
             };
             println!(
-                "{:<9} {:>6.2} {unit:<3} {:>6.2} {unit:<3} {:>8.0} {:>8.0} {:>5.2} {unit}",
+                "{:<9} {:>6.2} {unit:<3} {:>6.2} {unit:<3} {:>8.0} {:>8.0} {:>5.2} {unit}{}",
                 MOTOR_NAMES[i],
                 f.up_per_s * k,
                 f.down_per_s * k,
                 f.lag_up_ms,
                 f.lag_down_ms,
-                f.backlash * k
+                f.backlash * k,
+                if f.measured {
+                    ""
+                } else {
+                    "  (not measured: nominal kept)"
+                }
             );
         }
         println!("wrote {}", a.out.display());
-        if let (Some(b), Some(c)) = (&before, &after) {
+        if let Some(r) = &cal.refinement {
             println!(
-                "repeatability at (13, 10) cm, 12 moves: mean {:.3} cm before, {:.3} cm after (max {:.3} -> {:.3})",
-                b.mean_error_cm, c.mean_error_cm, b.max_error_cm, c.max_error_cm
+                "fitted to all {} marker sightings, replaying every move from home: RMS {:.2} px",
+                r.sightings, r.rms_px
+            );
+        }
+        let show = |r: &Option<pickcell::cell::measure::Repeatability>| {
+            r.as_ref()
+                .map(|r| {
+                    format!(
+                        "mean {:.3} cm, max {:.3} cm",
+                        r.mean_error_cm, r.max_error_cm
+                    )
+                })
+                .unwrap_or_else(|| "not measured".into())
+        };
+        if a.check {
+            println!(
+                "repeatability at (13, 10) cm, 12 moves: before {}; after {}",
+                show(&before),
+                show(&after)
             );
         }
     }
@@ -455,9 +657,13 @@ pub struct DryRunArgs {
     /// Motor model from `calibrate motors` (default: the config's nominal one)
     #[arg(long, value_name = "FILE")]
     pub motors: Option<PathBuf>,
-    /// Calibrate the twin's motors first (as `calibrate motors --sim` would) and use that model
+    /// Calibrate the twin's motors first (as `calibrate motors --sim --probe
+    /// marker` would: through the simulated camera) and use that model
     #[arg(long)]
     pub calibrate_motors: bool,
+    /// How --calibrate-motors measures the joints
+    #[arg(long, value_enum, default_value = "marker", value_name = "PROBE")]
+    pub motor_probe: DryRunProbe,
     /// Do not have the operator put the arm back at home before each cycle
     /// (dead-reckoning drift then accumulates over the run)
     #[arg(long)]
@@ -532,6 +738,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         rehome: !a.no_rehome,
         fit_layout: !a.any_layout,
         calibrate_motors: a.calibrate_motors,
+        calibrate_by_marker: a.motor_probe == DryRunProbe::Marker,
     };
     let quiet = a.json;
     let n = a.cycles;
@@ -654,10 +861,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::cell::dryrun::make_localizer;
     use pickcell::cell::eyes::VisionEyes;
     use pickcell::cell::state::Outcome;
-    use pickcell::config::CameraSource;
-    use pickcell::vision::FrameSource;
     use pickcell::vision::calibration::TableMap;
-    use pickcell::vision::source::{Camera, CameraDevice, ImageFiles, open_configured_camera};
 
     let cfg = load_config(config)?;
     if a.cycles == 0 {
@@ -668,28 +872,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     // Everything that can fail without moving anything comes first.
     let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?;
     let localizer = make_localizer(&cfg, kind)?;
-    let source: Box<dyn FrameSource> = match a.camera.as_deref() {
-        Some(s) if !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) => {
-            Box::new(Camera::open(
-                CameraDevice::Index(s.parse()?),
-                cfg.camera.width_px,
-                cfg.camera.height_px,
-            )?)
-        }
-        Some(s) if s.starts_with("/dev/") => Box::new(Camera::open(
-            CameraDevice::Path(PathBuf::from(s)),
-            cfg.camera.width_px,
-            cfg.camera.height_px,
-        )?),
-        Some(s) => Box::new(ImageFiles::open(s)?),
-        None => match cfg.camera.source {
-            CameraSource::Sim => bail!(
-                "{}: camera.source is `sim`: `pick` needs a real camera (--camera N) or pictures; use `dry-run` for the simulated cell",
-                cfg.source.display()
-            ),
-            _ => Box::new(open_configured_camera(&cfg.camera)?),
-        },
-    };
+    let source = open_frames(&cfg, a.camera.as_deref())?;
     let port = a.port.clone().unwrap_or_else(|| cfg.serial.port.clone());
     let tty = open_serial(&port, cfg.serial.baud, 2)?;
     // A second handle on the port for the e-stop byte from the Ctrl-C handler.

@@ -782,6 +782,11 @@ impl TableMap {
         ])
     }
 
+    /// The camera's optical centre in the table frame (cm).
+    pub fn camera_centre_cm(&self) -> [f64; 3] {
+        [self.centre.x, self.centre.y, self.centre.z]
+    }
+
     /// Distance from the camera centre to a table-frame point (cm).
     pub fn distance_cm(&self, p_cm: [f64; 3]) -> f64 {
         (Vector3::new(p_cm[0], p_cm[1], p_cm[2]) - self.centre).norm()

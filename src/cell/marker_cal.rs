@@ -1,0 +1,757 @@
+//! The gripper marker as the measuring instrument of a real arm, which has no
+//! encoders: the calibrated camera's picture of the ball (docs/marker.md)
+//! gives joint angles for the motor calibration and the tip position for the
+//! repeatability test.
+//!
+//! One picture gives the ball's pixel, two numbers. The calibration moves
+//! one joint at a time, so the probe fits that joint alone: the angle whose
+//! modelled ball position projects closest to the seen pixel, with the
+//! others held where dead reckoning puts them. Their errors (a few degrees
+//! after the move to the calibration pose) shift the fitted angle by about
+//! the same amount before and after a pulse, so the travel a pulse caused,
+//! which is all the calibration needs, is hardly affected.
+//!
+//! [`marker_plan`] finds the pose the pulses run from: one where the camera
+//! sees the ball move with every joint over the whole of its pulses, the arm
+//! never hides the ball and the fingers stay off the table and out of the
+//! keep-out zones. The ball sits on the hand, so the fingers' opening is not
+//! seen: the gripper keeps its nominal timing.
+
+use nalgebra::{Point3, Vector3};
+
+use super::eyes::{marker_blob, next_frame};
+use super::measure::{
+    CalEvent, CalibrationPlan, JointProbe, MeasureError, MotorFit, ProbeError, Refinement,
+    TipProbe, replay,
+};
+use crate::arm::motion::MotorModel;
+use crate::arm::{ArmModel, Joints, MOTORS};
+use crate::config::{CellConfig, MOTOR_NAMES, MarkerConfig, MotorModelConfig};
+use crate::vision::FrameSource;
+use crate::vision::calibration::TableMap;
+
+/// A fit that leaves the seen ball farther than this (px) from anywhere the
+/// joint can put it, once the first sighting's leftover is taken off, is
+/// refused: the blob is not the ball, or something else moved. (The
+/// leftover itself changes as the joint moves, by up to the leftover times
+/// the joint's travel in radians: the others' errors turn with it.)
+pub const MAX_RESIDUAL_PX: f64 = 40.0;
+
+/// The first sighting at a pose may be this far (px) from anywhere the
+/// joint can put the ball: the other joints' dead-reckoning error.
+pub const MAX_ANCHOR_PX: f64 = 80.0;
+
+/// The long calibration pulse with the marker per joint (deg): shorter than
+/// with `SIM POSE` (30), so that the ball stays in view and the fingers off
+/// the table over all the pulses. (A longer one for the wrist, which moves
+/// the ball least, fits the shipped cell only at 12 deg, from a pose where
+/// the ball moves less per degree; it measured the wrist worse.)
+pub const MARKER_LONG_DEG: [f64; 4] = [9.0; 4];
+
+/// The pose search allows for the real rates being this much faster than
+/// the nominal ones (the pulses are timed from the nominal model).
+const RATE_MARGIN: f64 = 1.25;
+
+/// Each joint is searched this far either side of its guess (rad).
+const SEARCH_RAD: f64 = 45.0 * std::f64::consts::PI / 180.0;
+
+/// Least movement of the ball in the picture per degree of any joint, over
+/// the joint's pulses, for a pose to be used (px/deg).
+pub const MIN_PX_PER_DEG: f64 = 0.3;
+
+/// Lowest any part of the chain, the fingertips and the ball may come over
+/// the calibration pulses (cm above the table).
+const CLEAR_CM: f64 = 3.0;
+
+/// The pulses keep this far inside the configured joint limits (deg): the
+/// real end stops are not known to better than a few degrees.
+const LIMIT_MARGIN_DEG: f64 = 5.0;
+
+/// The ball must show this far inside the picture's edges (px).
+const EDGE_PX: f64 = 25.0;
+
+/// The ball must stay this far from the camera (cm): nearer, it fills the
+/// search window.
+pub const MIN_CAMERA_CM: f64 = 10.0;
+
+/// Measures joints and the tip through the camera and the gripper marker.
+pub struct MarkerProbe<F: FrameSource> {
+    source: F,
+    map: TableMap,
+    marker: MarkerConfig,
+    arm: ArmModel,
+    /// the largest fit residual so far (px)
+    pub worst_residual_px: f64,
+    /// pictures looked at
+    pub looks: usize,
+    /// the joint being measured, the guesses of the others, and the part
+    /// of the first sighting that no value of the joint explains (px)
+    anchor: Option<(usize, Joints, [f64; 2])>,
+    /// the pixel of the last sighting
+    last: Option<[f64; 2]>,
+}
+
+/// Whether `a` and `b` agree on every joint but `i`.
+fn same_but(a: &Joints, b: &Joints, i: usize) -> bool {
+    let (a, b) = (a.to_array(), b.to_array());
+    (0..MOTORS).all(|k| k == i || (a[k] - b[k]).abs() < 1e-9)
+}
+
+impl<F: FrameSource> MarkerProbe<F> {
+    pub fn new(cfg: &CellConfig, source: F, map: TableMap) -> Self {
+        MarkerProbe {
+            source,
+            map,
+            marker: cfg.marker,
+            arm: ArmModel::from_config(cfg),
+            worst_residual_px: 0.0,
+            looks: 0,
+            anchor: None,
+            last: None,
+        }
+    }
+
+    /// Where the model puts the ball in the picture for joints `j`.
+    fn predicted_px(&self, j: &Joints) -> Option<[f64; 2]> {
+        self.map
+            .project(self.arm.marker_table(j, self.marker.offset_cm))
+    }
+
+    /// The ball's pixel in a new picture, looked for within `search_px`
+    /// of where `expect_cm` shows and, failing that, in the whole picture
+    /// (the ball's colour is the only one of its kind in the cell; dead
+    /// reckoning before calibration can be many centimetres off).
+    fn seen_px(&mut self, expect_cm: [f64; 3], search_px: f64) -> Result<[f64; 2], ProbeError> {
+        let err = |e: super::cycle::EyesError| ProbeError(e.to_string());
+        let frame = next_frame(&mut self.source).map_err(err)?;
+        self.looks += 1;
+        let whole = f64::from(self.map.camera.width_px.max(self.map.camera.height_px));
+        for window in [search_px, whole] {
+            let mk = MarkerConfig {
+                search_px: window,
+                ..self.marker
+            };
+            if let Some(b) = marker_blob(&frame, &self.map, &mk, expect_cm).map_err(err)? {
+                return Ok(b.center_px);
+            }
+        }
+        Err(ProbeError(format!(
+            "the gripper marker is not in the picture (looked first within {search_px:.0} px of where the model puts it, table ({:.1}, {:.1}, {:.1}) cm): check [marker] colour and that the camera sees the gripper",
+            expect_cm[0], expect_cm[1], expect_cm[2]
+        )))
+    }
+
+    /// The value of joint `i` that puts the ball closest to `seen`, the
+    /// others at `guess`, and the distance left (px).
+    fn fit_joint(&self, i: usize, guess: &Joints, seen: [f64; 2]) -> Option<(f64, f64)> {
+        let g = guess.to_array();
+        let cost = |t: f64| {
+            let mut a = g;
+            a[i] = t;
+            match self.predicted_px(&Joints::from_array(a)) {
+                Some(p) => (p[0] - seen[0]).powi(2) + (p[1] - seen[1]).powi(2),
+                None => f64::INFINITY,
+            }
+        };
+        let step = 0.25f64.to_radians();
+        let n = (2.0 * SEARCH_RAD / step).round() as usize;
+        let (mut best, mut best_c) = (g[i], f64::INFINITY);
+        for k in 0..=n {
+            let t = g[i] - SEARCH_RAD + k as f64 * step;
+            let c = cost(t);
+            if c < best_c {
+                (best, best_c) = (t, c);
+            }
+        }
+        if !best_c.is_finite() {
+            return None;
+        }
+        // golden-section refinement inside the best coarse step
+        let phi = (5f64.sqrt() - 1.0) / 2.0;
+        let (mut a, mut b) = (best - step, best + step);
+        let mut x1 = b - phi * (b - a);
+        let mut x2 = a + phi * (b - a);
+        let (mut c1, mut c2) = (cost(x1), cost(x2));
+        for _ in 0..40 {
+            if c1 < c2 {
+                b = x2;
+                (x2, c2) = (x1, c1);
+                x1 = b - phi * (b - a);
+                c1 = cost(x1);
+            } else {
+                a = x1;
+                (x1, c1) = (x2, c2);
+                x2 = a + phi * (b - a);
+                c2 = cost(x2);
+            }
+        }
+        let t = (a + b) / 2.0;
+        Some((t, cost(t).sqrt()))
+    }
+}
+
+impl<F: FrameSource> JointProbe for MarkerProbe<F> {
+    fn measures(&self, i: usize) -> bool {
+        i < 4
+    }
+
+    fn last_px(&self) -> Option<[f64; 2]> {
+        self.last
+    }
+
+    /// The pulse fits see each joint alone, with the others where dead
+    /// reckoning put them, and their errors scale what the camera sees of
+    /// the joint's travel. This fits every measured motor's rates, lag and
+    /// backlash at once to every sighting, replaying all that ran from home
+    /// (the one pose that is known), by Levenberg-Marquardt from the pulse
+    /// fits.
+    fn refine(
+        &self,
+        start: &Joints,
+        record: &[CalEvent],
+        base: &MotorModelConfig,
+        fits: &mut [MotorFit; MOTORS],
+    ) -> Option<Refinement> {
+        // every rotary motor: those not yet pulsed are still seen through
+        // the moves to the poses, and left at nominal their errors would be
+        // blamed on the others
+        let joints: Vec<usize> = (0..4).collect();
+        let sightings = record
+            .iter()
+            .filter(|e| matches!(e, CalEvent::Seen(_)))
+            .count();
+        if sightings < 8 {
+            return None;
+        }
+        let limits = self.arm.limits;
+        let theta0 = pack(fits, &joints);
+        let model_of = |theta: &[f64]| {
+            let mut f = *fits;
+            unpack(theta, &joints, &mut f);
+            for m in f.iter_mut().take(4) {
+                m.measured = true;
+            }
+            let cal = super::measure::MotorCalibration {
+                fits: f,
+                start_lag_ms: base.start_lag_ms,
+                refinement: None,
+            };
+            MotorModel::new(cal.apply(base), limits)
+        };
+        let residuals = |theta: &[f64]| -> Vec<f64> {
+            let mut r = Vec::with_capacity(2 * sightings + theta.len());
+            replay(&model_of(theta), start, record, |j, px| {
+                match self.predicted_px(j) {
+                    Some(p) => {
+                        r.push(p[0] - px[0]);
+                        r.push(p[1] - px[1]);
+                    }
+                    None => r.extend([1e3, 1e3]),
+                }
+            });
+            // weak priors: the pulse fits, within 30 % (rates), 100 ms and 3 deg
+            for (k, (t, t0)) in theta.iter().zip(&theta0).enumerate() {
+                r.push((t - t0) / PRIOR_SD[k % 4]);
+            }
+            r
+        };
+        let rms = |r: &[f64]| {
+            let px = &r[..2 * sightings];
+            (px.iter().map(|v| v * v).sum::<f64>() / sightings as f64).sqrt()
+        };
+        let before = rms(&residuals(&theta0));
+        let theta = levenberg_marquardt(&residuals, theta0.clone());
+        let after = rms(&residuals(&theta));
+        tracing::debug!(before, after, sightings, "marker calibration refined");
+        if !(after.is_finite() && after <= before) {
+            return Some(Refinement {
+                sightings,
+                rms_px: before,
+            });
+        }
+        unpack(&theta, &joints, fits);
+        Some(Refinement {
+            sightings,
+            rms_px: after,
+        })
+    }
+
+    fn joint(&mut self, i: usize, guess: &Joints) -> Result<f64, ProbeError> {
+        if i >= 4 {
+            return Err(ProbeError(format!(
+                "the gripper marker cannot measure the {}",
+                MOTOR_NAMES.get(i).copied().unwrap_or("motor")
+            )));
+        }
+        // The other joints' errors shift the ball by about the same pixels
+        // all through one joint's pulses: the first sighting at a pose
+        // measures that shift, and later ones are corrected by it.
+        let anchored = match self.anchor {
+            Some((k, others, offset)) if k == i && same_but(&others, guess, i) => Some(offset),
+            _ => None,
+        };
+        let offset = anchored.unwrap_or([0.0, 0.0]);
+        let expect = self.arm.marker_table(guess, self.marker.offset_cm);
+        let search = self.marker.search_px + offset[0].hypot(offset[1]);
+        let seen = self.seen_px(expect, search)?;
+        self.last = Some(seen);
+        let corrected = [seen[0] - offset[0], seen[1] - offset[1]];
+        let Some((t, residual)) = self.fit_joint(i, guess, corrected) else {
+            return Err(ProbeError(format!(
+                "no {} angle puts the marker in front of the camera",
+                MOTOR_NAMES[i]
+            )));
+        };
+        tracing::debug!(
+            joint = MOTOR_NAMES[i],
+            guess_deg = guess.to_array()[i].to_degrees(),
+            fit_deg = t.to_degrees(),
+            seen = ?seen,
+            offset = ?offset,
+            residual,
+            "marker probe"
+        );
+        let limit = if anchored.is_some() {
+            MAX_RESIDUAL_PX
+        } else {
+            MAX_ANCHOR_PX
+        };
+        if residual > limit {
+            return Err(ProbeError(format!(
+                "the marker seen at ({:.1}, {:.1}) px is {residual:.1} px from anywhere the {} can put it (at most {limit}): the other joints are far from where dead reckoning puts them, or the blob is not the marker",
+                seen[0], seen[1], MOTOR_NAMES[i]
+            )));
+        }
+        if anchored.is_some() {
+            self.worst_residual_px = self.worst_residual_px.max(residual);
+        } else {
+            let mut a = guess.to_array();
+            a[i] = t;
+            let p = self
+                .predicted_px(&Joints::from_array(a))
+                .unwrap_or(corrected);
+            self.anchor = Some((i, *guess, [seen[0] - p[0], seen[1] - p[1]]));
+        }
+        Ok(t)
+    }
+}
+
+impl<F: FrameSource> TipProbe for MarkerProbe<F> {
+    /// The ball's table position at the height the planned pose gives it,
+    /// plus the planned offset from ball to tip (none with the gripper
+    /// straight down: the ball is on the gripper's axis). A tip that is off
+    /// in height as well is measured off by about that error times the
+    /// ball's distance from the optical axis over its depth.
+    fn tip_cm(&mut self, planned: &Joints) -> Result<[f64; 3], ProbeError> {
+        let m = self.arm.marker_table(planned, self.marker.offset_cm);
+        let tip = self.arm.tip_table(planned);
+        let seen = self.seen_px(m, self.marker.search_px)?;
+        let [x, y] = self.map.px_to_table_at(seen, m[2]).ok_or_else(|| {
+            ProbeError(format!(
+                "the marker's pixel ({:.1}, {:.1}) does not meet the plane {:.1} cm above the table",
+                seen[0], seen[1], m[2]
+            ))
+        })?;
+        Ok([x + tip.x - m[0], y + tip.y - m[1], tip.z])
+    }
+}
+
+/// Prior standard deviations of the refined parameters, per joint: ln of
+/// each rate, lag (ms), backlash (rad).
+const PRIOR_SD: [f64; 4] = [0.3, 0.3, 100.0, 3.0 * std::f64::consts::PI / 180.0];
+
+/// The refined parameters of `joints`: ln up rate, ln down rate, lag ms,
+/// backlash rad.
+fn pack(fits: &[MotorFit; MOTORS], joints: &[usize]) -> Vec<f64> {
+    joints
+        .iter()
+        .flat_map(|&i| {
+            let f = &fits[i];
+            [
+                f.up_per_s.max(1e-6).ln(),
+                f.down_per_s.max(1e-6).ln(),
+                (f.lag_up_ms + f.lag_down_ms) / 2.0,
+                f.backlash,
+            ]
+        })
+        .collect()
+}
+
+fn unpack(theta: &[f64], joints: &[usize], fits: &mut [MotorFit; MOTORS]) {
+    for (k, &i) in joints.iter().enumerate() {
+        let t = &theta[4 * k..4 * k + 4];
+        let f = &mut fits[i];
+        f.up_per_s = t[0].exp();
+        f.down_per_s = t[1].exp();
+        f.lag_up_ms = t[2].max(0.0);
+        f.lag_down_ms = t[2].max(0.0);
+        f.backlash = t[3].max(0.0);
+    }
+}
+
+/// Minimise the sum of squares of `f` from `x0` (forward-difference
+/// Jacobian; at most 30 iterations).
+fn levenberg_marquardt(f: &dyn Fn(&[f64]) -> Vec<f64>, x0: Vec<f64>) -> Vec<f64> {
+    use nalgebra::{DMatrix, DVector};
+    let n = x0.len();
+    let mut x = x0;
+    let mut r = DVector::from_vec(f(&x));
+    let mut cost = r.norm_squared();
+    let mut lambda = 1e-3;
+    for _ in 0..30 {
+        let mut jac = DMatrix::zeros(r.len(), n);
+        for k in 0..n {
+            let h = 1e-6 * x[k].abs().max(1e-3);
+            let mut xp = x.clone();
+            xp[k] += h;
+            let rp = DVector::from_vec(f(&xp));
+            if rp.len() != r.len() {
+                return x;
+            }
+            jac.set_column(k, &((rp - &r) / h));
+        }
+        let jtj = jac.transpose() * &jac;
+        let jtr = jac.transpose() * &r;
+        let mut improved = false;
+        for _ in 0..8 {
+            let mut a = jtj.clone();
+            for k in 0..n {
+                a[(k, k)] += lambda * jtj[(k, k)].max(1e-9);
+            }
+            let Some(step) = a.lu().solve(&(-&jtr)) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let xn: Vec<f64> = x.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
+            let rn = DVector::from_vec(f(&xn));
+            let cn = rn.norm_squared();
+            if cn.is_finite() && cn < cost {
+                let done = (cost - cn) < 1e-10 * cost.max(1e-12);
+                (x, r, cost) = (xn, rn, cn);
+                lambda = (lambda / 3.0).max(1e-9);
+                improved = !done;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    x
+}
+
+/// Closest distance between segments `p0-p1` and `q0-q1`.
+fn segment_distance(p0: Vector3<f64>, p1: Vector3<f64>, q0: Vector3<f64>, q1: Vector3<f64>) -> f64 {
+    let d1 = p1 - p0;
+    let d2 = q1 - q0;
+    let r = p0 - q0;
+    let (a, e, f) = (d1.dot(&d1), d2.dot(&d2), d2.dot(&r));
+    let eps = 1e-12;
+    let (s, t) = if a <= eps && e <= eps {
+        (0.0, 0.0)
+    } else if a <= eps {
+        (0.0, (f / e).clamp(0.0, 1.0))
+    } else {
+        let c = d1.dot(&r);
+        if e <= eps {
+            ((-c / a).clamp(0.0, 1.0), 0.0)
+        } else {
+            let b = d1.dot(&d2);
+            let denom = a * e - b * b;
+            let mut s = if denom > eps {
+                ((b * f - c * e) / denom).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let mut t = (b * s + f) / e;
+            if t < 0.0 {
+                t = 0.0;
+                s = (-c / a).clamp(0.0, 1.0);
+            } else if t > 1.0 {
+                t = 1.0;
+                s = ((b - c) / a).clamp(0.0, 1.0);
+            }
+            (s, t)
+        }
+    };
+    ((p0 + d1 * s) - (q0 + d2 * t)).norm()
+}
+
+/// The arm's parts as capsules (ends in the table frame, radius cm), as
+/// the simulated camera draws them: base column, upper arm, forearm and the
+/// two fingers.
+fn capsules(arm: &ArmModel, j: &Joints) -> Vec<(Vector3<f64>, Vector3<f64>, f64)> {
+    let (sb, cb) = j.base_rad.sin_cos();
+    let to_table = |(r, z): (f64, f64)| {
+        let p = arm.base_to_table(Point3::new(r * cb, r * sb, z));
+        Vector3::new(p.x, p.y, p.z)
+    };
+    let [s, e, w, t] = arm.planar_chain(j);
+    let pts = [s, e, w, t].map(to_table);
+    let o = arm.base_to_table(Point3::origin());
+    let q = arm.base_to_table(Point3::new(-sb, cb, 0.0));
+    let side = Vector3::new(q.x - o.x, q.y - o.y, 0.0) * (j.gripper_cm / 2.0 + 0.3).max(0.3);
+    vec![
+        (to_table((0.0, 0.0)), pts[0], 3.5),
+        (pts[0], pts[1], 1.6),
+        (pts[1], pts[2], 1.4),
+        (pts[2], pts[3] + side, 0.45),
+        (pts[2], pts[3] - side, 0.45),
+    ]
+}
+
+/// Whether the pose is safe for the calibration and the camera sees the
+/// ball whole.
+fn usable(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints) -> bool {
+    unusable(arm, map, mk, j).is_none()
+}
+
+/// Why the pose is not usable, if it is not.
+fn unusable(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints) -> Option<&'static str> {
+    let a = j.to_array();
+    let margin = LIMIT_MARGIN_DEG.to_radians();
+    if (0..4).any(|i| {
+        let r = arm.limits.rotary_rad[i];
+        a[i] < r.min + margin || a[i] > r.max - margin
+    }) {
+        return Some("joint limit");
+    }
+    let (sb, cb) = j.base_rad.sin_cos();
+    let chain = arm.planar_chain(j);
+    let m = arm.marker_table(j, mk.offset_cm);
+    let m = Vector3::new(m[0], m[1], m[2]);
+    let pts: Vec<Point3<f64>> = chain[1..]
+        .iter()
+        .map(|&(r, z)| arm.base_to_table(Point3::new(r * cb, r * sb, z)))
+        .chain(std::iter::once(Point3::from(m)))
+        .collect();
+    if pts.iter().any(|p| p.z < CLEAR_CM) {
+        return Some("low");
+    }
+    if pts.iter().any(|p| arm.keepout_at(*p).is_some()) {
+        return Some("keep-out");
+    }
+    let Some(px) = map.project([m.x, m.y, m.z]) else {
+        return Some("behind the camera");
+    };
+    let (w, h) = (map.camera.width_px as f64, map.camera.height_px as f64);
+    if !(px[0] >= EDGE_PX && px[0] <= w - EDGE_PX && px[1] >= EDGE_PX && px[1] <= h - EDGE_PX) {
+        return Some("out of view");
+    }
+    // the lines of sight from the ball's centre and its rim to the camera
+    // pass no part: the whole ball shows, so its centroid is its centre
+    let c = map.camera_centre_cm();
+    let c = Vector3::new(c[0], c[1], c[2]);
+    if (c - m).norm() < MIN_CAMERA_CM {
+        return Some("near the camera");
+    }
+    let Some(d) = (c - m).try_normalize(1e-9) else {
+        return Some("at the camera");
+    };
+    let u = d
+        .cross(&Vector3::z())
+        .try_normalize(1e-9)
+        .unwrap_or_else(Vector3::x);
+    let v = d.cross(&u);
+    let parts = capsules(arm, j);
+    let rim = (0..8).map(|k| {
+        let a = k as f64 * std::f64::consts::FRAC_PI_4;
+        m + (u * a.cos() + v * a.sin()) * mk.radius_cm
+    });
+    let hidden = |from: Vector3<f64>| {
+        parts
+            .iter()
+            .any(|&(a, b, r)| segment_distance(from, c, a, b) <= r + 0.1)
+    };
+    // the centre and all but one of eight rim points in sight
+    if hidden(m + d * mk.radius_cm) || rim.filter(|p| hidden(*p)).count() > 1 {
+        return Some("hidden");
+    }
+    None
+}
+
+/// How far (px) the ball moves in the picture per degree of joint `i` at `j`.
+fn px_per_deg(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints, i: usize) -> f64 {
+    let mut a = j.to_array();
+    let p0 = map.project(arm.marker_table(j, mk.offset_cm));
+    a[i] += 1f64.to_radians();
+    let p1 = map.project(arm.marker_table(&Joints::from_array(a), mk.offset_cm));
+    match (p0, p1) {
+        (Some(p), Some(q)) => (p[0] - q[0]).hypot(p[1] - q[1]),
+        _ => 0.0,
+    }
+}
+
+/// The calibration plan for measuring by the marker: for each joint, the
+/// pose on a 10-degree grid where the camera sees the ball move most with
+/// that joint (its least px/deg over the pulses, at least
+/// [`MIN_PX_PER_DEG`]), with the ball in view, unhidden and at least
+/// [`MIN_CAMERA_CM`] from the camera, and the arm clear of the table
+/// ([`CLEAR_CM`]) and the keep-out zones over the whole of the pulses,
+/// allowing for rates up to 25 % above nominal. The gripper is not measured;
+/// its pose is the base's.
+pub fn marker_plan(
+    cfg: &CellConfig,
+    map: &TableMap,
+    nominal: &MotorModelConfig,
+) -> Result<CalibrationPlan, MeasureError> {
+    let arm = ArmModel::from_config(cfg);
+    let mk = &cfg.marker;
+    let deg = |d: i32| (d as f64).to_radians();
+    let mut plan = CalibrationPlan::new([cfg.home; MOTORS], MARKER_LONG_DEG, nominal);
+    let mut best: [Option<(f64, Joints)>; MOTORS] = [None; MOTORS];
+    let mut tried = 0usize;
+    for b in (-40..=40).step_by(10) {
+        for s in (0..=120).step_by(10) {
+            for e in (-130..=100).step_by(10) {
+                for w in (-100..=20).step_by(10) {
+                    tried += 1;
+                    let pose = Joints {
+                        base_rad: deg(b),
+                        shoulder_rad: deg(s),
+                        elbow_rad: deg(e),
+                        wrist_rad: deg(w),
+                        gripper_cm: cfg.home.gripper_cm,
+                    };
+                    if !usable(&arm, map, mk, &pose) {
+                        continue;
+                    }
+                    for (i, slot) in best.iter_mut().enumerate().take(MOTORS - 1) {
+                        if let Some(score) = sweep_score(&arm, map, mk, &plan, &pose, i)
+                            && slot.is_none_or(|(s, _)| score > s)
+                        {
+                            *slot = Some((score, pose));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for i in 0..MOTORS - 1 {
+        let Some((_, pose)) = best[i] else {
+            return Err(MeasureError::NoPose(format!(
+                "none of {tried} poses keeps the marker in view and unhidden while the {} moves it at least {MIN_PX_PER_DEG} px/deg, with the arm {CLEAR_CM} cm above the table over the pulses: check [marker], [table] and the camera calibration",
+                MOTOR_NAMES[i]
+            )));
+        };
+        plan.poses[i] = pose;
+    }
+    plan.poses[MOTORS - 1] = plan.poses[0];
+    Ok(plan)
+}
+
+/// Joint `i`'s least px/deg over its pulses from `pose`; `None` if any
+/// pose on the way is not usable.
+fn sweep_score(
+    arm: &ArmModel,
+    map: &TableMap,
+    mk: &MarkerConfig,
+    plan: &CalibrationPlan,
+    pose: &Joints,
+    i: usize,
+) -> Option<f64> {
+    const SAMPLES: usize = 8;
+    let (lo, hi) = plan.excursion(i);
+    let (lo, hi) = (lo * RATE_MARGIN, hi * RATE_MARGIN);
+    let mut least = f64::INFINITY;
+    for k in 0..=SAMPLES {
+        let mut a = pose.to_array();
+        a[i] += lo + (hi - lo) * k as f64 / SAMPLES as f64;
+        let j = Joints::from_array(a);
+        if !usable(arm, map, mk, &j) {
+            return None;
+        }
+        least = least.min(px_per_deg(arm, map, mk, &j, i));
+    }
+    (least >= MIN_PX_PER_DEG).then_some(least)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn v(x: f64, y: f64, z: f64) -> Vector3<f64> {
+        Vector3::new(x, y, z)
+    }
+
+    #[test]
+    fn segment_distance_cases() {
+        // crossing at right angles, 2 apart
+        let d = segment_distance(
+            v(-1.0, 0.0, 0.0),
+            v(1.0, 0.0, 0.0),
+            v(0.0, -1.0, 2.0),
+            v(0.0, 1.0, 2.0),
+        );
+        assert!((d - 2.0).abs() < 1e-12, "{d}");
+        // parallel, offset along their length: end to end
+        let d = segment_distance(
+            v(0.0, 0.0, 0.0),
+            v(1.0, 0.0, 0.0),
+            v(3.0, 1.0, 0.0),
+            v(4.0, 1.0, 0.0),
+        );
+        assert!((d - 5f64.sqrt()).abs() < 1e-12, "{d}");
+        // a point and a segment
+        let d = segment_distance(
+            v(0.5, 3.0, 0.0),
+            v(0.5, 3.0, 0.0),
+            v(0.0, 0.0, 0.0),
+            v(1.0, 0.0, 0.0),
+        );
+        assert!((d - 3.0).abs() < 1e-12, "{d}");
+        // touching
+        let d = segment_distance(
+            v(0.0, 0.0, 0.0),
+            v(2.0, 2.0, 0.0),
+            v(2.0, 0.0, 0.0),
+            v(0.0, 2.0, 0.0),
+        );
+        assert!(d < 1e-12, "{d}");
+    }
+
+    fn shipped() -> (CellConfig, TableMap) {
+        let cfg = CellConfig::default_cell().unwrap();
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let map = TableMap::from_config(&cfg, root).unwrap();
+        (cfg, map)
+    }
+
+    #[test]
+    fn the_shipped_cell_has_a_marker_calibration_pose() {
+        let (cfg, map) = shipped();
+        let plan = marker_plan(&cfg, &map, &cfg.motors).unwrap();
+        let arm = ArmModel::from_config(&cfg);
+        // each joint moves the ball visibly at its pose, which is in view
+        for i in 0..4 {
+            let pose = &plan.poses[i];
+            let s = px_per_deg(&arm, &map, &cfg.marker, pose, i);
+            assert!(s >= MIN_PX_PER_DEG, "joint {i}: {s} px/deg");
+            assert!(usable(&arm, &map, &cfg.marker, pose));
+            eprintln!("joint {i}: pose {:?}, {s:.2} px/deg", pose.to_deg_array());
+        }
+    }
+
+    #[test]
+    fn hidden_or_low_poses_are_not_usable() {
+        let (cfg, map) = shipped();
+        let arm = ArmModel::from_config(&cfg);
+        // the fingers on the table
+        let low = Joints::from_deg(0.0, 0.0, 0.0, -90.0, 2.0);
+        assert!(!usable(&arm, &map, &cfg.marker, &low));
+        // gripper pointing up: the ball is under the hand, hidden from the camera
+        let up = Joints::from_deg(0.0, 60.0, -60.0, 20.0, 2.0);
+        let m = arm.marker_table(&up, cfg.marker.offset_cm);
+        assert!(m[2] > CLEAR_CM);
+        assert!(!usable(&arm, &map, &cfg.marker, &up));
+        // a camera that cannot see the arm at all: no pose
+        let mut far = cfg.clone();
+        far.marker.offset_cm = 2.0;
+        far.table.base_x_cm = 500.0;
+        assert!(matches!(
+            marker_plan(&far, &map, &cfg.motors),
+            Err(MeasureError::NoPose(_))
+        ));
+    }
+}
