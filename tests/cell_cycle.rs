@@ -308,6 +308,8 @@ struct MarkerEyes {
     looks: ScriptEyes,
     offset: Option<[f64; 2]>,
     asked: Vec<[f64; 3]>,
+    /// the camera is gone when the marker is looked for
+    camera_lost: bool,
 }
 
 impl Eyes for MarkerEyes {
@@ -319,6 +321,9 @@ impl Eyes for MarkerEyes {
         expect_cm: [f64; 3],
     ) -> Result<Option<pickcell::cell::cycle::MarkerFix>, EyesError> {
         self.asked.push(expect_cm);
+        if self.camera_lost {
+            return Err(EyesError::Camera("/dev/video0: no frame".into()));
+        }
         let Some(d) = self.offset else {
             return Ok(None);
         };
@@ -343,6 +348,7 @@ fn marker_cycle(offset: Option<[f64; 2]>) -> (pickcell::cell::cycle::CycleReport
             looks: ScriptEyes(vec![look(vec![a]), look(vec![]), look(vec![placed])].into()),
             offset,
             asked: Vec::new(),
+            camera_lost: false,
         },
         RecDriver {
             log: log.clone(),
@@ -385,4 +391,40 @@ fn a_marker_seen_off_target_moves_the_aim_until_it_is_on() {
         r.servo_cm
     );
     assert!(r.moves > open.moves, "{} vs {}", r.moves, open.moves);
+}
+
+#[test]
+fn a_camera_lost_at_the_marker_look_homes_and_ends_the_cycle() {
+    let c = cfg();
+    let a = sighting(&c, 0, 18.0, 9.0, 0.0);
+    let log = Rc::new(RefCell::new(Log::default()));
+    let mut cy = Cycle::new(
+        &c,
+        MarkerEyes {
+            looks: ScriptEyes(vec![look(vec![a])].into()),
+            offset: Some([0.0, 0.0]),
+            asked: Vec::new(),
+            camera_lost: true,
+        },
+        RecDriver {
+            log: log.clone(),
+            fail_at: None,
+        },
+        Tick(VirtualClock::new()),
+    );
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    assert_eq!(r.outcome, Outcome::CameraFailed, "{:?}", r.message);
+    let msg = r.message.unwrap_or_default();
+    assert!(
+        msg.contains("gripper marker") && msg.contains("/dev/video0"),
+        "{msg}"
+    );
+    // one look only: the descent to the part did not run blind
+    assert_eq!(cy.eyes.asked.len(), 1);
+    // it went home: the pose is still known, the cell is ready again
+    assert_eq!(cy.state, pickcell::cell::state::CellState::Ready);
+    assert_eq!(log.borrow().estops, 0);
+    let moves = log.borrow().moves.clone();
+    assert!(!moves.is_empty());
 }

@@ -860,6 +860,11 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     self.report.marker_missed += 1;
                     return Ok(());
                 }
+                Err(e @ EyesError::Camera(_)) => {
+                    // no picture: the part cannot be confirmed either
+                    self.report.message = Some(format!("gripper marker: {e}"));
+                    return Err(Event::CaptureFailed);
+                }
                 Err(e) => {
                     tracing::warn!(step, "gripper marker: {e}: the approach runs open loop");
                     self.report.marker_missed += 1;

@@ -320,6 +320,16 @@ pub fn step(state: CellState, event: Event) -> (CellState, Vec<Action>) {
         // A motion refused before any command (plan failed): the arm has not
         // moved since the last good state; go home and end with a fault.
         (S::Moving { .. }, E::MotionRefused) => home_then(AfterHome::End(Outcome::Fault)),
+        // The camera failed while the pick looked at the gripper marker: the
+        // pose is still dead reckoned, so home open loop and end the cycle
+        // (it cannot be confirmed without a picture).
+        (
+            S::Moving {
+                motion: Motion::Pick,
+                ..
+            },
+            E::CaptureFailed,
+        ) => home_then(AfterHome::End(Outcome::CameraFailed)),
 
         // Anything else is unexpected: stop the motors and fault.
         (s, _) => {
