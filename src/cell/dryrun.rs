@@ -131,7 +131,19 @@ pub struct DryRunReport {
     pub mode: String,
     pub speed: f64,
     pub seed: u64,
+    /// the motor calibration run first (`--calibrate-motors`), if any
+    pub motor_calibration: Option<MotorCalibrationScore>,
     pub rows: Vec<CycleRow>,
+}
+
+/// The dry run's motor calibration, judged against the twin's truth (which
+/// only the scoring sees).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MotorCalibrationScore {
+    pub probe: String,
+    pub calibration: super::measure::MotorCalibration,
+    /// per motor, measured rate over true rate minus 1 (%), up and down
+    pub rate_error_pct: [[f64; 2]; crate::arm::MOTORS],
 }
 
 pub fn median(v: &mut [f64]) -> f64 {
@@ -244,6 +256,7 @@ pub fn dry_run(
     );
     let mut driver = LinkDriver::new(link);
     let mut motors = opts.motors.clone();
+    let mut calibration = None;
     if opts.calibrate_motors {
         let nominal = motors
             .clone()
@@ -282,6 +295,24 @@ pub fn dry_run(
         )
         .map_err(failed)?;
         motors = Some(MotorModel::new(cal.apply(&nominal.cfg), cfg.limits));
+        let truth = lock(&handle.cell).arm.params().rate;
+        let mut err = [[0.0; 2]; crate::arm::MOTORS];
+        for (i, e) in err.iter_mut().enumerate() {
+            let f = &cal.fits[i];
+            *e = [
+                (f.up_per_s / truth[i][0] - 1.0) * 100.0,
+                (f.down_per_s / truth[i][1] - 1.0) * 100.0,
+            ];
+        }
+        calibration = Some(MotorCalibrationScore {
+            probe: if opts.calibrate_by_marker {
+                "marker".into()
+            } else {
+                "pose".into()
+            },
+            calibration: cal,
+            rate_error_pct: err,
+        });
         // the operator puts the arm back at home after calibrating
         lock(&handle.cell).arm.set_joints(cfg.home);
     }
@@ -376,7 +407,9 @@ pub fn dry_run(
     }
     drop(cycle);
     handle.stop();
-    Ok(summarize(opts, rows))
+    let mut report = summarize(opts, rows);
+    report.motor_calibration = calibration;
+    Ok(report)
 }
 
 /// Compare a cycle's target with the twin's truth before the cycle.
@@ -439,6 +472,7 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
         },
         speed: opts.speed,
         seed: opts.seed,
+        motor_calibration: None,
         rows,
     }
 }

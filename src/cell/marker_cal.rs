@@ -210,6 +210,7 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
         start: &Joints,
         record: &[CalEvent],
         base: &MotorModelConfig,
+        prior: &[MotorFit; MOTORS],
         fits: &mut [MotorFit; MOTORS],
     ) -> Option<Refinement> {
         // every rotary motor: those not yet pulsed are still seen through
@@ -225,6 +226,17 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
         }
         let limits = self.arm.limits;
         let theta0 = pack(fits, &joints);
+        let centre = pack(prior, &joints);
+        let sd: Vec<f64> = joints
+            .iter()
+            .flat_map(|&i| {
+                if prior[i].measured {
+                    PULSED_SD
+                } else {
+                    NOMINAL_SD
+                }
+            })
+            .collect();
         let model_of = |theta: &[f64]| {
             let mut f = *fits;
             unpack(theta, &joints, &mut f);
@@ -249,9 +261,10 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
                     None => r.extend([1e3, 1e3]),
                 }
             });
-            // weak priors: the pulse fits, within 30 % (rates), 100 ms and 3 deg
-            for (k, (t, t0)) in theta.iter().zip(&theta0).enumerate() {
-                r.push((t - t0) / PRIOR_SD[k % 4]);
+            // priors: the pulse fits of the joints pulsed so far, nominal
+            // for the others
+            for ((t, c), sd) in theta.iter().zip(&centre).zip(&sd) {
+                r.push((t - c) / sd);
             }
             r
         };
@@ -356,9 +369,16 @@ impl<F: FrameSource> TipProbe for MarkerProbe<F> {
     }
 }
 
-/// Prior standard deviations of the refined parameters, per joint: ln of
-/// each rate, lag (ms), backlash (rad).
-const PRIOR_SD: [f64; 4] = [0.3, 0.3, 100.0, 3.0 * std::f64::consts::PI / 180.0];
+/// Prior standard deviations of the refined parameters of a joint not yet
+/// pulsed, about nominal: ln of each rate, lag (ms), backlash (rad).
+const NOMINAL_SD: [f64; 4] = [0.3, 0.3, 100.0, 3.0 * std::f64::consts::PI / 180.0];
+
+/// The same about a pulsed joint's own pulse fit. Tighter: the fit over all
+/// sightings should correct the pulse fit's bias (the other joints' errors
+/// at its pose, a few per cent), not let a joint that moves the ball little
+/// (the wrist, 2 cm per radian) absorb what the model gets wrong elsewhere;
+/// left at 30 % it drifted the wrist's rates 20 % off on one twin.
+const PULSED_SD: [f64; 4] = [0.08, 0.08, 40.0, 1.5 * std::f64::consts::PI / 180.0];
 
 /// The refined parameters of `joints`: ln up rate, ln down rate, lag ms,
 /// backlash rad.

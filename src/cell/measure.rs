@@ -39,14 +39,16 @@ pub trait JointProbe {
     fn last_px(&self) -> Option<[f64; 2]> {
         None
     }
-    /// Refine the pulse fits from the whole record of the calibration (what
-    /// ran and what was seen, in order, from `start`); `None` when this
-    /// probe has nothing to add.
+    /// Refine `fits` from the whole record of the calibration (what ran and
+    /// what was seen, in order, from `start`); `prior` holds the pulse fits
+    /// of the motors pulsed so far (`measured`) and nominal values for the
+    /// others. `None` when this probe has nothing to add.
     fn refine(
         &self,
         _start: &Joints,
         _record: &[CalEvent],
         _base: &MotorModelConfig,
+        _prior: &[MotorFit; MOTORS],
         _fits: &mut [MotorFit; MOTORS],
     ) -> Option<Refinement> {
         None
@@ -111,9 +113,10 @@ impl<T: JointProbe + ?Sized> JointProbe for Box<T> {
         start: &Joints,
         record: &[CalEvent],
         base: &MotorModelConfig,
+        prior: &[MotorFit; MOTORS],
         fits: &mut [MotorFit; MOTORS],
     ) -> Option<Refinement> {
-        (**self).refine(start, record, base, fits)
+        (**self).refine(start, record, base, prior, fits)
     }
 }
 
@@ -479,6 +482,9 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
             measured: false,
         };
     }
+    // the pulse fits as they are made (nominal until then): the priors of a
+    // probe's refinement
+    let mut pulsed = fits;
     let mut p = Pulser {
         driver,
         probe,
@@ -590,14 +596,18 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         // and the next pose is reached closer to plan.
         // (It refits the motors not yet pulsed as well, from the moves to the
         // poses: left at nominal, their errors would be blamed on the others.)
-        if p.probe.refine(home, &p.log, nominal, &mut fits).is_some() {
+        pulsed[i] = fits[i];
+        if p.probe
+            .refine(home, &p.log, nominal, &pulsed, &mut fits)
+            .is_some()
+        {
             refined = true;
             let model = tracking_model(&fits, refined, nominal_model);
             state = replay(&model, home, &p.log, |_, _| {});
             p.est = state.joints;
         }
     }
-    let refinement = p.probe.refine(home, &p.log, nominal, &mut fits);
+    let refinement = p.probe.refine(home, &p.log, nominal, &pulsed, &mut fits);
     let lags: Vec<f64> = fits
         .iter()
         .filter(|f| f.measured)

@@ -769,9 +769,29 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
                 "median_cycle_s": rep.median_cycle_s,
                 "median_locate_ms": rep.median_locate_ms,
                 "failures": rep.failures,
+                "motor_calibration": rep.motor_calibration,
             })
         );
         return Ok(ExitCode::SUCCESS);
+    }
+    if let Some(m) = &rep.motor_calibration {
+        let errs: Vec<String> = (0..4)
+            .map(|i| {
+                format!(
+                    "{} {:+.1}/{:+.1}",
+                    MOTOR_NAMES[i], m.rate_error_pct[i][0], m.rate_error_pct[i][1]
+                )
+            })
+            .collect();
+        println!(
+            "motors calibrated by {}{}; rates against the twin's truth (up/down %): {}",
+            m.probe,
+            m.calibration
+                .refinement
+                .map(|r| format!(" (RMS {:.2} px over {} sightings)", r.rms_px, r.sightings))
+                .unwrap_or_default(),
+            errs.join(", ")
+        );
     }
     println!(
         "{:>5} {:<20} {:<12} {:>14} {:>8} {:>8} {:>8} {:>8} {:>8}",
