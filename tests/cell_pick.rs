@@ -90,18 +90,21 @@ fn a_pick_runs_its_moves_over_the_port_and_reports_the_outcome() {
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    // One picture: the pick cannot be confirmed by a second look, so the
-    // cycle ends without success (exit 3), after real moves on the device.
+    // One picture: the gripper-marker look at the approach finds no second
+    // one, so the pick ends `camera_failed` (exit 3) after real moves on the
+    // device, out to the approach and back home, without descending blind.
     assert_eq!(out.status.code(), Some(3), "{stdout}\n{stderr}");
     let line = stdout
         .lines()
         .find(|l| l.starts_with("cycle 1/1:"))
         .expect(&stdout);
+    assert!(line.contains("camera_failed"), "{line}");
+    assert!(line.contains("gripper marker"), "{line}");
     let moves: usize = line
         .split(", ")
         .find_map(|p| p.strip_suffix(" moves").and_then(|n| n.parse().ok()))
         .expect(line);
-    assert!(moves >= 5, "{line}");
+    assert!(moves >= 2, "{line}");
     // the device is fine and idle afterwards
     let st = bin()
         .args(["status", "--port"])
