@@ -312,6 +312,34 @@ struct MarkerEyes {
     camera_lost: bool,
 }
 
+impl MarkerEyes {
+    fn new(looks: Vec<Result<Look, EyesError>>, offset: Option<[f64; 2]>) -> Self {
+        MarkerEyes {
+            looks: ScriptEyes(looks.into()),
+            offset,
+            asked: Vec::new(),
+            camera_lost: false,
+        }
+    }
+}
+
+/// A cycle with marker eyes, recording its moves in `log`.
+fn marker_cell(
+    c: &CellConfig,
+    eyes: MarkerEyes,
+    log: &Rc<RefCell<Log>>,
+) -> Cycle<MarkerEyes, RecDriver, Tick> {
+    Cycle::new(
+        c,
+        eyes,
+        RecDriver {
+            log: log.clone(),
+            fail_at: None,
+        },
+        Tick(VirtualClock::new()),
+    )
+}
+
 impl Eyes for MarkerEyes {
     fn look(&mut self) -> Result<Look, EyesError> {
         self.looks.look()
@@ -342,20 +370,11 @@ fn marker_cycle(offset: Option<[f64; 2]>) -> (pickcell::cell::cycle::CycleReport
     let a = sighting(&c, 0, 18.0, 9.0, 0.0);
     let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
     let log = Rc::new(RefCell::new(Log::default()));
-    let mut cy = Cycle::new(
-        &c,
-        MarkerEyes {
-            looks: ScriptEyes(vec![look(vec![a]), look(vec![]), look(vec![placed])].into()),
-            offset,
-            asked: Vec::new(),
-            camera_lost: false,
-        },
-        RecDriver {
-            log: log.clone(),
-            fail_at: None,
-        },
-        Tick(VirtualClock::new()),
+    let eyes = MarkerEyes::new(
+        vec![look(vec![a]), look(vec![]), look(vec![placed])],
+        offset,
     );
+    let mut cy = marker_cell(&c, eyes, &log);
     cy.confirm_home();
     let r = cy.run_cycle();
     assert_eq!(r.outcome, Outcome::Success, "{:?}", r.message);
@@ -398,20 +417,9 @@ fn a_camera_lost_at_the_marker_look_homes_and_ends_the_cycle() {
     let c = cfg();
     let a = sighting(&c, 0, 18.0, 9.0, 0.0);
     let log = Rc::new(RefCell::new(Log::default()));
-    let mut cy = Cycle::new(
-        &c,
-        MarkerEyes {
-            looks: ScriptEyes(vec![look(vec![a])].into()),
-            offset: Some([0.0, 0.0]),
-            asked: Vec::new(),
-            camera_lost: true,
-        },
-        RecDriver {
-            log: log.clone(),
-            fail_at: None,
-        },
-        Tick(VirtualClock::new()),
-    );
+    let mut eyes = MarkerEyes::new(vec![look(vec![a])], Some([0.0, 0.0]));
+    eyes.camera_lost = true;
+    let mut cy = marker_cell(&c, eyes, &log);
     cy.confirm_home();
     let r = cy.run_cycle();
     assert_eq!(r.outcome, Outcome::CameraFailed, "{:?}", r.message);

@@ -498,6 +498,20 @@ struct Run {
 /// Checks, for each cycle, that it ended in a non-fault outcome with the
 /// cell ready, or in a link fault because the retries ran out, with the cell
 /// faulted, the pose forgotten and nothing run after the failing move.
+/// The same outcomes, the same commands and the same final true pose.
+fn assert_same_run(run: &Run, base: &Run) {
+    assert_eq!(run.outcomes, base.outcomes);
+    assert_eq!(run.commands, base.commands);
+    for (a, b) in run.joints.iter().zip(&base.joints) {
+        assert!(
+            (a - b).abs() < 1e-9,
+            "{:?} vs {:?}",
+            run.joints,
+            base.joints
+        );
+    }
+}
+
 fn run_cycles(rig: &mut Rig, cycles: usize, label: &str) -> Run {
     let mut outcomes = Vec::new();
     let mut exhausted = 0;
@@ -650,16 +664,7 @@ fn noisy_link_cycles_run_every_move_exactly_once() {
     // the same cell over a clean link
     let mut clean = Rig::new(TWIN, FaultConfig::default(), opts, None);
     let base = run_cycles(&mut clean, cycles, "clean twin");
-    assert_eq!(run.outcomes, base.outcomes);
-    assert_eq!(run.commands, base.commands);
-    for (a, b) in run.joints.iter().zip(&base.joints) {
-        assert!(
-            (a - b).abs() < 1e-9,
-            "{:?} vs {:?}",
-            run.joints,
-            base.joints
-        );
-    }
+    assert_same_run(&run, &base);
     assert!(
         run.outcomes.contains(&Outcome::Success),
         "{:?}",
@@ -950,16 +955,7 @@ fn a_slow_link_answered_after_the_timeout_runs_the_same_cycles() {
     assert_eq!(dev.executed_moves(), &rig.sent_seqs()[..]);
     let mut fast = Rig::new(TWIN, FaultConfig::default(), LinkOptions::default(), None);
     let base = run_cycles(&mut fast, cycles, "fast link");
-    assert_eq!(run.outcomes, base.outcomes);
-    assert_eq!(run.commands, base.commands);
-    for (a, b) in run.joints.iter().zip(&base.joints) {
-        assert!(
-            (a - b).abs() < 1e-9,
-            "{:?} vs {:?}",
-            run.joints,
-            base.joints
-        );
-    }
+    assert_same_run(&run, &base);
 }
 
 /// A line that can also corrupt a byte into the e-stop byte 0x18 (as a

@@ -181,7 +181,8 @@ fn calibrate_motors_refuses_what_cannot_work_before_moving() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--probe operator"), "{err}");
-    // no such port: one line naming it
+    // the marker on a port needs a real camera: said before the port is
+    // touched, in one line naming the config
     let out = pickcell(&[
         "calibrate",
         "motors",
@@ -189,6 +190,23 @@ fn calibrate_motors_refuses_what_cannot_work_before_moving() {
         "/dev/null-no-such-port",
         "--probe",
         "marker",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.lines().count() == 1, "{err}");
+    assert!(
+        err.contains("camera.source") && err.contains("--camera"),
+        "{err}"
+    );
+    assert!(!err.contains("no-such-port"), "the port came first: {err}");
+    // no such port: one line naming it
+    let out = pickcell(&[
+        "calibrate",
+        "motors",
+        "--port",
+        "/dev/null-no-such-port",
+        "--probe",
+        "pose",
     ]);
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);

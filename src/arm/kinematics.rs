@@ -149,6 +149,29 @@ impl ArmModel {
         [p.x, p.y, p.z]
     }
 
+    /// The arm's body as capsules (ends in the table frame, radius cm):
+    /// base column, upper arm, forearm and the two fingers either side of
+    /// the wrist-tip line, opened `j.gripper_cm`. The simulated camera draws
+    /// these; the marker calibration checks its line of sight against them.
+    pub fn body_capsules(&self, j: &Joints) -> Vec<(Vector3<f64>, Vector3<f64>, f64)> {
+        let (sb, cb) = j.base_rad.sin_cos();
+        let to_table = |(r, z): (f64, f64)| {
+            let p = self.base_to_table(Point3::new(r * cb, r * sb, z));
+            Vector3::new(p.x, p.y, p.z)
+        };
+        let pts = self.planar_chain(j).map(to_table);
+        let o = self.base_to_table(Point3::origin());
+        let q = self.base_to_table(Point3::new(-sb, cb, 0.0));
+        let side = Vector3::new(q.x - o.x, q.y - o.y, 0.0) * (j.gripper_cm / 2.0 + 0.3).max(0.3);
+        vec![
+            (to_table((0.0, 0.0)), pts[0], 3.5),
+            (pts[0], pts[1], 1.6),
+            (pts[1], pts[2], 1.4),
+            (pts[2], pts[3] + side, 0.45),
+            (pts[2], pts[3] - side, 0.45),
+        ]
+    }
+
     /// Forward kinematics in the arm base frame.
     pub fn fk_base(&self, j: &Joints) -> TipPose {
         let [_, _, _, (r, z)] = self.planar_chain(j);

@@ -22,7 +22,7 @@ use nalgebra::{Point3, Vector3};
 use super::eyes::{marker_blob, next_frame};
 use super::measure::{
     CalEvent, CalibrationPlan, JointProbe, MeasureError, MotorFit, ProbeError, Refinement,
-    TipProbe, replay,
+    TipProbe, replay, tracking_model,
 };
 use crate::arm::motion::MotorModel;
 use crate::arm::{ArmModel, Joints, MOTORS};
@@ -80,8 +80,6 @@ pub struct MarkerProbe<F: FrameSource> {
     map: TableMap,
     marker: MarkerConfig,
     arm: ArmModel,
-    /// the largest fit residual so far (px)
-    pub worst_residual_px: f64,
     /// pictures looked at
     pub looks: usize,
     /// the joint being measured, the guesses of the others, and the part
@@ -104,7 +102,6 @@ impl<F: FrameSource> MarkerProbe<F> {
             map,
             marker: cfg.marker,
             arm: ArmModel::from_config(cfg),
-            worst_residual_px: 0.0,
             looks: 0,
             anchor: None,
             last: None,
@@ -237,18 +234,11 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
                 }
             })
             .collect();
+        let base_model = MotorModel::new(*base, limits);
         let model_of = |theta: &[f64]| {
             let mut f = *fits;
             unpack(theta, &joints, &mut f);
-            for m in f.iter_mut().take(4) {
-                m.measured = true;
-            }
-            let cal = super::measure::MotorCalibration {
-                fits: f,
-                start_lag_ms: base.start_lag_ms,
-                refinement: None,
-            };
-            MotorModel::new(cal.apply(base), limits)
+            tracking_model(&f, true, &base_model)
         };
         let residuals = |theta: &[f64]| -> Vec<f64> {
             let mut r = Vec::with_capacity(2 * sightings + theta.len());
@@ -335,9 +325,7 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
                 seen[0], seen[1], MOTOR_NAMES[i]
             )));
         }
-        if anchored.is_some() {
-            self.worst_residual_px = self.worst_residual_px.max(residual);
-        } else {
+        if anchored.is_none() {
             let mut a = guess.to_array();
             a[i] = t;
             let p = self
@@ -498,29 +486,6 @@ fn segment_distance(p0: Vector3<f64>, p1: Vector3<f64>, q0: Vector3<f64>, q1: Ve
     ((p0 + d1 * s) - (q0 + d2 * t)).norm()
 }
 
-/// The arm's parts as capsules (ends in the table frame, radius cm), as
-/// the simulated camera draws them: base column, upper arm, forearm and the
-/// two fingers.
-fn capsules(arm: &ArmModel, j: &Joints) -> Vec<(Vector3<f64>, Vector3<f64>, f64)> {
-    let (sb, cb) = j.base_rad.sin_cos();
-    let to_table = |(r, z): (f64, f64)| {
-        let p = arm.base_to_table(Point3::new(r * cb, r * sb, z));
-        Vector3::new(p.x, p.y, p.z)
-    };
-    let [s, e, w, t] = arm.planar_chain(j);
-    let pts = [s, e, w, t].map(to_table);
-    let o = arm.base_to_table(Point3::origin());
-    let q = arm.base_to_table(Point3::new(-sb, cb, 0.0));
-    let side = Vector3::new(q.x - o.x, q.y - o.y, 0.0) * (j.gripper_cm / 2.0 + 0.3).max(0.3);
-    vec![
-        (to_table((0.0, 0.0)), pts[0], 3.5),
-        (pts[0], pts[1], 1.6),
-        (pts[1], pts[2], 1.4),
-        (pts[2], pts[3] + side, 0.45),
-        (pts[2], pts[3] - side, 0.45),
-    ]
-}
-
 /// Whether the pose is safe for the calibration and the camera sees the
 /// ball whole.
 fn usable(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints) -> bool {
@@ -574,7 +539,7 @@ fn unusable(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints) -> Op
         .try_normalize(1e-9)
         .unwrap_or_else(Vector3::x);
     let v = d.cross(&u);
-    let parts = capsules(arm, j);
+    let parts = arm.body_capsules(j);
     let rim = (0..8).map(|k| {
         let a = k as f64 * std::f64::consts::FRAC_PI_4;
         m + (u * a.cos() + v * a.sin()) * mk.radius_cm

@@ -374,19 +374,14 @@ impl CalibrationPlan {
     }
 }
 
-/// Where dead reckoning puts joint `i` after `ms` of on-time (nominal rate,
-/// backlash ignored): only a guess for the probe.
-fn predicted(nominal: &MotorModelConfig, i: usize, from: f64, ms: i32) -> f64 {
-    let r = &nominal.rates[i];
-    let rate = if ms > 0 { r.up_per_s } else { r.down_per_s };
-    let on = (ms.unsigned_abs() as f64 - r.lag_ms).max(0.0);
-    from + ms.signum() as f64 * rate * on / 1000.0
-}
-
 /// The model dead reckoning uses during the calibration: what has been
 /// measured so far, and once a probe has refined, its refit of the motors
 /// not yet pulsed too.
-fn tracking_model(fits: &[MotorFit; MOTORS], refined: bool, nominal: &MotorModel) -> MotorModel {
+pub(crate) fn tracking_model(
+    fits: &[MotorFit; MOTORS],
+    refined: bool,
+    nominal: &MotorModel,
+) -> MotorModel {
     let mut f = *fits;
     if refined {
         for m in f.iter_mut().take(4) {
@@ -405,7 +400,9 @@ fn tracking_model(fits: &[MotorFit; MOTORS], refined: bool, nominal: &MotorModel
 struct Pulser<'a, D, P> {
     driver: &'a mut D,
     probe: &'a mut P,
-    nominal: &'a MotorModelConfig,
+    /// dead reckoning with the nominal model (backlash ignored): only the
+    /// probe's guess between sightings
+    nominal: JointTracker,
     /// the arm as last measured (joint under test) and dead-reckoned (others)
     est: Joints,
     /// everything that ran and was seen, in order
@@ -440,7 +437,7 @@ impl<D: ArmDriver, P: JointProbe> Pulser<'_, D, P> {
         let mut cmd = [0; MOTORS];
         cmd[i] = ms;
         let ran = self.run(&cmd)?;
-        self.set(i, predicted(self.nominal, i, before, ran[i]));
+        self.est = self.nominal.apply(&JointState::at(self.est), &ran).joints;
         Ok(self.measure(i)? - before)
     }
 }
@@ -488,7 +485,7 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
     let mut p = Pulser {
         driver,
         probe,
-        nominal,
+        nominal: JointTracker::new(nominal_model.clone()),
         est: *home,
         log: Vec::new(),
     };

@@ -196,23 +196,34 @@ fn probe_kind(t: &ArmTarget, arg: Option<ProbeKind>) -> ProbeKind {
 pub trait ArmProbe: JointProbe + TipProbe {}
 impl<T: JointProbe + TipProbe> ArmProbe for T {}
 
-/// The camera for the marker: the simulated one looking at the twin with
-/// `--sim`, else `--camera` or the config's camera.
-fn marker_frames(
+/// What the marker probe needs that can fail before the device is opened:
+/// the camera calibration and, on a real port, the camera itself.
+pub struct MarkerSetup {
+    pub map: pickcell::vision::calibration::TableMap,
+    /// `None` with `--sim`: the simulated camera looks at the twin once it runs
+    frames: Option<Box<dyn pickcell::vision::FrameSource>>,
+}
+
+/// The marker setup when `kind` is the marker, else `None`.
+fn marker_setup(
     cfg: &CellConfig,
-    arm: &Arm,
+    t: &ArmTarget,
+    kind: ProbeKind,
     camera: Option<&str>,
-    seed: u64,
-) -> Result<Box<dyn pickcell::vision::FrameSource>> {
-    if let Some(h) = &arm.sim {
-        let cam = pickcell::sim::camera::SimCamera::for_cell(cfg, 1)?;
-        return Ok(Box::new(pickcell::cell::eyes::LiveSimCamera::new(
-            cam,
-            h.cell.clone(),
-            seed,
-        )));
+) -> Result<Option<MarkerSetup>> {
+    if kind != ProbeKind::Marker {
+        return Ok(None);
     }
-    open_frames(cfg, camera)
+    let map = pickcell::vision::calibration::TableMap::load(
+        &cfg.camera.calibration,
+        &cfg.camera.table_calibration,
+    )?;
+    let frames = if t.sim {
+        None
+    } else {
+        Some(open_frames(cfg, camera)?)
+    };
+    Ok(Some(MarkerSetup { map, frames }))
 }
 
 /// A camera by `--camera` (index, /dev/video* path, or pictures), else the
@@ -248,28 +259,32 @@ pub fn open_frames(
     })
 }
 
-/// The probe `kind` on `arm`.
+/// The probe `kind` on `arm`; `marker` from [`marker_setup`] for the marker.
 fn make_probe(
     cfg: &CellConfig,
     arm: &Arm,
     kind: ProbeKind,
-    camera: Option<&str>,
+    marker: Option<MarkerSetup>,
     seed: u64,
 ) -> Result<Box<dyn ArmProbe>> {
-    Ok(match kind {
-        ProbeKind::Pose => Box::new(arm.driver.sim_probe()),
-        ProbeKind::Operator => Box::new(OperatorProbe),
-        ProbeKind::Marker => {
-            let map = pickcell::vision::calibration::TableMap::load(
-                &cfg.camera.calibration,
-                &cfg.camera.table_calibration,
-            )?;
-            Box::new(MarkerProbe::new(
-                cfg,
-                marker_frames(cfg, arm, camera, seed)?,
-                map,
-            ))
+    Ok(match (kind, marker) {
+        (ProbeKind::Pose, _) => Box::new(arm.driver.sim_probe()),
+        (ProbeKind::Operator, _) => Box::new(OperatorProbe),
+        (ProbeKind::Marker, Some(m)) => {
+            let frames = match m.frames {
+                Some(f) => f,
+                None => {
+                    let h = arm.sim.as_ref().context("no camera for the marker")?;
+                    Box::new(pickcell::cell::eyes::LiveSimCamera::new(
+                        pickcell::sim::camera::SimCamera::for_cell(cfg, 1)?,
+                        h.cell.clone(),
+                        seed,
+                    ))
+                }
+            };
+            Box::new(MarkerProbe::new(cfg, frames, m.map))
         }
+        (ProbeKind::Marker, None) => bail!("the marker probe needs its camera set up"),
     })
 }
 
@@ -358,6 +373,9 @@ pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<
         bail!("--iterations must be at least 1");
     }
     let motors = motor_model(&cfg, a.arm.motors.as_deref())?;
+    let kind = probe_kind(&a.arm, a.probe);
+    // the camera and its calibration before the device
+    let marker = marker_setup(&cfg, &a.arm, kind, a.camera.as_deref())?;
     let mut arm = open_arm(&cfg, &a.arm)?;
     let spec = RepeatSpec {
         target_cm: a.target,
@@ -370,8 +388,7 @@ pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<
             eprintln!("  move {i:>2}/{}: error {e:.3} cm", a.iterations);
         }
     };
-    let kind = probe_kind(&a.arm, a.probe);
-    let mut probe = make_probe(&cfg, &arm, kind, a.camera.as_deref(), a.arm.seed)?;
+    let mut probe = make_probe(&cfg, &arm, kind, marker, a.arm.seed)?;
     let r = repeatability(&cfg, &motors, &mut arm.driver, &mut probe, spec, progress)?;
     let out = json!({
         "target_cm": r.target_cm,
@@ -479,16 +496,12 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
         );
     }
     let nominal = motor_model(&cfg, a.arm.motors.as_deref())?;
-    // Everything that can fail without moving anything comes first.
-    let plan = match kind {
-        ProbeKind::Marker => {
-            let map = pickcell::vision::calibration::TableMap::load(
-                &cfg.camera.calibration,
-                &cfg.camera.table_calibration,
-            )?;
-            marker_plan(&cfg, &map, &nominal.cfg)?
-        }
-        _ => CalibrationPlan::raised(&nominal.cfg),
+    // Everything that can fail without moving anything comes first: the
+    // camera, its calibration and the poses, before the device is opened.
+    let marker = marker_setup(&cfg, &a.arm, kind, a.camera.as_deref())?;
+    let plan = match &marker {
+        Some(m) => marker_plan(&cfg, &m.map, &nominal.cfg)?,
+        None => CalibrationPlan::raised(&nominal.cfg),
     };
     let spec = RepeatSpec {
         target_cm: [13.0, 10.0],
@@ -496,7 +509,7 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
         iterations: 12,
     };
     let mut arm = open_arm(&cfg, &a.arm)?;
-    let mut probe = make_probe(&cfg, &arm, kind, a.camera.as_deref(), a.arm.seed)?;
+    let mut probe = make_probe(&cfg, &arm, kind, marker, a.arm.seed)?;
     // every phase starts from an established home pose
     let before = if a.check {
         check_repeatability(&cfg, &nominal, &mut arm, &mut probe, spec, "before")?
@@ -662,7 +675,13 @@ pub struct DryRunArgs {
     #[arg(long)]
     pub calibrate_motors: bool,
     /// How --calibrate-motors measures the joints
-    #[arg(long, value_enum, default_value = "marker", value_name = "PROBE")]
+    #[arg(
+        long,
+        value_enum,
+        default_value = "marker",
+        value_name = "PROBE",
+        requires = "calibrate_motors"
+    )]
     pub motor_probe: DryRunProbe,
     /// Do not have the operator put the arm back at home before each cycle
     /// (dead-reckoning drift then accumulates over the run)

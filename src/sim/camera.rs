@@ -18,7 +18,7 @@
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+use nalgebra::{Matrix3, Rotation3, Vector3};
 use opencv::core::{Mat, MatTraitConst, MatTraitConstManual, MatTraitManual, Scalar};
 use opencv::imgproc;
 use rand::{Rng, SeedableRng};
@@ -755,29 +755,7 @@ impl SimCamera {
     }
 
     fn capsules(&self, j: &Joints) -> Vec<Capsule> {
-        let chain = self.arm.planar_chain(j);
-        let (sb, cb) = j.base_rad.sin_cos();
-        let to_table = |(r, z): (f64, f64)| {
-            let p = self.arm.base_to_table(Point3::new(r * cb, r * sb, z));
-            Vector3::new(p.x, p.y, p.z)
-        };
-        let base_bottom = to_table((0.0, 0.0));
-        let pts: Vec<Vector3<f64>> = chain.iter().map(|&p| to_table(p)).collect();
-        let mut segs = vec![
-            (base_bottom, pts[0], 3.5),
-            (pts[0], pts[1], 1.6),
-            (pts[1], pts[2], 1.4),
-        ];
-        // the gripper: two fingers either side of the wrist-tip line
-        let side = Vector3::new(-sb, cb, 0.0);
-        let side = {
-            let p = self.arm.base_to_table(Point3::new(side.x, side.y, 0.0));
-            let o = self.arm.base_to_table(Point3::new(0.0, 0.0, 0.0));
-            Vector3::new(p.x - o.x, p.y - o.y, 0.0)
-        };
-        let half = (j.gripper_cm / 2.0 + 0.3).max(0.3);
-        segs.push((pts[2], pts[3] + side * half, 0.45));
-        segs.push((pts[2], pts[3] - side * half, 0.45));
+        let mut segs = self.arm.body_capsules(j);
         let mut paints = vec![None; segs.len()];
         // the gripper marker: a painted ball (a capsule of zero length)
         let mk = &self.cfg.marker;

@@ -143,23 +143,26 @@ impl Frame {
         self.image.rows().max(0) as u32
     }
 
-    /// The pixels as one packed BGR byte buffer, row by row (`height * width * 3` bytes).
-    pub fn bgr_bytes(&self) -> Result<Vec<u8>, VisionError> {
+    /// The pixels as one packed BGR byte buffer, row by row (`height * width * 3` bytes):
+    /// the image's own bytes when it is continuous (no copy), else a copy.
+    pub fn bgr_bytes(&self) -> Result<std::borrow::Cow<'_, [u8]>, VisionError> {
         if self.image.is_continuous() {
-            return Ok(self
-                .image
-                .data_bytes()
-                .map_err(VisionError::cv("frame bytes"))?
-                .to_vec());
+            return Ok(std::borrow::Cow::Borrowed(
+                self.image
+                    .data_bytes()
+                    .map_err(VisionError::cv("frame bytes"))?,
+            ));
         }
         // a sub-view: a deep copy is continuous
         let m = self
             .image
             .try_clone()
             .map_err(VisionError::cv("clone frame"))?;
-        Ok(m.data_bytes()
-            .map_err(VisionError::cv("frame bytes"))?
-            .to_vec())
+        Ok(std::borrow::Cow::Owned(
+            m.data_bytes()
+                .map_err(VisionError::cv("frame bytes"))?
+                .to_vec(),
+        ))
     }
 
     /// A deep copy.
