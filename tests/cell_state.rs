@@ -15,6 +15,7 @@ fn all_outcomes() -> Vec<Outcome> {
         LocalizerFailed,
         PickNotConfirmed,
         PlaceNotConfirmed,
+        PathRefused,
         LinkFault,
         DeviceReset,
         Watchdog,
@@ -347,4 +348,39 @@ fn estop_needs_clear_then_home() {
     assert_eq!(n, CellState::WaitHome);
     let (n, _) = step(n, HomeConfirmed);
     assert_eq!(n, CellState::Ready);
+}
+
+#[test]
+fn a_path_refused_mid_pick_homes_with_the_pose_kept_and_ends_path_refused() {
+    use Event::*;
+    for motion_done in [0, 1] {
+        // refused in the pick's motion, or (after the pick was confirmed)
+        // in the place's
+        let mut events = vec![
+            HomeConfirmed,
+            StartCycle,
+            FrameCaptured,
+            Located { count: 1 },
+            Chosen,
+            Planned,
+        ];
+        if motion_done == 1 {
+            events.extend([MotionDone, PickConfirmed]);
+        }
+        events.push(MotionRefused);
+        let (s, a) = run(&events);
+        assert_eq!(
+            s,
+            CellState::Homing {
+                then: AfterHome::End(Outcome::PathRefused)
+            }
+        );
+        // nothing ran, so the pose is still known: home, no fault
+        assert!(!a.contains(&Action::ForgetPose), "{a:?}");
+        assert_eq!(a.last(), Some(&Action::Execute(Motion::Home)));
+        events.push(MotionDone);
+        let (s, a) = run(&events);
+        assert_eq!(s, CellState::Ready);
+        assert_eq!(a.last(), Some(&Action::EndCycle(Outcome::PathRefused)));
+    }
 }

@@ -530,7 +530,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 if outcome == Outcome::Success {
                     r.message = None;
                 }
-                if outcome == Outcome::PickNotConfirmed
+                if matches!(outcome, Outcome::PickNotConfirmed | Outcome::PathRefused)
                     && let Some(c) = &self.chosen
                 {
                     match self.failed.iter_mut().find(|f| near_part(&f.seen, c)) {

@@ -49,6 +49,9 @@ pub enum Outcome {
     LocalizerFailed,
     PickNotConfirmed,
     PlaceNotConfirmed,
+    /// a move of the pick or place was refused before any of its commands
+    /// ran (no safe path from where the arm is, after a marker correction)
+    PathRefused,
     LinkFault,
     DeviceReset,
     Watchdog,
@@ -66,6 +69,7 @@ impl Outcome {
             Outcome::LocalizerFailed => "localizer_failed",
             Outcome::PickNotConfirmed => "pick_not_confirmed",
             Outcome::PlaceNotConfirmed => "place_not_confirmed",
+            Outcome::PathRefused => "path_refused",
             Outcome::LinkFault => "link_fault",
             Outcome::DeviceReset => "device_reset",
             Outcome::Watchdog => "watchdog",
@@ -317,9 +321,11 @@ pub fn step(state: CellState, event: Event) -> (CellState, Vec<Action>) {
             },
             E::MotionDone,
         ) => (S::Capture { attempt }, vec![A::ClearSkips, A::CaptureFrame]),
-        // A motion refused before any command (plan failed): the arm has not
-        // moved since the last good state; go home and end with a fault.
-        (S::Moving { .. }, E::MotionRefused) => home_then(AfterHome::End(Outcome::Fault)),
+        // A move refused before its commands were sent (no safe path or plan
+        // from where the arm is now, e.g. after a marker correction): what
+        // ran before it is dead-reckoned, so the pose is still known; go
+        // home and end the cycle (the executor marks the part failed).
+        (S::Moving { .. }, E::MotionRefused) => home_then(AfterHome::End(Outcome::PathRefused)),
         // The camera failed while the pick looked at the gripper marker: the
         // pose is still dead reckoned, so home open loop and end the cycle
         // (it cannot be confirmed without a picture).
