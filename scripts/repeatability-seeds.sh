@@ -8,17 +8,19 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SEEDS=${SEEDS:-"1 2 3 4 5"}
+# the twin runs this many times faster than the real arm (motion only)
+SPEED=${SPEED:-20}
 PICKCELL=${PICKCELL:-target/release/pickcell}
 [ -x "$PICKCELL" ] || cargo build --release --quiet
 out=$(mktemp -d)
 rep() {
-    "$PICKCELL" repeatability --sim --seed "$1" "${@:2}" --json |
+    "$PICKCELL" repeatability --sim --seed "$1" --speed "$SPEED" "${@:2}" --json |
         python3 -c 'import json,sys; d=json.load(sys.stdin); print("%.2f / %.2f" % (d["mean_error_cm"], d["max_error_cm"]))'
 }
 echo "seed  nominal       by SIM POSE   by marker     (mean / max cm)"
 for seed in $SEEDS; do
-    "$PICKCELL" calibrate motors --sim --seed "$seed" --probe pose --out "$out/pose-$seed.toml" --json >/dev/null
-    if "$PICKCELL" calibrate motors --sim --seed "$seed" --probe marker --out "$out/marker-$seed.toml" --json >/dev/null 2>"$out/err"; then
+    "$PICKCELL" calibrate motors --sim --seed "$seed" --speed "$SPEED" --probe pose --out "$out/pose-$seed.toml" --json >/dev/null
+    if "$PICKCELL" calibrate motors --sim --seed "$seed" --speed "$SPEED" --probe marker --out "$out/marker-$seed.toml" --json >/dev/null 2>"$out/err"; then
         m=$(rep "$seed" --motors "$out/marker-$seed.toml")
     else
         m="failed: $(tail -1 "$out/err")"

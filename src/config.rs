@@ -227,6 +227,10 @@ pub mod raw {
         pub search_px: f64,
         pub servo_steps: u32,
         pub servo_tolerance_cm: f64,
+        #[serde(default)]
+        pub finger_colour: Option<[u8; 3]>,
+        #[serde(default)]
+        pub finger_radius_cm: Option<f64>,
     }
 
     #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -410,7 +414,29 @@ pub struct MarkerConfig {
     pub servo_steps: u32,
     /// stop correcting when the tip is seen this close to its target (cm)
     pub servo_tolerance_cm: f64,
+    /// a second, smaller ball on the outside of one finger: the camera then
+    /// sees the gripper open and close, and the motor calibration measures
+    /// the gripper's timing too (none: the gripper keeps its nominal timing)
+    pub finger: Option<FingerMarker>,
 }
+
+/// The finger marker: a ball on the outside of the finger on the arm's
+/// left-hand side (looking out along the arm), [`FINGER_MARKER_AT`] of the way from
+/// the wrist to the fingertip.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FingerMarker {
+    /// RGB of the ball
+    pub colour: [u8; 3],
+    /// ball radius (cm)
+    pub radius_cm: f64,
+}
+
+/// Where along the finger (wrist 0, fingertip 1) the finger marker sits.
+pub const FINGER_MARKER_AT: f64 = 0.8;
+
+/// Chromaticity distance (sum over r, g, b of |difference| of each over the
+/// sum) below which two marker colours could be taken for one another.
+pub const MARKER_CHROMA_APART: f64 = 0.3;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -939,17 +965,50 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
             0.01,
             5.0,
         )?,
+        finger: match (m.finger_colour, m.finger_radius_cm) {
+            (None, None) => None,
+            (None, Some(_)) => {
+                return Err(c.err(
+                    "marker.finger_radius_cm",
+                    "is set but marker.finger_colour is not: set both, or neither when no finger marker is fitted",
+                ));
+            }
+            (Some(colour), r) => Some(FingerMarker {
+                colour,
+                radius_cm: c.within("marker.finger_radius_cm", r.unwrap_or(0.5), 0.2, 2.0)?,
+            }),
+        },
     };
-    {
-        let [r, g, b] = m.colour.map(f64::from);
+    let saturated = |key: &str, colour: [u8; 3]| {
+        let [r, g, b] = colour.map(f64::from);
         let sum = r + g + b;
         let spread = r.max(g).max(b) - r.min(g).min(b);
         if sum < 150.0 || spread < 100.0 {
             return Err(c.err(
-                "marker.colour",
+                key,
                 format!(
-                    "{:?} is too dark or too grey to be told from the table and the parts: use a saturated colour",
-                    m.colour
+                    "{colour:?} is too dark or too grey to be told from the table and the parts: use a saturated colour"
+                ),
+            ));
+        }
+        Ok(())
+    };
+    saturated("marker.colour", m.colour)?;
+    if let Some(f) = marker.finger {
+        saturated("marker.finger_colour", f.colour)?;
+        let chroma = |c: [u8; 3]| {
+            let v = c.map(f64::from);
+            let s = v[0] + v[1] + v[2];
+            v.map(|x| x / s)
+        };
+        let (a, b) = (chroma(m.colour), chroma(f.colour));
+        let apart: f64 = (0..3).map(|k| (a[k] - b[k]).abs()).sum();
+        if apart < MARKER_CHROMA_APART {
+            return Err(c.err(
+                "marker.finger_colour",
+                format!(
+                    "{:?} is too close to marker.colour {:?} to tell the two balls apart: use another hue",
+                    f.colour, m.colour
                 ),
             ));
         }

@@ -144,9 +144,8 @@ fn calibrate_motors_by_the_marker_against_the_twin() {
     assert_eq!(j["probe"], "marker");
     let fits = j["fits"].as_array().unwrap();
     assert_eq!(fits.len(), 5);
-    assert!(fits[..4].iter().all(|f| f["measured"] == true));
-    // the marker is on the hand: the fingers keep the config's timing
-    assert_eq!(fits[4]["measured"], false);
+    // the shipped cell has a finger marker: the gripper is measured too
+    assert!(fits.iter().all(|f| f["measured"] == true), "{fits:?}");
     let rms = j["refinement"]["rms_px"].as_f64().unwrap();
     assert!(rms < 3.0, "RMS {rms} px");
     // the file it wrote is a motor model the other commands accept

@@ -148,3 +148,40 @@ fn nan_is_rejected() {
         "finite",
     );
 }
+
+#[test]
+fn finger_marker_colours_must_be_saturated_and_apart_from_the_ball() {
+    let line = "finger_colour = [30, 200, 230]";
+    expect_key(
+        &edit(line, "finger_colour = [120, 120, 130]"),
+        "marker.finger_colour",
+        "too grey",
+    );
+    // a pinker magenta than the main ball's: could be taken for it
+    expect_key(
+        &edit(line, "finger_colour = [235, 50, 190]"),
+        "marker.finger_colour",
+        "too close to marker.colour",
+    );
+    // the radius alone, without a colour
+    let no_colour = DEFAULT_CELL_TOML
+        .lines()
+        .filter(|l| !l.starts_with("finger_colour"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    expect_key(
+        &no_colour,
+        "marker.finger_radius_cm",
+        "finger_colour is not",
+    );
+    // both left out: no finger marker
+    let none = no_colour
+        .lines()
+        .filter(|l| !l.starts_with("finger_radius_cm"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_eq!(load(&none).unwrap().marker.finger, None);
+    let f = CellConfig::default_cell().unwrap().marker.finger.unwrap();
+    assert_eq!(f.colour, [30, 200, 230]);
+    assert!((f.radius_cm - 0.5).abs() < 1e-12);
+}

@@ -54,6 +54,9 @@ pub enum IkError {
 /// clutch slips).
 pub const MAX_PRESS_CM: f64 = 0.5;
 
+/// Radius of a finger of the body model (cm).
+pub const FINGER_RADIUS_CM: f64 = 0.45;
+
 /// Gripper tip position and approach pitch.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct TipPose {
@@ -154,22 +157,51 @@ impl ArmModel {
     /// the wrist-tip line, opened `j.gripper_cm`. The simulated camera draws
     /// these; the marker calibration checks its line of sight against them.
     pub fn body_capsules(&self, j: &Joints) -> Vec<(Vector3<f64>, Vector3<f64>, f64)> {
-        let (sb, cb) = j.base_rad.sin_cos();
-        let to_table = |(r, z): (f64, f64)| {
-            let p = self.base_to_table(Point3::new(r * cb, r * sb, z));
-            Vector3::new(p.x, p.y, p.z)
-        };
-        let pts = self.planar_chain(j).map(to_table);
-        let o = self.base_to_table(Point3::origin());
-        let q = self.base_to_table(Point3::new(-sb, cb, 0.0));
-        let side = Vector3::new(q.x - o.x, q.y - o.y, 0.0) * (j.gripper_cm / 2.0 + 0.3).max(0.3);
+        let (pts, left) = self.chain_table(j);
+        let side = left * self.finger_spread_cm(j);
         vec![
-            (to_table((0.0, 0.0)), pts[0], 3.5),
+            (self.table_point(j, (0.0, 0.0)), pts[0], 3.5),
             (pts[0], pts[1], 1.6),
             (pts[1], pts[2], 1.4),
-            (pts[2], pts[3] + side, 0.45),
-            (pts[2], pts[3] - side, 0.45),
+            (pts[2], pts[3] + side, FINGER_RADIUS_CM),
+            (pts[2], pts[3] - side, FINGER_RADIUS_CM),
         ]
+    }
+
+    /// Centre of the finger marker (table frame, cm): a ball of `radius_cm`
+    /// on the outside of the left finger (looking out along the arm),
+    /// [`crate::config::FINGER_MARKER_AT`] of the way from the wrist to the
+    /// fingertip. It moves sideways by that fraction of half the gripper's
+    /// opening.
+    pub fn finger_marker_table(&self, j: &Joints, radius_cm: f64) -> [f64; 3] {
+        let (pts, left) = self.chain_table(j);
+        let tip = pts[3] + left * self.finger_spread_cm(j);
+        let at = crate::config::FINGER_MARKER_AT;
+        let p = pts[2] + (tip - pts[2]) * at + left * (FINGER_RADIUS_CM + radius_cm);
+        [p.x, p.y, p.z]
+    }
+
+    /// How far each fingertip stands from the wrist-tip line (cm).
+    fn finger_spread_cm(&self, j: &Joints) -> f64 {
+        (j.gripper_cm / 2.0 + 0.3).max(0.3)
+    }
+
+    /// A point of the arm's vertical plane (radial cm, z cm) in the table
+    /// frame.
+    fn table_point(&self, j: &Joints, (r, z): (f64, f64)) -> Vector3<f64> {
+        let (sb, cb) = j.base_rad.sin_cos();
+        let p = self.base_to_table(Point3::new(r * cb, r * sb, z));
+        Vector3::new(p.x, p.y, p.z)
+    }
+
+    /// Shoulder, elbow, wrist and tip in the table frame, and the table's
+    /// horizontal unit vector to the arm's left.
+    fn chain_table(&self, j: &Joints) -> ([Vector3<f64>; 4], Vector3<f64>) {
+        let (sb, cb) = j.base_rad.sin_cos();
+        let pts = self.planar_chain(j).map(|q| self.table_point(j, q));
+        let o = self.base_to_table(Point3::origin());
+        let q = self.base_to_table(Point3::new(-sb, cb, 0.0));
+        (pts, Vector3::new(q.x - o.x, q.y - o.y, 0.0))
     }
 
     /// Forward kinematics in the arm base frame.

@@ -125,7 +125,8 @@ impl MotorModel {
         }
     }
 
-    fn rate(&self, i: usize, dir: i8) -> f64 {
+    /// Rate of motor `i` running `dir` (+1 / -1; rad/s, gripper cm/s).
+    pub fn rate(&self, i: usize, dir: i8) -> f64 {
         let r = &self.cfg.rates[i];
         if dir > 0 { r.up_per_s } else { r.down_per_s }
     }

@@ -22,11 +22,11 @@ use nalgebra::{Point3, Vector3};
 use super::eyes::{marker_blob, next_frame};
 use super::measure::{
     CalEvent, CalibrationPlan, JointProbe, MeasureError, MotorFit, ProbeError, Refinement,
-    TipProbe, replay, tracking_model,
+    TipProbe, replay_drifting, tracking_model,
 };
 use crate::arm::motion::MotorModel;
 use crate::arm::{ArmModel, Joints, MOTORS};
-use crate::config::{CellConfig, MOTOR_NAMES, MarkerConfig, MotorModelConfig};
+use crate::config::{CellConfig, FingerMarker, MOTOR_NAMES, MarkerConfig, MotorModelConfig};
 use crate::vision::FrameSource;
 use crate::vision::calibration::TableMap;
 
@@ -48,6 +48,13 @@ pub const MAX_ANCHOR_PX: f64 = 80.0;
 /// the ball moves less per degree; it measured the wrist worse.)
 pub const MARKER_LONG_DEG: [f64; 4] = [9.0; 4];
 
+/// How many times each joint's pulses run with the marker (see
+/// [`CalibrationPlan::repeats`]): the pulses are short, and each one's
+/// travel scatters by the motors' move-to-move noise (docs/marker.md: the
+/// worst rate error over 20 twins went from 9.8 % with one round to 6.9 %
+/// with five).
+pub const MARKER_REPEATS: usize = 5;
+
 /// The pose search allows for the real rates being this much faster than
 /// the nominal ones (the pulses are timed from the nominal model).
 const RATE_MARGIN: f64 = 1.25;
@@ -58,6 +65,10 @@ const SEARCH_RAD: f64 = 45.0 * std::f64::consts::PI / 180.0;
 /// Least movement of the ball in the picture per degree of any joint, over
 /// the joint's pulses, for a pose to be used (px/deg).
 pub const MIN_PX_PER_DEG: f64 = 0.3;
+
+/// Least movement of the finger marker in the picture per cm of the
+/// gripper's opening, over its pulses (px/cm).
+pub const MIN_PX_PER_CM: f64 = 3.0;
 
 /// Lowest any part of the chain, the fingertips and the ball may come over
 /// the calibration pulses (cm above the table).
@@ -87,6 +98,11 @@ pub struct MarkerProbe<F: FrameSource> {
     anchor: Option<(usize, Joints, [f64; 2])>,
     /// the pixel of the last sighting
     last: Option<[f64; 2]>,
+    /// the last refinement's deviation of each move of the record from the
+    /// model (rad per rotary joint, by event): where the next one starts
+    drift: Vec<[f64; 4]>,
+    /// the last refinement's motor parameters (packed), if any
+    refined: Option<Vec<f64>>,
 }
 
 /// Whether `a` and `b` agree on every joint but `i`.
@@ -105,6 +121,8 @@ impl<F: FrameSource> MarkerProbe<F> {
             looks: 0,
             anchor: None,
             last: None,
+            drift: Vec::new(),
+            refined: None,
         }
     }
 
@@ -114,11 +132,33 @@ impl<F: FrameSource> MarkerProbe<F> {
             .project(self.arm.marker_table(j, self.marker.offset_cm))
     }
 
+    /// The ball that measures joint `i` (the finger marker for the
+    /// gripper), as a marker config to look for, and where the model puts it
+    /// (table cm) for joints `j`.
+    fn ball(&self, i: usize, j: &Joints) -> (MarkerConfig, [f64; 3]) {
+        match (i, self.marker.finger) {
+            (4, Some(f)) => (
+                MarkerConfig {
+                    colour: f.colour,
+                    radius_cm: f.radius_cm,
+                    ..self.marker
+                },
+                self.arm.finger_marker_table(j, f.radius_cm),
+            ),
+            _ => (self.marker, self.arm.marker_table(j, self.marker.offset_cm)),
+        }
+    }
+
     /// The ball's pixel in a new picture, looked for within `search_px`
     /// of where `expect_cm` shows and, failing that, in the whole picture
     /// (the ball's colour is the only one of its kind in the cell; dead
     /// reckoning before calibration can be many centimetres off).
-    fn seen_px(&mut self, expect_cm: [f64; 3], search_px: f64) -> Result<[f64; 2], ProbeError> {
+    fn seen_px(
+        &mut self,
+        ball: MarkerConfig,
+        expect_cm: [f64; 3],
+        search_px: f64,
+    ) -> Result<[f64; 2], ProbeError> {
         let err = |e: super::cycle::EyesError| ProbeError(e.to_string());
         let frame = next_frame(&mut self.source).map_err(err)?;
         self.looks += 1;
@@ -126,14 +166,19 @@ impl<F: FrameSource> MarkerProbe<F> {
         for window in [search_px, whole] {
             let mk = MarkerConfig {
                 search_px: window,
-                ..self.marker
+                ..ball
             };
             if let Some(b) = marker_blob(&frame, &self.map, &mk, expect_cm).map_err(err)? {
                 return Ok(b.center_px);
             }
         }
+        let (what, key) = if ball.colour == self.marker.colour {
+            ("gripper marker", "colour")
+        } else {
+            ("finger marker", "finger_colour")
+        };
         Err(ProbeError(format!(
-            "the gripper marker is not in the picture (looked first within {search_px:.0} px of where the model puts it, table ({:.1}, {:.1}, {:.1}) cm): check [marker] colour and that the camera sees the gripper",
+            "the {what} is not in the picture (looked first within {search_px:.0} px of where the model puts it, table ({:.1}, {:.1}, {:.1}) cm): check [marker] {key} and that the camera sees the gripper",
             expect_cm[0], expect_cm[1], expect_cm[2]
         )))
     }
@@ -145,16 +190,27 @@ impl<F: FrameSource> MarkerProbe<F> {
         let cost = |t: f64| {
             let mut a = g;
             a[i] = t;
-            match self.predicted_px(&Joints::from_array(a)) {
+            match self.map.project(self.ball(i, &Joints::from_array(a)).1) {
                 Some(p) => (p[0] - seen[0]).powi(2) + (p[1] - seen[1]).powi(2),
                 None => f64::INFINITY,
             }
         };
-        let step = 0.25f64.to_radians();
-        let n = (2.0 * SEARCH_RAD / step).round() as usize;
+        // rotary joints +-45 deg in quarter degrees; the gripper over its
+        // whole range in 0.02 cm (the fingers stop opening it below 0)
+        let (lo, step, n) = if i == 4 {
+            let r = self.arm.limits.gripper_cm;
+            (r.min, 0.02, ((r.max - r.min) / 0.02).round() as usize)
+        } else {
+            let step = 0.25f64.to_radians();
+            (
+                g[i] - SEARCH_RAD,
+                step,
+                (2.0 * SEARCH_RAD / step).round() as usize,
+            )
+        };
         let (mut best, mut best_c) = (g[i], f64::INFINITY);
         for k in 0..=n {
-            let t = g[i] - SEARCH_RAD + k as f64 * step;
+            let t = lo + k as f64 * step;
             let c = cost(t);
             if c < best_c {
                 (best, best_c) = (t, c);
@@ -189,7 +245,7 @@ impl<F: FrameSource> MarkerProbe<F> {
 
 impl<F: FrameSource> JointProbe for MarkerProbe<F> {
     fn measures(&self, i: usize) -> bool {
-        i < 4
+        i < 4 || (i == 4 && self.marker.finger.is_some())
     }
 
     fn last_px(&self) -> Option<[f64; 2]> {
@@ -202,8 +258,16 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
     /// backlash at once to every sighting, replaying all that ran from home
     /// (the one pose that is known), by Levenberg-Marquardt from the pulse
     /// fits.
+    ///
+    /// It is a smoother, not one replay: each move may have run a little
+    /// more or less than the model says (a DC motor's travel scatters from
+    /// move to move: [`MOVE_RATE_SD`], [`MOVE_LAG_SD_MS`]), so each rotary
+    /// joint a move ran gets an unknown deviation with that scatter as its
+    /// prior. Without them the scatter of the long moves between poses,
+    /// a degree or more, carried on into every later sighting and was
+    /// forced into the rates.
     fn refine(
-        &self,
+        &mut self,
         start: &Joints,
         record: &[CalEvent],
         base: &MotorModelConfig,
@@ -235,54 +299,114 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
             })
             .collect();
         let base_model = MotorModel::new(*base, limits);
+        let fits0 = *fits;
         let model_of = |theta: &[f64]| {
-            let mut f = *fits;
+            let mut f = fits0;
             unpack(theta, &joints, &mut f);
             tracking_model(&f, true, &base_model)
         };
-        let residuals = |theta: &[f64]| -> Vec<f64> {
-            let mut r = Vec::with_capacity(2 * sightings + theta.len());
-            replay(&model_of(theta), start, record, |j, px| {
-                match self.predicted_px(j) {
+        // one unknown per move and rotary joint it ran: (event, joint, sd)
+        let drifts = move_scatter(&model_of(&theta0), record);
+        let nt = theta0.len();
+        let drift_of = |w: &[f64]| {
+            let mut d = vec![[0.0; 4]; record.len()];
+            for (&(k, i, _), v) in drifts.iter().zip(w) {
+                d[k][i] = *v;
+            }
+            d
+        };
+        let residuals = |x: &[f64]| -> Vec<f64> {
+            let (theta, w) = x.split_at(nt);
+            let mut r = Vec::with_capacity(2 * sightings + x.len());
+            replay_drifting(
+                &model_of(theta),
+                start,
+                record,
+                &drift_of(w),
+                |j, px| match self.predicted_px(j) {
                     Some(p) => {
-                        r.push(p[0] - px[0]);
-                        r.push(p[1] - px[1]);
+                        r.push((p[0] - px[0]) / SIGHT_SD_PX);
+                        r.push((p[1] - px[1]) / SIGHT_SD_PX);
                     }
                     None => r.extend([1e3, 1e3]),
-                }
-            });
+                },
+            );
             // priors: the pulse fits of the joints pulsed so far, nominal
-            // for the others
+            // for the others; each move's deviation about none
             for ((t, c), sd) in theta.iter().zip(&centre).zip(&sd) {
                 r.push((t - c) / sd);
+            }
+            for (v, &(_, _, sd)) in w.iter().zip(&drifts) {
+                r.push(v / sd);
             }
             r
         };
         let rms = |r: &[f64]| {
             let px = &r[..2 * sightings];
-            (px.iter().map(|v| v * v).sum::<f64>() / sightings as f64).sqrt()
+            SIGHT_SD_PX * (px.iter().map(|v| v * v).sum::<f64>() / sightings as f64).sqrt()
         };
-        let before = rms(&residuals(&theta0));
-        let theta = levenberg_marquardt(&residuals, theta0.clone());
-        let after = rms(&residuals(&theta));
-        tracing::debug!(before, after, sightings, "marker calibration refined");
+        // From the last refinement's deviations (the record only grows),
+        // with this joint's pulse fits and with the last refinement's
+        // parameters: the pulse fits of a joint that moves the arm far (the
+        // shoulder) can be far from what explains the moves before, and
+        // one start alone then ends in a poor minimum.
+        let drift0: Vec<f64> = drifts
+            .iter()
+            .map(|&(k, i, _)| self.drift.get(k).map_or(0.0, |d| d[i]))
+            .collect();
+        let cost = |x: &[f64]| residuals(x).iter().map(|v| v * v).sum::<f64>();
+        let mut starts = vec![theta0];
+        starts.extend(self.refined.clone());
+        let mut best: Option<(f64, Vec<f64>)> = None;
+        let mut before = f64::INFINITY;
+        for theta in starts {
+            let mut x0 = theta;
+            x0.extend(&drift0);
+            before = before.min(rms(&residuals(&x0)));
+            let x = levenberg_marquardt(&residuals, x0);
+            let c = cost(&x);
+            if c.is_finite() && best.as_ref().is_none_or(|(b, _)| c < *b) {
+                best = Some((c, x));
+            }
+        }
+        let Some((_, x)) = best else {
+            return Some(Refinement {
+                sightings,
+                rms_px: before,
+                end: None,
+            });
+        };
+        let after = rms(&residuals(&x));
+        tracing::debug!(
+            before,
+            after,
+            sightings,
+            moves = drifts.len(),
+            "marker calibration refined"
+        );
         if !(after.is_finite() && after <= before) {
             return Some(Refinement {
                 sightings,
                 rms_px: before,
+                end: None,
             });
         }
-        unpack(&theta, &joints, fits);
+        let (theta, w) = x.split_at(nt);
+        unpack(theta, &joints, fits);
+        self.refined = Some(theta.to_vec());
+        self.drift = drift_of(w);
+        let end = replay_drifting(&model_of(theta), start, record, &self.drift, |_, _| {});
         Some(Refinement {
             sightings,
             rms_px: after,
+            end: Some(end.joints),
         })
     }
 
     fn joint(&mut self, i: usize, guess: &Joints) -> Result<f64, ProbeError> {
-        if i >= 4 {
+        if !self.measures(i) {
             return Err(ProbeError(format!(
-                "the gripper marker cannot measure the {}",
+                "the gripper marker cannot measure the {} (no [marker] finger_colour)",
                 MOTOR_NAMES.get(i).copied().unwrap_or("motor")
             )));
         }
@@ -294,14 +418,25 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
             _ => None,
         };
         let offset = anchored.unwrap_or([0.0, 0.0]);
-        let expect = self.arm.marker_table(guess, self.marker.offset_cm);
+        let (ball, expect) = self.ball(i, guess);
         let search = self.marker.search_px + offset[0].hypot(offset[1]);
-        let seen = self.seen_px(expect, search)?;
-        self.last = Some(seen);
+        let seen = self.seen_px(ball, expect, search)?;
+        // the record's sightings are of the gripper marker; the finger
+        // marker's are not refined over
+        self.last = (i < 4).then_some(seen);
         let corrected = [seen[0] - offset[0], seen[1] - offset[1]];
-        let Some((t, residual)) = self.fit_joint(i, guess, corrected) else {
+        // The gripper moves its ball little (about 14 px/cm at the shipped
+        // pose), so at the first sighting the other joints' errors would be
+        // taken for a wrong opening: the opening has not changed since
+        // home, so it is taken as dead reckoning has it, and the whole
+        // difference anchors the later sightings.
+        let fit = match (i, anchored) {
+            (4, None) => self.map.project(expect).map(|_| (guess.gripper_cm, 0.0)),
+            _ => self.fit_joint(i, guess, corrected),
+        };
+        let Some((t, residual)) = fit else {
             return Err(ProbeError(format!(
-                "no {} angle puts the marker in front of the camera",
+                "no {} value puts the marker in front of the camera",
                 MOTOR_NAMES[i]
             )));
         };
@@ -329,7 +464,8 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
             let mut a = guess.to_array();
             a[i] = t;
             let p = self
-                .predicted_px(&Joints::from_array(a))
+                .map
+                .project(self.ball(i, &Joints::from_array(a)).1)
                 .unwrap_or(corrected);
             self.anchor = Some((i, *guess, [seen[0] - p[0], seen[1] - p[1]]));
         }
@@ -346,7 +482,7 @@ impl<F: FrameSource> TipProbe for MarkerProbe<F> {
     fn tip_cm(&mut self, planned: &Joints) -> Result<[f64; 3], ProbeError> {
         let m = self.arm.marker_table(planned, self.marker.offset_cm);
         let tip = self.arm.tip_table(planned);
-        let seen = self.seen_px(m, self.marker.search_px)?;
+        let seen = self.seen_px(self.marker, m, self.marker.search_px)?;
         let [x, y] = self.map.px_to_table_at(seen, m[2]).ok_or_else(|| {
             ProbeError(format!(
                 "the marker's pixel ({:.1}, {:.1}) does not meet the plane {:.1} cm above the table",
@@ -355,6 +491,38 @@ impl<F: FrameSource> TipProbe for MarkerProbe<F> {
         })?;
         Ok([x + tip.x - m[0], y + tip.y - m[1], tip.z])
     }
+}
+
+/// A DC motor's travel scatters from move to move (the same on-time does
+/// not give the same travel twice): by this fraction of the travel (sd)...
+pub const MOVE_RATE_SD: f64 = 0.02;
+
+/// ...and by this much start lag (ms, sd). Both are assumptions about the
+/// arm, not measured: the OWI's gearmotors under one battery.
+pub const MOVE_LAG_SD_MS: f64 = 10.0;
+
+/// The scatter of the ball's seen centre about where the model puts it (px,
+/// sd): the blob's centroid, and the lens model above the table.
+const SIGHT_SD_PX: f64 = 1.0;
+
+/// For each move of the record and rotary joint it ran: the event's index,
+/// the joint and the scatter (sd, rad) of its travel under `model`.
+fn move_scatter(model: &MotorModel, record: &[CalEvent]) -> Vec<(usize, usize, f64)> {
+    let mut out = Vec::new();
+    for (k, e) in record.iter().enumerate() {
+        let CalEvent::Ran(cmd) = e else { continue };
+        for (i, &ms) in cmd.iter().enumerate().take(4) {
+            if ms == 0 {
+                continue;
+            }
+            let rate = model.rate(i, if ms > 0 { 1 } else { -1 });
+            let travel =
+                rate * (f64::from(ms.unsigned_abs()) - model.cfg.rates[i].lag_ms).max(0.0) / 1000.0;
+            let sd = (MOVE_RATE_SD * travel).hypot(rate * MOVE_LAG_SD_MS / 1000.0);
+            out.push((k, i, sd.max(1e-5)));
+        }
+    }
+    out
 }
 
 /// Prior standard deviations of the refined parameters of a joint not yet
@@ -517,6 +685,19 @@ fn unusable(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints) -> Op
     if pts.iter().any(|p| arm.keepout_at(*p).is_some()) {
         return Some("keep-out");
     }
+    ball_unseen(arm, map, j, m, mk.radius_cm)
+}
+
+/// Why the camera cannot see a ball of `radius_cm` at `m` (table cm) with
+/// the arm at `j`, if it cannot: out of view, too near the camera, or hidden
+/// by the arm (its centre, or more than one of eight rim points).
+fn ball_unseen(
+    arm: &ArmModel,
+    map: &TableMap,
+    j: &Joints,
+    m: Vector3<f64>,
+    radius_cm: f64,
+) -> Option<&'static str> {
     let Some(px) = map.project([m.x, m.y, m.z]) else {
         return Some("behind the camera");
     };
@@ -524,8 +705,6 @@ fn unusable(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints) -> Op
     if !(px[0] >= EDGE_PX && px[0] <= w - EDGE_PX && px[1] >= EDGE_PX && px[1] <= h - EDGE_PX) {
         return Some("out of view");
     }
-    // the lines of sight from the ball's centre and its rim to the camera
-    // pass no part: the whole ball shows, so its centroid is its centre
     let c = map.camera_centre_cm();
     let c = Vector3::new(c[0], c[1], c[2]);
     if (c - m).norm() < MIN_CAMERA_CM {
@@ -542,28 +721,54 @@ fn unusable(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints) -> Op
     let parts = arm.body_capsules(j);
     let rim = (0..8).map(|k| {
         let a = k as f64 * std::f64::consts::FRAC_PI_4;
-        m + (u * a.cos() + v * a.sin()) * mk.radius_cm
+        m + (u * a.cos() + v * a.sin()) * radius_cm
     });
     let hidden = |from: Vector3<f64>| {
         parts
             .iter()
             .any(|&(a, b, r)| segment_distance(from, c, a, b) <= r + 0.1)
     };
-    // the centre and all but one of eight rim points in sight
-    if hidden(m + d * mk.radius_cm) || rim.filter(|p| hidden(*p)).count() > 1 {
+    if hidden(m + d * radius_cm) || rim.filter(|p| hidden(*p)).count() > 1 {
         return Some("hidden");
     }
     None
 }
 
-/// How far (px) the ball moves in the picture per degree of joint `i` at `j`.
+/// Why the finger marker cannot measure the gripper at `j`, if it cannot:
+/// unseen, or below the clearance.
+fn finger_unusable(
+    arm: &ArmModel,
+    map: &TableMap,
+    f: &FingerMarker,
+    j: &Joints,
+) -> Option<&'static str> {
+    let p = arm.finger_marker_table(j, f.radius_cm);
+    if p[2] < CLEAR_CM {
+        return Some("low");
+    }
+    ball_unseen(arm, map, j, Vector3::new(p[0], p[1], p[2]), f.radius_cm)
+}
+
+/// How far the ball that measures joint `i` moves in the picture (px) per
+/// degree of a rotary joint, or per cm of the gripper (the finger marker).
 fn px_per_deg(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints, i: usize) -> f64 {
+    let ball = |j: &Joints| match (i, mk.finger) {
+        (4, Some(f)) => arm.finger_marker_table(j, f.radius_cm),
+        _ => arm.marker_table(j, mk.offset_cm),
+    };
+    // per degree of a rotary joint, per cm (here per 0.1 cm, times ten) of
+    // the gripper
+    let (step, scale) = if i == 4 {
+        (0.1, 10.0)
+    } else {
+        (1f64.to_radians(), 1.0)
+    };
     let mut a = j.to_array();
-    let p0 = map.project(arm.marker_table(j, mk.offset_cm));
-    a[i] += 1f64.to_radians();
-    let p1 = map.project(arm.marker_table(&Joints::from_array(a), mk.offset_cm));
+    let p0 = map.project(ball(j));
+    a[i] += step;
+    let p1 = map.project(ball(&Joints::from_array(a)));
     match (p0, p1) {
-        (Some(p), Some(q)) => (p[0] - q[0]).hypot(p[1] - q[1]),
+        (Some(p), Some(q)) => scale * (p[0] - q[0]).hypot(p[1] - q[1]),
         _ => 0.0,
     }
 }
@@ -574,8 +779,11 @@ fn px_per_deg(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints, i: 
 /// [`MIN_PX_PER_DEG`]), with the ball in view, unhidden and at least
 /// [`MIN_CAMERA_CM`] from the camera, and the arm clear of the table
 /// ([`CLEAR_CM`]) and the keep-out zones over the whole of the pulses,
-/// allowing for rates up to 25 % above nominal. The gripper is not measured;
-/// its pose is the base's.
+/// allowing for rates up to 25 % above nominal. With a finger marker the
+/// gripper gets a pose too, where the finger ball stays in view, unhidden
+/// and 3 cm above the table over the gripper's pulses and moves at least
+/// [`MIN_PX_PER_CM`]; without one the gripper is not measured and its
+/// pose is the base's.
 pub fn marker_plan(
     cfg: &CellConfig,
     map: &TableMap,
@@ -585,7 +793,13 @@ pub fn marker_plan(
     let mk = &cfg.marker;
     let deg = |d: i32| (d as f64).to_radians();
     let mut plan = CalibrationPlan::new([cfg.home; MOTORS], MARKER_LONG_DEG, nominal);
+    plan.repeats = MARKER_REPEATS;
     let mut best: [Option<(f64, Joints)>; MOTORS] = [None; MOTORS];
+    let measured = if mk.finger.is_some() {
+        MOTORS
+    } else {
+        MOTORS - 1
+    };
     let mut tried = 0usize;
     for b in (-40..=40).step_by(10) {
         for s in (0..=120).step_by(10) {
@@ -602,7 +816,7 @@ pub fn marker_plan(
                     if !usable(&arm, map, mk, &pose) {
                         continue;
                     }
-                    for (i, slot) in best.iter_mut().enumerate().take(MOTORS - 1) {
+                    for (i, slot) in best.iter_mut().enumerate().take(measured) {
                         if let Some(score) = sweep_score(&arm, map, mk, &plan, &pose, i)
                             && slot.is_none_or(|(s, _)| score > s)
                         {
@@ -613,16 +827,23 @@ pub fn marker_plan(
             }
         }
     }
-    for i in 0..MOTORS - 1 {
+    for i in 0..measured {
         let Some((_, pose)) = best[i] else {
+            let (ball, least) = if i == 4 {
+                ("finger marker", format!("{MIN_PX_PER_CM} px/cm"))
+            } else {
+                ("marker", format!("{MIN_PX_PER_DEG} px/deg"))
+            };
             return Err(MeasureError::NoPose(format!(
-                "none of {tried} poses keeps the marker in view and unhidden while the {} moves it at least {MIN_PX_PER_DEG} px/deg, with the arm {CLEAR_CM} cm above the table over the pulses: check [marker], [table] and the camera calibration",
+                "none of {tried} poses keeps the {ball} in view and unhidden while the {} moves it at least {least}, with the arm {CLEAR_CM} cm above the table over the pulses: check [marker], [table] and the camera calibration",
                 MOTOR_NAMES[i]
             )));
         };
         plan.poses[i] = pose;
     }
-    plan.poses[MOTORS - 1] = plan.poses[0];
+    if measured < MOTORS {
+        plan.poses[MOTORS - 1] = plan.poses[0];
+    }
     Ok(plan)
 }
 
@@ -647,9 +868,20 @@ fn sweep_score(
         if !usable(arm, map, mk, &j) {
             return None;
         }
+        if i == 4 {
+            let f = mk.finger.as_ref()?;
+            if finger_unusable(arm, map, f, &j).is_some() {
+                return None;
+            }
+        }
         least = least.min(px_per_deg(arm, map, mk, &j, i));
     }
-    (least >= MIN_PX_PER_DEG).then_some(least)
+    let floor = if i == 4 {
+        MIN_PX_PER_CM
+    } else {
+        MIN_PX_PER_DEG
+    };
+    (least >= floor).then_some(least)
 }
 
 #[cfg(test)]
@@ -716,6 +948,23 @@ mod tests {
             assert!(usable(&arm, &map, &cfg.marker, pose));
             eprintln!("joint {i}: pose {:?}, {s:.2} px/deg", pose.to_deg_array());
         }
+        // the shipped cell has a finger marker: the gripper has a pose where
+        // the finger ball is seen and moves with the opening
+        let f = cfg
+            .marker
+            .finger
+            .expect("the shipped cell has a finger marker");
+        let pose = &plan.poses[4];
+        let s = px_per_deg(&arm, &map, &cfg.marker, pose, 4);
+        assert!(s >= MIN_PX_PER_CM, "gripper: {s} px/cm");
+        assert_eq!(finger_unusable(&arm, &map, &f, pose), None);
+        assert!(usable(&arm, &map, &cfg.marker, pose));
+        eprintln!("gripper: pose {:?}, {s:.2} px/cm", pose.to_deg_array());
+        // without one, the gripper is not measured and waits at the base's
+        let mut bare = cfg.clone();
+        bare.marker.finger = None;
+        let plan = marker_plan(&bare, &map, &bare.motors).unwrap();
+        assert_eq!(plan.poses[4], plan.poses[0]);
     }
 
     #[test]

@@ -44,7 +44,7 @@ pub trait JointProbe {
     /// of the motors pulsed so far (`measured`) and nominal values for the
     /// others. `None` when this probe has nothing to add.
     fn refine(
-        &self,
+        &mut self,
         _start: &Joints,
         _record: &[CalEvent],
         _base: &MotorModelConfig,
@@ -71,6 +71,12 @@ pub struct Refinement {
     /// RMS distance (px) between the seen marker and where the refined
     /// model puts it, replaying the record from home
     pub rms_px: f64,
+    /// where the refinement puts the arm at the end of the record: the
+    /// replay with the refined model plus each move's estimated deviation
+    /// from it (the motors' move-to-move scatter), if the probe estimated
+    /// those
+    #[serde(skip)]
+    pub end: Option<Joints>,
 }
 
 /// Replay a record with a motor model from `start`, calling `seen` with
@@ -79,13 +85,35 @@ pub fn replay(
     model: &MotorModel,
     start: &Joints,
     record: &[CalEvent],
+    seen: impl FnMut(&Joints, [f64; 2]),
+) -> JointState {
+    replay_drifting(model, start, record, &[], seen)
+}
+
+/// [`replay`], with `drift[k]` (rad per rotary joint) added to the joints
+/// after the record's event `k` (none where `drift` is shorter): what each
+/// move really ran beyond what the model says.
+pub fn replay_drifting(
+    model: &MotorModel,
+    start: &Joints,
+    record: &[CalEvent],
+    drift: &[[f64; 4]],
     mut seen: impl FnMut(&Joints, [f64; 2]),
 ) -> JointState {
     let tracker = JointTracker::new(model.clone());
     let mut state = JointState::at(*start);
-    for e in record {
+    for (k, e) in record.iter().enumerate() {
         match e {
-            CalEvent::Ran(cmd) => state = tracker.apply(&state, cmd),
+            CalEvent::Ran(cmd) => {
+                state = tracker.apply(&state, cmd);
+                if let Some(d) = drift.get(k) {
+                    let mut a = state.joints.to_array();
+                    for (v, dv) in a.iter_mut().zip(d) {
+                        *v += dv;
+                    }
+                    state.joints = Joints::from_array(a);
+                }
+            }
             CalEvent::Seen(px) => seen(&state.joints, *px),
         }
     }
@@ -109,7 +137,7 @@ impl<T: JointProbe + ?Sized> JointProbe for Box<T> {
         (**self).last_px()
     }
     fn refine(
-        &self,
+        &mut self,
         start: &Joints,
         record: &[CalEvent],
         base: &MotorModelConfig,
@@ -330,6 +358,10 @@ pub struct CalibrationPlan {
     pub poses: [Joints; MOTORS],
     /// per motor: take-up, short and long travel (rad; gripper cm)
     pub travel: [[f64; 3]; MOTORS],
+    /// how many times each motor's pulses run (both directions and back to
+    /// the start each time): a probe whose sightings scatter with the
+    /// motors' move-to-move noise averages it down
+    pub repeats: usize,
 }
 
 impl CalibrationPlan {
@@ -346,7 +378,11 @@ impl CalibrationPlan {
                 long_deg[i] * d,
             ];
         }
-        CalibrationPlan { poses, travel }
+        CalibrationPlan {
+            poses,
+            travel,
+            repeats: 1,
+        }
     }
 
     /// The plan for `SIM POSE`: every motor from [`CALIBRATION_POSE`].
@@ -512,80 +548,99 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
             p.log.extend(ran.into_iter().map(CalEvent::Ran));
             p.est = state.joints;
         }
-        let mut rate = [0.0; 2];
-        let mut lag = [0.0; 2];
-        let mut backlash = Vec::new();
         let start = p.measure(i)?;
+        // per direction: the rate and lag of each repetition, and the
+        // reversal pulses (travel seen, direction run)
+        let mut rates: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+        let mut lags: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+        let mut backlash = Vec::new();
         let mut longs = [0i32; 2];
-        for (k, dir) in [1i32, -1].into_iter().enumerate() {
-            let [take_up, short, long] = plan.pulses_ms(i, dir, nominal);
-            // the reversal pulse after the long one runs the other way
-            let rev = plan.pulses_ms(i, -dir, nominal)[2];
-            longs[1 - k] = rev;
-            // take up backlash in this direction
-            p.pulse(i, dir * take_up)?;
-            let d1 = p.pulse(i, dir * short)?.abs();
-            let d2 = p.pulse(i, dir * long)?.abs();
-            let [_, t_short, t_long] = plan.travel[i];
-            if d2 < 0.25 * t_long {
-                return Err(MeasureError::NoMotion {
-                    joint: names[i],
-                    moved_deg: if i < 4 { d2.to_degrees() } else { d2 },
-                });
+        let mut fit = fits[i];
+        let mut delta = 0.0;
+        for _ in 0..plan.repeats.max(1) {
+            for (k, dir) in [1i32, -1].into_iter().enumerate() {
+                let [take_up, short, long] = plan.pulses_ms(i, dir, nominal);
+                // the reversal pulse after the long one runs the other way
+                let rev = plan.pulses_ms(i, -dir, nominal)[2];
+                longs[1 - k] = rev;
+                // take up backlash in this direction
+                p.pulse(i, dir * take_up)?;
+                let d1 = p.pulse(i, dir * short)?.abs();
+                let d2 = p.pulse(i, dir * long)?.abs();
+                let [_, t_short, t_long] = plan.travel[i];
+                if d2 < 0.25 * t_long {
+                    return Err(MeasureError::NoMotion {
+                        joint: names[i],
+                        moved_deg: if i < 4 { d2.to_degrees() } else { d2 },
+                    });
+                }
+                let nominal_rate = if dir > 0 {
+                    nominal.rates[i].up_per_s
+                } else {
+                    nominal.rates[i].down_per_s
+                };
+                // A camera that sees this joint poorly may not tell the two
+                // pulses apart: start from the nominal rate (its refinement
+                // fits every sighting at once).
+                let r = if d2 - d1 > 0.25 * (t_long - t_short) {
+                    (d2 - d1) / ((long - short) as f64 / 1000.0)
+                } else {
+                    nominal_rate
+                };
+                rates[k].push(r);
+                lags[k].push((short as f64 - d1 / r * 1000.0).max(0.0));
+                // reverse: the first pulse the other way loses the backlash
+                let back = p.pulse(i, -dir * rev)?.abs();
+                backlash.push((back, -dir));
             }
-            let nominal_rate = if dir > 0 {
-                nominal.rates[i].up_per_s
-            } else {
-                nominal.rates[i].down_per_s
+            let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+            let rate = [mean(&rates[0]), mean(&rates[1])];
+            let lag = [mean(&lags[0]), mean(&lags[1])];
+            // Each reversal pulse ran the *other* direction, whose rate and
+            // lag we now know: predicted travel minus measured is the
+            // backlash.
+            let mut bl = 0.0;
+            for (back, dir) in &backlash {
+                let k = if *dir > 0 { 0 } else { 1 };
+                let predicted = rate[k] * (longs[k] as f64 - lag[k]).max(0.0) / 1000.0;
+                bl += (predicted - back).max(0.0);
+            }
+            bl /= backlash.len() as f64;
+            fit = MotorFit {
+                up_per_s: rate[0],
+                down_per_s: rate[1],
+                lag_up_ms: lag[0],
+                lag_down_ms: lag[1],
+                backlash: bl,
+                measured: true,
             };
-            // A camera that sees this joint poorly may not tell the two
-            // pulses apart: start from the nominal rate (its refinement fits
-            // every sighting at once).
-            let r = if d2 - d1 > 0.25 * (t_long - t_short) {
-                (d2 - d1) / ((long - short) as f64 / 1000.0)
-            } else {
-                nominal_rate
-            };
-            rate[k] = r;
-            lag[k] = (short as f64 - d1 / r * 1000.0).max(0.0);
-            // reverse: the first pulse the other way loses the backlash
-            let back = p.pulse(i, -dir * rev)?.abs();
-            backlash.push((back, -dir));
+            // Return the joint to where it started with the fitted model
+            // (the last pulse ran +, so a move back - pays the backlash).
+            let now = p.est.to_array()[i];
+            delta = start - now;
+            let k = if delta > 0.0 { 0 } else { 1 };
+            let mut ms = lag[k] + delta.abs() / rate[k] * 1000.0;
+            if delta < 0.0 {
+                ms += bl / rate[k] * 1000.0;
+            }
+            let ms = ms.round().min(10_000.0) as i32;
+            if delta.abs() > 1e-4 && ms > 0 {
+                let mut cmd = [0; MOTORS];
+                cmd[i] = if delta > 0.0 { ms } else { -ms };
+                p.run(&cmd)?;
+                p.set(i, start);
+                p.measure(i)?;
+            }
         }
-        // Each reversal pulse ran the *other* direction, whose rate and lag we
-        // now know: predicted travel minus measured is the backlash.
-        let mut bl = 0.0;
-        for (back, dir) in &backlash {
-            let k = if *dir > 0 { 0 } else { 1 };
-            let predicted = rate[k] * (longs[k] as f64 - lag[k]).max(0.0) / 1000.0;
-            bl += (predicted - back).max(0.0);
-        }
-        bl /= backlash.len() as f64;
-        fits[i] = MotorFit {
-            up_per_s: rate[0],
-            down_per_s: rate[1],
-            lag_up_ms: lag[0],
-            lag_down_ms: lag[1],
-            backlash: bl,
-            measured: true,
-        };
-        // Return the joint to where it started with the fitted model (the
-        // last pulse ran +, so a move back - pays the backlash).
-        let now = p.est.to_array()[i];
-        let delta = start - now;
-        let k = if delta > 0.0 { 0 } else { 1 };
-        let mut ms = lag[k] + delta.abs() / rate[k] * 1000.0;
-        if delta < 0.0 {
-            ms += bl / rate[k] * 1000.0;
-        }
-        let ms = ms.round().min(10_000.0) as i32;
-        if delta.abs() > 1e-4 && ms > 0 {
-            let mut cmd = [0; MOTORS];
-            cmd[i] = if delta > 0.0 { ms } else { -ms };
-            p.run(&cmd)?;
-            p.set(i, start);
-            p.measure(i)?;
-        }
+        fits[i] = fit;
+        tracing::debug!(
+            motor = names[i],
+            up = fit.up_per_s,
+            down = fit.down_per_s,
+            lag_ms = fit.lag_up_ms,
+            backlash = fit.backlash,
+            "pulse fit"
+        );
         // the motor last ran towards its start
         state.last_dir[i] = if delta > 0.0 { 1 } else { -1 };
         // A camera probe refits the motors so far to all it has seen: the
@@ -594,13 +649,11 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         // (It refits the motors not yet pulsed as well, from the moves to the
         // poses: left at nominal, their errors would be blamed on the others.)
         pulsed[i] = fits[i];
-        if p.probe
-            .refine(home, &p.log, nominal, &pulsed, &mut fits)
-            .is_some()
-        {
+        if let Some(r) = p.probe.refine(home, &p.log, nominal, &pulsed, &mut fits) {
             refined = true;
             let model = tracking_model(&fits, refined, nominal_model);
             state = replay(&model, home, &p.log, |_, _| {});
+            state.joints = r.end.unwrap_or(state.joints);
             p.est = state.joints;
         }
     }
@@ -622,8 +675,9 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
     // Home again with what was learnt, from where the record puts the arm
     // with it (or, without a record, where the last measurements put it).
     let measured = MotorModel::new(cal.apply(nominal), nominal_model.limits);
-    if refinement.is_some() {
+    if let Some(r) = refinement {
         state = replay(&measured, home, &p.log, |_, _| {});
+        state.joints = r.end.unwrap_or(state.joints);
     } else {
         state.joints = p.est;
     }

@@ -763,6 +763,12 @@ impl SimCamera {
         let m = Vector3::new(m[0], m[1], m[2]);
         segs.push((m, m, mk.radius_cm));
         paints.push(Some(rgb(mk.colour[0], mk.colour[1], mk.colour[2])));
+        if let Some(f) = mk.finger {
+            let p = self.arm.finger_marker_table(j, f.radius_cm);
+            let p = Vector3::new(p[0], p[1], p[2]);
+            segs.push((p, p, f.radius_cm));
+            paints.push(Some(rgb(f.colour[0], f.colour[1], f.colour[2])));
+        }
         segs.into_iter()
             .zip(paints)
             .map(|((a, b, r), paint)| {
