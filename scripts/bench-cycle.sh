@@ -1,15 +1,16 @@
 #!/usr/bin/env bash
 # Median cycle time (arm time) with concurrent moves against one motor at a
 # time (--sequential), same twin, same objects, same seed, one after the
-# other; prints both and the ratio (issue target: at most 0.6).
+# other, each with the motors measured by the gripper marker first
+# (--calibrate-motors); prints both and the ratio (issue target: at most 0.6).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CYCLES=${CYCLES:-20}
 SEED=${SEED:-1}
 PICKCELL=${PICKCELL:-target/release/pickcell}
 [ -x "$PICKCELL" ] || cargo build --release --quiet
-c=$("$PICKCELL" dry-run --cycles "$CYCLES" --seed "$SEED" --speed 20 --json --report report/bench-concurrent)
-s=$("$PICKCELL" dry-run --cycles "$CYCLES" --seed "$SEED" --speed 20 --sequential --json --report report/bench-sequential)
+c=$("$PICKCELL" dry-run --cycles "$CYCLES" --seed "$SEED" --speed 20 --calibrate-motors --json --report report/bench-concurrent)
+s=$("$PICKCELL" dry-run --cycles "$CYCLES" --seed "$SEED" --speed 20 --calibrate-motors --sequential --json --report report/bench-sequential)
 python3 - "$c" "$s" <<'PY'
 import json, statistics, sys
 c, s = json.loads(sys.argv[1]), json.loads(sys.argv[2])

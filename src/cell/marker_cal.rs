@@ -14,8 +14,12 @@
 //! [`marker_plan`] finds the pose the pulses run from: one where the camera
 //! sees the ball move with every joint over the whole of its pulses, the arm
 //! never hides the ball and the fingers stay off the table and out of the
-//! keep-out zones. The ball sits on the hand, so the fingers' opening is not
-//! seen: the gripper keeps its nominal timing.
+//! keep-out zones. The ball sits on the hand, so it does not see the fingers
+//! open: a second ball on a finger (`[marker] finger_colour`) measures the
+//! gripper; without one the gripper keeps its nominal timing.
+//!
+//! The joint fits of single pictures are only the start: after each joint,
+//! [`JointProbe::refine`] smooths over the whole record (docs/marker.md).
 
 use nalgebra::{Point3, Vector3};
 
@@ -103,6 +107,9 @@ pub struct MarkerProbe<F: FrameSource> {
     drift: Vec<[f64; 4]>,
     /// the last refinement's motor parameters (packed), if any
     refined: Option<Vec<f64>>,
+    /// the record the last refinement saw: a later one warm-starts from it
+    /// only if its record goes on from this one
+    refined_record: Vec<CalEvent>,
 }
 
 /// Whether `a` and `b` agree on every joint but `i`.
@@ -123,6 +130,7 @@ impl<F: FrameSource> MarkerProbe<F> {
             last: None,
             drift: Vec::new(),
             refined: None,
+            refined_record: Vec::new(),
         }
     }
 
@@ -274,6 +282,11 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
         prior: &[MotorFit; MOTORS],
         fits: &mut [MotorFit; MOTORS],
     ) -> Option<Refinement> {
+        if !record.starts_with(&self.refined_record) {
+            // another calibration's record: nothing to start from
+            self.drift.clear();
+            self.refined = None;
+        }
         // every rotary motor: those not yet pulsed are still seen through
         // the moves to the poses, and left at nominal their errors would be
         // blamed on the others
@@ -394,6 +407,7 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
         let (theta, w) = x.split_at(nt);
         unpack(theta, &joints, fits);
         self.refined = Some(theta.to_vec());
+        self.refined_record = record.to_vec();
         self.drift = drift_of(w);
         let end = replay_drifting(&model_of(theta), start, record, &self.drift, |_, _| {});
         Some(Refinement {
@@ -751,7 +765,7 @@ fn finger_unusable(
 
 /// How far the ball that measures joint `i` moves in the picture (px) per
 /// degree of a rotary joint, or per cm of the gripper (the finger marker).
-fn px_per_deg(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints, i: usize) -> f64 {
+fn px_per_unit(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints, i: usize) -> f64 {
     let ball = |j: &Joints| match (i, mk.finger) {
         (4, Some(f)) => arm.finger_marker_table(j, f.radius_cm),
         _ => arm.marker_table(j, mk.offset_cm),
@@ -874,7 +888,7 @@ fn sweep_score(
                 return None;
             }
         }
-        least = least.min(px_per_deg(arm, map, mk, &j, i));
+        least = least.min(px_per_unit(arm, map, mk, &j, i));
     }
     let floor = if i == 4 {
         MIN_PX_PER_CM
@@ -943,7 +957,7 @@ mod tests {
         // each joint moves the ball visibly at its pose, which is in view
         for i in 0..4 {
             let pose = &plan.poses[i];
-            let s = px_per_deg(&arm, &map, &cfg.marker, pose, i);
+            let s = px_per_unit(&arm, &map, &cfg.marker, pose, i);
             assert!(s >= MIN_PX_PER_DEG, "joint {i}: {s} px/deg");
             assert!(usable(&arm, &map, &cfg.marker, pose));
             eprintln!("joint {i}: pose {:?}, {s:.2} px/deg", pose.to_deg_array());
@@ -955,7 +969,7 @@ mod tests {
             .finger
             .expect("the shipped cell has a finger marker");
         let pose = &plan.poses[4];
-        let s = px_per_deg(&arm, &map, &cfg.marker, pose, 4);
+        let s = px_per_unit(&arm, &map, &cfg.marker, pose, 4);
         assert!(s >= MIN_PX_PER_CM, "gripper: {s} px/cm");
         assert_eq!(finger_unusable(&arm, &map, &f, pose), None);
         assert!(usable(&arm, &map, &cfg.marker, pose));
@@ -987,5 +1001,114 @@ mod tests {
             marker_plan(&far, &map, &cfg.motors),
             Err(MeasureError::NoPose(_))
         ));
+    }
+
+    struct NoFrames;
+
+    impl FrameSource for NoFrames {
+        fn next_frame(
+            &mut self,
+        ) -> Result<Option<crate::vision::Frame>, crate::vision::VisionError> {
+            Ok(None)
+        }
+    }
+
+    /// A record made without a camera: each joint driven to its pose by the
+    /// nominal model and pulsed both ways (as many rounds as the shipped
+    /// plan), on an arm whose rates are off
+    /// nominal and whose every move scatters (1.5 % of its travel, drawn
+    /// from a fixed sequence), with the ball's true pixel after each pulse.
+    /// The smoother must find the true rates from it.
+    #[test]
+    fn the_smoother_finds_the_rates_through_each_moves_scatter() {
+        use crate::arm::motion::{JointState, JointTracker, PlanMode};
+        let (cfg, map) = shipped();
+        let plan = marker_plan(&cfg, &map, &cfg.motors).unwrap();
+        let factors = [[1.06, 0.95], [0.93, 1.08], [1.05, 0.92], [0.94, 1.07]];
+        let mut true_cfg = cfg.motors;
+        for (r, f) in true_cfg.rates.iter_mut().zip(factors) {
+            r.up_per_s *= f[0];
+            r.down_per_s *= f[1];
+        }
+        let nominal = MotorModel::new(cfg.motors, cfg.limits);
+        let truth = JointTracker::new(MotorModel::new(true_cfg, cfg.limits));
+        let arm = ArmModel::from_config(&cfg);
+        let mut noise = (0..).map(|k: u32| {
+            // a fixed sequence in [-1, 1]
+            let x = (k.wrapping_mul(2_654_435_761) >> 8) as f64 / (1u32 << 24) as f64;
+            2.0 * x - 1.0
+        });
+        let mut record = Vec::new();
+        let mut real = JointState::at(cfg.home);
+        let mut run = |cmd: [i32; MOTORS], real: &mut JointState, record: &mut Vec<CalEvent>| {
+            let before = real.joints.to_array();
+            let mut after = truth.apply(real, &cmd);
+            let mut a = after.joints.to_array();
+            for i in 0..4 {
+                a[i] += 0.015 * 1.7 * (a[i] - before[i]) * noise.next().unwrap_or(0.0);
+            }
+            after.joints = Joints::from_array(a);
+            *real = after;
+            record.push(CalEvent::Ran(cmd));
+        };
+        let see = |real: &JointState, record: &mut Vec<CalEvent>| {
+            let px = map
+                .project(arm.marker_table(&real.joints, cfg.marker.offset_cm))
+                .unwrap();
+            record.push(CalEvent::Seen(px));
+        };
+        let mut believed = JointState::at(cfg.home);
+        for i in 0..4 {
+            let moves = nominal
+                .plan(&believed, &plan.poses[i], PlanMode::Concurrent)
+                .unwrap()
+                .moves;
+            for cmd in moves {
+                run(cmd, &mut real, &mut record);
+            }
+            believed = JointState::at(plan.poses[i]);
+            see(&real, &mut record);
+            // as many rounds as the shipped plan runs
+            for _ in 0..plan.repeats {
+                for dir in [1, -1] {
+                    for ms in [400, 600, 1000, 1000] {
+                        let mut cmd = [0; MOTORS];
+                        cmd[i] = dir * ms;
+                        run(cmd, &mut real, &mut record);
+                        see(&real, &mut record);
+                    }
+                }
+            }
+        }
+        let start_fits = cfg.motors.rates.map(|r| MotorFit {
+            up_per_s: r.up_per_s,
+            down_per_s: r.down_per_s,
+            lag_up_ms: r.lag_ms,
+            lag_down_ms: r.lag_ms,
+            backlash: r.backlash,
+            measured: false,
+        });
+        let mut fits = start_fits;
+        let mut probe = MarkerProbe::new(&cfg, NoFrames, map.clone());
+        let r = probe
+            .refine(&cfg.home, &record, &cfg.motors, &start_fits, &mut fits)
+            .unwrap();
+        assert!(r.rms_px < 0.5, "{r:?}");
+        assert!(r.end.is_some());
+        for i in 0..4 {
+            for (k, got) in [fits[i].up_per_s, fits[i].down_per_s]
+                .into_iter()
+                .enumerate()
+            {
+                let r = true_cfg.rates[i];
+                let want = if k == 0 { r.up_per_s } else { r.down_per_s };
+                let err = (got / want - 1.0) * 100.0;
+                eprintln!(
+                    "joint {i} dir {k}: {err:+.2} % (nominal {:+.1} %)",
+                    (1.0 / factors[i][k] - 1.0) * 100.0
+                );
+                assert!(err.abs() < 3.0, "joint {i} dir {k}: {err:+.2} %");
+            }
+        }
     }
 }

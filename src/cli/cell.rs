@@ -444,8 +444,9 @@ pub struct CalibrateMotorsArgs {
     #[command(flatten)]
     pub arm: ArmTarget,
     /// How the joints are measured (default: pose with --sim, marker on a
-    /// port). The marker does not see the fingers open: the gripper keeps
-    /// its timing from the config
+    /// port). With the marker the gripper is measured by the finger ball
+    /// ([marker] finger_colour); without one it keeps its timing from the
+    /// config
     #[arg(long, value_enum)]
     pub probe: Option<ProbeKind>,
     /// Camera for the marker: an index, a /dev/video* path or pictures
