@@ -10,7 +10,10 @@
 //! each half is checked again: shorter legs stay closer to the straight line
 //! in joint space, whose poses lie between the two ends. (Cartesian
 //! midpoints were tried first: near full reach they pass through poses that
-//! dip more.)
+//! dip more.) A move down to the table, or up from it, may bring the tip to
+//! the table only near that end ([`NEAR_END_CM`]): one motor at a time, the
+//! shoulder and elbow put the fingers on the table beside the part before
+//! the wrist runs, and the wrist then stalls there.
 
 use super::motion::{JointState, JointTracker, MotionError, MotorModel, PlanMode};
 use super::{ArmModel, Joints, MOTORS};
@@ -32,7 +35,7 @@ pub enum PathError {
     #[error(transparent)]
     Motion(#[from] MotionError),
     #[error(
-        "the tip would dip to {lowest_cm:.2} cm above the table, below the {clearance_cm:.2} cm clearance, even split into {legs} legs"
+        "the tip would dip to {lowest_cm:.2} cm above the table, below the {clearance_cm:.2} cm clearance (or touch the table away from the part), even split into {legs} legs"
     )]
     Dips {
         lowest_cm: f64,
@@ -48,18 +51,18 @@ pub fn clearance_cm(z_from: f64, z_to: f64) -> f64 {
     (z_from.min(z_to).min(TRANSIT_CM) - MARGIN_CM).max(-super::kinematics::MAX_PRESS_CM - MARGIN_CM)
 }
 
-/// The lowest tip height (cm, table frame) on the way from `from` to `to`
-/// as the motor model runs it, and the state it ends in.
-pub fn lowest_tip_cm(
+/// The tip's path (table frame, cm) from `from` to `to` as the motor model
+/// runs it, sampled [`SAMPLES`] times per MOVE, and the state it ends in.
+fn tip_path(
     arm: &ArmModel,
     motors: &MotorModel,
     from: &JointState,
     to: &Joints,
     mode: PlanMode,
-) -> Result<(f64, JointState), MotionError> {
+) -> Result<(Vec<nalgebra::Vector3<f64>>, JointState), MotionError> {
     let plan = motors.plan(from, to, mode)?;
     let tracker = JointTracker::new(motors.clone());
-    let mut lowest = arm.tip_table(&from.joints).z;
+    let mut path = vec![arm.tip_table(&from.joints)];
     let mut cur = *from;
     for m in &plan.moves {
         let longest = m.iter().map(|v| v.unsigned_abs()).max().unwrap_or(0);
@@ -69,12 +72,66 @@ pub fn lowest_tip_cm(
             for i in 0..MOTORS {
                 part[i] = m[i].signum() * m[i].unsigned_abs().min(t) as i32;
             }
-            let j = tracker.apply(&cur, &part).joints;
-            lowest = lowest.min(arm.tip_table(&j).z);
+            path.push(arm.tip_table(&tracker.apply(&cur, &part).joints));
         }
         cur = tracker.apply(&cur, m);
     }
-    Ok((lowest, plan.expected))
+    Ok((path, plan.expected))
+}
+
+/// The lowest tip height (cm, table frame) on the way from `from` to `to`
+/// as the motor model runs it, and the state it ends in.
+pub fn lowest_tip_cm(
+    arm: &ArmModel,
+    motors: &MotorModel,
+    from: &JointState,
+    to: &Joints,
+    mode: PlanMode,
+) -> Result<(f64, JointState), MotionError> {
+    let (path, end) = tip_path(arm, motors, from, to, mode)?;
+    let lowest = path.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
+    Ok((lowest, end))
+}
+
+/// A move down to the table (or up from it) may bring the tip to the
+/// table only within this distance (cm, across the table) of the end that
+/// is there; elsewhere it keeps [`TOUCH_CM`] above the table. Otherwise a
+/// joint that runs before the others (one motor at a time, or a slow one)
+/// puts the fingers on the table beside the part, the next joint stalls
+/// there silently, and the pose is lost.
+pub const NEAR_END_CM: f64 = 1.0;
+
+/// How high above the table the tip stays away from the ends (cm).
+pub const TOUCH_CM: f64 = 0.3;
+
+/// How far (cm) the sampled path comes below what it must keep: the
+/// clearance near either end, and at least [`TOUCH_CM`] elsewhere; the
+/// lowest point; and the end state.
+fn shortfall(
+    arm: &ArmModel,
+    motors: &MotorModel,
+    from: &JointState,
+    to: &Joints,
+    mode: PlanMode,
+    clearance: f64,
+) -> Result<(f64, f64, JointState), MotionError> {
+    let (path, end) = tip_path(arm, motors, from, to, mode)?;
+    let ends = [arm.tip_table(&from.joints), arm.tip_table(to)];
+    let mut worst = f64::NEG_INFINITY;
+    let mut lowest = f64::INFINITY;
+    for p in &path {
+        let near = ends
+            .iter()
+            .any(|e| (p.x - e.x).hypot(p.y - e.y) <= NEAR_END_CM);
+        let floor = if near {
+            clearance
+        } else {
+            clearance.max(TOUCH_CM)
+        };
+        worst = worst.max(floor - p.z);
+        lowest = lowest.min(p.z);
+    }
+    Ok((worst, lowest, end))
 }
 
 /// The legs (targets, in order) that take the arm from `from` to `to`
@@ -104,8 +161,8 @@ fn split(
     depth: u32,
     out: &mut Vec<Joints>,
 ) -> Result<JointState, PathError> {
-    let (lowest, end) = lowest_tip_cm(arm, motors, from, to, mode)?;
-    if lowest >= clearance {
+    let (short, lowest, end) = shortfall(arm, motors, from, to, mode, clearance)?;
+    if short <= 0.0 {
         out.push(*to);
         return Ok(end);
     }
@@ -186,6 +243,42 @@ mod tests {
             assert!(low >= clearance, "leg dips to {low}, clearance {clearance}");
             cur = end;
         }
+    }
+
+    #[test]
+    fn one_motor_at_a_time_the_descent_is_split_so_the_fingers_meet_the_table_only_at_the_part() {
+        let (cfg, arm, motors, planner) = setup();
+        let (x, y) = (18.9, 9.1);
+        let radial = (y - cfg.table.base_y_cm).atan2(x - cfg.table.base_x_cm);
+        let plan = planner
+            .plan_pick(
+                &cfg.classes[4],
+                &ObjectPose {
+                    x_cm: x,
+                    y_cm: y,
+                    angle_rad: radial,
+                },
+            )
+            .expect("pickable");
+        let from = JointState::at(plan.approach);
+        let seq = PlanMode::Sequential;
+        let clearance = clearance_cm(arm.tip_table(&plan.approach).z, arm.tip_table(&plan.at).z);
+        // shoulder and elbow first, wrist last: the fingers reach the table
+        // beside the part, where the wrist would then stall
+        let (short, lowest, _) = shortfall(&arm, &motors, &from, &plan.at, seq, clearance).unwrap();
+        assert!(short > 0.0, "direct: lowest {lowest}, shortfall {short}");
+        let l = legs(&arm, &motors, &from, &plan.at, seq).expect("a safe path");
+        assert!(l.len() > 1, "{} legs", l.len());
+        assert_eq!(l.last(), Some(&plan.at));
+        let mut cur = from;
+        for leg in &l {
+            let (short, _, end) = shortfall(&arm, &motors, &cur, leg, seq, clearance).unwrap();
+            assert!(short <= 0.0, "leg short by {short} cm");
+            cur = end;
+        }
+        // all at once, the same descent needs no split
+        let both = legs(&arm, &motors, &from, &plan.at, PlanMode::Concurrent).unwrap();
+        assert_eq!(both, vec![plan.at]);
     }
 
     #[test]
