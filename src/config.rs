@@ -421,8 +421,8 @@ pub struct MarkerConfig {
 }
 
 /// The finger marker: a ball on the outside of the finger on the arm's
-/// left-hand side (looking out along the arm), [`FINGER_MARKER_AT`] of the way from
-/// the wrist to the fingertip.
+/// left-hand side (looking out along the arm), [`FINGER_MARKER_AT`] of the
+/// way from the wrist to the fingertip (docs/marker.md).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FingerMarker {
     /// RGB of the ball

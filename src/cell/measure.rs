@@ -482,10 +482,11 @@ impl<D: ArmDriver, P: JointProbe> Pulser<'_, D, P> {
 /// take-up pulse, then a short and a long pulse give rate (difference of
 /// travel over difference of time) and lag (time axis intercept); a reversal
 /// after the long pulse, compared with the travel the fitted rate and lag
-/// predict, gives the backlash. The arm starts at home, goes to each motor's
-/// pose in the plan (with what has been measured so far), is returned there
-/// after its pulses and ends at home again (driven there with the measured
-/// model).
+/// predict, gives the backlash. All this runs `plan.repeats` rounds, back
+/// to the start after each, and the rounds are averaged. The arm starts at
+/// home, goes to each motor's pose in the plan (with what has been measured
+/// so far), is returned there after its pulses and ends at home again
+/// (driven there with the measured model).
 pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
     driver: &mut D,
     probe: &mut P,
