@@ -795,12 +795,17 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     if let Some(m) = &rep.motor_calibration {
-        let errs: Vec<String> = (0..4)
-            .map(|i| {
-                format!(
-                    "{} {:+.1}/{:+.1}",
-                    MOTOR_NAMES[i], m.rate_error_pct[i][0], m.rate_error_pct[i][1]
-                )
+        let errs: Vec<String> = (0..MOTOR_NAMES.len())
+            .filter_map(|i| {
+                let e = m.rate_error_pct.get(i)?;
+                let kept = !m.calibration.fits.get(i)?.measured;
+                Some(format!(
+                    "{} {:+.1}/{:+.1}{}",
+                    MOTOR_NAMES[i],
+                    e[0],
+                    e[1],
+                    if kept { " (nominal kept)" } else { "" }
+                ))
             })
             .collect();
         println!(
