@@ -389,7 +389,21 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
                 end: None,
             });
         };
-        let after = rms(&residuals(&x));
+        let final_r = residuals(&x);
+        let after = rms(&final_r);
+        if tracing::enabled!(tracing::Level::TRACE) {
+            let mut worst: Vec<(usize, f64)> = final_r[..2 * sightings]
+                .chunks(2)
+                .map(|p| SIGHT_SD_PX * p[0].hypot(p[1]))
+                .enumerate()
+                .collect();
+            worst.sort_by(|a, b| b.1.total_cmp(&a.1));
+            worst.truncate(6);
+            tracing::trace!(
+                ?worst,
+                "marker calibration: the sightings farthest from the model (index, px)"
+            );
+        }
         tracing::debug!(
             before,
             after,
@@ -579,8 +593,11 @@ fn unpack(theta: &[f64], joints: &[usize], fits: &mut [MotorFit; MOTORS]) {
     }
 }
 
+/// Iterations of [`levenberg_marquardt`] at most.
+const LM_ITERATIONS: usize = 30;
+
 /// Minimise the sum of squares of `f` from `x0` (forward-difference
-/// Jacobian; at most 30 iterations).
+/// Jacobian; at most [`LM_ITERATIONS`] iterations).
 fn levenberg_marquardt(f: &dyn Fn(&[f64]) -> Vec<f64>, x0: Vec<f64>) -> Vec<f64> {
     use nalgebra::{DMatrix, DVector};
     let n = x0.len();
@@ -588,7 +605,7 @@ fn levenberg_marquardt(f: &dyn Fn(&[f64]) -> Vec<f64>, x0: Vec<f64>) -> Vec<f64>
     let mut r = DVector::from_vec(f(&x));
     let mut cost = r.norm_squared();
     let mut lambda = 1e-3;
-    for _ in 0..30 {
+    for _ in 0..LM_ITERATIONS {
         let mut jac = DMatrix::zeros(r.len(), n);
         for k in 0..n {
             let h = 1e-6 * x[k].abs().max(1e-3);

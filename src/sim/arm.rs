@@ -237,7 +237,15 @@ impl SimArm {
         }
         let stops = self.params.stops[i];
         let before = self.joints[i];
-        let mut after = (before + f64::from(dir) * travel).clamp(stops.min, stops.max);
+        let unclamped = before + f64::from(dir) * travel;
+        let mut after = unclamped.clamp(stops.min, stops.max);
+        if after != unclamped {
+            tracing::trace!(
+                joint = i,
+                at = after,
+                "twin: the joint is at its end stop, it stalls"
+            );
+        }
         if i == 4 {
             after = self.gripper(world, before, after);
         } else if (1..4).contains(&i) {
