@@ -977,7 +977,13 @@ mod tests {
             let s = px_per_unit(&arm, &map, &cfg.marker, pose, i);
             assert!(s >= MIN_PX_PER_DEG, "joint {i}: {s} px/deg");
             assert!(usable(&arm, &map, &cfg.marker, pose));
-            eprintln!("joint {i}: pose {:?}, {s:.2} px/deg", pose.to_deg_array());
+            let m = arm.marker_table(pose, cfg.marker.offset_cm);
+            let px = map.project(m).unwrap();
+            let r = map.camera.fx * cfg.marker.radius_cm / map.distance_cm(m);
+            eprintln!(
+                "joint {i}: pose {:?}, {s:.2} px/deg, ball at {px:.0?} r {r:.0} px",
+                pose.to_deg_array()
+            );
         }
         // the shipped cell has a finger marker: the gripper has a pose where
         // the finger ball is seen and moves with the opening
