@@ -468,10 +468,12 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
                 MOTOR_NAMES[i]
             )));
         };
+        // degrees for a rotary joint, cm for the gripper
+        let shown = |v: f64| if i < 4 { v.to_degrees() } else { v };
         tracing::debug!(
             joint = MOTOR_NAMES[i],
-            guess_deg = guess.to_array()[i].to_degrees(),
-            fit_deg = t.to_degrees(),
+            guess = shown(guess.to_array()[i]),
+            fit = shown(t),
             seen = ?seen,
             offset = ?offset,
             residual,
