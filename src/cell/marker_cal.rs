@@ -82,7 +82,11 @@ const CLEAR_CM: f64 = 3.0;
 /// real end stops are not known to better than a few degrees.
 const LIMIT_MARGIN_DEG: f64 = 5.0;
 
-/// The ball must show this far inside the picture's edges (px).
+/// The whole ball must show this far inside the picture's edges (px): a
+/// ball the edge cuts has its centroid pulled inward. (With only its centre
+/// 25 px inside, the ball was cut at the wrist's and elbow's shipped poses,
+/// and the shoulder's rates came out up to 6.9 % low over 20 twins; with
+/// the whole ball inside, within 3.8 %.)
 const EDGE_PX: f64 = 25.0;
 
 /// The ball must stay this far from the camera (cm): nearer, it fills the
@@ -722,8 +726,9 @@ fn unusable(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints) -> Op
 }
 
 /// Why the camera cannot see a ball of `radius_cm` at `m` (table cm) with
-/// the arm at `j`, if it cannot: out of view, too near the camera, or hidden
-/// by the arm (its centre, or more than one of eight rim points).
+/// the arm at `j`, if it cannot: not wholly in view ([`EDGE_PX`]), too near
+/// the camera, or hidden by the arm (its centre, or more than one of eight
+/// rim points).
 fn ball_unseen(
     arm: &ArmModel,
     map: &TableMap,
@@ -735,7 +740,9 @@ fn ball_unseen(
         return Some("behind the camera");
     };
     let (w, h) = (map.camera.width_px as f64, map.camera.height_px as f64);
-    if !(px[0] >= EDGE_PX && px[0] <= w - EDGE_PX && px[1] >= EDGE_PX && px[1] <= h - EDGE_PX) {
+    // the whole ball, and EDGE_PX more, inside the picture
+    let e = EDGE_PX + map.camera.fx * radius_cm / map.distance_cm([m.x, m.y, m.z]).max(1.0);
+    if !(px[0] >= e && px[0] <= w - e && px[1] >= e && px[1] <= h - e) {
         return Some("out of view");
     }
     let c = map.camera_centre_cm();
