@@ -434,8 +434,8 @@ pub struct FingerMarker {
 /// Where along the finger (wrist 0, fingertip 1) the finger marker sits.
 pub const FINGER_MARKER_AT: f64 = 0.8;
 
-/// Chromaticity distance (sum over r, g, b of |difference| of each over the
-/// sum) below which two marker colours could be taken for one another.
+/// Chromaticity distance ([`crate::vision::marker::chroma_distance`]) below
+/// which two marker colours could be taken for one another.
 pub const MARKER_CHROMA_APART: f64 = 0.3;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -996,14 +996,7 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
     saturated("marker.colour", m.colour)?;
     if let Some(f) = marker.finger {
         saturated("marker.finger_colour", f.colour)?;
-        let chroma = |c: [u8; 3]| {
-            let v = c.map(f64::from);
-            let s = v[0] + v[1] + v[2];
-            v.map(|x| x / s)
-        };
-        let (a, b) = (chroma(m.colour), chroma(f.colour));
-        let apart: f64 = (0..3).map(|k| (a[k] - b[k]).abs()).sum();
-        if apart < MARKER_CHROMA_APART {
+        if crate::vision::marker::chroma_distance(m.colour, f.colour) < MARKER_CHROMA_APART {
             return Err(c.err(
                 "marker.finger_colour",
                 format!(

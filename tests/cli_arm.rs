@@ -180,35 +180,30 @@ fn calibrate_motors_refuses_what_cannot_work_before_moving() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--probe operator"), "{err}");
+    // `calibrate motors` on a port that does not exist: exit 1, one line
+    let on_no_port = |probe: &str| {
+        let out = pickcell(&[
+            "calibrate",
+            "motors",
+            "--port",
+            "/dev/null-no-such-port",
+            "--probe",
+            probe,
+        ]);
+        assert_eq!(out.status.code(), Some(1));
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(err.lines().count() == 1, "{err}");
+        err
+    };
     // the marker on a port needs a real camera: said before the port is
     // touched, in one line naming the config
-    let out = pickcell(&[
-        "calibrate",
-        "motors",
-        "--port",
-        "/dev/null-no-such-port",
-        "--probe",
-        "marker",
-    ]);
-    assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.lines().count() == 1, "{err}");
+    let err = on_no_port("marker");
     assert!(
         err.contains("camera.source") && err.contains("--camera"),
         "{err}"
     );
     assert!(!err.contains("no-such-port"), "the port came first: {err}");
     // no such port: one line naming it
-    let out = pickcell(&[
-        "calibrate",
-        "motors",
-        "--port",
-        "/dev/null-no-such-port",
-        "--probe",
-        "pose",
-    ]);
-    assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.lines().count() == 1, "{err}");
+    let err = on_no_port("pose");
     assert!(err.contains("/dev/null-no-such-port"), "{err}");
 }

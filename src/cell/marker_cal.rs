@@ -106,14 +106,30 @@ pub struct MarkerProbe<F: FrameSource> {
     anchor: Option<(usize, Joints, [f64; 2])>,
     /// the pixel of the last sighting
     last: Option<[f64; 2]>,
-    /// the last refinement's deviation of each move of the record from the
-    /// model (rad per rotary joint, by event): where the next one starts
+    /// where the last refinement ended: the next one starts there
+    warm: Option<WarmStart>,
+}
+
+/// What a refinement found, for the next one to start from.
+struct WarmStart {
+    /// the record it saw: a later refinement starts from it only if its
+    /// record goes on from this one
+    record: Vec<CalEvent>,
+    /// its motor parameters (packed)
+    theta: Vec<f64>,
+    /// its deviation of each move from the model (rad per rotary joint, by
+    /// event of `record`)
     drift: Vec<[f64; 4]>,
-    /// the last refinement's motor parameters (packed), if any
-    refined: Option<Vec<f64>>,
-    /// the record the last refinement saw: a later one warm-starts from it
-    /// only if its record goes on from this one
-    refined_record: Vec<CalEvent>,
+}
+
+/// Where the model puts the ball that measures joint `i` (the finger marker
+/// for the gripper, if there is one; the gripper marker otherwise), table
+/// cm, for joints `j`.
+fn ball_table(arm: &ArmModel, mk: &MarkerConfig, i: usize, j: &Joints) -> [f64; 3] {
+    match (i, mk.finger) {
+        (4, Some(f)) => arm.finger_marker_table(j, f.radius_cm),
+        _ => arm.marker_table(j, mk.offset_cm),
+    }
 }
 
 /// Whether `a` and `b` agree on every joint but `i`.
@@ -132,32 +148,25 @@ impl<F: FrameSource> MarkerProbe<F> {
             looks: 0,
             anchor: None,
             last: None,
-            drift: Vec::new(),
-            refined: None,
-            refined_record: Vec::new(),
+            warm: None,
         }
     }
 
-    /// Where the model puts the ball in the picture for joints `j`.
-    fn predicted_px(&self, j: &Joints) -> Option<[f64; 2]> {
-        self.map
-            .project(self.arm.marker_table(j, self.marker.offset_cm))
+    /// Where the model puts the ball that measures joint `i` in the
+    /// picture, for joints `j`.
+    fn ball_px(&self, i: usize, j: &Joints) -> Option<[f64; 2]> {
+        self.map.project(ball_table(&self.arm, &self.marker, i, j))
     }
 
-    /// The ball that measures joint `i` (the finger marker for the
-    /// gripper), as a marker config to look for, and where the model puts it
-    /// (table cm) for joints `j`.
-    fn ball(&self, i: usize, j: &Joints) -> (MarkerConfig, [f64; 3]) {
+    /// The ball that measures joint `i`, as a marker config to look for.
+    fn ball(&self, i: usize) -> MarkerConfig {
         match (i, self.marker.finger) {
-            (4, Some(f)) => (
-                MarkerConfig {
-                    colour: f.colour,
-                    radius_cm: f.radius_cm,
-                    ..self.marker
-                },
-                self.arm.finger_marker_table(j, f.radius_cm),
-            ),
-            _ => (self.marker, self.arm.marker_table(j, self.marker.offset_cm)),
+            (4, Some(f)) => MarkerConfig {
+                colour: f.colour,
+                radius_cm: f.radius_cm,
+                ..self.marker
+            },
+            _ => self.marker,
         }
     }
 
@@ -202,7 +211,7 @@ impl<F: FrameSource> MarkerProbe<F> {
         let cost = |t: f64| {
             let mut a = g;
             a[i] = t;
-            match self.map.project(self.ball(i, &Joints::from_array(a)).1) {
+            match self.ball_px(i, &Joints::from_array(a)) {
                 Some(p) => (p[0] - seen[0]).powi(2) + (p[1] - seen[1]).powi(2),
                 None => f64::INFINITY,
             }
@@ -286,10 +295,13 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
         prior: &[MotorFit; MOTORS],
         fits: &mut [MotorFit; MOTORS],
     ) -> Option<Refinement> {
-        if !record.starts_with(&self.refined_record) {
+        if self
+            .warm
+            .as_ref()
+            .is_some_and(|w| !record.starts_with(&w.record))
+        {
             // another calibration's record: nothing to start from
-            self.drift.clear();
-            self.refined = None;
+            self.warm = None;
         }
         // every rotary motor: those not yet pulsed are still seen through
         // the moves to the poses, and left at nominal their errors would be
@@ -340,7 +352,7 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
                 start,
                 record,
                 &drift_of(w),
-                |j, px| match self.predicted_px(j) {
+                |j, px| match self.ball_px(0, j) {
                     Some(p) => {
                         r.push((p[0] - px[0]) / SIGHT_SD_PX);
                         r.push((p[1] - px[1]) / SIGHT_SD_PX);
@@ -369,11 +381,16 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
         // one start alone then ends in a poor minimum.
         let drift0: Vec<f64> = drifts
             .iter()
-            .map(|&(k, i, _)| self.drift.get(k).map_or(0.0, |d| d[i]))
+            .map(|&(k, i, _)| {
+                self.warm
+                    .as_ref()
+                    .and_then(|w| w.drift.get(k))
+                    .map_or(0.0, |d| d[i])
+            })
             .collect();
         let cost = |x: &[f64]| residuals(x).iter().map(|v| v * v).sum::<f64>();
         let mut starts = vec![theta0];
-        starts.extend(self.refined.clone());
+        starts.extend(self.warm.as_ref().map(|w| w.theta.clone()));
         let mut best: Option<(f64, Vec<f64>)> = None;
         let mut before = f64::INFINITY;
         for theta in starts {
@@ -424,14 +441,17 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
         }
         let (theta, w) = x.split_at(nt);
         unpack(theta, &joints, fits);
-        self.refined = Some(theta.to_vec());
-        self.refined_record = record.to_vec();
-        self.drift = drift_of(w);
-        let end = replay_drifting(&model_of(theta), start, record, &self.drift, |_, _| {});
+        let drift = drift_of(w);
+        let end = replay_drifting(&model_of(theta), start, record, &drift, |_, _| {});
+        self.warm = Some(WarmStart {
+            record: record.to_vec(),
+            theta: theta.to_vec(),
+            drift,
+        });
         Some(Refinement {
             sightings,
             rms_px: after,
-            end: Some(end.joints),
+            end: Some(end),
         })
     }
 
@@ -450,7 +470,8 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
             _ => None,
         };
         let offset = anchored.unwrap_or([0.0, 0.0]);
-        let (ball, expect) = self.ball(i, guess);
+        let ball = self.ball(i);
+        let expect = ball_table(&self.arm, &self.marker, i, guess);
         let search = self.marker.search_px + offset[0].hypot(offset[1]);
         let seen = self.seen_px(ball, expect, search)?;
         // the record's sightings are of the gripper marker; the finger
@@ -497,10 +518,7 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
         if anchored.is_none() {
             let mut a = guess.to_array();
             a[i] = t;
-            let p = self
-                .map
-                .project(self.ball(i, &Joints::from_array(a)).1)
-                .unwrap_or(corrected);
+            let p = self.ball_px(i, &Joints::from_array(a)).unwrap_or(corrected);
             self.anchor = Some((i, *guess, [seen[0] - p[0], seen[1] - p[1]]));
         }
         Ok(t)
@@ -792,10 +810,7 @@ fn finger_unusable(
 /// How far the ball that measures joint `i` moves in the picture (px) per
 /// degree of a rotary joint, or per cm of the gripper (the finger marker).
 fn px_per_unit(arm: &ArmModel, map: &TableMap, mk: &MarkerConfig, j: &Joints, i: usize) -> f64 {
-    let ball = |j: &Joints| match (i, mk.finger) {
-        (4, Some(f)) => arm.finger_marker_table(j, f.radius_cm),
-        _ => arm.marker_table(j, mk.offset_cm),
-    };
+    let ball = |j: &Joints| ball_table(arm, mk, i, j);
     // per degree of a rotary joint, per cm (here per 0.1 cm, times ten) of
     // the gripper
     let (step, scale) = if i == 4 {

@@ -76,7 +76,7 @@ pub struct Refinement {
     /// from it (the motors' move-to-move scatter), if the probe estimated
     /// those
     #[serde(skip)]
-    pub end: Option<Joints>,
+    pub end: Option<JointState>,
 }
 
 /// Replay a record with a motor model from `start`, calling `seen` with
@@ -652,9 +652,14 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         pulsed[i] = fits[i];
         if let Some(r) = p.probe.refine(home, &p.log, nominal, &pulsed, &mut fits) {
             refined = true;
-            let model = tracking_model(&fits, refined, nominal_model);
-            state = replay(&model, home, &p.log, |_, _| {});
-            state.joints = r.end.unwrap_or(state.joints);
+            state = r.end.unwrap_or_else(|| {
+                replay(
+                    &tracking_model(&fits, refined, nominal_model),
+                    home,
+                    &p.log,
+                    |_, _| {},
+                )
+            });
             p.est = state.joints;
         }
     }
@@ -677,8 +682,9 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
     // with it (or, without a record, where the last measurements put it).
     let measured = MotorModel::new(cal.apply(nominal), nominal_model.limits);
     if let Some(r) = refinement {
-        state = replay(&measured, home, &p.log, |_, _| {});
-        state.joints = r.end.unwrap_or(state.joints);
+        state = r
+            .end
+            .unwrap_or_else(|| replay(&measured, home, &p.log, |_, _| {}));
     } else {
         state.joints = p.est;
     }

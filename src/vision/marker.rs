@@ -36,6 +36,20 @@ fn chroma(r: f64, g: f64, b: f64) -> Option<[f64; 3]> {
     (s > 0.0).then(|| [r / s, g / s, b / s])
 }
 
+/// How far apart two colours (RGB) are in chromaticity: the sum over r, g,
+/// b of the difference of each over its colour's sum (0 = the same hue and
+/// saturation; black counts as far from everything).
+pub fn chroma_distance(a: [u8; 3], b: [u8; 3]) -> f64 {
+    let c = |x: [u8; 3]| {
+        let [r, g, b] = x.map(f64::from);
+        chroma(r, g, b)
+    };
+    match (c(a), c(b)) {
+        (Some(p), Some(q)) => (0..3).map(|k| (p[k] - q[k]).abs()).sum(),
+        _ => f64::INFINITY,
+    }
+}
+
 /// Whether a pixel has the marker's colour: the same chromaticity (so shade
 /// and lighting changes do not matter), bright and saturated enough not to
 /// be sensor noise on a dark or grey surface.
