@@ -276,6 +276,27 @@ def pair_distances(meta, labels, spec):
     return res
 
 
+def previous_training(init_from):
+    """Totals of the runs behind `--init-from`'s weights, from the `.toml` beside
+    them: `runs`, `total_steps`, `total_train_seconds` (a description written
+    before these fields counts as one run of its `steps` and `train_seconds`)."""
+    if not init_from:
+        return {}
+    path = os.path.splitext(init_from)[0] + ".toml"
+    if not os.path.isfile(path):
+        print(f"train_unet: {path} not found: the totals count this run only", flush=True)
+        return {}
+    import tomllib
+
+    with open(path, "rb") as f:
+        t = tomllib.load(f).get("training", {})
+    return {
+        "runs": t.get("runs", 1),
+        "total_steps": t.get("total_steps", t.get("steps", 0)),
+        "total_train_seconds": t.get("total_train_seconds", t.get("train_seconds", 0.0)),
+    }
+
+
 def write_meta(path, args, meta, spec, pairs, summary):
     """`models/unet.toml`: everything the Rust side needs to run the model."""
     lines = [
@@ -360,6 +381,9 @@ def main():
     ap.add_argument("--width", type=int, default=8)
     ap.add_argument("--separable", action="store_true", help="depthwise-separable 3x3 convolutions")
     ap.add_argument("--lr", type=float, default=0.001, help="Adam learning rate (paper: 0.001)")
+    ap.add_argument("--lr-final", type=float, default=None,
+                    help="anneal the learning rate from --lr to this along a cosine over the "
+                         "run (its minutes, or --max-steps when given); default: constant --lr")
     ap.add_argument("--init-std", type=float, default=0.05, help="normal init std (paper: 0.05)")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--crop", type=int, default=96, help="random crop side (px); 0 = whole images")
@@ -433,6 +457,12 @@ def main():
         else:
             xb, yb = x_all[idx], y_all[idx]
         xb = xb.contiguous(memory_format=torch.channels_last)
+        if args.lr_final is not None:
+            frac = step / args.max_steps if args.max_steps else (time.time() - start) / budget
+            frac = min(max(frac, 0.0), 1.0)
+            lr = args.lr_final + 0.5 * (args.lr - args.lr_final) * (1.0 + math.cos(math.pi * frac))
+            for g in opt.param_groups:
+                g["lr"] = lr
         pred = model(xb)
         w = 1.0 + (args.fg_weight - 1.0) * (yb.amax(dim=1, keepdim=True) > 0).float()
         loss = (w * (pred - yb) ** 2).mean()
@@ -473,6 +503,7 @@ def main():
     export_onnx(model, args.out, size)
     # the PyTorch weights too, so a later run can fine-tune (--init-from)
     torch.save(model.state_dict(), os.path.splitext(args.out)[0] + ".pt")
+    prior = previous_training(args.init_from)
     train_cmd = dataset_command(meta)
     val_cmd = dataset_command(read_index(args.val)) if args.val else ("", False)
     summary = {
@@ -490,8 +521,13 @@ def main():
         "flops_per_frame": flops,
         "optimizer": "Adam",
         "lr": args.lr,
+        "lr_final": args.lr_final if args.lr_final is not None else args.lr,
         "init_std": args.init_std,
-        "init_from": args.init_from or "",
+        "init_from": dataset_name(args.init_from) if args.init_from else "",
+        # the whole training behind the model, over the runs it continues
+        "runs": prior.get("runs", 1 if args.init_from else 0) + 1,
+        "total_steps": prior.get("total_steps", 0) + step,
+        "total_train_seconds": round(prior.get("total_train_seconds", 0.0) + train_s, 1),
         "batch": args.batch,
         "crop_px": crop,
         "object_crops": args.object_crops,
