@@ -427,6 +427,8 @@ def main():
     init_normal(model, args.init_std)
     if args.init_from:
         model.load_state_dict(torch.load(args.init_from))
+    # read now: the run may overwrite the files it started from
+    prior = previous_training(args.init_from)
     # channels-last tensors take oneDNN's convolutions (3-5x faster here)
     model = model.to(memory_format=torch.channels_last)
     params = sum(p.numel() for p in model.parameters())
@@ -503,7 +505,6 @@ def main():
     export_onnx(model, args.out, size)
     # the PyTorch weights too, so a later run can fine-tune (--init-from)
     torch.save(model.state_dict(), os.path.splitext(args.out)[0] + ".pt")
-    prior = previous_training(args.init_from)
     train_cmd = dataset_command(meta)
     val_cmd = dataset_command(read_index(args.val)) if args.val else ("", False)
     summary = {
