@@ -400,6 +400,10 @@ def main():
     ap.add_argument("--init-from", help="start from these PyTorch weights (a previous run's .pt)")
     ap.add_argument("--eval-bin", help="the pickcell binary for validation (e.g. target/release/pickcell)")
     args = ap.parse_args()
+    if args.lr_final is not None and not 0.0 < args.lr_final <= args.lr:
+        ap.error(f"--lr-final {args.lr_final}: must be above 0 and at most --lr ({args.lr})")
+    if args.init_from and not os.path.isfile(args.init_from):
+        ap.error(f"--init-from {args.init_from}: no such file (a previous run's .pt)")
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)

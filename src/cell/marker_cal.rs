@@ -126,10 +126,16 @@ struct WarmStart {
 /// for the gripper, if there is one; the gripper marker otherwise), table
 /// cm, for joints `j`.
 fn ball_table(arm: &ArmModel, mk: &MarkerConfig, i: usize, j: &Joints) -> [f64; 3] {
-    match (i, mk.finger) {
-        (4, Some(f)) => arm.finger_marker_table(j, f.radius_cm),
-        _ => arm.marker_table(j, mk.offset_cm),
+    match finger_for(mk, i) {
+        Some(f) => arm.finger_marker_table(j, f.radius_cm),
+        None => arm.marker_table(j, mk.offset_cm),
     }
+}
+
+/// The finger marker, if it is the ball that measures joint `i` (the
+/// gripper, on a cell that has one).
+fn finger_for(mk: &MarkerConfig, i: usize) -> Option<FingerMarker> {
+    mk.finger.filter(|_| i == 4)
 }
 
 /// Whether `a` and `b` agree on every joint but `i`.
@@ -160,13 +166,13 @@ impl<F: FrameSource> MarkerProbe<F> {
 
     /// The ball that measures joint `i`, as a marker config to look for.
     fn ball(&self, i: usize) -> MarkerConfig {
-        match (i, self.marker.finger) {
-            (4, Some(f)) => MarkerConfig {
+        match finger_for(&self.marker, i) {
+            Some(f) => MarkerConfig {
                 colour: f.colour,
                 radius_cm: f.radius_cm,
                 ..self.marker
             },
-            _ => self.marker,
+            None => self.marker,
         }
     }
 
