@@ -8,7 +8,13 @@ least residual, 3x3 local maxima above the threshold, non-maximum
 suppression, mean-shift sub-pixel centres, radius by a line fit, big-small
 pairing at the expected distance), so both sides do the same work.
 
-Usage: scripts/bench_unet.py --dataset DIR [--model models/unet.onnx] [--frames 200] [--threads 2] [--json]
+With --refine it times the cell's path instead: the full camera frames (a
+dataset made with --keep-frames), and each detection refined by aligning its
+class snapshot (src/vision/refine.rs, step by step: an undistorted patch,
+OpenCV's affine ECC from the coarse pose and its half turn, the chord to the
+canonical end mapped back through the distortion).
+
+Usage: scripts/bench_unet.py --dataset DIR [--model models/unet.onnx] [--frames 200] [--threads 2] [--refine] [--json]
 """
 
 import argparse
@@ -170,6 +176,103 @@ class Decoder:
         return self.pair(self.peaks(cls, val))
 
 
+class Refiner:
+    """src/vision/refine.rs with its default settings."""
+
+    PATCH, ERODE, ITERS, EPS = 96, 1, 30, 1e-3
+    MIN_CC, MAX_SHIFT, MAX_TURN = 0.8, 4.0, 5.0
+
+    def __init__(self, meta, camera_toml, sift_dir):
+        with open(camera_toml, "rb") as f:
+            cal = tomllib.load(f)
+        self.f = np.array([cal["fx"], cal["fy"]])
+        self.c = np.array([cal["cx"], cal["cy"]])
+        self.k = (list(cal["dist"]) + [0.0] * 5)[:5]
+        self.size = (cal["width_px"], cal["height_px"])
+        self.K = np.array([[cal["fx"], 0, cal["cx"]], [0, cal["fy"], cal["cy"]], [0, 0, 1.0]])
+        self.templates = []
+        for c in meta["classes"]:
+            g = cv2.imread(os.path.join(sift_dir, c["name"] + ".png"), cv2.IMREAD_GRAYSCALE)
+            if g is None:
+                sys.exit(f"bench_unet: no snapshot {c['name']}.png in {sift_dir}")
+            _, m = cv2.threshold(g, 8, 255, cv2.THRESH_BINARY)
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+            cols = np.nonzero(m.any(0))[0]
+            e = 2 * self.ERODE + 1
+            mask = cv2.erode(m, np.ones((e, e), np.uint8))
+            centre = np.array([(g.shape[1] - 1) / 2, (g.shape[0] - 1) / 2])
+            self.templates.append((g.astype(np.float32), mask, centre,
+                                   (cols.max() - cols.min() + 1) / 2, c.get("symmetry_deg", 360.0)))
+        p = self.PATCH
+        self.grid = np.mgrid[0:p, 0:p].astype(np.float64)  # rows, cols
+
+    def distort(self, x, y):
+        """undistorted px -> distorted px (arrays)"""
+        k1, k2, p1, p2, k3 = self.k
+        xn, yn = (x - self.c[0]) / self.f[0], (y - self.c[1]) / self.f[1]
+        r2 = xn * xn + yn * yn
+        rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = xn * rad + 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn)
+        yd = yn * rad + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn
+        return xd * self.f[0] + self.c[0], yd * self.f[1] + self.c[1]
+
+    def undistort(self, p):
+        q = cv2.undistortPoints(np.array([[p]], np.float64), self.K, np.array(self.k), P=self.K)
+        return q[0, 0]
+
+    @staticmethod
+    def angle(du, dv):
+        return float(np.degrees(np.arctan2(-dv, du)))
+
+    def refine(self, grey, cls, centre, angle):
+        tg, mask, cs, hl, sym = self.templates[cls]
+        p = self.PATCH
+        cu = self.undistort(centre)
+        x0, y0 = round(cu[0]) - p // 2, round(cu[1]) - p // 2
+        mx, my = self.distort(self.grid[1] + x0, self.grid[0] + y0)
+        patch = cv2.remap(grey, mx.astype(np.float32), my.astype(np.float32),
+                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        a = np.radians(angle)
+        q = self.undistort(np.asarray(centre) + 10 * np.array([np.cos(a), -np.sin(a)]))
+        th = self.angle(*(q - cu))
+        pc = cu - np.array([x0, y0])
+        best = None
+        for flip in ((0.0, 180.0) if sym <= 180.0 else (0.0,)):
+            t = np.radians(th + flip)
+            r = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+            w = np.zeros((2, 3), np.float32)
+            w[:, :2] = r
+            w[:, 2] = cs - r @ pc
+            try:
+                cc, w = cv2.findTransformECC(patch, tg, w, cv2.MOTION_AFFINE,
+                                             (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, self.ITERS, self.EPS),
+                                             mask, 1)
+            except cv2.error:
+                continue
+            if best is None or cc > best[0]:
+                best = (cc, w.astype(np.float64))
+        if best is None or best[0] < self.MIN_CC:
+            return None
+        m = best[1]
+        ai = np.linalg.inv(m[:, :2])
+
+        def to_frame(ps):
+            u = ai @ (ps - m[:, 2])
+            return np.array(self.distort(u[0] + x0, u[1] + y0))
+
+        cf = to_frame(cs)
+        e1, e2 = to_frame(cs + np.array([hl, 0.0])), to_frame(cs - np.array([hl, 0.0]))
+        end = e1
+        if sym <= 180.0 and not (-90.0 < self.angle(*(e1 - cf)) <= 90.0):
+            end = e2
+        ang = self.angle(*(end - cf))
+        d = (ang - angle) % (sym if sym > 0 else 360.0)
+        turn = min(d, (sym if sym > 0 else 360.0) - d)
+        if np.hypot(*(cf - centre)) > self.MAX_SHIFT or turn > self.MAX_TURN:
+            return None
+        return cf, ang
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--dataset", required=True)
@@ -177,16 +280,26 @@ def main():
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--refine", action="store_true")
+    ap.add_argument("--camera", default="calibration/camera.toml")
+    ap.add_argument("--snapshots", default="models/sift")
     args = ap.parse_args()
     meta = load_meta(os.path.splitext(args.model)[0] + ".toml")
     with open(os.path.join(args.dataset, "dataset.json")) as f:
         index = json.load(f)
     images = []
     for e in index["frames"][: args.frames]:
-        bgr = cv2.imread(os.path.join(args.dataset, e["image"]), cv2.IMREAD_COLOR)
+        name = e["image"]
+        if args.refine:
+            if not e.get("frame"):
+                sys.exit(f"bench_unet: {name} has no camera frame; --refine needs --keep-frames")
+            name = e["frame"]
+        bgr = cv2.imread(os.path.join(args.dataset, name), cv2.IMREAD_COLOR)
         if bgr is None:
-            sys.exit(f"bench_unet: cannot read {e['image']}")
-        images.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+            sys.exit(f"bench_unet: cannot read {name}")
+        images.append((cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), bgr))
+    refiner = Refiner(meta, args.camera, args.snapshots) if args.refine else None
+    mw, mh = meta["model"]["input_width"], meta["model"]["input_height"]
     so = ort.SessionOptions()
     so.intra_op_num_threads = args.threads
     so.inter_op_num_threads = 1
@@ -194,23 +307,36 @@ def main():
     sess = ort.InferenceSession(args.model, so, providers=["CPUExecutionProvider"])
     iname, oname = meta["model"]["input_name"], meta["model"]["output_name"]
     dec = Decoder(meta)
-    for img in images[:5]:
+    for img, _ in images[:5]:
         dec(sess.run([oname], {iname: preprocess(img, meta)})[0][0])
-    tot, pre, inf, de = [], [], [], []
+    tot, pre, inf, de, ref = [], [], [], [], []
+    refined = 0
     for i in range(args.frames):
-        img = images[i % len(images)]
+        img, bgr = images[i % len(images)]
         t0 = time.perf_counter()
         x = preprocess(img, meta)
         t1 = time.perf_counter()
         y = sess.run([oname], {iname: x})[0][0]
         t2 = time.perf_counter()
         found = dec(y)
+        # to frame pixels, the angle computed there (as unet.rs does)
+        sx, sy = img.shape[1] / mw, img.shape[0] / mh
+        objs = []
+        for k, c, a, _ in found:
+            cf = np.array([(c[0] + 0.5) * sx - 0.5, (c[1] + 0.5) * sy - 0.5])
+            ar = np.radians(a)
+            objs.append((k, cf, float(np.degrees(np.arctan2(np.sin(ar) * sy, np.cos(ar) * sx)))))
         t3 = time.perf_counter()
-        del found
+        if refiner is not None and objs:
+            grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
+            for k, cf, a in objs:
+                refined += refiner.refine(grey, k, cf, a) is not None
+        t4 = time.perf_counter()
         pre.append((t1 - t0) * 1e3)
         inf.append((t2 - t1) * 1e3)
         de.append((t3 - t2) * 1e3)
-        tot.append((t3 - t0) * 1e3)
+        ref.append((t4 - t3) * 1e3)
+        tot.append((t4 - t0) * 1e3)
     med = statistics.median(tot)
     res = {
         "frames": args.frames,
@@ -220,6 +346,9 @@ def main():
         "median_preprocess_ms": statistics.median(pre),
         "median_inference_ms": statistics.median(inf),
         "median_decode_ms": statistics.median(de),
+        "refine": args.refine,
+        "median_refine_ms": statistics.median(ref),
+        "refined": refined,
         "onnxruntime": ort.__version__,
     }
     if args.json:
@@ -227,7 +356,7 @@ def main():
     else:
         print(f"python onnxruntime+numpy: median {med:.2f} ms/frame ({1000 / med:.1f} fps): "
               f"preprocess {res['median_preprocess_ms']:.2f}, inference {res['median_inference_ms']:.2f}, "
-              f"decode {res['median_decode_ms']:.2f} ms ({args.threads} threads)")
+              f"decode {res['median_decode_ms']:.2f}, refine {res['median_refine_ms']:.2f} ms ({args.threads} threads)")
 
 
 if __name__ == "__main__":

@@ -243,6 +243,8 @@ pub mod raw {
         pub unet_model: String,
         pub unet_threads: u32,
         pub onnxruntime: String,
+        #[serde(default)]
+        pub unet_refine: bool,
     }
 }
 
@@ -454,6 +456,8 @@ pub struct LocalizerConfig {
     pub unet_model: PathBuf,
     pub unet_threads: u32,
     pub onnxruntime: PathBuf,
+    /// refine the U-Net's detections by aligning the class snapshots (`vision::refine`)
+    pub unet_refine: bool,
 }
 
 /// The validated cell configuration (stage two).
@@ -1026,6 +1030,7 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         unet_model: PathBuf::from(&l.unet_model),
         unet_threads: l.unet_threads,
         onnxruntime: PathBuf::from(&l.onnxruntime),
+        unet_refine: l.unet_refine,
     };
     if localizer.sift_min_inliers < 4 {
         return Err(c.err(

@@ -23,7 +23,7 @@ fn options(cfg: &CellConfig) -> UnetOptions {
     o
 }
 
-fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize) -> Dataset {
+fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize, keep_frames: bool) -> Dataset {
     let cfg = CellConfig::default_cell().expect("cell");
     let meta = pickcell::vision::unet::UnetMeta::load(std::path::Path::new("models/unet.toml"))
         .expect("models/unet.toml");
@@ -39,7 +39,7 @@ fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize) -> Dataset {
         max_objects: 4,
         camera_seed: 1,
         arm: false,
-        keep_frames: false,
+        keep_frames,
     };
     generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
     Dataset::open(dir).expect("open")
@@ -48,7 +48,7 @@ fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize) -> Dataset {
 #[test]
 fn missing_library_and_model_are_one_line_naming_path_and_setting() {
     let dir = tempfile::tempdir().expect("tempdir");
-    tiny_dataset(dir.path(), 5, 1);
+    tiny_dataset(dir.path(), 5, 1, false);
     let run = |args: &[&str], env: Option<&str>| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_pickcell"));
         c.args(["eval", "--dataset"]).arg(dir.path()).args(args);
@@ -71,6 +71,58 @@ fn missing_library_and_model_are_one_line_naming_path_and_setting() {
         "{e}"
     );
     assert_eq!(e.lines().count(), 1, "{e}");
+    // refinement needs the full camera frames, which this dataset did not keep
+    let e = run(&["--refine"], None);
+    assert!(e.contains("--keep-frames"), "{e}");
+    assert_eq!(e.lines().count(), 1, "{e}");
+}
+
+/// `pickcell eval --refine` on the same fresh frames as the circles alone:
+/// the refinement must improve the angle (docs/unet.md: 0.59 -> 0.05 deg on
+/// the test sets) without losing or adding a detection.
+#[test]
+fn refinement_sharpens_the_angle_in_eval() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    tiny_dataset(dir.path(), 4242, 8, true);
+    let eval = |extra: &[&str]| -> serde_json::Value {
+        let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
+            .args(["eval", "--json", "--model", "models/unet.onnx", "--dataset"])
+            .arg(dir.path())
+            .args(extra)
+            .output()
+            .expect("run");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).expect("json")
+    };
+    let plain = eval(&[]);
+    let refined = eval(&["--refine"]);
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    eprintln!(
+        "angle {:.3} -> {:.3} deg, centre {:.3} -> {:.3} px, {}",
+        f(&plain, "mean_angle_err_deg"),
+        f(&refined, "mean_angle_err_deg"),
+        f(&plain, "mean_center_err_px"),
+        f(&refined, "mean_center_err_px"),
+        refined["refine"]
+    );
+    assert!(f(&plain, "objects") >= 15.0, "{plain}");
+    assert_eq!(plain["correct"], refined["correct"]);
+    assert_eq!(plain["detections"], refined["detections"]);
+    let n_ref = refined["refine"]["refined"].as_f64().unwrap_or(0.0);
+    assert!(n_ref >= 0.9 * f(&refined, "detections"), "{refined}");
+    assert!(
+        f(&refined, "mean_angle_err_deg") < 0.5 * f(&plain, "mean_angle_err_deg"),
+        "{refined}"
+    );
+    assert!(f(&refined, "mean_angle_err_deg") < 0.15, "{refined}");
+    assert!(
+        f(&refined, "mean_center_err_px") < f(&plain, "mean_center_err_px"),
+        "{refined}"
+    );
 }
 
 #[test]
@@ -79,7 +131,7 @@ fn committed_model_finds_objects_in_fresh_frames() {
     let mut loc = UnetLocalizer::new(&options(&cfg)).expect("model and library");
     assert_eq!(loc.meta().target.case, TargetCase::Two);
     let dir = tempfile::tempdir().expect("tempdir");
-    let ds = tiny_dataset(dir.path(), 777, 12);
+    let ds = tiny_dataset(dir.path(), 777, 12, false);
     let mut ev = Evaluator::new();
     for e in &ds.index.frames {
         let label = ds.label(e).expect("label");

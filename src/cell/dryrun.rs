@@ -174,7 +174,11 @@ pub fn make_localizer(cfg: &CellConfig, kind: LocalizerKind) -> Result<CellLocal
 
 fn make_unet(cfg: &CellConfig) -> Result<CellLocalizer, DryRunError> {
     use crate::vision::unet::{UnetLocalizer, UnetOptions};
-    let u = UnetLocalizer::new(&UnetOptions::from_config(&cfg.localizer))?;
+    let mut u = UnetLocalizer::new(&UnetOptions::from_config(&cfg.localizer))?;
+    if cfg.localizer.unet_refine {
+        let r = crate::vision::refine::PoseRefiner::from_config(cfg, &u.refine_classes())?;
+        u.set_refiner(Some(r));
+    }
     Ok(CellLocalizer::Other(Box::new(u)))
 }
 

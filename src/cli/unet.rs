@@ -17,6 +17,7 @@ use pickcell::vision::dataset::{
     dataset_classes, generate_sim, labelme_objects, scale_object, write_json,
 };
 use pickcell::vision::eval::{Evaluator, Predicted, Truth};
+use pickcell::vision::refine::PoseRefiner;
 use pickcell::vision::sift::{SiftLocalizer, SiftOptions, load_database};
 use pickcell::vision::source::read_bgr;
 use pickcell::vision::targets::{TargetCase, TargetSpec};
@@ -128,6 +129,11 @@ pub struct EvalArgs {
     /// write the network's output images here (U-Net)
     #[arg(long)]
     save_outputs: Option<PathBuf>,
+    /// U-Net: refine each detection by aligning its class snapshot
+    /// (`localizer.sift_models`) on the full camera frame, undistorted by
+    /// `camera.calibration`; needs a dataset made with --keep-frames
+    #[arg(long)]
+    refine: bool,
 }
 
 #[derive(Args, Debug)]
@@ -144,6 +150,10 @@ pub struct BenchArgs {
     /// print JSON
     #[arg(long)]
     json: bool,
+    /// time the whole cell path instead: the full camera frames (a dataset
+    /// made with --keep-frames) and the refinement of every detection
+    #[arg(long)]
+    refine: bool,
 }
 
 fn parse_case(n: u32) -> Result<TargetCase> {
@@ -399,7 +409,35 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
     let ds = Dataset::open(&a.dataset)?;
     let n = a.limit.unwrap_or(usize::MAX).min(ds.index.frames.len());
     let mut ev = Evaluator::new();
+    let mut refine_counts = None;
+    if a.refine && a.localizer != LocalizerChoice::Unet {
+        bail!("--refine refines U-Net detections; it does not go with --localizer sift");
+    }
     match a.localizer {
+        LocalizerChoice::Unet if a.refine => {
+            let mut loc = UnetLocalizer::new(&unet_options(&cfg, a.model.clone(), a.meta.clone()))?;
+            let r = PoseRefiner::from_config(&cfg, &loc.refine_classes())?;
+            loc.set_refiner(Some(r));
+            let bar = progress(n, "eval unet+refine");
+            if a.json {
+                bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+            }
+            for (i, entry) in ds.index.frames.iter().take(n).enumerate() {
+                let Some(fp) = entry.frame.as_deref() else {
+                    bail!(
+                        "{}: frame {} has no full camera frame; --refine needs a dataset made with --keep-frames",
+                        a.dataset.display(),
+                        entry.image
+                    );
+                };
+                let label = ds.label(entry)?;
+                let preds = locate_on_frame(&mut loc, &ds.dir.join(fp), i, &label)?;
+                ev.add_frame(&truths(&ds, &label), &preds);
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+            refine_counts = Some(loc.refine_counts());
+        }
         LocalizerChoice::Unet => {
             let mut loc = UnetLocalizer::new(&unet_options(&cfg, a.model.clone(), a.meta.clone()))?;
             if let Some(dir) = &a.save_outputs {
@@ -447,30 +485,9 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
             }
             for (i, entry) in ds.index.frames.iter().take(n).enumerate() {
                 let label = ds.label(entry)?;
-                // SIFT runs on the full camera frame when the dataset kept it,
-                // and its detections are mapped to the dataset image's pixels
+                // SIFT runs on the full camera frame when the dataset kept it
                 let path = ds.dir.join(entry.frame.as_deref().unwrap_or(&entry.image));
-                let mat = read_bgr(&path)?;
-                let frame = Frame::new(mat, i as u64, 0.0, path.display().to_string())?;
-                let (fw, fh) = (f64::from(frame.width_px()), f64::from(frame.height_px()));
-                let (sx, sy) = (f64::from(label.width) / fw, f64::from(label.height) / fh);
-                let dets = loc.locate(&frame)?;
-                let preds: Vec<Predicted> = dets
-                    .iter()
-                    .map(|d| {
-                        let c = [
-                            (d.center_px[0] + 0.5) * sx - 0.5,
-                            (d.center_px[1] + 0.5) * sy - 0.5,
-                        ];
-                        // the angle of the axis direction after the same anisotropic scaling
-                        let (s, co) = d.angle_deg.to_radians().sin_cos();
-                        Predicted {
-                            class: d.class.clone(),
-                            center_px: c,
-                            angle_deg: (s * sy).atan2(co * sx).to_degrees(),
-                        }
-                    })
-                    .collect();
+                let preds = locate_on_frame(&mut loc, &path, i, &label)?;
                 ev.add_frame(&truths(&ds, &label), &preds);
                 bar.inc(1);
             }
@@ -479,8 +496,24 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
     }
     let r = ev.report();
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        let mut v = serde_json::to_value(&r)?;
+        if let (Some(c), Some(m)) = (refine_counts, v.as_object_mut()) {
+            m.insert("refine".into(), serde_json::to_value(c)?);
+        }
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
+        if let Some(c) = refine_counts {
+            println!(
+                "refined {} detections; kept the circles' pose for {} (no convergence {}, \
+                 low correlation {}, moved too far {}, no snapshot {})",
+                c.refined,
+                c.no_convergence + c.low_correlation + c.moved + c.unknown_class,
+                c.no_convergence,
+                c.low_correlation,
+                c.moved,
+                c.unknown_class
+            );
+        }
         println!(
             "{} frames, {} objects, {} detections, {} correct (centre within 2 px, right class)",
             r.frames, r.objects, r.detections, r.correct
@@ -516,6 +549,37 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Run a localizer on a full camera frame and map its detections to the
+/// pixels of the dataset's image (its label's size).
+fn locate_on_frame(
+    loc: &mut dyn Localizer,
+    path: &Path,
+    index: usize,
+    label: &FrameLabel,
+) -> Result<Vec<Predicted>> {
+    let mat = read_bgr(path)?;
+    let frame = Frame::new(mat, index as u64, 0.0, path.display().to_string())?;
+    let (fw, fh) = (f64::from(frame.width_px()), f64::from(frame.height_px()));
+    let (sx, sy) = (f64::from(label.width) / fw, f64::from(label.height) / fh);
+    let dets = loc.locate(&frame)?;
+    Ok(dets
+        .iter()
+        .map(|d| {
+            let c = [
+                (d.center_px[0] + 0.5) * sx - 0.5,
+                (d.center_px[1] + 0.5) * sy - 0.5,
+            ];
+            // the angle of the axis direction after the same anisotropic scaling
+            let (s, co) = d.angle_deg.to_radians().sin_cos();
+            Predicted {
+                class: d.class.clone(),
+                center_px: c,
+                angle_deg: (s * sy).atan2(co * sx).to_degrees(),
+            }
+        })
+        .collect())
+}
+
 fn save_output(loc: &mut UnetLocalizer, img: &image::RgbImage, path: &Path) -> Result<()> {
     let (w, h) = (loc.meta().input_width, loc.meta().input_height);
     let mut input = resample_to_chw(
@@ -547,6 +611,16 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
+/// One picture the bench times: packed pixels, and the camera frame when the
+/// refinement is timed too.
+struct BenchPicture {
+    pixels: Vec<u8>,
+    width: usize,
+    height: usize,
+    order: ChannelOrder,
+    frame: Option<opencv::core::Mat>,
+}
+
 pub fn bench(a: BenchArgs, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = super::load_config(config)?;
     let ds = Dataset::open(&a.dataset)?;
@@ -555,51 +629,81 @@ pub fn bench(a: BenchArgs, config: Option<&Path>) -> Result<ExitCode> {
     }
     let opts = unet_options(&cfg, a.model.clone(), None);
     let mut loc = UnetLocalizer::new(&opts)?;
-    let images = ds
-        .index
-        .frames
-        .iter()
-        .take(a.frames)
-        .map(|e| ds.image(e))
-        .collect::<Result<Vec<_>, _>>()?;
-    // warm-up: the first runs allocate and tune
-    for img in images.iter().take(5) {
-        loc.locate_pixels(
-            img.as_raw(),
-            img.width() as usize,
-            img.height() as usize,
-            ChannelOrder::Rgb,
-        )?;
+    if a.refine {
+        let r = PoseRefiner::from_config(&cfg, &loc.refine_classes())?;
+        loc.set_refiner(Some(r));
     }
-    let (mut total, mut pre, mut infer, mut decode) = (vec![], vec![], vec![], vec![]);
-    let (w, h) = (loc.meta().input_width, loc.meta().input_height);
+    // the pictures timed: the dataset's images, or with --refine its camera frames
+    let mut pictures: Vec<BenchPicture> = Vec::new();
+    for e in ds.index.frames.iter().take(a.frames) {
+        if a.refine {
+            let Some(fp) = e.frame.as_deref() else {
+                bail!(
+                    "{}: frame {} has no full camera frame; --refine needs a dataset made with --keep-frames",
+                    a.dataset.display(),
+                    e.image
+                );
+            };
+            let path = ds.dir.join(fp);
+            let frame = Frame::new(read_bgr(&path)?, 0, 0.0, path.display().to_string())?;
+            let (w, h) = (frame.width_px() as usize, frame.height_px() as usize);
+            let bytes = frame.bgr_bytes()?.into_owned();
+            pictures.push(BenchPicture {
+                pixels: bytes,
+                width: w,
+                height: h,
+                order: ChannelOrder::Bgr,
+                frame: Some(frame.image),
+            });
+        } else {
+            let img = ds.image(e)?;
+            let (w, h) = (img.width() as usize, img.height() as usize);
+            pictures.push(BenchPicture {
+                pixels: img.into_raw(),
+                width: w,
+                height: h,
+                order: ChannelOrder::Rgb,
+                frame: None,
+            });
+        }
+    }
+    // warm-up: the first runs allocate and tune
+    for p in pictures.iter().take(5) {
+        loc.locate_pixels(&p.pixels, p.width, p.height, p.order)?;
+    }
+    let (mut total, mut pre, mut infer, mut decode, mut refine) =
+        (vec![], vec![], vec![], vec![], vec![]);
+    let (mw, mh) = (loc.meta().input_width, loc.meta().input_height);
     for i in 0..a.frames {
-        let img = &images[i % images.len()];
+        let p = &pictures[i % pictures.len()];
         let t0 = Instant::now();
-        let mut input = resample_to_chw(
-            img.as_raw(),
-            img.width() as usize,
-            img.height() as usize,
-            ChannelOrder::Rgb,
-            w,
-            h,
-        )?;
+        let mut input = resample_to_chw(&p.pixels, p.width, p.height, p.order, mw, mh)?;
         loc.normalize(&mut input);
         let t1 = Instant::now();
         let out = loc.infer(&input)?;
         let t2 = Instant::now();
         let found = loc.decode(&out)?;
+        let mut objs = loc.to_frame(&found, p.width, p.height);
         let t3 = Instant::now();
-        std::hint::black_box(found);
+        if let Some(m) = &p.frame {
+            loc.refine_objects(m, &mut objs)?;
+        }
+        let t4 = Instant::now();
+        std::hint::black_box(objs);
         pre.push((t1 - t0).as_secs_f64() * 1e3);
         infer.push((t2 - t1).as_secs_f64() * 1e3);
         decode.push((t3 - t2).as_secs_f64() * 1e3);
-        total.push((t3 - t0).as_secs_f64() * 1e3);
+        refine.push((t4 - t3).as_secs_f64() * 1e3);
+        total.push((t4 - t0).as_secs_f64() * 1e3);
     }
+    let images = &pictures;
     let m = median(&mut total);
     let res = serde_json::json!({
         "frames": a.frames,
-        "image_px": [images[0].width(), images[0].height()],
+        "image_px": [images[0].width, images[0].height],
+        "refine": a.refine,
+        "median_refine_ms": median(&mut refine),
+        "refine_counts": loc.refine_counts(),
         "threads": opts.threads,
         "median_ms": m,
         "fps": 1000.0 / m,
@@ -613,13 +717,14 @@ pub fn bench(a: BenchArgs, config: Option<&Path>) -> Result<ExitCode> {
     } else {
         println!(
             "rust ort: median {:.2} ms/frame ({:.1} fps) over {} frames: preprocess {:.2} ms, \
-             inference {:.2} ms, decode {:.2} ms ({} threads)",
+             inference {:.2} ms, decode {:.2} ms, refine {:.2} ms ({} threads)",
             m,
             1000.0 / m,
             a.frames,
             res["median_preprocess_ms"].as_f64().unwrap_or(f64::NAN),
             res["median_inference_ms"].as_f64().unwrap_or(f64::NAN),
             res["median_decode_ms"].as_f64().unwrap_or(f64::NAN),
+            res["median_refine_ms"].as_f64().unwrap_or(f64::NAN),
             opts.threads
         );
     }

@@ -20,6 +20,7 @@ pub mod circles;
 pub mod dataset;
 pub mod eval;
 pub mod marker;
+pub mod refine;
 pub mod sift;
 pub mod source;
 pub mod targets;
@@ -202,6 +203,8 @@ pub enum Method {
     SiftMinMax,
     /// U-Net gradient-circle targets and the circle locator
     UnetCircles,
+    /// the U-Net's detection, refined by aligning the class snapshot (`refine.rs`)
+    UnetRefined,
 }
 
 /// One object found in a frame (image frame, see the module doc for conventions).

@@ -26,6 +26,7 @@ use serde::Deserialize;
 
 use crate::config::LocalizerConfig;
 use crate::vision::circles::{ChwView, CircleObject, LocatorParams, locate_circles};
+use crate::vision::refine::{Kept, Outcome, PoseRefiner};
 use crate::vision::targets::{TargetCase, TargetSpec};
 use crate::vision::{Detection, Frame, Localizer, Method, VisionError, angle_of_px};
 
@@ -394,6 +395,19 @@ pub struct UnetObject {
     pub angle_deg: f64,
     /// the circles' intensities (0..1)
     pub score: f32,
+    /// centre and angle come from the refinement (`refine.rs`), not the circles
+    pub refined: bool,
+}
+
+/// How many detections the refinement improved, and how many it left as the
+/// circles gave them (and why), since the localizer was made.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RefineCounts {
+    pub refined: usize,
+    pub no_convergence: usize,
+    pub low_correlation: usize,
+    pub moved: usize,
+    pub unknown_class: usize,
 }
 
 /// The U-Net localizer: one ONNX Runtime session, reused for every frame.
@@ -402,6 +416,8 @@ pub struct UnetLocalizer {
     meta: UnetMeta,
     params: LocatorParams,
     model_path: PathBuf,
+    refiner: Option<PoseRefiner>,
+    counts: RefineCounts,
 }
 
 impl UnetLocalizer {
@@ -455,7 +471,69 @@ impl UnetLocalizer {
             meta,
             params,
             model_path: opts.model.clone(),
+            refiner: None,
+            counts: RefineCounts::default(),
         })
+    }
+
+    /// Refine every detection of [`Localizer::locate`] with this refiner
+    /// (made for this model's classes, in its order: [`Self::refine_classes`]).
+    pub fn set_refiner(&mut self, refiner: Option<PoseRefiner>) {
+        self.refiner = refiner;
+    }
+
+    /// The model's classes as the refiner takes them: name and symmetry.
+    pub fn refine_classes(&self) -> Vec<(String, f64)> {
+        self.meta
+            .classes
+            .iter()
+            .map(|c| (c.name.clone(), c.symmetry_deg))
+            .collect()
+    }
+
+    pub fn has_refiner(&self) -> bool {
+        self.refiner.is_some()
+    }
+
+    pub fn refine_counts(&self) -> RefineCounts {
+        self.counts
+    }
+
+    /// Refine objects found in `frame` (BGR, the camera's own size) in place;
+    /// without a refiner, nothing changes.
+    pub fn refine_objects(
+        &mut self,
+        frame: &opencv::core::Mat,
+        objs: &mut [UnetObject],
+    ) -> Result<(), VisionError> {
+        let Some(r) = &self.refiner else {
+            return Ok(());
+        };
+        if objs.is_empty() {
+            return Ok(());
+        }
+        let grey = r.prepare(frame)?;
+        for o in objs.iter_mut() {
+            match r.refine(&grey, o.class, o.center_px, o.angle_deg)? {
+                Outcome::Refined {
+                    center_px,
+                    angle_deg,
+                    ..
+                } => {
+                    o.center_px = center_px;
+                    o.angle_deg = angle_deg;
+                    o.refined = true;
+                    self.counts.refined += 1;
+                }
+                Outcome::Kept(k) => match k {
+                    Kept::NoConvergence => self.counts.no_convergence += 1,
+                    Kept::LowCorrelation(_) => self.counts.low_correlation += 1,
+                    Kept::Moved { .. } => self.counts.moved += 1,
+                    Kept::UnknownClass => self.counts.unknown_class += 1,
+                },
+            }
+        }
+        Ok(())
     }
 
     pub fn meta(&self) -> &UnetMeta {
@@ -534,9 +612,16 @@ impl UnetLocalizer {
         self.normalize(&mut input);
         let target = self.infer(&input)?;
         let found = self.decode(&target)?;
+        Ok(self.to_frame(&found, width, height))
+    }
+
+    /// Objects of the model's image mapped to a `width` x `height` frame
+    /// (pixel-area resampling's geometry; the angle computed in the frame).
+    pub fn to_frame(&self, found: &[CircleObject], width: usize, height: usize) -> Vec<UnetObject> {
+        let (mw, mh) = (self.meta.input_width, self.meta.input_height);
         let (sx, sy) = (width as f64 / mw as f64, height as f64 / mh as f64);
         let to_frame = |p: [f64; 2]| [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5];
-        Ok(found
+        found
             .iter()
             .map(|o| {
                 let (b, s) = (to_frame(o.big_px), to_frame(o.small_px));
@@ -545,9 +630,10 @@ impl UnetLocalizer {
                     center_px: to_frame(o.center_px),
                     angle_deg: angle_of_px(s[0] - b[0], s[1] - b[1]),
                     score: o.score,
+                    refined: false,
                 }
             })
-            .collect())
+            .collect()
     }
 }
 
@@ -555,7 +641,8 @@ impl Localizer for UnetLocalizer {
     fn locate(&mut self, frame: &Frame) -> Result<Vec<Detection>, VisionError> {
         let bytes = frame.bgr_bytes()?;
         let (w, h) = (frame.width_px() as usize, frame.height_px() as usize);
-        let objs = self.locate_pixels(&bytes, w, h, ChannelOrder::Bgr)?;
+        let mut objs = self.locate_pixels(&bytes, w, h, ChannelOrder::Bgr)?;
+        self.refine_objects(&frame.image, &mut objs)?;
         Ok(objs
             .into_iter()
             .filter_map(|o| {
@@ -565,7 +652,11 @@ impl Localizer for UnetLocalizer {
                     center_px: o.center_px,
                     angle_deg: o.angle_deg,
                     score: f64::from(o.score.clamp(0.0, 1.0)),
-                    method: Method::UnetCircles,
+                    method: if o.refined {
+                        Method::UnetRefined
+                    } else {
+                        Method::UnetCircles
+                    },
                     center_minmax_px: None,
                     inliers: None,
                 })

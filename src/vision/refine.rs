@@ -1,0 +1,441 @@
+//! Pose refinement: a coarse detection (the U-Net's centre and angle) made
+//! precise by aligning the class's snapshot with the frame (docs/unet.md,
+//! "Refinement").
+//!
+//! The U-Net's circles sit about 0.16 px (of its 288x288 image) off, which
+//! over a lever of 10 - 17 px is half a degree. The frame holds more than
+//! that: the part's printed top is texture that pins its pose far better.
+//! Per detection:
+//! 1. a square patch around the coarse centre is resampled from the frame
+//!    into *undistorted* pixels (the camera calibration): a straight part's
+//!    axis is straight there, so an affine warp describes the part;
+//! 2. OpenCV's ECC alignment (`findTransformECC`, affine, Evangelidis and
+//!    Psarakis 2008) of the patch with the snapshot, over the snapshot's
+//!    object pixels only (its mask, eroded by `erode_px` so that edges and
+//!    the part's visible sides do not count); started from the coarse pose
+//!    and, for a part that looks the same after a half turn, also from the
+//!    turned pose: the network cannot tell the ends apart, the print can;
+//!    the start with the higher correlation wins;
+//! 3. the snapshot's centre and the two ends of its long axis (`+u`) are
+//!    mapped back through the warp and the lens distortion to frame pixels;
+//!    the angle is that of the centre-to-end chord, to the end whose angle is
+//!    in (-90, 90] for a symmetric class (the labels' rule,
+//!    [`crate::vision::dataset::canonical_end`]), so it means what a label
+//!    means also where the lens bends the axis.
+//!
+//! A refinement is kept only when it converged, its correlation reaches
+//! `min_correlation`, and it moved the centre at most `max_shift_px` and the
+//! angle at most `max_turn_deg`; otherwise the coarse detection stands
+//! (an occluded or unknown-looking part is not made worse).
+//!
+//! The snapshots are the SIFT database's (`models/sift/<class>.png`: the part
+//! alone on black, centred, long axis along `+u`, at the scene's scale).
+
+use std::path::{Path, PathBuf};
+
+use opencv::core::{self, Mat, MatTraitConst, MatTraitConstManual, MatTraitManual};
+use opencv::core::{Point, Scalar, Size, TermCriteria};
+use opencv::{imgproc, video};
+
+use crate::vision::calibration::CameraCalibration;
+use crate::vision::dataset::canonical_end;
+use crate::vision::source::read_bgr;
+use crate::vision::{VisionError, angle_diff_deg, angle_of_px};
+
+/// Settings of the refinement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineOptions {
+    /// side of the square patch cut around the coarse centre (undistorted px)
+    pub patch_px: i32,
+    /// the snapshot's object mask is eroded by this many px
+    pub erode_px: i32,
+    /// ECC iterations at most
+    pub iterations: i32,
+    /// ECC stops when the correlation grows by less than this
+    pub eps: f64,
+    /// a refinement is kept only when the correlation reaches this
+    pub min_correlation: f64,
+    /// ... and the centre moved at most this far (frame px)
+    pub max_shift_px: f64,
+    /// ... and the angle turned at most this far (deg, modulo the class's symmetry)
+    pub max_turn_deg: f64,
+}
+
+impl Default for RefineOptions {
+    fn default() -> Self {
+        RefineOptions {
+            patch_px: 96,
+            erode_px: 1,
+            iterations: 30,
+            eps: 1e-3,
+            min_correlation: 0.8,
+            max_shift_px: 4.0,
+            max_turn_deg: 5.0,
+        }
+    }
+}
+
+/// One class's snapshot, ready for alignment.
+struct Template {
+    /// grey, `CV_32F`
+    grey: Mat,
+    /// object pixels, `CV_8U` (0 / 255), eroded
+    mask: Mat,
+    /// snapshot centre (px)
+    centre: [f64; 2],
+    /// half the object's length along `+u` (snapshot px)
+    half_len_px: f64,
+    symmetry_deg: f64,
+}
+
+/// What became of one detection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Outcome {
+    /// the refined pose (frame px, degrees) and the alignment's correlation
+    Refined {
+        center_px: [f64; 2],
+        angle_deg: f64,
+        correlation: f64,
+    },
+    /// the coarse pose stands, and why
+    Kept(Kept),
+}
+
+/// Why a refinement was not used.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Kept {
+    /// the alignment did not converge from any start
+    NoConvergence,
+    /// it converged to a poor match
+    LowCorrelation(f64),
+    /// it moved too far from the coarse pose to be the same fit
+    Moved { shift_px: f64, turn_deg: f64 },
+    /// the class index has no snapshot
+    UnknownClass,
+}
+
+/// A frame prepared for refinement: grey, `CV_32F`.
+pub struct GreyFrame(Mat);
+
+/// The refiner: the camera calibration and one snapshot per class.
+pub struct PoseRefiner {
+    camera: CameraCalibration,
+    templates: Vec<Template>,
+    opts: RefineOptions,
+}
+
+impl std::fmt::Debug for PoseRefiner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PoseRefiner")
+            .field("classes", &self.templates.len())
+            .field("opts", &self.opts)
+            .finish()
+    }
+}
+
+fn cv(op: &str) -> impl Fn(opencv::Error) -> VisionError + '_ {
+    VisionError::cv(op)
+}
+
+impl Template {
+    fn from_image(
+        class: &str,
+        image: &Mat,
+        path: &Path,
+        symmetry_deg: f64,
+        opts: &RefineOptions,
+    ) -> Result<Template, VisionError> {
+        let bad = |reason: String| VisionError::Model {
+            name: class.into(),
+            path: path.to_path_buf(),
+            reason,
+        };
+        let mut g8 = Mat::default();
+        if image.channels() == 1 {
+            g8 = image.try_clone().map_err(cv("clone"))?;
+        } else {
+            imgproc::cvt_color_def(image, &mut g8, imgproc::COLOR_BGR2GRAY)
+                .map_err(cv("cvtColor"))?;
+        }
+        // the object: everything brighter than the snapshot's black, holes closed
+        let mut raw = Mat::default();
+        imgproc::threshold(&g8, &mut raw, 8.0, 255.0, imgproc::THRESH_BINARY)
+            .map_err(cv("threshold"))?;
+        let k5 = imgproc::get_structuring_element_def(imgproc::MORPH_RECT, Size::new(5, 5))
+            .map_err(cv("structuring element"))?;
+        let mut closed = Mat::default();
+        imgproc::morphology_ex_def(&raw, &mut closed, imgproc::MORPH_CLOSE, &k5)
+            .map_err(cv("close"))?;
+        let (w, h) = (closed.cols(), closed.rows());
+        let data = closed.data_bytes().map_err(cv("mask data"))?;
+        let (mut u0, mut u1, mut n) = (i32::MAX, i32::MIN, 0usize);
+        for v in 0..h {
+            for u in 0..w {
+                if data[(v * w + u) as usize] != 0 {
+                    u0 = u0.min(u);
+                    u1 = u1.max(u);
+                    n += 1;
+                }
+            }
+        }
+        if n < 100 {
+            return Err(bad(format!(
+                "only {n} object pixels on black; a snapshot shows the part alone on black"
+            )));
+        }
+        let e = 2 * opts.erode_px.max(0) + 1;
+        let ke = imgproc::get_structuring_element_def(imgproc::MORPH_RECT, Size::new(e, e))
+            .map_err(cv("structuring element"))?;
+        let mut mask = Mat::default();
+        imgproc::erode(
+            &closed,
+            &mut mask,
+            &ke,
+            Point::new(-1, -1),
+            1,
+            core::BORDER_CONSTANT,
+            Scalar::all(0.0),
+        )
+        .map_err(cv("erode"))?;
+        let mut grey = Mat::default();
+        g8.convert_to(&mut grey, core::CV_32F, 1.0, 0.0)
+            .map_err(cv("convert"))?;
+        Ok(Template {
+            grey,
+            mask,
+            centre: [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0],
+            half_len_px: (u1 - u0 + 1) as f64 / 2.0,
+            symmetry_deg,
+        })
+    }
+}
+
+impl PoseRefiner {
+    /// A refiner for the classes given (name, symmetry in degrees), in the
+    /// order the detections number them; each needs `<dir>/<name>.png`.
+    pub fn load(
+        camera: CameraCalibration,
+        dir: &Path,
+        classes: &[(String, f64)],
+        opts: RefineOptions,
+    ) -> Result<PoseRefiner, VisionError> {
+        if opts.patch_px < 16 || opts.iterations < 1 {
+            return Err(VisionError::Setting {
+                key: "refine".into(),
+                reason: format!(
+                    "patch {} px and {} iterations: need a patch of at least 16 px and 1 iteration",
+                    opts.patch_px, opts.iterations
+                ),
+            });
+        }
+        let mut templates = Vec::new();
+        for (name, symmetry) in classes {
+            let path: PathBuf = dir.join(format!("{name}.png"));
+            let img = read_bgr(&path).map_err(|e| VisionError::Model {
+                name: name.clone(),
+                path: path.clone(),
+                reason: format!(
+                    "{e} (the refinement needs a snapshot per class; setting `localizer.sift_models`)"
+                ),
+            })?;
+            templates.push(Template::from_image(name, &img, &path, *symmetry, &opts)?);
+        }
+        Ok(PoseRefiner {
+            camera,
+            templates,
+            opts,
+        })
+    }
+
+    /// The refiner a cell config describes: the camera calibration of
+    /// `camera.calibration`, the snapshots of `localizer.sift_models`.
+    pub fn from_config(
+        cfg: &crate::config::CellConfig,
+        classes: &[(String, f64)],
+    ) -> Result<PoseRefiner, VisionError> {
+        let camera = CameraCalibration::load(&cfg.camera.calibration)?;
+        PoseRefiner::load(
+            camera,
+            &cfg.localizer.sift_models,
+            classes,
+            RefineOptions::default(),
+        )
+    }
+
+    pub fn options(&self) -> &RefineOptions {
+        &self.opts
+    }
+
+    /// Check a frame against the calibration and make it grey.
+    pub fn prepare(&self, frame: &Mat) -> Result<GreyFrame, VisionError> {
+        let (w, h) = (frame.cols(), frame.rows());
+        if w != self.camera.width_px as i32 || h != self.camera.height_px as i32 {
+            return Err(VisionError::BadFrame {
+                reason: format!(
+                    "frame is {w}x{h} px but the camera calibration is for {}x{} px; \
+                     refinement needs the camera's own frames",
+                    self.camera.width_px, self.camera.height_px
+                ),
+            });
+        }
+        let mut g8 = Mat::default();
+        match frame.channels() {
+            1 => g8 = frame.try_clone().map_err(cv("clone"))?,
+            3 => imgproc::cvt_color_def(frame, &mut g8, imgproc::COLOR_BGR2GRAY)
+                .map_err(cv("cvtColor"))?,
+            n => {
+                return Err(VisionError::BadFrame {
+                    reason: format!("{n} channels; expected BGR or grey"),
+                });
+            }
+        }
+        let mut g = Mat::default();
+        g8.convert_to(&mut g, core::CV_32F, 1.0, 0.0)
+            .map_err(cv("convert"))?;
+        Ok(GreyFrame(g))
+    }
+
+    /// Refine one detection of class index `class` (coarse centre in frame px,
+    /// angle in degrees).
+    pub fn refine(
+        &self,
+        frame: &GreyFrame,
+        class: usize,
+        center_px: [f64; 2],
+        angle_deg: f64,
+    ) -> Result<Outcome, VisionError> {
+        let Some(t) = self.templates.get(class) else {
+            return Ok(Outcome::Kept(Kept::UnknownClass));
+        };
+        if !(center_px[0].is_finite() && center_px[1].is_finite() && angle_deg.is_finite()) {
+            return Ok(Outcome::Kept(Kept::NoConvergence));
+        }
+        let cam = &self.camera;
+        let p = self.opts.patch_px;
+        // the patch, in undistorted pixels around the coarse centre
+        let cu = cam.undistort_px(center_px);
+        let x0 = cu[0].round() - f64::from(p / 2);
+        let y0 = cu[1].round() - f64::from(p / 2);
+        let mut map_x = Mat::new_rows_cols_with_default(p, p, core::CV_32F, Scalar::all(0.0))
+            .map_err(cv("map"))?;
+        let mut map_y = map_x.try_clone().map_err(cv("map"))?;
+        {
+            let mx = map_x.data_typed_mut::<f32>().map_err(cv("map"))?;
+            let my = map_y.data_typed_mut::<f32>().map_err(cv("map"))?;
+            for r in 0..p {
+                for c in 0..p {
+                    let d = cam.distort_px([x0 + f64::from(c), y0 + f64::from(r)]);
+                    let i = (r * p + c) as usize;
+                    mx[i] = d[0] as f32;
+                    my[i] = d[1] as f32;
+                }
+            }
+        }
+        let mut patch = Mat::default();
+        imgproc::remap(
+            &frame.0,
+            &mut patch,
+            &map_x,
+            &map_y,
+            imgproc::INTER_LINEAR,
+            core::BORDER_REPLICATE,
+            Scalar::all(0.0),
+        )
+        .map_err(cv("remap"))?;
+
+        // the coarse angle in undistorted pixels
+        let (s, c) = angle_deg.to_radians().sin_cos();
+        let q = cam.undistort_px([center_px[0] + 10.0 * c, center_px[1] - 10.0 * s]);
+        let theta_u = angle_of_px(q[0] - cu[0], q[1] - cu[1]);
+        let pc = [cu[0] - x0, cu[1] - y0];
+        let starts: &[f64] = if t.symmetry_deg <= 180.0 + 1e-9 {
+            &[0.0, 180.0]
+        } else {
+            &[0.0]
+        };
+        let criteria = TermCriteria::new(
+            core::TermCriteria_COUNT + core::TermCriteria_EPS,
+            self.opts.iterations,
+            self.opts.eps,
+        )
+        .map_err(cv("criteria"))?;
+        let mut best: Option<(f64, [[f64; 3]; 2])> = None;
+        for flip in starts {
+            // patch -> snapshot: rotate the coarse axis onto +u, centre onto centre
+            let (sn, cs) = (theta_u + flip).to_radians().sin_cos();
+            let r = [[cs, -sn], [sn, cs]];
+            let init = [
+                [
+                    r[0][0],
+                    r[0][1],
+                    t.centre[0] - (r[0][0] * pc[0] + r[0][1] * pc[1]),
+                ],
+                [
+                    r[1][0],
+                    r[1][1],
+                    t.centre[1] - (r[1][0] * pc[0] + r[1][1] * pc[1]),
+                ],
+            ];
+            let mut w = Mat::new_rows_cols_with_default(2, 3, core::CV_32F, Scalar::all(0.0))
+                .map_err(cv("warp"))?;
+            {
+                let wd = w.data_typed_mut::<f32>().map_err(cv("warp"))?;
+                for (i, v) in init.iter().flatten().enumerate() {
+                    wd[i] = *v as f32;
+                }
+            }
+            // a start that does not converge is not an error: the other may
+            let Ok(cc) = video::find_transform_ecc(
+                &patch,
+                &t.grey,
+                &mut w,
+                video::MOTION_AFFINE,
+                criteria,
+                &t.mask,
+                1,
+            ) else {
+                continue;
+            };
+            let wd = w.data_typed::<f32>().map_err(cv("warp"))?;
+            let m = [
+                [f64::from(wd[0]), f64::from(wd[1]), f64::from(wd[2])],
+                [f64::from(wd[3]), f64::from(wd[4]), f64::from(wd[5])],
+            ];
+            if cc.is_finite() && best.is_none_or(|(b, _)| cc > b) {
+                best = Some((cc, m));
+            }
+        }
+        let Some((cc, m)) = best else {
+            return Ok(Outcome::Kept(Kept::NoConvergence));
+        };
+        if cc < self.opts.min_correlation {
+            return Ok(Outcome::Kept(Kept::LowCorrelation(cc)));
+        }
+        // snapshot -> patch: the inverse of the affine warp
+        let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+        if !det.is_finite() || det.abs() < 1e-6 {
+            return Ok(Outcome::Kept(Kept::NoConvergence));
+        }
+        let to_frame = |ps: [f64; 2]| {
+            let (dx, dy) = (ps[0] - m[0][2], ps[1] - m[1][2]);
+            let xu = (m[1][1] * dx - m[0][1] * dy) / det;
+            let yu = (-m[1][0] * dx + m[0][0] * dy) / det;
+            cam.distort_px([xu + x0, yu + y0])
+        };
+        let cf = to_frame(t.centre);
+        let e1 = to_frame([t.centre[0] + t.half_len_px, t.centre[1]]);
+        let e2 = to_frame([t.centre[0] - t.half_len_px, t.centre[1]]);
+        let end = canonical_end(t.symmetry_deg, e1, e2);
+        let angle = angle_of_px(end[0] - cf[0], end[1] - cf[1]);
+        let shift_px = (cf[0] - center_px[0]).hypot(cf[1] - center_px[1]);
+        let turn_deg = angle_diff_deg(angle, angle_deg, t.symmetry_deg);
+        if !(shift_px <= self.opts.max_shift_px && turn_deg <= self.opts.max_turn_deg) {
+            return Ok(Outcome::Kept(Kept::Moved { shift_px, turn_deg }));
+        }
+        Ok(Outcome::Refined {
+            center_px: cf,
+            angle_deg: angle,
+            correlation: cc,
+        })
+    }
+}

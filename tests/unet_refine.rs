@@ -1,0 +1,229 @@
+//! The pose refinement (`vision::refine`) on frames of the simulated camera
+//! with known truth: started from a coarse pose as poor as the U-Net's (or
+//! worse), it must give the labels' centre and angle back far more
+//! precisely; it must not report a part where there is none, nor follow a
+//! start that is too far off; bad input is an error, not a panic.
+//!
+//! The refiner knows only what a real controller knows: the shipped camera
+//! calibration (made from board pictures, not the simulator's true camera)
+//! and the shipped snapshots.
+
+use std::path::Path;
+
+use opencv::core::{Mat, MatTraitConst, Scalar};
+use pickcell::config::CellConfig;
+use pickcell::sim::camera::Surface;
+use pickcell::vision::angle_diff_deg;
+use pickcell::vision::calibration::CameraCalibration;
+use pickcell::vision::dataset::{Dataset, GenerateOptions, generate_sim};
+use pickcell::vision::refine::{Kept, Outcome, PoseRefiner, RefineOptions};
+use pickcell::vision::source::read_bgr;
+use pickcell::vision::targets::{TargetCase, TargetSpec};
+use pickcell::vision::{VisionError, angle_of_px};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const CLASSES: [&str; 4] = ["aluminium", "plastic", "metal-a", "metal-b"];
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn refiner() -> PoseRefiner {
+    let cam = CameraCalibration::load(&root().join("calibration/camera.toml")).expect("camera");
+    let classes: Vec<(String, f64)> = CLASSES.iter().map(|c| (c.to_string(), 180.0)).collect();
+    PoseRefiner::load(
+        cam,
+        &root().join("models/sift"),
+        &classes,
+        RefineOptions::default(),
+    )
+    .expect("refiner")
+}
+
+/// A few frames of the simulated camera, with labels in frame pixels.
+struct Truth {
+    frame: Mat,
+    frame_index: usize,
+    class: usize,
+    center_px: [f64; 2],
+    angle_deg: f64,
+}
+
+fn scenes(seed: u64, count: usize) -> (tempfile::TempDir, Vec<Truth>) {
+    let cfg = CellConfig::default_cell().expect("default cell");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let classes: Vec<usize> = CLASSES
+        .iter()
+        .map(|n| {
+            cfg.classes
+                .iter()
+                .position(|c| &c.name == n)
+                .expect("class")
+        })
+        .collect();
+    let opts = GenerateOptions {
+        out: dir.path().to_path_buf(),
+        count,
+        seed,
+        case: TargetCase::Two,
+        size: 288,
+        target: TargetSpec {
+            case: TargetCase::Two,
+            big_radius_px: 6.0,
+            small_radius_px: 3.5,
+            end_fraction: 0.65,
+        },
+        surfaces: vec![Surface::Carpet, Surface::OldDesk, Surface::AntiSlipGreen],
+        classes,
+        max_objects: 4,
+        camera_seed: 1,
+        arm: false,
+        keep_frames: true,
+    };
+    generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
+    let ds = Dataset::open(dir.path()).expect("open");
+    let mut out = Vec::new();
+    for (fi, e) in ds.index.frames.iter().enumerate() {
+        let label = ds.label(e).expect("label");
+        let frame = read_bgr(&ds.dir.join(e.frame.as_deref().expect("kept frame"))).expect("frame");
+        let (fw, fh) = (640.0, 480.0);
+        let (sx, sy) = (fw / f64::from(label.width), fh / f64::from(label.height));
+        let to_frame = |p: [f64; 2]| [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5];
+        for o in &label.objects {
+            let c = to_frame(o.center_px);
+            let end = to_frame(o.end_px);
+            out.push(Truth {
+                frame: frame.try_clone().expect("clone"),
+                frame_index: fi,
+                class: CLASSES.iter().position(|n| *n == o.class).expect("class"),
+                center_px: c,
+                angle_deg: angle_of_px(end[0] - c[0], end[1] - c[1]),
+            });
+        }
+    }
+    (dir, out)
+}
+
+#[test]
+fn refinement_recovers_the_labelled_pose_from_a_coarse_start() {
+    let r = refiner();
+    let (_dir, truths) = scenes(77, 8);
+    assert!(truths.len() >= 12, "only {} objects", truths.len());
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let (mut n, mut refined) = (0usize, 0usize);
+    let (mut e_angle, mut e_centre, mut e0_angle) = (0.0, 0.0, 0.0);
+    for t in &truths {
+        // a start as poor as the U-Net's circles, and worse: up to 1 px, 2 degrees
+        let c0 = [
+            t.center_px[0] + rng.gen_range(-1.0..1.0),
+            t.center_px[1] + rng.gen_range(-1.0..1.0),
+        ];
+        let a0 = t.angle_deg + rng.gen_range(-2.0..2.0);
+        let grey = r.prepare(&t.frame).expect("prepare");
+        n += 1;
+        e0_angle += angle_diff_deg(a0, t.angle_deg, 180.0);
+        match r.refine(&grey, t.class, c0, a0).expect("refine") {
+            Outcome::Refined {
+                center_px,
+                angle_deg,
+                correlation,
+            } => {
+                refined += 1;
+                assert!((0.8..=1.0 + 1e-9).contains(&correlation));
+                e_angle += angle_diff_deg(angle_deg, t.angle_deg, 180.0);
+                e_centre += (center_px[0] - t.center_px[0]).hypot(center_px[1] - t.center_px[1]);
+            }
+            Outcome::Kept(k) => eprintln!("kept the start: {k:?}"),
+        }
+    }
+    assert!(refined * 100 >= 95 * n, "refined {refined} of {n} objects");
+    let (ma, mc) = (e_angle / refined as f64, e_centre / refined as f64);
+    eprintln!(
+        "{refined}/{n} refined: angle {:.3} -> {ma:.3} deg, centre {mc:.3} frame px",
+        e0_angle / n as f64
+    );
+    // measured on 1031 test-set objects: 0.046 deg, 0.08 frame px
+    assert!(ma < 0.1, "mean angle error {ma:.3} deg");
+    assert!(mc < 0.2, "mean centre error {mc:.3} px");
+}
+
+#[test]
+fn nothing_is_refined_where_there_is_no_part_or_the_start_is_far_off() {
+    let r = refiner();
+    let (_dir, truths) = scenes(78, 4);
+    let t = &truths[0];
+    let grey = r.prepare(&t.frame).expect("prepare");
+    // a start 15 px along the part's axis and beyond: not the same fit
+    let (s, c) = t.angle_deg.to_radians().sin_cos();
+    for off in [15.0, 40.0] {
+        let far = [t.center_px[0] + off * c, t.center_px[1] - off * s];
+        let out = r.refine(&grey, t.class, far, t.angle_deg).expect("refine");
+        assert!(
+            matches!(out, Outcome::Kept(_)),
+            "refined from {off} px off: {out:?}"
+        );
+    }
+    // empty table: a picture of the bare surface in a corner of the frame
+    let mut bare = 0;
+    for corner in [[60.0, 60.0], [580.0, 60.0], [60.0, 420.0], [580.0, 420.0]] {
+        let clear = truths
+            .iter()
+            .filter(|o| o.frame_index == t.frame_index)
+            .all(|o| (o.center_px[0] - corner[0]).hypot(o.center_px[1] - corner[1]) > 80.0);
+        if !clear {
+            continue;
+        }
+        bare += 1;
+        let out = r.refine(&grey, 0, corner, 0.0).expect("refine");
+        assert!(
+            matches!(out, Outcome::Kept(_)),
+            "a part refined on bare table at {corner:?}: {out:?}"
+        );
+    }
+    assert!(bare > 0, "no bare corner in the test frame");
+    assert_eq!(
+        r.refine(&grey, CLASSES.len(), t.center_px, t.angle_deg)
+            .expect("refine"),
+        Outcome::Kept(Kept::UnknownClass)
+    );
+    assert_eq!(
+        r.refine(&grey, 0, [f64::NAN, 3.0], 0.0).expect("refine"),
+        Outcome::Kept(Kept::NoConvergence)
+    );
+}
+
+#[test]
+fn bad_input_is_an_error_naming_what_is_wrong() {
+    let r = refiner();
+    let small = Mat::new_rows_cols_with_default(240, 320, opencv::core::CV_8UC3, Scalar::all(0.0))
+        .expect("mat");
+    match r.prepare(&small) {
+        Err(VisionError::BadFrame { reason }) => {
+            assert!(
+                reason.contains("320x240") && reason.contains("640x480"),
+                "{reason}"
+            )
+        }
+        other => panic!("expected BadFrame, got {:?}", other.err()),
+    }
+    let cam = CameraCalibration::load(&root().join("calibration/camera.toml")).expect("camera");
+    let classes = vec![("no-such-part".to_string(), 180.0)];
+    match PoseRefiner::load(
+        cam,
+        &root().join("models/sift"),
+        &classes,
+        RefineOptions::default(),
+    ) {
+        Err(VisionError::Model { name, path, reason }) => {
+            assert_eq!(name, "no-such-part");
+            assert!(
+                path.ends_with("models/sift/no-such-part.png"),
+                "{}",
+                path.display()
+            );
+            assert!(reason.contains("localizer.sift_models"), "{reason}");
+        }
+        other => panic!("expected a Model error, got {other:?}"),
+    }
+}
