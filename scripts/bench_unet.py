@@ -197,11 +197,15 @@ class Refiner:
                 sys.exit(f"bench_unet: no snapshot {c['name']}.png in {sift_dir}")
             _, m = cv2.threshold(g, 8, 255, cv2.THRESH_BINARY)
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-            cols = np.nonzero(m.any(0))[0]
+            cols, rows = np.nonzero(m.any(0))[0], np.nonzero(m.any(1))[0]
             e = 2 * self.ERODE + 1
             mask = cv2.erode(m, np.ones((e, e), np.uint8))
             centre = np.array([(g.shape[1] - 1) / 2, (g.shape[0] - 1) / 2])
-            self.templates.append((g.astype(np.float32), mask, centre,
+            # only the object and a 4 px margin, as refine.rs
+            u0, v0 = max(cols.min() - 4, 0), max(rows.min() - 4, 0)
+            u1, v1 = min(cols.max() + 5, g.shape[1]), min(rows.max() + 5, g.shape[0])
+            self.templates.append((g[v0:v1, u0:u1].astype(np.float32), mask[v0:v1, u0:u1].copy(),
+                                   centre - np.array([u0, v0]),
                                    (cols.max() - cols.min() + 1) / 2, c.get("symmetry_deg", 360.0)))
         p = self.PATCH
         self.grid = np.mgrid[0:p, 0:p].astype(np.float64)  # rows, cols

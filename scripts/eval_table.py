@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
-"""The paper's evaluation side by side: U-Net case 1, U-Net case 2 and SIFT on
-each test set, one markdown table row per (set, localizer), from
-`pickcell eval --json`. Usage: scripts/eval_table.py CASE1_MODEL CASE2_MODEL TESTSET...
-(SIFT uses the full-resolution frames: generate test sets with --keep-frames.)"""
+"""The paper's evaluation side by side: U-Net case 1 and case 2, each alone
+and refined (`--refine`), and SIFT on each test set, one markdown table row
+per (set, localizer), from `pickcell eval --json`.
+Usage: scripts/eval_table.py CASE1_MODEL CASE2_MODEL TESTSET...
+(SIFT and the refinement use the full-resolution frames: generate test sets
+with --keep-frames.)"""
 
 import json
 import os
@@ -40,7 +42,9 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|---|")
     for ds in sets:
         row(ds, "U-Net case 1", ["--localizer", "unet", "--model", m1])
+        row(ds, "U-Net case 1, refined", ["--localizer", "unet", "--model", m1, "--refine"])
         row(ds, "U-Net case 2", ["--localizer", "unet", "--model", m2])
+        row(ds, "U-Net case 2, refined", ["--localizer", "unet", "--model", m2, "--refine"])
         row(ds, "SIFT", ["--localizer", "sift"])
 
 

@@ -45,6 +45,17 @@ fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize, keep_frames: boo
     Dataset::open(dir).expect("open")
 }
 
+/// Run a command that must succeed; its standard output.
+fn stdout_of(c: &mut Command) -> Vec<u8> {
+    let out = c.output().expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out.stdout
+}
+
 #[test]
 fn missing_library_and_model_are_one_line_naming_path_and_setting() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -85,18 +96,13 @@ fn refinement_sharpens_the_angle_in_eval() {
     let dir = tempfile::tempdir().expect("tempdir");
     tiny_dataset(dir.path(), 4242, 8, true);
     let eval = |extra: &[&str]| -> serde_json::Value {
-        let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
-            .args(["eval", "--json", "--model", "models/unet.onnx", "--dataset"])
-            .arg(dir.path())
-            .args(extra)
-            .output()
-            .expect("run");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let out = stdout_of(
+            Command::new(env!("CARGO_BIN_EXE_pickcell"))
+                .args(["eval", "--json", "--model", "models/unet.onnx", "--dataset"])
+                .arg(dir.path())
+                .args(extra),
         );
-        serde_json::from_slice(&out.stdout).expect("json")
+        serde_json::from_slice(&out).expect("json")
     };
     let plain = eval(&[]);
     let refined = eval(&["--refine"]);
@@ -207,4 +213,61 @@ fn localizer_trait_maps_full_camera_frames_back() {
         found_ok as f64 >= 0.85 * total as f64,
         "{found_ok} of {total} objects found in frame pixels"
     );
+}
+
+/// `pickcell locate --localizer unet`: one JSON line per picture, its
+/// detections refined (or not, with --no-refine) and annotated pictures.
+#[test]
+fn locate_cli_runs_the_unet_with_and_without_refinement() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ds = tiny_dataset(dir.path(), 99, 2, true);
+    let frames: Vec<std::path::PathBuf> = ds
+        .index
+        .frames
+        .iter()
+        .map(|e| ds.dir.join(e.frame.as_deref().expect("frame")))
+        .collect();
+    let out_png = dir.path().join("seen.png");
+    let run = |extra: &[&str]| -> Vec<serde_json::Value> {
+        let out = stdout_of(
+            Command::new(env!("CARGO_BIN_EXE_pickcell"))
+                .args(["locate", "--localizer", "unet", "--json", "--annotate"])
+                .arg(&out_png)
+                .args(&frames)
+                .args(extra),
+        );
+        String::from_utf8_lossy(&out)
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("json line"))
+            .collect()
+    };
+    for (extra, method) in [
+        (&[][..], "unet-refined"),
+        (&["--no-refine"][..], "unet-circles"),
+    ] {
+        let lines = run(extra);
+        assert_eq!(lines.len(), 2);
+        for (i, (line, e)) in lines.iter().zip(&ds.index.frames).enumerate() {
+            assert!(dir.path().join(format!("seen-{}.png", i + 1)).is_file());
+            let label = ds.label(e).expect("label");
+            let dets = line["detections"].as_array().expect("detections");
+            assert_eq!(dets.len(), label.objects.len(), "{line}");
+            for d in dets {
+                assert_eq!(d["method"], method, "{d}");
+                // each near a labelled object of its class (frame px)
+                let c = [
+                    d["center_px"][0].as_f64().unwrap_or(f64::NAN),
+                    d["center_px"][1].as_f64().unwrap_or(f64::NAN),
+                ];
+                assert!(
+                    label.objects.iter().any(|o| {
+                        let u = (o.center_px[0] + 0.5) * 640.0 / 288.0 - 0.5;
+                        let v = (o.center_px[1] + 0.5) * 480.0 / 288.0 - 0.5;
+                        d["class"] == o.class.as_str() && (c[0] - u).hypot(c[1] - v) < 2.0
+                    }),
+                    "{d}"
+                );
+            }
+        }
+    }
 }

@@ -609,9 +609,13 @@ pub struct LocateArgs {
     /// Pictures (files, globs or folders)
     #[arg(required = true)]
     pub images: Vec<String>,
-    /// Localizer: sift
+    /// Localizer: sift, or unet (the config's `localizer.unet_model`; its
+    /// detections refined as `localizer.unet_refine` says)
     #[arg(long, default_value = "sift")]
     pub localizer: String,
+    /// unet: report the circles' pose, without the snapshot refinement
+    #[arg(long)]
+    pub no_refine: bool,
     /// Use this snapshot for a class instead of the database (repeatable): CLASS=PNG
     #[arg(long = "model")]
     pub models: Vec<String>,
@@ -658,13 +662,87 @@ pub fn build_sift(
     Ok(SiftLocalizer::new(list, opts)?)
 }
 
+/// The file an annotated picture of image `n` goes to.
+fn annotated_path(out: &Path, n: usize, many: bool) -> PathBuf {
+    if !many {
+        return out.to_path_buf();
+    }
+    let stem = out
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("annotated");
+    let ext = out.extension().and_then(|s| s.to_str()).unwrap_or("png");
+    out.with_file_name(format!("{stem}-{}.{ext}", n + 1))
+}
+
+/// `locate --localizer unet`: the U-Net, its detections refined unless
+/// `--no-refine` or the config says otherwise.
+fn locate_unet(a: &LocateArgs, cfg: &CellConfig, files: &[PathBuf]) -> Result<ExitCode> {
+    use pickcell::vision::Localizer;
+    use pickcell::vision::unet::{UnetLocalizer, UnetOptions};
+    if !a.models.is_empty() || a.ratio.is_some() || a.min_inliers.is_some() {
+        bail!(
+            "--model, --ratio and --min-inliers are SIFT settings; they do not go with --localizer unet"
+        );
+    }
+    let mut loc = UnetLocalizer::new(&UnetOptions::from_config(&cfg.localizer))?;
+    if cfg.localizer.unet_refine && !a.no_refine {
+        let r = pickcell::vision::refine::PoseRefiner::from_config(cfg, &loc.refine_classes())?;
+        loc.set_refiner(Some(r));
+    }
+    let many = files.len() > 1;
+    for (n, f) in files.iter().enumerate() {
+        let frame = Frame::new(read_bgr(f)?, n as u64, 0.0, f.display().to_string())?;
+        let t = Instant::now();
+        let dets = loc.locate(&frame)?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        if let Some(out) = &a.annotate {
+            write_image(
+                &annotated_path(out, n, many),
+                &pickcell::vision::draw::annotate(&frame.image, &dets)?,
+            )?;
+        }
+        if a.json {
+            println!(
+                "{}",
+                json!({"image": f.display().to_string(), "ms": ms, "detections": dets})
+            );
+        } else {
+            println!("{}: {} found in {ms:.1} ms", f.display(), dets.len());
+            for d in &dets {
+                println!(
+                    "  {:<12} centre ({:7.2}, {:7.2}) px  angle {:7.2} deg  score {:.2}  {}",
+                    d.class,
+                    d.center_px[0],
+                    d.center_px[1],
+                    d.angle_deg,
+                    d.score,
+                    if d.method == pickcell::vision::Method::UnetRefined {
+                        "refined"
+                    } else {
+                        "circles"
+                    }
+                );
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 pub fn locate(a: LocateArgs, global: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(global)?;
+    if a.localizer == "unet" {
+        let mut files = Vec::new();
+        for p in &a.images {
+            files.extend(expand_images(p)?);
+        }
+        return locate_unet(&a, &cfg, &files);
+    }
     if a.localizer != "sift" {
-        bail!(
-            "--localizer `{}`: this build locates with `sift` here (the U-Net localizer has its own commands)",
-            a.localizer
-        );
+        bail!("--localizer `{}`: expected `sift` or `unet`", a.localizer);
+    }
+    if a.no_refine {
+        bail!("--no-refine is a U-Net setting; it does not go with --localizer sift");
     }
     let mut loc = build_sift(&cfg, &a.models, a.ratio, a.min_inliers)?;
     let mut files = Vec::new();
@@ -679,18 +757,8 @@ pub fn locate(a: LocateArgs, global: Option<&Path>) -> Result<ExitCode> {
         let hits = loc.locate_detailed(&frame.image)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         if let Some(out) = &a.annotate {
-            let path = if many {
-                let stem = out
-                    .file_stem()
-                    .and_then(|s| s.to_str())
-                    .unwrap_or("annotated");
-                let ext = out.extension().and_then(|s| s.to_str()).unwrap_or("png");
-                out.with_file_name(format!("{stem}-{}.{ext}", n + 1))
-            } else {
-                out.clone()
-            };
             write_image(
-                &path,
+                &annotated_path(out, n, many),
                 &pickcell::vision::sift::annotate(&frame.image, &hits)?,
             )?;
         }

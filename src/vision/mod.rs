@@ -18,6 +18,7 @@
 pub mod calibration;
 pub mod circles;
 pub mod dataset;
+pub mod draw;
 pub mod eval;
 pub mod marker;
 pub mod refine;

@@ -168,12 +168,14 @@ impl Template {
             .map_err(cv("close"))?;
         let (w, h) = (closed.cols(), closed.rows());
         let data = closed.data_bytes().map_err(cv("mask data"))?;
-        let (mut u0, mut u1, mut n) = (i32::MAX, i32::MIN, 0usize);
+        let (mut u0, mut u1, mut v0, mut v1, mut n) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN, 0);
         for v in 0..h {
             for u in 0..w {
                 if data[(v * w + u) as usize] != 0 {
                     u0 = u0.min(u);
                     u1 = u1.max(u);
+                    v0 = v0.min(v);
+                    v1 = v1.max(v);
                     n += 1;
                 }
             }
@@ -200,10 +202,28 @@ impl Template {
         let mut grey = Mat::default();
         g8.convert_to(&mut grey, core::CV_32F, 1.0, 0.0)
             .map_err(cv("convert"))?;
+        // only the object and a margin: ECC takes the gradients of all of it
+        let m = 4;
+        let (cu0, cv0) = ((u0 - m).max(0), (v0 - m).max(0));
+        let roi = core::Rect::new(
+            cu0,
+            cv0,
+            (u1 + m + 1).min(w) - cu0,
+            (v1 + m + 1).min(h) - cv0,
+        );
+        let crop = |img: &Mat| -> Result<Mat, VisionError> {
+            Mat::roi(img, roi)
+                .map_err(cv("crop"))?
+                .try_clone()
+                .map_err(cv("crop"))
+        };
         Ok(Template {
-            grey,
-            mask,
-            centre: [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0],
+            grey: crop(&grey)?,
+            mask: crop(&mask)?,
+            centre: [
+                (w as f64 - 1.0) / 2.0 - f64::from(cu0),
+                (h as f64 - 1.0) / 2.0 - f64::from(cv0),
+            ],
             half_len_px: (u1 - u0 + 1) as f64 / 2.0,
             symmetry_deg,
         })

@@ -674,18 +674,6 @@ pub fn annotate(image: &Mat, hits: &[SiftHit]) -> Result<Mat, VisionError> {
             )
             .map_err(cv("draw"))?;
         }
-        let c = h.detection.center_px;
-        let red = Scalar::new(0.0, 0.0, 255.0, 0.0);
-        imgproc::draw_marker(
-            &mut out,
-            pt(c),
-            red,
-            imgproc::MARKER_CROSS,
-            14,
-            2,
-            imgproc::LINE_AA,
-        )
-        .map_err(cv("draw"))?;
         if let Some(m) = h.detection.center_minmax_px {
             imgproc::circle(
                 &mut out,
@@ -698,42 +686,13 @@ pub fn annotate(image: &Mat, hits: &[SiftHit]) -> Result<Mat, VisionError> {
             )
             .map_err(cv("draw"))?;
         }
-        let a = h.detection.angle_deg.to_radians();
-        let len = 40.0;
-        let e = [c[0] + len * a.cos(), c[1] - len * a.sin()];
-        imgproc::arrowed_line(&mut out, pt(c), pt(e), red, 2, imgproc::LINE_AA, 0, 0.2)
-            .map_err(cv("draw"))?;
         let label = format!(
             "{} {:.0}deg n={}",
             h.detection.class,
             h.detection.angle_deg,
             h.detection.inliers.unwrap_or(0)
         );
-        let at = Point::new(c[0] as i32 + 8, c[1] as i32 - 8);
-        imgproc::put_text(
-            &mut out,
-            &label,
-            at,
-            imgproc::FONT_HERSHEY_SIMPLEX,
-            0.45,
-            Scalar::all(0.0),
-            3,
-            imgproc::LINE_AA,
-            false,
-        )
-        .map_err(cv("draw"))?;
-        imgproc::put_text(
-            &mut out,
-            &label,
-            at,
-            imgproc::FONT_HERSHEY_SIMPLEX,
-            0.45,
-            Scalar::all(255.0),
-            1,
-            imgproc::LINE_AA,
-            false,
-        )
-        .map_err(cv("draw"))?;
+        crate::vision::draw::pose(&mut out, &h.detection, &label)?;
     }
     Ok(out)
 }
