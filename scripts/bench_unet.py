@@ -197,7 +197,16 @@ class Refiner:
                 sys.exit(f"bench_unet: no snapshot {c['name']}.png in {sift_dir}")
             _, m = cv2.threshold(g, 8, 255, cv2.THRESH_BINARY)
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+            # the part is the largest blob (as refine.rs)
+            n, lab, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+            m = np.where(lab == 1 + int(np.argmax(st[1:, cv2.CC_STAT_AREA])), 255, 0).astype(np.uint8)
             cols, rows = np.nonzero(m.any(0))[0], np.nonzero(m.any(1))[0]
+            # the long axis from the outline's second moments, its half length along it
+            mo = cv2.moments(m, True)
+            phi = 0.5 * np.arctan2(2 * mo["mu11"], mo["mu20"] - mo["mu02"])
+            axis = np.array([np.cos(phi), np.sin(phi)])
+            vs, us = np.nonzero(m)
+            proj = (us - mo["m10"] / mo["m00"]) * axis[0] + (vs - mo["m01"] / mo["m00"]) * axis[1]
             e = 2 * self.ERODE + 1
             mask = cv2.erode(m, np.ones((e, e), np.uint8))
             centre = np.array([(g.shape[1] - 1) / 2, (g.shape[0] - 1) / 2])
@@ -206,7 +215,7 @@ class Refiner:
             u1, v1 = min(cols.max() + 5, g.shape[1]), min(rows.max() + 5, g.shape[0])
             self.templates.append((g[v0:v1, u0:u1].astype(np.float32), mask[v0:v1, u0:u1].copy(),
                                    centre - np.array([u0, v0]),
-                                   (cols.max() - cols.min() + 1) / 2, c.get("symmetry_deg", 360.0)))
+                                   (proj.max() - proj.min() + 1) / 2, axis, c.get("symmetry_deg", 360.0)))
         p = self.PATCH
         self.grid = np.mgrid[0:p, 0:p].astype(np.float64)  # rows, cols
 
@@ -229,7 +238,8 @@ class Refiner:
         return float(np.degrees(np.arctan2(-dv, du)))
 
     def refine(self, grey, cls, centre, angle):
-        tg, mask, cs, hl, sym = self.templates[cls]
+        tg, mask, cs, hl, axis, sym = self.templates[cls]
+        phi = np.degrees(np.arctan2(axis[1], axis[0]))
         p = self.PATCH
         cu = self.undistort(centre)
         x0, y0 = round(cu[0]) - p // 2, round(cu[1]) - p // 2
@@ -242,7 +252,7 @@ class Refiner:
         pc = cu - np.array([x0, y0])
         best = None
         for flip in ((0.0, 180.0) if sym <= 180.0 else (0.0,)):
-            t = np.radians(th + flip)
+            t = np.radians(th + flip + phi)
             r = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
             w = np.zeros((2, 3), np.float32)
             w[:, :2] = r
@@ -265,7 +275,7 @@ class Refiner:
             return np.array(self.distort(u[0] + x0, u[1] + y0))
 
         cf = to_frame(cs)
-        e1, e2 = to_frame(cs + np.array([hl, 0.0])), to_frame(cs - np.array([hl, 0.0]))
+        e1, e2 = to_frame(cs + hl * axis), to_frame(cs - hl * axis)
         end = e1
         if sym <= 180.0 and not (-90.0 < self.angle(*(e1 - cf)) <= 90.0):
             end = e2

@@ -16,8 +16,11 @@
 //!    and, for a part that looks the same after a half turn, also from the
 //!    turned pose: the network cannot tell the ends apart, the print can;
 //!    the start with the higher correlation wins;
-//! 3. the snapshot's centre and the two ends of its long axis (`+u`) are
-//!    mapped back through the warp and the lens distortion to frame pixels;
+//! 3. the snapshot's centre and the two ends of its long axis are mapped
+//!    back through the warp and the lens distortion to frame pixels (the axis
+//!    from the outline's second moments: `+u` for a snapshot that keeps the
+//!    convention, and within about 0.2 deg of the truth for one a little
+//!    askew);
 //!    the angle is that of the centre-to-end chord, to the end whose angle is
 //!    in (-90, 90] for a symmetric class (the labels' rule,
 //!    [`crate::vision::dataset::canonical_end`]), so it means what a label
@@ -29,7 +32,9 @@
 //! (an occluded or unknown-looking part is not made worse).
 //!
 //! The snapshots are the SIFT database's (`models/sift/<class>.png`: the part
-//! alone on black, centred, long axis along `+u`, at the scene's scale).
+//! alone on black, centred, long axis along `+u`, at the scene's scale); the
+//! part is the largest bright blob of its snapshot, so specks on the black do
+//! not count.
 
 use std::path::{Path, PathBuf};
 
@@ -83,8 +88,12 @@ struct Template {
     mask: Mat,
     /// snapshot centre (px)
     centre: [f64; 2],
-    /// half the object's length along `+u` (snapshot px)
+    /// half the object's length along its axis (snapshot px)
     half_len_px: f64,
+    /// the snapshot's long axis, a unit vector in its pixels (u right, v
+    /// down): `+u` by the convention, measured from the part's outline so
+    /// that a snapshot taken a little askew still gives true angles
+    axis: [f64; 2],
     symmetry_deg: f64,
 }
 
@@ -166,17 +175,47 @@ impl Template {
         let mut closed = Mat::default();
         imgproc::morphology_ex_def(&raw, &mut closed, imgproc::MORPH_CLOSE, &k5)
             .map_err(cv("close"))?;
+        // the part is the largest bright blob: a speck of noise on the black
+        // sheet of a real snapshot is not part of it
+        let mut labels = Mat::default();
+        let mut stats = Mat::default();
+        let mut centroids = Mat::default();
+        let count = imgproc::connected_components_with_stats(
+            &closed,
+            &mut labels,
+            &mut stats,
+            &mut centroids,
+            8,
+            core::CV_32S,
+        )
+        .map_err(cv("connected components"))?;
+        let mut best = (0, 0);
+        for l in 1..count {
+            let area = *stats
+                .at_2d::<i32>(l, imgproc::CC_STAT_AREA)
+                .map_err(cv("stats"))?;
+            if area > best.1 {
+                best = (l, area);
+            }
+        }
         let (w, h) = (closed.cols(), closed.rows());
-        let data = closed.data_bytes().map_err(cv("mask data"))?;
+        let lab = labels.data_typed::<i32>().map_err(cv("labels"))?;
+        let mut part = Mat::new_rows_cols_with_default(h, w, core::CV_8U, Scalar::all(0.0))
+            .map_err(cv("mask"))?;
         let (mut u0, mut u1, mut v0, mut v1, mut n) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN, 0);
-        for v in 0..h {
-            for u in 0..w {
-                if data[(v * w + u) as usize] != 0 {
-                    u0 = u0.min(u);
-                    u1 = u1.max(u);
-                    v0 = v0.min(v);
-                    v1 = v1.max(v);
-                    n += 1;
+        {
+            let pd = part.data_bytes_mut().map_err(cv("mask"))?;
+            for v in 0..h {
+                for u in 0..w {
+                    let i = (v * w + u) as usize;
+                    if best.0 > 0 && lab[i] == best.0 {
+                        pd[i] = 255;
+                        u0 = u0.min(u);
+                        u1 = u1.max(u);
+                        v0 = v0.min(v);
+                        v1 = v1.max(v);
+                        n += 1;
+                    }
                 }
             }
         }
@@ -185,12 +224,30 @@ impl Template {
                 "only {n} object pixels on black; a snapshot shows the part alone on black"
             )));
         }
+        // the long axis: the outline's second moments (the principal axis)
+        let mo = imgproc::moments(&part, true).map_err(cv("moments"))?;
+        let phi = 0.5 * (2.0 * mo.mu11).atan2(mo.mu20 - mo.mu02);
+        let axis = [phi.cos(), phi.sin()];
+        let (cx, cy) = (mo.m10 / mo.m00, mo.m01 / mo.m00);
+        let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+        {
+            let pd = part.data_bytes().map_err(cv("mask"))?;
+            for v in v0..=v1 {
+                for u in u0..=u1 {
+                    if pd[(v * w + u) as usize] != 0 {
+                        let t = (f64::from(u) - cx) * axis[0] + (f64::from(v) - cy) * axis[1];
+                        lo = lo.min(t);
+                        hi = hi.max(t);
+                    }
+                }
+            }
+        }
         let e = 2 * opts.erode_px.max(0) + 1;
         let ke = imgproc::get_structuring_element_def(imgproc::MORPH_RECT, Size::new(e, e))
             .map_err(cv("structuring element"))?;
         let mut mask = Mat::default();
         imgproc::erode(
-            &closed,
+            &part,
             &mut mask,
             &ke,
             Point::new(-1, -1),
@@ -224,7 +281,8 @@ impl Template {
                 (w as f64 - 1.0) / 2.0 - f64::from(cu0),
                 (h as f64 - 1.0) / 2.0 - f64::from(cv0),
             ],
-            half_len_px: (u1 - u0 + 1) as f64 / 2.0,
+            half_len_px: (hi - lo + 1.0) / 2.0,
+            axis,
             symmetry_deg,
         })
     }
@@ -293,7 +351,7 @@ impl PoseRefiner {
             return Err(VisionError::BadFrame {
                 reason: format!(
                     "frame is {w}x{h} px but the camera calibration is for {}x{} px; \
-                     refinement needs the camera's own frames",
+                     the refinement needs the camera's own frames (setting `localizer.unet_refine`)",
                     self.camera.width_px, self.camera.height_px
                 ),
             });
@@ -381,8 +439,9 @@ impl PoseRefiner {
         .map_err(cv("criteria"))?;
         let mut best: Option<(f64, [[f64; 3]; 2])> = None;
         for flip in starts {
-            // patch -> snapshot: rotate the coarse axis onto +u, centre onto centre
-            let (sn, cs) = (theta_u + flip).to_radians().sin_cos();
+            // patch -> snapshot: the coarse axis onto the snapshot's, centre onto centre
+            let phi = t.axis[1].atan2(t.axis[0]).to_degrees();
+            let (sn, cs) = (theta_u + flip + phi).to_radians().sin_cos();
             let r = [[cs, -sn], [sn, cs]];
             let init = [
                 [
@@ -443,8 +502,9 @@ impl PoseRefiner {
             cam.distort_px([xu + x0, yu + y0])
         };
         let cf = to_frame(t.centre);
-        let e1 = to_frame([t.centre[0] + t.half_len_px, t.centre[1]]);
-        let e2 = to_frame([t.centre[0] - t.half_len_px, t.centre[1]]);
+        let (ax, hl) = (t.axis, t.half_len_px);
+        let e1 = to_frame([t.centre[0] + hl * ax[0], t.centre[1] + hl * ax[1]]);
+        let e2 = to_frame([t.centre[0] - hl * ax[0], t.centre[1] - hl * ax[1]]);
         let end = canonical_end(t.symmetry_deg, e1, e2);
         let angle = angle_of_px(end[0] - cf[0], end[1] - cf[1]);
         let shift_px = (cf[0] - center_px[0]).hypot(cf[1] - center_px[1]);
@@ -457,5 +517,85 @@ impl PoseRefiner {
             angle_deg: angle,
             correlation: cc,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opencv::core::{Point2f, RotatedRect, Size2f, Vector};
+
+    /// A snapshot of a 70 x 28 px bar turned by `deg` (towards +v), on black,
+    /// with a bright speck far from it.
+    fn bar(deg: f32) -> Mat {
+        let mut m = Mat::new_rows_cols_with_default(240, 320, core::CV_8UC3, Scalar::all(0.0))
+            .expect("mat");
+        let r = RotatedRect::new(Point2f::new(159.5, 119.5), Size2f::new(70.0, 28.0), deg)
+            .expect("rect");
+        let mut pts = [Point2f::default(); 4];
+        r.points(&mut pts).expect("points");
+        let poly: Vector<Point> = pts
+            .iter()
+            .map(|p| Point::new((p.x * 16.0).round() as i32, (p.y * 16.0).round() as i32))
+            .collect();
+        imgproc::fill_convex_poly(&mut m, &poly, Scalar::all(200.0), imgproc::LINE_AA, 4)
+            .expect("fill");
+        imgproc::circle(
+            &mut m,
+            Point::new(20, 20),
+            2,
+            Scalar::all(255.0),
+            -1,
+            imgproc::LINE_8,
+            0,
+        )
+        .expect("speck");
+        m
+    }
+
+    #[test]
+    fn the_snapshot_axis_and_length_come_from_the_part_not_the_noise() {
+        let opts = RefineOptions::default();
+        for deg in [0.0f32, 2.0, -3.0] {
+            let t = Template::from_image("bar", &bar(deg), Path::new("bar.png"), 180.0, &opts)
+                .expect("template");
+            let phi = t.axis[1].atan2(t.axis[0]).to_degrees();
+            // the binary outline's moments of a 70 x 28 px bar are good to
+            // about 0.2 deg (1.78 for 2 here); assuming +u would be 2 - 3 off
+            assert!((phi - f64::from(deg)).abs() < 0.3, "{deg}: axis {phi}");
+            // 70 px long (the fill's anti-aliased edge may add a pixel)
+            assert!(
+                (t.half_len_px - 35.5).abs() < 1.5,
+                "{deg}: {}",
+                t.half_len_px
+            );
+            // cropped to the part and a margin: the speck at (20, 20) is gone
+            assert!(
+                t.grey.cols() < 100 && t.grey.rows() < 60,
+                "{:?}",
+                t.grey.size()
+            );
+        }
+    }
+
+    #[test]
+    fn a_snapshot_without_a_part_is_refused() {
+        let black = Mat::new_rows_cols_with_default(240, 320, core::CV_8UC3, Scalar::all(0.0))
+            .expect("mat");
+        let e = Template::from_image(
+            "none",
+            &black,
+            Path::new("none.png"),
+            180.0,
+            &RefineOptions::default(),
+        );
+        match e {
+            Err(VisionError::Model { name, reason, .. }) => {
+                assert_eq!(name, "none");
+                assert!(reason.contains("object pixels"), "{reason}");
+            }
+            Err(other) => panic!("wrong error {other}"),
+            Ok(_) => panic!("a black snapshot was taken"),
+        }
     }
 }
