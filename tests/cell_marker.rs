@@ -22,7 +22,7 @@ fn eyes_with(cfg: &CellConfig, drawn: &CellConfig) -> (VisionEyes<LiveSimCamera>
     let e = VisionEyes::new(
         cfg,
         LiveSimCamera::new(camera, cell.clone(), 5),
-        make_localizer(cfg, LocalizerKind::Sift).unwrap(),
+        make_localizer(cfg, LocalizerKind::Sift, &map.camera).unwrap(),
         map,
     );
     (e, cell)

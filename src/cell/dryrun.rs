@@ -159,8 +159,13 @@ pub fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-/// Build the localizer the config names.
-pub fn make_localizer(cfg: &CellConfig, kind: LocalizerKind) -> Result<CellLocalizer, DryRunError> {
+/// Build the localizer the config names; a U-Net's refinement (when
+/// `localizer.unet_refine`) undistorts with `camera`, the one the table map uses.
+pub fn make_localizer(
+    cfg: &CellConfig,
+    kind: LocalizerKind,
+    camera: &crate::vision::calibration::CameraCalibration,
+) -> Result<CellLocalizer, DryRunError> {
     match kind {
         LocalizerKind::Sift => {
             let opts = SiftOptions::from_config(cfg);
@@ -168,15 +173,24 @@ pub fn make_localizer(cfg: &CellConfig, kind: LocalizerKind) -> Result<CellLocal
             let models = load_database(&cfg.localizer.sift_models, &names, &opts)?;
             Ok(CellLocalizer::Sift(SiftLocalizer::new(models, opts)?))
         }
-        LocalizerKind::Unet => make_unet(cfg),
+        LocalizerKind::Unet => make_unet(cfg, camera),
     }
 }
 
-fn make_unet(cfg: &CellConfig) -> Result<CellLocalizer, DryRunError> {
+fn make_unet(
+    cfg: &CellConfig,
+    camera: &crate::vision::calibration::CameraCalibration,
+) -> Result<CellLocalizer, DryRunError> {
+    use crate::vision::refine::{PoseRefiner, RefineOptions};
     use crate::vision::unet::{UnetLocalizer, UnetOptions};
     let mut u = UnetLocalizer::new(&UnetOptions::from_config(&cfg.localizer))?;
     if cfg.localizer.unet_refine {
-        let r = crate::vision::refine::PoseRefiner::from_config(cfg, &u.refine_classes())?;
+        let r = PoseRefiner::load(
+            camera.clone(),
+            &cfg.localizer.sift_models,
+            &u.refine_classes(),
+            RefineOptions::default(),
+        )?;
         u.set_refiner(Some(r));
     }
     Ok(CellLocalizer::Other(Box::new(u)))
@@ -255,7 +269,7 @@ pub fn dry_run(
     let eyes = VisionEyes::new(
         cfg,
         LiveSimCamera::new(camera, handle.cell.clone(), opts.seed),
-        make_localizer(cfg, opts.localizer)?,
+        make_localizer(cfg, opts.localizer, &map.camera)?,
         map,
     );
     let mut driver = LinkDriver::new(link);

@@ -916,7 +916,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     let kind = localizer_kind(&cfg, a.localizer.as_deref());
     // Everything that can fail without moving anything comes first.
     let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?;
-    let localizer = make_localizer(&cfg, kind)?;
+    let localizer = make_localizer(&cfg, kind, &map.camera)?;
     let source = open_frames(&cfg, a.camera.as_deref())?;
     let port = a.port.clone().unwrap_or_else(|| cfg.serial.port.clone());
     let tty = open_serial(&port, cfg.serial.baud, 2)?;

@@ -491,10 +491,6 @@ impl UnetLocalizer {
             .collect()
     }
 
-    pub fn has_refiner(&self) -> bool {
-        self.refiner.is_some()
-    }
-
     pub fn refine_counts(&self) -> RefineCounts {
         self.counts
     }
