@@ -2,10 +2,13 @@
 //! alone on a black sheet at the middle of the table, long axis along table
 //! +x, seen by the cell's own (tilted, distorted, noisy) simulated camera,
 //! cut out 320x240 around it with its true centre at the picture's centre.
+//! With `--axis`, each snapshot's axis is also written beside it
+//! (`<class>.toml`), computed from the shipped calibration as
+//! `sift-model --table-angle-deg 0` does.
 //! Used to measure the U-Net refinement with such snapshots (docs/unet.md);
 //! the shipped `models/sift/` snapshots come from an ideal camera instead.
 //!
-//!     cargo run --release --example scene_snapshots -- OUT_DIR
+//!     cargo run --release --example scene_snapshots -- OUT_DIR [--axis]
 //!
 //! then point `localizer.sift_models` at OUT_DIR in a copy of the config.
 
@@ -22,7 +25,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .ok_or("usage: scene_snapshots OUT_DIR")?,
     );
     std::fs::create_dir_all(&out)?;
+    let with_axis = std::env::args().any(|a| a == "--axis");
     let cfg = CellConfig::default_cell()?;
+    let map = pickcell::vision::calibration::TableMap::load(
+        &cfg.camera.calibration,
+        &cfg.camera.table_calibration,
+    )?;
     let black = out.join("black-sheet.png.tmp.png");
     image::RgbImage::from_pixel(64, 64, image::Rgb([6, 6, 6])).save(&black)?;
     let mut cam = SimCamera::for_cell(&cfg, 1)?;
@@ -63,6 +71,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             c[1],
             a
         );
+        let axis = if with_axis {
+            pickcell::vision::sift::snapshot_axis_deg(&map, c, class.height_cm, 0.0, false)
+        } else {
+            None
+        };
+        pickcell::vision::sift::write_snapshot_axis(&p, axis, "examples/scene_snapshots")?;
+        if let Some(ax) = axis {
+            println!("  axis from the calibration: {ax:.3} deg");
+        }
     }
     std::fs::remove_file(&black)?;
     Ok(())

@@ -14,9 +14,13 @@ MODEL="${2:-models/unet.onnx}"
 FRAMES="${3:-200}"
 THREADS="${4:-2}"
 REFINE=()
+PY_REFINE=()
 case "${5:-}" in
   "") ;;
-  refine) REFINE=(--refine) ;;
+  refine)
+    # the Python side takes the config's erosion (docs/unet.md, "Refinement")
+    ERODE="$(sed -n 's/^refine_erode_px = \([0-9]*\).*/\1/p' config/cell.toml)"
+    REFINE=(--refine) PY_REFINE=(--refine --erode "${ERODE:-1}") ;;
   *) echo "bench-unet: fifth argument must be \`refine\` or nothing, got \`$5\`" >&2; exit 2 ;;
 esac
 PY="${PYTHON:-training/.venv/bin/python}"
@@ -26,7 +30,7 @@ CFG="$(mktemp --suffix=.toml)"
 trap 'rm -f "${CFG}"' EXIT
 sed "s/^unet_threads = .*/unet_threads = ${THREADS}/" config/cell.toml > "${CFG}"
 RUST_JSON="$(target/release/pickcell --config "${CFG}" bench-unet --dataset "${DATASET}" --model "${MODEL}" --frames "${FRAMES}" "${REFINE[@]}" --json)"
-PY_JSON="$("${PY}" scripts/bench_unet.py --dataset "${DATASET}" --model "${MODEL}" --frames "${FRAMES}" --threads "${THREADS}" "${REFINE[@]}" --json)"
+PY_JSON="$("${PY}" scripts/bench_unet.py --dataset "${DATASET}" --model "${MODEL}" --frames "${FRAMES}" --threads "${THREADS}" "${PY_REFINE[@]}" --json)"
 "${PY}" - "${RUST_JSON}" "${PY_JSON}" <<'PYEOF'
 import json, sys
 r, p = json.loads(sys.argv[1]), json.loads(sys.argv[2])

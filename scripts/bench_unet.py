@@ -182,7 +182,8 @@ class Refiner:
     PATCH, ERODE, ITERS, EPS = 96, 1, 30, 1e-3
     MIN_CC, MAX_SHIFT, MAX_TURN = 0.8, 4.0, 5.0
 
-    def __init__(self, meta, camera_toml, sift_dir):
+    def __init__(self, meta, camera_toml, sift_dir, erode=1):
+        self.ERODE = erode
         with open(camera_toml, "rb") as f:
             cal = tomllib.load(f)
         self.f = np.array([cal["fx"], cal["fy"]])
@@ -204,6 +205,10 @@ class Refiner:
             # the long axis from the outline's second moments, its half length along it
             mo = cv2.moments(m, True)
             phi = 0.5 * np.arctan2(2 * mo["mu11"], mo["mu20"] - mo["mu02"])
+            side = os.path.join(sift_dir, c["name"] + ".toml")  # the snapshot's axis file, if any
+            if os.path.isfile(side):
+                with open(side, "rb") as f:
+                    phi = -np.radians(tomllib.load(f)["axis_deg"])
             axis = np.array([np.cos(phi), np.sin(phi)])
             vs, us = np.nonzero(m)
             proj = (us - mo["m10"] / mo["m00"]) * axis[0] + (vs - mo["m01"] / mo["m00"]) * axis[1]
@@ -297,6 +302,7 @@ def main():
     ap.add_argument("--refine", action="store_true")
     ap.add_argument("--camera", default="calibration/camera.toml")
     ap.add_argument("--snapshots", default="models/sift")
+    ap.add_argument("--erode", type=int, default=1, help="localizer.refine_erode_px")
     args = ap.parse_args()
     meta = load_meta(os.path.splitext(args.model)[0] + ".toml")
     with open(os.path.join(args.dataset, "dataset.json")) as f:
@@ -312,7 +318,7 @@ def main():
         if bgr is None:
             sys.exit(f"bench_unet: cannot read {name}")
         images.append((cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), bgr))
-    refiner = Refiner(meta, args.camera, args.snapshots) if args.refine else None
+    refiner = Refiner(meta, args.camera, args.snapshots, args.erode) if args.refine else None
     mw, mh = meta["model"]["input_width"], meta["model"]["input_height"]
     so = ort.SessionOptions()
     so.intra_op_num_threads = args.threads

@@ -245,6 +245,8 @@ pub mod raw {
         pub onnxruntime: String,
         #[serde(default)]
         pub unet_refine: bool,
+        #[serde(default)]
+        pub refine_erode_px: Option<u32>,
     }
 }
 
@@ -458,6 +460,8 @@ pub struct LocalizerConfig {
     pub onnxruntime: PathBuf,
     /// refine the U-Net's detections by aligning the class snapshots (`vision::refine`)
     pub unet_refine: bool,
+    /// the refinement leaves out this many px inside each snapshot's outline
+    pub refine_erode_px: u32,
 }
 
 /// The validated cell configuration (stage two).
@@ -1031,7 +1035,14 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         unet_threads: l.unet_threads,
         onnxruntime: PathBuf::from(&l.onnxruntime),
         unet_refine: l.unet_refine,
+        refine_erode_px: l.refine_erode_px.unwrap_or(1),
     };
+    if localizer.refine_erode_px > 10 {
+        return Err(c.err(
+            "localizer.refine_erode_px",
+            "must be within [0, 10] px (snapshot parts are a few tens of px wide)",
+        ));
+    }
     if localizer.sift_min_inliers < 4 {
         return Err(c.err(
             "localizer.sift_min_inliers",

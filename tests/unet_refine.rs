@@ -227,3 +227,52 @@ fn bad_input_is_an_error_naming_what_is_wrong() {
         other => panic!("expected a Model error, got {other:?}"),
     }
 }
+
+/// `sift-model --table-angle-deg`'s axis: a part laid at a known table angle
+/// appears at the angle the calibration predicts (against the simulator's
+/// true projection), anywhere on the table.
+#[test]
+fn the_calibrated_snapshot_axis_matches_the_true_picture() {
+    use pickcell::sim::camera::SimCamera;
+    use pickcell::sim::world::{World, WorldObject};
+    use pickcell::vision::calibration::TableMap;
+    use pickcell::vision::sift::snapshot_axis_deg;
+    let cfg = CellConfig::default_cell().expect("cell");
+    let map = TableMap::load(
+        &root().join(&cfg.camera.calibration),
+        &root().join(&cfg.camera.table_calibration),
+    )
+    .expect("calibration");
+    let cam = SimCamera::for_cell(&cfg, 1).expect("camera");
+    let ws = &cfg.workspace;
+    let mut worst: f64 = 0.0;
+    for (fx, fy, deg) in [
+        (0.5, 0.5, 0.0),
+        (0.15, 0.2, 30.0),
+        (0.85, 0.8, -60.0),
+        (0.2, 0.85, 90.0),
+    ] {
+        let world = World {
+            objects: vec![WorldObject {
+                class: 0,
+                x_cm: ws.x_cm.min + fx * (ws.x_cm.max - ws.x_cm.min),
+                y_cm: ws.y_cm.min + fy * (ws.y_cm.max - ws.y_cm.min),
+                z_cm: 0.0,
+                angle_rad: f64::to_radians(deg),
+                held: false,
+            }],
+        };
+        let (c, truth) = cam.true_object_px(&world, 0).expect("in view");
+        let h = cfg.classes[0].height_cm;
+        let a = snapshot_axis_deg(&map, c, h, deg, false).expect("on the table");
+        worst = worst.max(angle_diff_deg(a, truth, 180.0));
+        // a snapshot turned a quarter counter-clockwise turns its axis with it
+        let t = snapshot_axis_deg(&map, c, h, deg, true).expect("on the table");
+        assert!(angle_diff_deg(t, a + 90.0, 360.0) < 1e-9, "{t} vs {a}");
+    }
+    // the shipped calibration against the true camera: measured 0.005 deg at the middle
+    assert!(
+        worst < 0.05,
+        "calibrated axis off the truth by {worst:.3} deg"
+    );
+}

@@ -386,3 +386,41 @@ fn sift_on_simulated_scenes_meets_the_centre_error_targets() {
         max(&all.angle_err)
     );
 }
+
+/// A snapshot's axis file turns the angle SIFT reports by its axis: the box
+/// in `box_in_scene.png`, once with the `+u` convention and once with the
+/// snapshot's axis recorded at 12 degrees.
+#[test]
+fn the_snapshot_axis_file_turns_the_reported_angle() {
+    use pickcell::vision::sift::{read_snapshot_axis, write_snapshot_axis};
+    let dir = tempfile::tempdir().unwrap();
+    let snap = dir.path().join("box.png");
+    std::fs::copy(data("box.png"), &snap).unwrap();
+    let scene = read_bgr(&data("box_in_scene.png")).unwrap();
+    let angle = |expect_axis: Option<f64>| {
+        assert_eq!(read_snapshot_axis(&snap).unwrap(), expect_axis);
+        let opts = SiftOptions::default();
+        let m = SiftModel::load("box", &snap, &opts).unwrap();
+        let mut loc = SiftLocalizer::new(vec![m], opts).unwrap();
+        let hits = loc.locate_detailed(&scene).unwrap();
+        assert_eq!(hits.len(), 1, "{hits:?}");
+        hits[0].detection.angle_deg
+    };
+    let plain = angle(None);
+    write_snapshot_axis(&snap, Some(12.0), "test").unwrap();
+    let turned = angle(Some(12.0));
+    // the homography is not a pure rotation, so the turn is near, not exactly, 12
+    let d = angle_diff_deg(turned, plain + 12.0, 360.0);
+    assert!(d < 2.0, "plain {plain}, with axis 12: {turned}");
+    // writing "no axis" removes the file; a bad file is an error naming it
+    write_snapshot_axis(&snap, None, "test").unwrap();
+    assert!(!snap.with_extension("toml").exists());
+    std::fs::write(snap.with_extension("toml"), "axis_deg = 400\n").unwrap();
+    match read_snapshot_axis(&snap) {
+        Err(VisionError::Calibration { file, key, .. }) => {
+            assert!(file.ends_with("box.toml"));
+            assert_eq!(key, "axis_deg");
+        }
+        other => panic!("expected an error, got {other:?}"),
+    }
+}

@@ -181,16 +181,11 @@ fn make_unet(
     cfg: &CellConfig,
     camera: &crate::vision::calibration::CameraCalibration,
 ) -> Result<CellLocalizer, DryRunError> {
-    use crate::vision::refine::{PoseRefiner, RefineOptions};
+    use crate::vision::refine::PoseRefiner;
     use crate::vision::unet::{UnetLocalizer, UnetOptions};
     let mut u = UnetLocalizer::new(&UnetOptions::from_config(&cfg.localizer))?;
     if cfg.localizer.unet_refine {
-        let r = PoseRefiner::load(
-            camera.clone(),
-            &cfg.localizer.sift_models,
-            &u.refine_classes(),
-            RefineOptions::default(),
-        )?;
+        let r = PoseRefiner::for_camera(cfg, camera.clone(), &u.refine_classes())?;
         u.set_refiner(Some(r));
     }
     Ok(CellLocalizer::Other(Box::new(u)))

@@ -16,7 +16,9 @@ use pickcell::config::CellConfig;
 use pickcell::sim::camera::{BoardPose, RenderOptions, SimCamera, Surface, TrueCamera};
 use pickcell::sim::world::{ScatterOptions, World};
 use pickcell::vision::Frame;
-use pickcell::vision::calibration::{self, BoardSpec, CameraCalibration, TableCalibration};
+use pickcell::vision::calibration::{
+    self, BoardSpec, CameraCalibration, TableCalibration, TableMap,
+};
 use pickcell::vision::sift::{SiftLocalizer, SiftModel, SiftOptions};
 use pickcell::vision::source::{expand_images, read_bgr, write_image};
 
@@ -492,6 +494,12 @@ pub struct SiftModelArgs {
     /// Rectangle in --image: X,Y,W,H (px); its centre is the object's centre
     #[arg(long)]
     pub rect: Option<String>,
+    /// With --image: the part lay at this angle on the table (deg from table
+    /// +x, e.g. 0 against a straightedge along x); its axis in the snapshot
+    /// is then computed through the calibration and written beside it
+    /// (<class>.toml), for the U-Net refinement and SIFT angles
+    #[arg(long)]
+    pub table_angle_deg: Option<f64>,
     /// Output folder (default: the config's localizer.sift_models)
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -534,6 +542,41 @@ pub fn sift_model(a: SiftModelArgs, global: Option<&Path>) -> Result<ExitCode> {
         let snap = pickcell::vision::sift::snapshot_from_rect(&m, [r[0], r[1], r[2], r[3]])?;
         let p = out_dir.join(format!("{}.png", classes[0]));
         write_image(&p, &snap)?;
+        let axis = match a.table_angle_deg {
+            None => None,
+            Some(t) => {
+                let Some(class) = cfg.classes.iter().find(|c| c.name == classes[0]) else {
+                    bail!(
+                        "--table-angle-deg needs the class's height: `{}` is not a class of {}",
+                        classes[0],
+                        cfg.source.display()
+                    );
+                };
+                let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?;
+                let centre = [
+                    f64::from(r[0]) + f64::from(r[2] - 1) / 2.0,
+                    f64::from(r[1]) + f64::from(r[3] - 1) / 2.0,
+                ];
+                let axis = pickcell::vision::sift::snapshot_axis_deg(
+                    &map,
+                    centre,
+                    class.height_cm,
+                    t,
+                    r[3] > r[2],
+                )
+                .with_context(|| format!("--rect `{rect}`: its centre does not see the table"))?;
+                println!("axis {axis:.3} deg in the snapshot (part at {t} deg on the table)");
+                Some(axis)
+            }
+        };
+        pickcell::vision::sift::write_snapshot_axis(
+            &p,
+            axis,
+            &format!(
+                "pickcell sift-model --image {} --rect {rect}",
+                img.display()
+            ),
+        )?;
         println!(
             "{}: {}x{} from {}",
             p.display(),
@@ -551,6 +594,8 @@ pub fn sift_model(a: SiftModelArgs, global: Option<&Path>) -> Result<ExitCode> {
         let snap = render_snapshot(&cfg, &scene_cam, ci, &a.cam)?;
         let p = out_dir.join(format!("{name}.png"));
         write_image(&p, &snap)?;
+        // an exact top view, long axis along +u: no axis file
+        pickcell::vision::sift::write_snapshot_axis(&p, None, "pickcell sift-model")?;
         println!("{}: {SNAP_W}x{SNAP_H} top view", p.display());
     }
     Ok(ExitCode::SUCCESS)

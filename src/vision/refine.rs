@@ -152,6 +152,7 @@ impl Template {
         image: &Mat,
         path: &Path,
         symmetry_deg: f64,
+        axis_deg: Option<f64>,
         opts: &RefineOptions,
     ) -> Result<Template, VisionError> {
         let bad = |reason: String| VisionError::Model {
@@ -224,10 +225,19 @@ impl Template {
                 "only {n} object pixels on black; a snapshot shows the part alone on black"
             )));
         }
-        // the long axis: the outline's second moments (the principal axis)
+        // the long axis: the snapshot's axis file, or the outline's second
+        // moments (the principal axis)
         let mo = imgproc::moments(&part, true).map_err(cv("moments"))?;
-        let phi = 0.5 * (2.0 * mo.mu11).atan2(mo.mu20 - mo.mu02);
-        let axis = [phi.cos(), phi.sin()];
+        let axis = match axis_deg {
+            Some(a) => {
+                let (s, c) = a.to_radians().sin_cos();
+                [c, -s]
+            }
+            None => {
+                let phi = 0.5 * (2.0 * mo.mu11).atan2(mo.mu20 - mo.mu02);
+                [phi.cos(), phi.sin()]
+            }
+        };
         let (cx, cy) = (mo.m10 / mo.m00, mo.m01 / mo.m00);
         let (mut lo, mut hi) = (f64::MAX, f64::MIN);
         {
@@ -316,7 +326,10 @@ impl PoseRefiner {
                     "{e} (the refinement needs a snapshot per class; setting `localizer.sift_models`)"
                 ),
             })?;
-            templates.push(Template::from_image(name, &img, &path, *symmetry, &opts)?);
+            let axis = crate::vision::sift::read_snapshot_axis(&path)?;
+            templates.push(Template::from_image(
+                name, &img, &path, *symmetry, axis, &opts,
+            )?);
         }
         Ok(PoseRefiner {
             camera,
@@ -332,12 +345,20 @@ impl PoseRefiner {
         classes: &[(String, f64)],
     ) -> Result<PoseRefiner, VisionError> {
         let camera = CameraCalibration::load(&cfg.camera.calibration)?;
-        PoseRefiner::load(
-            camera,
-            &cfg.localizer.sift_models,
-            classes,
-            RefineOptions::default(),
-        )
+        PoseRefiner::for_camera(cfg, camera, classes)
+    }
+
+    /// As [`Self::from_config`], undistorting with `camera`.
+    pub fn for_camera(
+        cfg: &crate::config::CellConfig,
+        camera: CameraCalibration,
+        classes: &[(String, f64)],
+    ) -> Result<PoseRefiner, VisionError> {
+        let opts = RefineOptions {
+            erode_px: cfg.localizer.refine_erode_px as i32,
+            ..RefineOptions::default()
+        };
+        PoseRefiner::load(camera, &cfg.localizer.sift_models, classes, opts)
     }
 
     pub fn options(&self) -> &RefineOptions {
@@ -557,8 +578,9 @@ mod tests {
     fn the_snapshot_axis_and_length_come_from_the_part_not_the_noise() {
         let opts = RefineOptions::default();
         for deg in [0.0f32, 2.0, -3.0] {
-            let t = Template::from_image("bar", &bar(deg), Path::new("bar.png"), 180.0, &opts)
-                .expect("template");
+            let t =
+                Template::from_image("bar", &bar(deg), Path::new("bar.png"), 180.0, None, &opts)
+                    .expect("template");
             let phi = t.axis[1].atan2(t.axis[0]).to_degrees();
             // the binary outline's moments of a 70 x 28 px bar are good to
             // about 0.2 deg (1.78 for 2 here); assuming +u would be 2 - 3 off
@@ -579,6 +601,22 @@ mod tests {
     }
 
     #[test]
+    fn an_axis_file_overrides_the_outline() {
+        // module convention: counter-clockwise on screen, i.e. towards -v
+        let t = Template::from_image(
+            "bar",
+            &bar(0.0),
+            Path::new("bar.png"),
+            180.0,
+            Some(1.5),
+            &RefineOptions::default(),
+        )
+        .expect("template");
+        let phi = (-t.axis[1]).atan2(t.axis[0]).to_degrees();
+        assert!((phi - 1.5).abs() < 1e-9, "{phi}");
+    }
+
+    #[test]
     fn a_snapshot_without_a_part_is_refused() {
         let black = Mat::new_rows_cols_with_default(240, 320, core::CV_8UC3, Scalar::all(0.0))
             .expect("mat");
@@ -587,6 +625,7 @@ mod tests {
             &black,
             Path::new("none.png"),
             180.0,
+            None,
             &RefineOptions::default(),
         );
         match e {

@@ -107,6 +107,9 @@ pub struct SiftModel {
     pub points: Vec<[f32; 2]>,
     /// bounding box of the keypoints `[u0, v0, u1, v1]` (px): where the object is
     pub extent: [f64; 4],
+    /// the part's long axis in the snapshot (deg, module convention): 0 by
+    /// the `+u` convention, or what the snapshot's axis file says
+    pub axis_deg: f64,
     descriptors: Mat,
 }
 
@@ -186,6 +189,7 @@ impl SiftModel {
             width_px: image.cols(),
             height_px: image.rows(),
             extent: [u0, v0, u1, v1],
+            axis_deg: 0.0,
             points: kps
                 .iter()
                 .map(|k| [k.pt().x - SIFT_OFFSET_PX, k.pt().y - SIFT_OFFSET_PX])
@@ -201,7 +205,11 @@ impl SiftModel {
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
-        SiftModel::from_image(class, &m, path, opts)
+        let mut model = SiftModel::from_image(class, &m, path, opts)?;
+        if let Some(a) = read_snapshot_axis(path)? {
+            model.axis_deg = a;
+        }
+        Ok(model)
     }
 
     /// The model centre (px in the snapshot).
@@ -589,8 +597,10 @@ impl SiftLocalizer {
         }
         let c = model.centre_px();
         let centre = apply_h(&ha, c);
-        let a = apply_h(&ha, [c[0] + 10.0, c[1]]);
-        let b = apply_h(&ha, [c[0] - 10.0, c[1]]);
+        // the model's axis: +u, or the snapshot's measured axis
+        let (sa, ca) = model.axis_deg.to_radians().sin_cos();
+        let a = apply_h(&ha, [c[0] + 10.0 * ca, c[1] - 10.0 * sa]);
+        let b = apply_h(&ha, [c[0] - 10.0 * ca, c[1] + 10.0 * sa]);
         let angle = angle_of_px(a[0] - b[0], a[1] - b[1]);
         let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
         for p in &ins {
@@ -695,6 +705,93 @@ pub fn annotate(image: &Mat, hits: &[SiftHit]) -> Result<Mat, VisionError> {
         crate::vision::draw::pose(&mut out, &h.detection, &label)?;
     }
     Ok(out)
+}
+
+/// The file beside a snapshot that records its long axis, when the axis is
+/// not `+u`: `<class>.toml` with `axis_deg = A` (module convention).
+pub fn snapshot_axis_file(snapshot: &Path) -> PathBuf {
+    snapshot.with_extension("toml")
+}
+
+/// The axis a snapshot's axis file gives (`None` without one).
+pub fn read_snapshot_axis(snapshot: &Path) -> Result<Option<f64>, VisionError> {
+    #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct AxisFile {
+        axis_deg: f64,
+        #[serde(default)]
+        #[allow(dead_code)]
+        made_by: Option<String>,
+    }
+    let file = snapshot_axis_file(snapshot);
+    if !file.is_file() {
+        return Ok(None);
+    }
+    let bad = |key: &str, reason: String| VisionError::Calibration {
+        file: file.clone(),
+        key: key.into(),
+        reason,
+    };
+    let text = std::fs::read_to_string(&file).map_err(|e| bad("-", format!("cannot read: {e}")))?;
+    let a: AxisFile = toml::from_str(&text).map_err(|e| bad("-", e.message().to_string()))?;
+    if !a.axis_deg.is_finite() || a.axis_deg.abs() > 180.0 {
+        return Err(bad(
+            "axis_deg",
+            format!("must be within [-180, 180], got {}", a.axis_deg),
+        ));
+    }
+    Ok(Some(a.axis_deg))
+}
+
+/// Record a snapshot's axis beside it (`None`: the `+u` convention holds;
+/// any old axis file is removed, so it cannot outlive its snapshot).
+pub fn write_snapshot_axis(
+    snapshot: &Path,
+    axis_deg: Option<f64>,
+    made_by: &str,
+) -> Result<(), VisionError> {
+    let file = snapshot_axis_file(snapshot);
+    let err = |e: std::io::Error| VisionError::Calibration {
+        file: file.clone(),
+        key: "-".into(),
+        reason: format!("cannot write: {e}"),
+    };
+    match axis_deg {
+        None => match std::fs::remove_file(&file) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(err(e)),
+            _ => Ok(()),
+        },
+        Some(a) => std::fs::write(
+            &file,
+            format!(
+                "# the part's long axis in {} (deg, counter-clockwise on screen from +u)\n\
+                 # made by: {made_by}\naxis_deg = {a}\n",
+                snapshot.display()
+            ),
+        )
+        .map_err(err),
+    }
+}
+
+/// Where the long axis of a part lying at `table_angle_deg` on the table
+/// (its top at `z_cm`, seen at `centre_px`) points in a picture of it, through
+/// the calibration: the image direction of that table direction there (deg,
+/// module convention). `turned`: the snapshot was turned a quarter
+/// counter-clockwise, as [`snapshot_from_rect`] does with a tall rectangle.
+pub fn snapshot_axis_deg(
+    map: &crate::vision::calibration::TableMap,
+    centre_px: [f64; 2],
+    z_cm: f64,
+    table_angle_deg: f64,
+    turned: bool,
+) -> Option<f64> {
+    let c = map.px_to_table_at(centre_px, z_cm)?;
+    let (s, co) = table_angle_deg.to_radians().sin_cos();
+    let d = 2.0;
+    let p = map.project([c[0] + d * co, c[1] + d * s, z_cm])?;
+    let q = map.project([c[0] - d * co, c[1] - d * s, z_cm])?;
+    let a = angle_of_px(p[0] - q[0], p[1] - q[1]) + if turned { 90.0 } else { 0.0 };
+    Some(super::wrap_deg(a))
 }
 
 /// Cut a model snapshot out of a picture: the rectangle `[x, y, w, h]` (px)
