@@ -586,6 +586,11 @@ pub fn sift_model(a: SiftModelArgs, global: Option<&Path>) -> Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
+    if a.table_angle_deg.is_some() {
+        bail!(
+            "--table-angle-deg goes with --image: rendered snapshots are exact top views along +u"
+        );
+    }
     let scene_cam = TrueCamera::for_cell(&cfg, a.cam.camera_seed);
     for name in &classes {
         let Some(ci) = cfg.classes.iter().position(|c| &c.name == name) else {
