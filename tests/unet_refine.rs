@@ -68,12 +68,8 @@ fn scenes(seed: u64, count: usize) -> (tempfile::TempDir, Vec<Truth>) {
         seed,
         case: TargetCase::Two,
         size: 288,
-        target: TargetSpec {
-            case: TargetCase::Two,
-            big_radius_px: 6.0,
-            small_radius_px: 3.5,
-            end_fraction: 0.65,
-        },
+        // the targets are not used here: only frames and labels
+        target: TargetSpec::default(),
         surfaces: vec![Surface::Carpet, Surface::OldDesk, Surface::AntiSlipGreen],
         classes,
         max_objects: 4,

@@ -410,8 +410,13 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
     let n = a.limit.unwrap_or(usize::MAX).min(ds.index.frames.len());
     let mut ev = Evaluator::new();
     let mut refine_counts = None;
-    if a.refine && a.localizer != LocalizerChoice::Unet {
-        bail!("--refine refines U-Net detections; it does not go with --localizer sift");
+    if let Some(dir) = &a.save_outputs {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
+    }
+    if a.localizer != LocalizerChoice::Unet && (a.refine || a.save_outputs.is_some()) {
+        bail!(
+            "--refine and --save-outputs are U-Net settings; they do not go with --localizer sift"
+        );
     }
     match a.localizer {
         LocalizerChoice::Unet if a.refine => {
@@ -431,6 +436,13 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                     );
                 };
                 let label = ds.label(entry)?;
+                if let Some(dir) = &a.save_outputs {
+                    save_output(
+                        &mut loc,
+                        &ds.image(entry)?,
+                        &dir.join(format!("{i:06}.png")),
+                    )?;
+                }
                 let preds = locate_on_frame(&mut loc, &ds.dir.join(fp), i, &label)?;
                 ev.add_frame(&truths(&ds, &label), &preds);
                 bar.inc(1);
@@ -440,9 +452,6 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
         }
         LocalizerChoice::Unet => {
             let mut loc = UnetLocalizer::new(&unet_options(&cfg, a.model.clone(), a.meta.clone()))?;
-            if let Some(dir) = &a.save_outputs {
-                std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
-            }
             let bar = progress(n, "eval unet");
             if a.json {
                 bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
@@ -696,11 +705,10 @@ pub fn bench(a: BenchArgs, config: Option<&Path>) -> Result<ExitCode> {
         refine.push((t4 - t3).as_secs_f64() * 1e3);
         total.push((t4 - t0).as_secs_f64() * 1e3);
     }
-    let images = &pictures;
     let m = median(&mut total);
     let res = serde_json::json!({
         "frames": a.frames,
-        "image_px": [images[0].width, images[0].height],
+        "image_px": [pictures[0].width, pictures[0].height],
         "refine": a.refine,
         "median_refine_ms": median(&mut refine),
         "refine_counts": loc.refine_counts(),

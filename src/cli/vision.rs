@@ -675,6 +675,7 @@ pub struct LocateArgs {
     /// Fewest inliers (default: the config's localizer.sift_min_inliers)
     #[arg(long)]
     pub min_inliers: Option<usize>,
+    /// One JSON line per picture
     #[arg(long)]
     pub json: bool,
     /// Annotated picture (with several images: OUT-<n>.png)
@@ -727,19 +728,24 @@ fn annotated_path(out: &Path, n: usize, many: bool) -> PathBuf {
 
 /// `locate --localizer unet`: the U-Net, its detections refined unless
 /// `--no-refine` or the config says otherwise.
-fn locate_unet(a: &LocateArgs, cfg: &CellConfig, files: &[PathBuf]) -> Result<ExitCode> {
+/// Every picture the `locate` arguments name, in order.
+fn image_files(patterns: &[String]) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for p in patterns {
+        files.extend(expand_images(p)?);
+    }
+    Ok(files)
+}
+
+fn locate_unet(a: &LocateArgs, cfg: &CellConfig) -> Result<ExitCode> {
     use pickcell::vision::Localizer;
     use pickcell::vision::unet::{UnetLocalizer, UnetOptions};
-    if !a.models.is_empty() || a.ratio.is_some() || a.min_inliers.is_some() {
-        bail!(
-            "--model, --ratio and --min-inliers are SIFT settings; they do not go with --localizer unet"
-        );
-    }
     let mut loc = UnetLocalizer::new(&UnetOptions::from_config(&cfg.localizer))?;
     if cfg.localizer.unet_refine && !a.no_refine {
         let r = pickcell::vision::refine::PoseRefiner::from_config(cfg, &loc.refine_classes())?;
         loc.set_refiner(Some(r));
     }
+    let files = image_files(&a.images)?;
     let many = files.len() > 1;
     for (n, f) in files.iter().enumerate() {
         let frame = Frame::new(read_bgr(f)?, n as u64, 0.0, f.display().to_string())?;
@@ -767,11 +773,7 @@ fn locate_unet(a: &LocateArgs, cfg: &CellConfig, files: &[PathBuf]) -> Result<Ex
                     d.center_px[1],
                     d.angle_deg,
                     d.score,
-                    if d.method == pickcell::vision::Method::UnetRefined {
-                        "refined"
-                    } else {
-                        "circles"
-                    }
+                    d.method.how()
                 );
             }
         }
@@ -781,24 +783,24 @@ fn locate_unet(a: &LocateArgs, cfg: &CellConfig, files: &[PathBuf]) -> Result<Ex
 
 pub fn locate(a: LocateArgs, global: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(global)?;
-    if a.localizer == "unet" {
-        let mut files = Vec::new();
-        for p in &a.images {
-            files.extend(expand_images(p)?);
-        }
-        return locate_unet(&a, &cfg, &files);
+    let unet = match a.localizer.as_str() {
+        "sift" => false,
+        "unet" => true,
+        other => bail!("--localizer `{other}`: expected `sift` or `unet`"),
+    };
+    if unet && (!a.models.is_empty() || a.ratio.is_some() || a.min_inliers.is_some()) {
+        bail!(
+            "--model, --ratio and --min-inliers are SIFT settings; they do not go with --localizer unet"
+        );
     }
-    if a.localizer != "sift" {
-        bail!("--localizer `{}`: expected `sift` or `unet`", a.localizer);
-    }
-    if a.no_refine {
+    if !unet && a.no_refine {
         bail!("--no-refine is a U-Net setting; it does not go with --localizer sift");
     }
-    let mut loc = build_sift(&cfg, &a.models, a.ratio, a.min_inliers)?;
-    let mut files = Vec::new();
-    for p in &a.images {
-        files.extend(expand_images(p)?);
+    if unet {
+        return locate_unet(&a, &cfg);
     }
+    let mut loc = build_sift(&cfg, &a.models, a.ratio, a.min_inliers)?;
+    let files = image_files(&a.images)?;
     let many = files.len() > 1;
     for (n, f) in files.iter().enumerate() {
         let m = read_bgr(f)?;

@@ -53,12 +53,7 @@ pub fn pose(out: &mut Mat, d: &Detection, label: &str) -> Result<(), VisionError
 pub fn annotate(image: &Mat, dets: &[Detection]) -> Result<Mat, VisionError> {
     let mut out = image.try_clone().map_err(VisionError::cv("clone"))?;
     for d in dets {
-        let how = match d.method {
-            crate::vision::Method::UnetRefined => "refined",
-            crate::vision::Method::UnetCircles => "circles",
-            crate::vision::Method::SiftHomography | crate::vision::Method::SiftMinMax => "sift",
-        };
-        let label = format!("{} {:.1}deg {how}", d.class, d.angle_deg);
+        let label = format!("{} {:.1}deg {}", d.class, d.angle_deg, d.method.how());
         pose(&mut out, d, &label)?;
     }
     Ok(out)

@@ -208,6 +208,17 @@ pub enum Method {
     UnetRefined,
 }
 
+impl Method {
+    /// A word for pictures and listings: `sift`, `circles` or `refined`.
+    pub fn how(self) -> &'static str {
+        match self {
+            Method::SiftHomography | Method::SiftMinMax => "sift",
+            Method::UnetCircles => "circles",
+            Method::UnetRefined => "refined",
+        }
+    }
+}
+
 /// One object found in a frame (image frame, see the module doc for conventions).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Detection {

@@ -44,6 +44,7 @@ use opencv::{imgproc, video};
 
 use crate::vision::calibration::CameraCalibration;
 use crate::vision::dataset::canonical_end;
+use crate::vision::sift::grey;
 use crate::vision::source::read_bgr;
 use crate::vision::{VisionError, angle_diff_deg, angle_of_px};
 
@@ -160,13 +161,7 @@ impl Template {
             path: path.to_path_buf(),
             reason,
         };
-        let mut g8 = Mat::default();
-        if image.channels() == 1 {
-            g8 = image.try_clone().map_err(cv("clone"))?;
-        } else {
-            imgproc::cvt_color_def(image, &mut g8, imgproc::COLOR_BGR2GRAY)
-                .map_err(cv("cvtColor"))?;
-        }
+        let g8 = grey(image)?;
         // the object: everything brighter than the snapshot's black, holes closed
         let mut raw = Mat::default();
         imgproc::threshold(&g8, &mut raw, 8.0, 255.0, imgproc::THRESH_BINARY)
@@ -190,41 +185,33 @@ impl Template {
             core::CV_32S,
         )
         .map_err(cv("connected components"))?;
+        // its bounding box and area come with the labels
+        let stat = |l: i32, k: i32| -> Result<i32, VisionError> {
+            stats.at_2d::<i32>(l, k).copied().map_err(cv("stats"))
+        };
         let mut best = (0, 0);
         for l in 1..count {
-            let area = *stats
-                .at_2d::<i32>(l, imgproc::CC_STAT_AREA)
-                .map_err(cv("stats"))?;
+            let area = stat(l, imgproc::CC_STAT_AREA)?;
             if area > best.1 {
                 best = (l, area);
             }
         }
         let (w, h) = (closed.cols(), closed.rows());
-        let lab = labels.data_typed::<i32>().map_err(cv("labels"))?;
-        let mut part = Mat::new_rows_cols_with_default(h, w, core::CV_8U, Scalar::all(0.0))
-            .map_err(cv("mask"))?;
-        let (mut u0, mut u1, mut v0, mut v1, mut n) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN, 0);
-        {
-            let pd = part.data_bytes_mut().map_err(cv("mask"))?;
-            for v in 0..h {
-                for u in 0..w {
-                    let i = (v * w + u) as usize;
-                    if best.0 > 0 && lab[i] == best.0 {
-                        pd[i] = 255;
-                        u0 = u0.min(u);
-                        u1 = u1.max(u);
-                        v0 = v0.min(v);
-                        v1 = v1.max(v);
-                        n += 1;
-                    }
-                }
-            }
-        }
+        let (l, n) = best;
         if n < 100 {
             return Err(bad(format!(
                 "only {n} object pixels on black; a snapshot shows the part alone on black"
             )));
         }
+        let (u0, v0) = (
+            stat(l, imgproc::CC_STAT_LEFT)?,
+            stat(l, imgproc::CC_STAT_TOP)?,
+        );
+        let u1 = u0 + stat(l, imgproc::CC_STAT_WIDTH)? - 1;
+        let v1 = v0 + stat(l, imgproc::CC_STAT_HEIGHT)? - 1;
+        let mut part = Mat::default();
+        core::compare(&labels, &Scalar::all(f64::from(l)), &mut part, core::CMP_EQ)
+            .map_err(cv("mask"))?;
         // the long axis: the snapshot's axis file, or the outline's second
         // moments (the principal axis)
         let mo = imgproc::moments(&part, true).map_err(cv("moments"))?;
@@ -361,10 +348,6 @@ impl PoseRefiner {
         PoseRefiner::load(camera, &cfg.localizer.sift_models, classes, opts)
     }
 
-    pub fn options(&self) -> &RefineOptions {
-        &self.opts
-    }
-
     /// Check a frame against the calibration and make it grey.
     pub fn prepare(&self, frame: &Mat) -> Result<GreyFrame, VisionError> {
         let (w, h) = (frame.cols(), frame.rows());
@@ -377,17 +360,13 @@ impl PoseRefiner {
                 ),
             });
         }
-        let mut g8 = Mat::default();
-        match frame.channels() {
-            1 => g8 = frame.try_clone().map_err(cv("clone"))?,
-            3 => imgproc::cvt_color_def(frame, &mut g8, imgproc::COLOR_BGR2GRAY)
-                .map_err(cv("cvtColor"))?,
-            n => {
-                return Err(VisionError::BadFrame {
-                    reason: format!("{n} channels; expected BGR or grey"),
-                });
-            }
+        let n = frame.channels();
+        if n != 1 && n != 3 {
+            return Err(VisionError::BadFrame {
+                reason: format!("{n} channels; expected BGR or grey"),
+            });
         }
+        let g8 = grey(frame)?;
         let mut g = Mat::default();
         g8.convert_to(&mut g, core::CV_32F, 1.0, 0.0)
             .map_err(cv("convert"))?;
@@ -458,10 +437,10 @@ impl PoseRefiner {
             self.opts.eps,
         )
         .map_err(cv("criteria"))?;
+        // patch -> snapshot: the coarse axis onto the snapshot's, centre onto centre
+        let phi = t.axis[1].atan2(t.axis[0]).to_degrees();
         let mut best: Option<(f64, [[f64; 3]; 2])> = None;
         for flip in starts {
-            // patch -> snapshot: the coarse axis onto the snapshot's, centre onto centre
-            let phi = t.axis[1].atan2(t.axis[0]).to_degrees();
             let (sn, cs) = (theta_u + flip + phi).to_radians().sin_cos();
             let r = [[cs, -sn], [sn, cs]];
             let init = [

@@ -135,7 +135,8 @@ fn new_sift(opts: &SiftOptions) -> Result<Ptr<SIFT>, VisionError> {
     SIFT::create(0, 3, opts.contrast_threshold, 10.0, 1.6).map_err(VisionError::cv("SIFT create"))
 }
 
-fn grey(image: &Mat) -> Result<Mat, VisionError> {
+/// An 8-bit grey copy of a BGR (or already grey) picture.
+pub(crate) fn grey(image: &Mat) -> Result<Mat, VisionError> {
     if image.channels() == 1 {
         return image.try_clone().map_err(VisionError::cv("clone"));
     }
