@@ -15,7 +15,7 @@ AVR_SIZE ?= avr-size
 HOST_CC  ?= gcc
 PORT     ?= /dev/ttyACM0
 
-SRC      := main.c uart.c proto.c motor.c motor_avr.c wdt.c
+SRC      := main.c uart.c proto.c motor.c motor_avr.c wdt.c latch.c latch_avr.c
 HDR      := $(wildcard *.h)
 CFLAGS   := -std=c99 -mmcu=$(MCU) -DF_CPU=$(F_CPU) -Os -Wall -Wextra -Werror \
             -ffunction-sections -fdata-sections
@@ -52,11 +52,11 @@ size: $(BUILD)/pickcell.elf
 	    printf "pickcell.elf: flash %d of 32256 bytes (%.1f%%), RAM %d of 2048 bytes (%.1f%%) static\n", f, 100*f/32256, r, 100*r/2048; \
 	    if (f > 32256*0.75 || r > 2048*0.75) { print "firmware too big: less than 25% room left"; exit 1 } }'
 
-$(BUILD)/test_proto: test/test_proto.c test/vectors.c test/vectors.h test/port_host.c test/port_host.h proto.c motor.c $(HDR) | $(BUILD)
-	$(HOST_CC) $(HOST_CFLAGS) test/test_proto.c test/vectors.c test/port_host.c proto.c motor.c -o $@
+$(BUILD)/test_proto: test/test_proto.c test/vectors.c test/vectors.h test/port_host.c test/port_host.h proto.c motor.c latch.c $(HDR) | $(BUILD)
+	$(HOST_CC) $(HOST_CFLAGS) test/test_proto.c test/vectors.c test/port_host.c proto.c motor.c latch.c -o $@
 
-$(BUILD)/test_motor: test/test_motor.c test/port_host.c test/port_host.h motor.c $(HDR) | $(BUILD)
-	$(HOST_CC) $(HOST_CFLAGS) test/test_motor.c test/port_host.c motor.c -o $@
+$(BUILD)/test_motor: test/test_motor.c test/port_host.c test/port_host.h motor.c latch.c $(HDR) | $(BUILD)
+	$(HOST_CC) $(HOST_CFLAGS) test/test_motor.c test/port_host.c motor.c latch.c -o $@
 
 test: $(BUILD)/test_proto $(BUILD)/test_motor
 	$(BUILD)/test_motor

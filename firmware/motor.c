@@ -159,6 +159,20 @@ void motor_reset(motor_t *m)
     motor_port_unlock(s);
 }
 
+void motor_restore_latch(motor_t *m, motor_state_t latched)
+{
+    uint8_t s;
+    if (latched != MOTOR_ESTOP && latched != MOTOR_FAULT) {
+        return;
+    }
+    s = motor_port_lock();
+    all_off(m);
+    if (m->state != MOTOR_MOVING) {
+        m->state = latched;
+    }
+    motor_port_unlock(s);
+}
+
 void motor_kick(motor_t *m, uint16_t eol_tick)
 {
     uint8_t s = motor_port_lock();

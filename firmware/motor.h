@@ -92,6 +92,9 @@ motor_start_t motor_start(motor_t *m, const int16_t ms[CONFIG_MOTORS], uint8_t s
 void motor_stop(motor_t *m);
 /* RESET: clear a latched ESTOP or FAULT; motors stay off. */
 void motor_reset(motor_t *m);
+/* At boot, after motor_init: take up a latch kept across the reset
+ * (MOTOR_ESTOP or MOTOR_FAULT; anything else leaves the device IDLE). */
+void motor_restore_latch(motor_t *m, motor_state_t latched);
 /* A valid request arrived; its '\n' was received at tick eol_tick. */
 void motor_kick(motor_t *m, uint16_t eol_tick);
 /* Current tick counter (ms). */

@@ -3,11 +3,13 @@
 
 #include <string.h>
 
+#include "latch.h"
+
 static const char *const verb_names[PROTO_VERB_COUNT] = {
     "HELLO", "PING", "MOVE", "STOP", "STATUS", "LED", "RESET"};
 static const uint8_t verb_nargs[PROTO_VERB_COUNT] = {0, 0, CONFIG_MOTORS, 0, 0, 1, 0};
-static const char *const error_names[9] = {
-    "", "CRC", "SYNTAX", "UNKNOWN", "RANGE", "BUSY", "ESTOP", "FAULT", "TOOLONG"};
+static const char *const error_names[10] = {
+    "", "CRC", "SYNTAX", "UNKNOWN", "RANGE", "BUSY", "ESTOP", "FAULT", "TOOLONG", "NOSESSION"};
 static const char *const state_names[4] = {"IDLE", "MOVING", "ESTOP", "FAULT"};
 static const char *const why_names[4] = {"OK", "STOPPED", "WATCHDOG", "ESTOP"};
 static const char hex_digits[] = "0123456789ABCDEF";
@@ -278,6 +280,9 @@ void proto_init(proto_t *p, motor_t *m, proto_emit_fn emit, proto_led_fn led, vo
     p->emit = emit;
     p->led = led;
     p->ctx = ctx;
+    p->session = 0;
+    p->latch_saved = latch_port_read();
+    motor_restore_latch(m, latch_decode(p->latch_saved));
 }
 
 void proto_boot(proto_t *p)
@@ -287,6 +292,7 @@ void proto_boot(proto_t *p)
     put_str(&b, "! BOOT PICKCELL");
     put_sp_int(&b, CONFIG_PROTOCOL_VERSION);
     put_str(&b, " " CONFIG_FW_VERSION);
+    p->emit(p->ctx, "\n", 1);
     send(p, &b);
 }
 
@@ -317,6 +323,7 @@ static void execute(proto_t *p, const proto_request_t *req)
         put_sp_int(&b, CONFIG_WATCHDOG_MS);
         /* HELLO starts a session: forget the remembered seq. */
         p->have_last = 0;
+        p->session = 1;
         remember = 0;
         break;
     case PROTO_PING:
@@ -326,12 +333,7 @@ static void execute(proto_t *p, const proto_request_t *req)
         int16_t ms[CONFIG_MOTORS];
         motor_start_t r;
         for (i = 0; i < CONFIG_MOTORS; i++) {
-            int32_t a = req->args[i];
-            if (a > CONFIG_MAX_MOVE_MS || a < -(int32_t)CONFIG_MAX_MOVE_MS) {
-                respond_err(p, req->seq, PROTO_E_RANGE);
-                return;
-            }
-            ms[i] = (int16_t)a;
+            ms[i] = (int16_t)req->args[i]; /* in range: proto_line checked */
         }
         r = motor_start(p->motor, ms, req->seq);
         if (r == MOTOR_START_BUSY) {
@@ -364,10 +366,6 @@ static void execute(proto_t *p, const proto_request_t *req)
         break;
     }
     case PROTO_LED:
-        if (req->args[0] != 0 && req->args[0] != 1) {
-            respond_err(p, req->seq, PROTO_E_RANGE);
-            return;
-        }
         if (p->led) {
             p->led(p->ctx, (uint8_t)req->args[0]);
         }
@@ -384,6 +382,23 @@ static void execute(proto_t *p, const proto_request_t *req)
     respond(p, req->seq, &b, remember);
 }
 
+/* The argument ranges of a parsed request: 0, or PROTO_E_RANGE. */
+static uint8_t check_ranges(const proto_request_t *req)
+{
+    uint8_t i;
+    if (req->verb == PROTO_MOVE) {
+        for (i = 0; i < CONFIG_MOTORS; i++) {
+            int32_t a = req->args[i];
+            if (a > CONFIG_MAX_MOVE_MS || a < -(int32_t)CONFIG_MAX_MOVE_MS) {
+                return PROTO_E_RANGE;
+            }
+        }
+    } else if (req->verb == PROTO_LED && req->args[0] != 0 && req->args[0] != 1) {
+        return PROTO_E_RANGE;
+    }
+    return 0;
+}
+
 void proto_line(proto_t *p, const char *line, uint8_t len, uint16_t eol_tick)
 {
     proto_request_t req;
@@ -396,8 +411,18 @@ void proto_line(proto_t *p, const char *line, uint8_t len, uint16_t eol_tick)
         send_nak(p, code);
         return;
     }
-    /* A request with a trusted seq: it counts for the watchdog. */
-    motor_kick(p->motor, eol_tick);
+    if (r == PROTO_PARSE_OK) {
+        code = check_ranges(&req);
+        if (code) {
+            r = PROTO_PARSE_ERR;
+        }
+    }
+    if (r == PROTO_PARSE_OK) {
+        /* A request that decodes and passes: host activity for the
+         * watchdog, even if the device's state refuses it. A line the
+         * decoder refused (SYNTAX, UNKNOWN, RANGE) is not. */
+        motor_kick(p->motor, eol_tick);
+    }
     if (p->have_last && req.seq == p->last_seq &&
         !(r == PROTO_PARSE_OK && req.verb == PROTO_HELLO)) {
         /* Retransmission: the remembered response again, nothing executed. */
@@ -406,6 +431,12 @@ void proto_line(proto_t *p, const char *line, uint8_t len, uint16_t eol_tick)
     }
     if (r == PROTO_PARSE_ERR) {
         respond_err(p, req.seq, code);
+        return;
+    }
+    if (!p->session && req.verb != PROTO_HELLO) {
+        /* Reset since the last HELLO: the host's request may be a
+         * retransmission of one the device ran before the reset. */
+        respond_err(p, req.seq, PROTO_E_NOSESSION);
         return;
     }
     execute(p, &req);
@@ -446,33 +477,48 @@ void proto_feed(proto_t *p, uint8_t byte, uint16_t eol_tick)
     p->line[p->len++] = (char)byte;
 }
 
+static void send_events(proto_t *p, const motor_events_t *ev);
+
 void proto_poll(proto_t *p)
 {
     motor_events_t ev;
+    int16_t rem[CONFIG_MOTORS];
+    uint8_t want;
+    if (motor_take_events(p->motor, &ev)) {
+        send_events(p, &ev);
+    }
+    /* The latch kept across resets: written here, in the main loop, never
+     * in the interrupt that latched it, and only when it changed. */
+    want = latch_encode(motor_status(p->motor, rem));
+    if (want != p->latch_saved) {
+        latch_port_write(want);
+        p->latch_saved = want;
+    }
+}
+
+static void send_events(proto_t *p, const motor_events_t *ev)
+{
     builder_t b;
     uint8_t i;
-    if (!motor_take_events(p->motor, &ev)) {
-        return;
-    }
-    if (ev.flags & MOTOR_EV_ESTOP) {
+    if (ev->flags & MOTOR_EV_ESTOP) {
         b.len = 0;
         put_str(&b, "! ESTOP");
         send(p, &b);
     }
-    if (ev.flags & MOTOR_EV_WATCHDOG) {
+    if (ev->flags & MOTOR_EV_WATCHDOG) {
         b.len = 0;
         put_str(&b, "! FAULT WATCHDOG");
         send(p, &b);
     }
-    if (ev.flags & MOTOR_EV_DONE) {
+    if (ev->flags & MOTOR_EV_DONE) {
         b.len = 0;
         put_str(&b, "! DONE");
-        put_sp_int(&b, ev.done_seq);
+        put_sp_int(&b, ev->done_seq);
         for (i = 0; i < CONFIG_MOTORS; i++) {
-            put_sp_int(&b, ev.done_ran[i]);
+            put_sp_int(&b, ev->done_ran[i]);
         }
         put_str(&b, " ");
-        put_str(&b, why_names[ev.done_why]);
+        put_str(&b, why_names[ev->done_why]);
         send(p, &b);
     }
 }

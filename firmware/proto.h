@@ -1,7 +1,8 @@
 /* proto.h: the serial protocol of ../shared/PROTOCOL.md on the device side:
  * line assembly, CRC-16/CCITT-FALSE, request parsing, responses and events,
  * and idempotent retransmission (the last seq and its full response line
- * are remembered). No <avr/...> headers: it compiles and is unit-tested on the host
+ * are remembered), the session (nothing but HELLO is executed after a reset
+ * until HELLO) and the latch kept across resets (latch.h). No <avr/...> headers: it compiles and is unit-tested on the host
  * against tests/vectors/protocol.txt, the vectors the Rust codec uses.
  *
  * The real-time byte 0x18 is acted on by the UART interrupt (motor_estop);
@@ -23,6 +24,7 @@
 #define PROTO_E_ESTOP 6
 #define PROTO_E_FAULT 7
 #define PROTO_E_TOOLONG 8
+#define PROTO_E_NOSESSION 9 /* pickcell: a request before HELLO after a reset */
 
 /* The real-time emergency-stop byte (Ctrl-X). */
 #define PROTO_ESTOP_BYTE 0x18
@@ -70,6 +72,8 @@ typedef struct {
     uint8_t last_seq;
     char last_resp[CONFIG_LINE_MAX + 1];
     uint8_t last_resp_len;
+    uint8_t session;            /* HELLO seen since the reset */
+    uint8_t latch_saved;        /* the latch byte as stored (latch.h) */
     motor_t *motor;
     proto_emit_fn emit;
     proto_led_fn led;
@@ -86,15 +90,19 @@ uint8_t proto_frame(char *out, const char *payload, uint8_t len);
 /* Check the CRC and parse one line (without '\n' and '\r'). */
 proto_parse_t proto_parse(const char *line, uint8_t len, proto_request_t *req, uint8_t *code);
 
+/* At boot, after motor_init: no session, nothing remembered, and the
+ * latch kept across the reset (latch.h) restored into m. */
 void proto_init(proto_t *p, motor_t *m, proto_emit_fn emit, proto_led_fn led, void *ctx);
-/* Send the BOOT event. */
+/* Send the BOOT event, after a '\n' of its own (a line the reset cut off
+ * ends there instead of swallowing the BOOT). */
 void proto_boot(proto_t *p);
 /* One received byte; a '\n' completes a line received at tick eol_tick
  * (the tick counter when the UART took the '\n'). */
 void proto_feed(proto_t *p, uint8_t byte, uint16_t eol_tick);
 /* Handle one complete line (without '\n'), as proto_feed does. */
 void proto_line(proto_t *p, const char *line, uint8_t len, uint16_t eol_tick);
-/* Send the events the motor logic has pending (ESTOP, FAULT, DONE). */
+/* Send the events the motor logic has pending (ESTOP, FAULT, DONE), and
+ * store the latch (latch.h) when it changed. Main loop only. */
 void proto_poll(proto_t *p);
 
 #endif

@@ -3,6 +3,8 @@
  * count so a test can measure how long each motor was driven. */
 #include "port_host.h"
 
+#include "latch.h"
+
 int8_t host_pins[CONFIG_MOTORS];
 uint32_t host_tick;
 host_change_t host_changes[HOST_MAX_CHANGES];
@@ -44,4 +46,24 @@ void host_reset_pins(void)
     }
     host_nchanges = 0;
     host_tick = 0;
+}
+
+uint8_t host_eeprom = 0xFF;
+unsigned host_eeprom_writes;
+
+uint8_t latch_port_read(void)
+{
+    return host_eeprom;
+}
+
+void latch_port_write(uint8_t byte)
+{
+    host_eeprom = byte;
+    host_eeprom_writes++;
+}
+
+void host_eeprom_erase(void)
+{
+    host_eeprom = 0xFF;
+    host_eeprom_writes = 0;
 }

@@ -23,6 +23,13 @@ extern unsigned host_locked;
 
 void host_reset_pins(void);
 
+/* The latch byte's "EEPROM" (latch_port_read / latch_port_write): kept by
+ * host_reset_pins(), so a test can reset the device and see what survives. */
+extern uint8_t host_eeprom;
+extern unsigned host_eeprom_writes;
+/* An erased EEPROM (0xFF), no writes counted. */
+void host_eeprom_erase(void);
+
 /* Minimal test reporting. */
 extern int test_failures;
 #define CHECK(cond)                                                                                 \

@@ -15,6 +15,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "latch.h"
 #include "port_host.h"
 #include "proto.h"
 #include "vectors.h"
@@ -46,13 +47,27 @@ static void led(void *ctx, uint8_t on)
     led_state = on;
 }
 
-static void fresh(void)
+/* A chip reset (power-up, brown-out, watchdog): RAM starts over, the
+ * latch byte's EEPROM keeps what it had. No BOOT sent, no session. */
+static void power_up(void)
 {
     host_reset_pins();
     motor_init(&m);
     proto_init(&p, &m, emit, led, NULL);
     nout = 0;
     led_state = -1;
+}
+
+static void send_request(const char *payload);
+
+/* A new device (erased EEPROM) after power-up and HELLO: IDLE, in a
+ * session, nothing remembered, nothing sent yet. */
+static void fresh(void)
+{
+    host_eeprom_erase();
+    power_up();
+    send_request("@200 HELLO");
+    nout = 0;
 }
 
 /* What the UART interrupt and the main loop do with one received byte. */
@@ -331,9 +346,14 @@ static void test_crc_check_value(void)
 
 static void test_boot_and_hello(void)
 {
-    fresh();
+    host_eeprom_erase();
+    power_up();
     proto_boot(&p);
-    check_out(0, "EVT BOOT PICKCELL 1 0.1.0");
+    /* BOOT starts with a '\n' of its own: a line the reset cut off ends
+     * there instead of swallowing the BOOT. */
+    CHECK_EQ(nout, 2);
+    CHECK(strcmp(out[0], "\n") == 0);
+    check_out(1, "EVT BOOT PICKCELL 1 0.1.0");
     nout = 0;
     receive_str("@1 HELLO*4BD0\n");
     check_out(0, "OK 1 PICKCELL 1 0.1.0 5 10000 500");
@@ -501,6 +521,137 @@ static void test_retransmission_executes_once(void)
     CHECK_EQ(motor_status(&m, rem), MOTOR_MOVING);
 }
 
+
+/* After a reset nothing but HELLO is executed: a request the host sent
+ * to the device before it reset (a retransmitted MOVE) is refused with
+ * ERR 9 NOSESSION instead of being run by a device that forgot its seq. */
+static void test_no_session_until_hello(void)
+{
+    int16_t rem[CONFIG_MOTORS];
+    host_eeprom_erase();
+    power_up();
+    send_request("@9 MOVE 100 0 0 0 0");
+    check_out(0, "ERR 9 9 NOSESSION");
+    CHECK_EQ(motor_status(&m, rem), MOTOR_IDLE);
+    tick(10);
+    CHECK_EQ(host_pins[0], 0);
+    nout = 0;
+    send_request("@18 PING");
+    send_request("@19 STATUS");
+    send_request("@20 STOP");
+    send_request("@21 RESET");
+    send_request("@22 LED 1");
+    CHECK_EQ(nout, 5);
+    CHECK(strncmp(out[0], "@18 ERR 9 NOSESSION*", 20) == 0);
+    CHECK(strncmp(out[4], "@22 ERR 9 NOSESSION*", 20) == 0);
+    CHECK_EQ(led_state, -1);
+    /* The decoder's refusals come first; a NAK stays a NAK. */
+    nout = 0;
+    send_request("@23 JUMP");
+    send_request("@24 MOVE 20000 0 0 0 0");
+    receive_str("@25 PING*0000\n");
+    CHECK_EQ(nout, 3);
+    CHECK(strncmp(out[0], "@23 ERR 3 UNKNOWN*", 18) == 0);
+    CHECK(strncmp(out[1], "@24 ERR 4 RANGE*", 16) == 0);
+    check_out(2, "EVT NAK 1 CRC");
+    /* The e-stop byte works without a session. */
+    nout = 0;
+    receive(PROTO_ESTOP_BYTE);
+    check_out(0, "EVT ESTOP");
+    CHECK_EQ(motor_status(&m, rem), MOTOR_ESTOP);
+    /* HELLO starts the session; then the latch refuses MOVE as usual. */
+    nout = 0;
+    send_request("@26 HELLO");
+    send_request("@27 MOVE 1 0 0 0 0");
+    CHECK_EQ(nout, 2);
+    CHECK(strncmp(out[0], "@26 OK PICKCELL", 15) == 0);
+    CHECK(strncmp(out[1], "@27 ERR 6 ESTOP*", 16) == 0);
+}
+
+/* The latch survives a reset: kept in the EEPROM byte, written by the
+ * main loop (proto_poll), not by the interrupt, and only when it changes;
+ * only RESET clears it. */
+static void test_latch_survives_reset(void)
+{
+    int16_t rem[CONFIG_MOTORS];
+    int k;
+    fresh();
+    CHECK_EQ(host_eeprom_writes, 0);
+    send_request("@1 MOVE 1000 0 0 0 0");
+    tick(1 + 5);
+    motor_estop(&m); /* what the UART interrupt does */
+    CHECK_EQ(host_eeprom_writes, 0);
+    proto_poll(&p); /* the main loop */
+    CHECK_EQ(host_eeprom, LATCH_ESTOP);
+    CHECK_EQ(host_eeprom_writes, 1);
+    for (k = 0; k < 20; k++) {
+        proto_poll(&p);
+        tick(1);
+    }
+    send_request("@2 STATUS");
+    CHECK_EQ(host_eeprom_writes, 1);
+    /* Reset: ESTOP again, before and after HELLO. */
+    power_up();
+    CHECK_EQ(motor_status(&m, rem), MOTOR_ESTOP);
+    send_request("@3 HELLO");
+    nout = 0;
+    send_request("@4 STATUS");
+    send_request("@5 MOVE 10 0 0 0 0");
+    check_out(0, "OK 4 ESTOP 0 0 0 0 0");
+    CHECK(strncmp(out[1], "@5 ERR 6 ESTOP*", 15) == 0);
+    tick(20);
+    CHECK_EQ(host_pins[0], 0);
+    /* RESET clears it for good. */
+    send_request("@6 RESET");
+    CHECK_EQ(host_eeprom, LATCH_NONE);
+    power_up();
+    CHECK_EQ(motor_status(&m, rem), MOTOR_IDLE);
+    /* A watchdog FAULT latches across a reset too. */
+    send_request("@7 HELLO");
+    send_request("@8 MOVE 1000 0 0 0 0");
+    tick(CONFIG_WATCHDOG_MS + 2);
+    CHECK_EQ(host_eeprom, LATCH_FAULT);
+    power_up();
+    send_request("@9 HELLO");
+    nout = 0;
+    send_request("@4 STATUS");
+    send_request("@11 MOVE 10 0 0 0 0");
+    check_out(0, "OK 4 FAULT 0 0 0 0 0");
+    CHECK(strncmp(out[1], "@11 ERR 7 FAULT*", 16) == 0);
+    /* An unreadable byte is taken as FAULT. */
+    host_eeprom = 0x00;
+    power_up();
+    CHECK_EQ(motor_status(&m, rem), MOTOR_FAULT);
+}
+
+/* docs/protocol.md: a request that decodes counts as host activity for
+ * the watchdog, also one refused for the device's state (BUSY); a line
+ * refused by the decoder (NAK, SYNTAX, UNKNOWN, RANGE) does not. */
+static void test_refused_lines_do_not_feed_the_watchdog(void)
+{
+    int16_t rem[CONFIG_MOTORS];
+    fresh();
+    send_request("@1 MOVE 2000 0 0 0 0");
+    tick(300);
+    send_request("@2 MOVE 20000 0 0 0 0"); /* RANGE */
+    send_request("@3 JUMP");               /* UNKNOWN */
+    send_request("@4 MOVE 1 2");           /* SYNTAX */
+    send_request("@5 LED 2");              /* RANGE */
+    receive_str("@6 PING*0000\n");         /* NAK */
+    nout = 0;
+    tick(CONFIG_WATCHDOG_MS - 300 + 1);
+    CHECK_EQ(motor_status(&m, rem), MOTOR_FAULT);
+    check_out(0, "EVT FAULT WATCHDOG");
+    /* A MOVE refused BUSY does count. */
+    fresh();
+    send_request("@1 MOVE 2000 0 0 0 0");
+    tick(300);
+    send_request("@2 MOVE 1 0 0 0 0");
+    CHECK(strncmp(out[nout - 1], "@2 ERR 5 BUSY*", 14) == 0);
+    tick(CONFIG_WATCHDOG_MS - 300 + 50);
+    CHECK_EQ(motor_status(&m, rem), MOTOR_MOVING);
+}
+
 int main(int argc, char **argv)
 {
     int i;
@@ -528,6 +679,9 @@ int main(int argc, char **argv)
     test_watchdog_fault();
     test_estop_inside_a_line();
     test_retransmission_executes_once();
+    test_no_session_until_hello();
+    test_latch_survives_reset();
+    test_refused_lines_do_not_feed_the_watchdog();
     free(vec);
     if (test_failures) {
         fprintf(stderr, "test_proto: %d checks failed\n", test_failures);

@@ -46,10 +46,12 @@ pub enum ErrorCode {
     Estop = 6,
     Fault = 7,
     TooLong = 8,
+    /// pickcell: a request other than `HELLO` after a reset, before `HELLO`
+    NoSession = 9,
 }
 
 impl ErrorCode {
-    pub const ALL: [ErrorCode; 8] = [
+    pub const ALL: [ErrorCode; 9] = [
         ErrorCode::Crc,
         ErrorCode::Syntax,
         ErrorCode::Unknown,
@@ -58,6 +60,7 @@ impl ErrorCode {
         ErrorCode::Estop,
         ErrorCode::Fault,
         ErrorCode::TooLong,
+        ErrorCode::NoSession,
     ];
 
     /// The number on the wire.
@@ -76,6 +79,7 @@ impl ErrorCode {
             ErrorCode::Estop => "ESTOP",
             ErrorCode::Fault => "FAULT",
             ErrorCode::TooLong => "TOOLONG",
+            ErrorCode::NoSession => "NOSESSION",
         }
     }
 
