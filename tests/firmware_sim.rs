@@ -686,6 +686,44 @@ fn hung_main_loop_is_reset_by_the_avr_watchdog() {
     assert_eq!(b.status(), (DeviceState::Idle, [0; MOTORS]));
 }
 
+/// PROTOCOL.md: only RESET clears a latch, and a reset of the chip is not
+/// RESET. The firmware keeps the latch in EEPROM: e-stop, then the AVR
+/// watchdog resets the chip (the hang-test build hangs on `LED 1`); the
+/// rebooted chip refuses everything but HELLO (`ERR 9 NOSESSION`), and
+/// after HELLO it is still ESTOP and refuses MOVE. After RESET the next
+/// reset finds it IDLE.
+#[test]
+fn estop_latch_survives_a_watchdog_reset_and_nothing_runs_before_hello() {
+    let hang_elf = build().elf.with_file_name("pickcell-hangtest.elf");
+    let mut b = Board::start_elf(&hang_elf);
+    let hang = |b: &mut Board| {
+        b.seq = b.seq.wrapping_add(1);
+        b.send_raw(&encode_request(b.seq, &Request::Led(true)));
+        b.wait_event(|e| matches!(e, Event::Boot { .. }), Duration::from_secs(5));
+        b.events.clear();
+    };
+    b.ok(Request::Hello);
+    b.ok(Request::Move([3000, 0, 0, 0, 0]));
+    b.send_raw(&[0x18]);
+    b.wait_event(|e| matches!(e, Event::Estop), REPLY_TIMEOUT);
+    hang(&mut b);
+    assert_eq!(b.err(Request::Status), ErrorCode::NoSession);
+    assert_eq!(
+        b.err(Request::Move([100, 0, 0, 0, 0])),
+        ErrorCode::NoSession
+    );
+    b.ok(Request::Hello);
+    assert_eq!(b.status(), (DeviceState::Estop, [0; MOTORS]));
+    assert_eq!(b.err(Request::Move([100, 0, 0, 0, 0])), ErrorCode::Estop);
+    b.ok(Request::Reset);
+    hang(&mut b);
+    b.ok(Request::Hello);
+    assert_eq!(b.status(), (DeviceState::Idle, [0; MOTORS]));
+    // only the first move ran (until the e-stop byte)
+    let runs = runs_after(&b.log(), 0);
+    assert_eq!(runs.len(), 1, "{runs:?}");
+}
+
 #[test]
 fn led_pin_follows_led_requests() {
     let mut b = Board::start();

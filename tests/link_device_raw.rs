@@ -25,7 +25,7 @@ fn boot_then_hello_then_a_move_and_its_done() {
     let mut d = dev();
     assert_eq!(
         String::from_utf8(d.take_output()).unwrap(),
-        framed("! BOOT PICKCELL 1 sim-0.1.0")
+        "\n".to_string() + &framed("! BOOT PICKCELL 1 sim-0.1.0")
     );
     assert_eq!(
         send(&mut d, 1, Request::Hello, 0),
@@ -167,5 +167,102 @@ fn stop_and_led_and_sim_verbs() {
     assert_eq!(
         send(&mut d, 6, Request::Sim(protocol::SimVerb::Count), 150),
         framed("@6 OK 1 0 0")
+    );
+}
+
+/// BOOT starts with a '\n' of its own, so a line the reset cut off ends
+/// there; after a boot every request but HELLO is refused `ERR 9
+/// NOSESSION` (a retransmitted MOVE must not run on a device that forgot
+/// its seq); the e-stop byte works without a session.
+#[test]
+fn boot_starts_a_line_and_nothing_but_hello_runs_before_hello() {
+    let mut d = dev();
+    assert_eq!(
+        String::from_utf8(d.take_output()).unwrap(),
+        "\n".to_string() + &framed("! BOOT PICKCELL 1 sim-0.1.0")
+    );
+    assert_eq!(
+        send(&mut d, 2, Request::Move([100, 0, 0, 0, 0]), 0),
+        framed("@2 ERR 9 NOSESSION")
+    );
+    assert_eq!(
+        send(&mut d, 3, Request::Status, 1),
+        framed("@3 ERR 9 NOSESSION")
+    );
+    assert_eq!(
+        send(&mut d, 4, Request::Stop, 2),
+        framed("@4 ERR 9 NOSESSION")
+    );
+    assert_eq!(d.counters().moves, 0);
+    // the decoder's refusals come first
+    d.receive(&protocol::frame("@5 JUMP"), 3);
+    assert_eq!(
+        String::from_utf8(d.take_output()).unwrap(),
+        framed("@5 ERR 3 UNKNOWN")
+    );
+    d.receive(&[0x18], 4);
+    assert_eq!(
+        String::from_utf8(d.take_output()).unwrap(),
+        framed("! ESTOP")
+    );
+    assert_eq!(
+        send(&mut d, 6, Request::Hello, 5),
+        framed("@6 OK PICKCELL 1 sim-0.1.0 5 10000 500")
+    );
+    assert_eq!(
+        send(&mut d, 7, Request::Move([10, 0, 0, 0, 0]), 6),
+        framed("@7 ERR 6 ESTOP")
+    );
+    // a reset ends the session again
+    d.reboot(10);
+    d.take_output();
+    assert_eq!(
+        send(&mut d, 8, Request::Ping, 11),
+        framed("@8 ERR 9 NOSESSION")
+    );
+}
+
+/// PROTOCOL.md: only RESET clears a latch; a reset of the chip does not.
+#[test]
+fn a_reboot_keeps_the_estop_and_fault_latches_until_reset() {
+    let mut d = dev();
+    d.take_output();
+    send(&mut d, 1, Request::Hello, 0);
+    send(&mut d, 2, Request::Move([1000, 0, 0, 0, 0]), 0);
+    d.receive(&[0x18], 50);
+    d.take_output();
+    d.reboot(100);
+    d.take_output();
+    send(&mut d, 3, Request::Hello, 110);
+    assert_eq!(
+        send(&mut d, 4, Request::Status, 120),
+        framed("@4 OK ESTOP 0 0 0 0 0")
+    );
+    assert_eq!(
+        send(&mut d, 5, Request::Move([10, 0, 0, 0, 0]), 130),
+        framed("@5 ERR 6 ESTOP")
+    );
+    assert_eq!(send(&mut d, 6, Request::Reset, 140), framed("@6 OK"));
+    d.reboot(150);
+    d.take_output();
+    send(&mut d, 7, Request::Hello, 160);
+    assert_eq!(
+        send(&mut d, 8, Request::Status, 170),
+        framed("@8 OK IDLE 0 0 0 0 0")
+    );
+    // a watchdog FAULT survives a reset too
+    send(&mut d, 9, Request::Move([2000, 0, 0, 0, 0]), 200);
+    d.poll(800);
+    d.take_output();
+    d.reboot(900);
+    d.take_output();
+    send(&mut d, 10, Request::Hello, 910);
+    assert_eq!(
+        send(&mut d, 11, Request::Status, 920),
+        framed("@11 OK FAULT 0 0 0 0 0")
+    );
+    assert_eq!(
+        send(&mut d, 12, Request::Move([10, 0, 0, 0, 0]), 930),
+        framed("@12 ERR 7 FAULT")
     );
 }

@@ -642,3 +642,182 @@ fn a_boot_waiting_between_moves_stops_the_next_move_before_it_is_sent() {
     assert_eq!(dev.lock().unwrap().state(), DeviceState::Idle);
     assert!(!l.position_known());
 }
+
+/// A latch survives a reset of the device (only RESET clears it), and the
+/// host does not forget it on BOOT: after HELLO it asks STATUS, so a
+/// latched device is reported latched and a MOVE is refused.
+#[test]
+fn a_latched_device_stays_latched_through_a_reset_and_a_new_hello() {
+    let clock = VirtualClock::new();
+    let dev = device(&clock, 19, 1.0);
+    let mut l = link(&dev, &clock);
+    l.hello().unwrap();
+    l.estop().unwrap();
+    clock.advance(10);
+    dev.lock().unwrap().reboot(clock.now_ms());
+    assert!(matches!(l.ping(), Err(LinkError::DeviceReset { .. })));
+    assert!(l.estop_latched(), "the host forgot the latch on BOOT");
+    l.hello().unwrap();
+    assert!(l.estop_latched());
+    assert_eq!(dev.lock().unwrap().state(), DeviceState::Estop);
+    assert!(matches!(
+        l.move_and_wait([10, 0, 0, 0, 0]),
+        Err(LinkError::Estop { .. })
+    ));
+    // a host that starts afresh learns it from HELLO too
+    let mut l2 = link(&dev, &clock);
+    l2.hello().unwrap();
+    assert!(l2.estop_latched());
+    l2.reset().unwrap();
+    assert!(!l2.estop_latched());
+    assert_eq!(
+        l2.move_and_wait([10, 0, 0, 0, 0]).unwrap().why,
+        DoneReason::Ok
+    );
+    // a FAULT the same way
+    let t = l2.start_move([2000, 0, 0, 0, 0]).unwrap();
+    clock.advance(600);
+    dev.lock().unwrap().poll(clock.now_ms());
+    assert!(l2.wait_move(t).is_ok_and(|o| o.why == DoneReason::Watchdog));
+    dev.lock().unwrap().reboot(clock.now_ms());
+    let mut l3 = link(&dev, &clock);
+    l3.hello().unwrap();
+    assert!(l3.fault().is_some());
+    assert!(!l3.estop_latched());
+    assert!(matches!(
+        l3.move_and_wait([10, 0, 0, 0, 0]),
+        Err(LinkError::Fault { .. })
+    ));
+}
+
+/// A DONE nobody waited for (the DONE STOPPED of a move stopped during
+/// error recovery) must not finish a later move that got the same seq
+/// once the seqs wrapped.
+#[test]
+fn a_stale_done_does_not_finish_a_new_move_with_the_same_seq() {
+    let clock = VirtualClock::new();
+    let dev = device(&clock, 20, 1.0);
+    let mut l = link(&dev, &clock);
+    l.hello().unwrap();
+    let t = l.start_move([3000, 0, 0, 0, 0]).unwrap();
+    clock.advance(100);
+    l.stop().unwrap();
+    // nobody waits for move t; 254 more requests wrap the seq around
+    for _ in 0..254 {
+        l.ping().unwrap();
+    }
+    let t2 = l.start_move([1000, 0, 0, 0, 0]).unwrap();
+    assert_eq!(t2.seq, t.seq, "the test needs the same seq again");
+    let t0 = clock.now_ms();
+    let out = l.wait_move(t2).unwrap();
+    assert_eq!(out.why, DoneReason::Ok, "{out:?}");
+    assert_eq!(out.actual_ms, [1000, 0, 0, 0, 0]);
+    assert!(clock.now_ms() - t0 >= 1000);
+}
+
+/// A reset the host did not see (its BOOT lost, e.g. merged into a line
+/// cut off by the reset): the device refuses the next request ERR 9
+/// NOSESSION instead of running it, and the host ends the session.
+#[test]
+fn an_unseen_reset_refuses_the_next_move_and_ends_the_session() {
+    let clock = VirtualClock::new();
+    let dev = device(&clock, 21, 1.0);
+    let mut l = link(&dev, &clock);
+    l.hello().unwrap();
+    l.set_position_known();
+    assert_eq!(
+        l.move_and_wait([100, 0, 0, 0, 0]).unwrap().why,
+        DoneReason::Ok
+    );
+    {
+        let mut d = dev.lock().unwrap();
+        d.reboot(clock.now_ms());
+        d.take_output(); // the BOOT line is lost
+    }
+    match l.move_and_wait([100, 0, 0, 0, 0]) {
+        Err(LinkError::DeviceReset { .. }) => {}
+        other => panic!("expected DeviceReset, got {other:?}"),
+    }
+    assert_eq!(dev.lock().unwrap().counters().moves, 1);
+    assert!(!l.position_known());
+    assert!(matches!(l.ping(), Err(LinkError::NotConnected { .. })));
+    l.hello().unwrap();
+    assert_eq!(
+        l.move_and_wait([100, 0, 0, 0, 0]).unwrap().why,
+        DoneReason::Ok
+    );
+}
+
+/// A port whose reads fail (a cut cable, a closed pty) while writes still
+/// go out; records what was written.
+struct ReadsFail {
+    inner: SimPort<VirtualClock>,
+    fail: Arc<std::sync::atomic::AtomicBool>,
+    written: Arc<Mutex<Vec<u8>>>,
+}
+
+impl std::io::Read for ReadsFail {
+    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+        if self.fail.load(std::sync::atomic::Ordering::SeqCst) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::BrokenPipe,
+                "port gone",
+            ));
+        }
+        self.inner.read(out)
+    }
+}
+
+impl std::io::Write for ReadsFail {
+    fn write(&mut self, data: &[u8]) -> std::io::Result<usize> {
+        self.written.lock().unwrap().extend_from_slice(data);
+        self.inner.write(data)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+fn contains(hay: &[u8], needle: &[u8]) -> bool {
+    hay.windows(needle.len()).any(|w| w == needle)
+}
+
+/// After a port error the session is over, but the cell's motors-off step
+/// must still write STOP and the e-stop byte while the port takes writes.
+#[test]
+fn motors_off_after_a_port_error_still_writes_stop_and_the_estop_byte() {
+    use pickcell::cell::cycle::ArmDriver;
+    use pickcell::cell::drive::LinkDriver;
+    for via_cell_driver in [false, true] {
+        let clock = VirtualClock::new();
+        let dev = device(&clock, 22, 1.0);
+        let fail = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let written = Arc::new(Mutex::new(Vec::new()));
+        let port = ReadsFail {
+            inner: SimPort::new(dev.clone(), clock.clone()),
+            fail: fail.clone(),
+            written: written.clone(),
+        };
+        let mut l = ArmLink::new(port, clock.clone(), "flaky", LinkOptions::default());
+        l.hello().unwrap();
+        let t = l.start_move([3000, 0, 0, 0, 0]).unwrap();
+        fail.store(true, std::sync::atomic::Ordering::SeqCst);
+        assert!(matches!(l.wait_move(t), Err(LinkError::Io { .. })));
+        written.lock().unwrap().clear();
+        let r = if via_cell_driver {
+            LinkDriver::new(l).motors_off()
+        } else {
+            ArmDriver::motors_off(&mut l)
+        };
+        assert!(r.is_err(), "the link is gone: {r:?}");
+        let w = written.lock().unwrap().clone();
+        assert!(contains(&w, b" STOP*"), "no STOP written: {w:?}");
+        assert!(w.contains(&protocol::ESTOP_BYTE), "no e-stop byte: {w:?}");
+        let d = dev.lock().unwrap();
+        assert_eq!(
+            d.state(),
+            DeviceState::Estop,
+            "via cell driver: {via_cell_driver}"
+        );
+    }
+}

@@ -51,7 +51,11 @@ impl<T: Read + Write, C: Clock> ArmDriver for LinkDriver<T, C> {
         }
     }
     fn motors_off(&mut self) -> Result<(), DriveError> {
-        self.link.borrow_mut().stop().map_err(DriveError::from)
+        // STOP, or STOP and the e-stop byte written blind if the link failed
+        self.link
+            .borrow_mut()
+            .motors_off()
+            .map_err(DriveError::from)
     }
     fn estop(&mut self) -> Result<(), DriveError> {
         self.link.borrow_mut().estop().map_err(DriveError::from)

@@ -65,6 +65,10 @@ impl Default for LinkOptions {
     }
 }
 
+/// The fault name [`ArmLink::fault`] gives for a device found latched in
+/// FAULT by `hello` when this link did not see the fault's event.
+pub const LATCHED_FAULT: &str = "LATCHED";
+
 /// How long [`ArmLink::connect`] keeps asking a freshly opened device (ms).
 pub const CONNECT_WAIT_MS: u64 = 3000;
 
@@ -321,8 +325,9 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             }
             Event::Nak(_) => self.stats.naks += 1,
             Event::Boot { .. } => {
-                self.estop_latched = false;
-                self.fault = None;
+                // A latch survives a reset of the device (PROTOCOL.md: only
+                // RESET clears it; the firmware keeps it in EEPROM), so it
+                // is not forgotten here; `hello` asks the device.
                 self.dones.clear();
                 if self.info.take().is_some() {
                     self.position_known = false;
@@ -434,6 +439,14 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
                     port,
                     name: self.fault.clone(),
                 },
+                // The device reset since our HELLO and its BOOT was lost
+                // (e.g. merged into a line the reset cut off): nothing ran.
+                ErrorCode::NoSession if verb != Verb::Hello => {
+                    warn!(port = %self.port_name, verb = verb.name(), "device refused NOSESSION: it reset unseen");
+                    self.info = None;
+                    self.position_known = false;
+                    LinkError::DeviceReset { port }
+                }
                 code => LinkError::DeviceError {
                     port,
                     verb: verb.name(),
@@ -443,8 +456,6 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
         }
     }
 
-    /// The handshake. Checks the protocol version, 5 motors and sane limits;
-    /// starts a session (forgetting latches seen before).
     /// HELLO right after opening a port, retried for up to `wait_ms`: an
     /// Arduino Uno resets when its port opens and its bootloader takes 0.5 -
     /// 2 s before the firmware answers, longer than one HELLO's retries.
@@ -460,6 +471,11 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
         }
     }
 
+    /// The handshake. Checks the protocol version, 5 motors and sane limits,
+    /// starts a session, and asks `STATUS`: a device latched in ESTOP or
+    /// FAULT (a latch survives resets) is reported by
+    /// [`ArmLink::estop_latched`] / [`ArmLink::fault`] (the fault's name is
+    /// [`LATCHED_FAULT`] when this link did not see it latch).
     pub fn hello(&mut self) -> Result<DeviceInfo, LinkError> {
         // Drop what is already queued: lines from before this session.
         self.info = None;
@@ -506,8 +522,18 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             watchdog_ms,
         };
         self.info = Some(info.clone());
-        self.estop_latched = false;
-        self.fault = None;
+        // A latch survives resets of the device: ask whether it is latched
+        // rather than assume it is not.
+        let st = self.status()?;
+        self.estop_latched = st.state == protocol::DeviceState::Estop;
+        self.fault = if st.state == protocol::DeviceState::Fault {
+            Some(self.fault.take().unwrap_or_else(|| LATCHED_FAULT.into()))
+        } else {
+            None
+        };
+        if self.estop_latched || self.fault.is_some() {
+            warn!(port = %self.port_name, state = ?st.state, "device is latched: RESET clears it");
+        }
         Ok(info)
     }
 
@@ -539,6 +565,11 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             }
         }
         self.request(&Request::Move(cmd))?;
+        // A DONE taken in so far ended an earlier move (the device sends
+        // the new move's DONE after its OK): one nobody waited for (e.g. a
+        // move stopped during error recovery) must not finish this move
+        // once the seqs wrap.
+        self.dones.clear();
         // a new move: no STOP has been sent for it
         self.last_move = Some(self.seq);
         self.stop_sent_for = None;
@@ -654,6 +685,41 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
         // the move's seq, not the last request's (a heartbeat PING's)
         self.stop_sent_for = self.last_move;
         self.request(&Request::Stop).map(|_| ())
+    }
+
+    /// The cell's "motors off": `STOP` in the session; if the link has
+    /// failed (an I/O error, a link fault, no session after one), the
+    /// best-effort [`ArmLink::motors_off_best_effort`] instead. Returns the
+    /// `STOP`'s error, if any.
+    pub fn motors_off(&mut self) -> Result<(), LinkError> {
+        match self.stop() {
+            Err(
+                e @ (LinkError::Io { .. }
+                | LinkError::LinkFault { .. }
+                | LinkError::NotConnected { .. }),
+            ) => {
+                warn!(port = %self.port_name, error = %e, "STOP failed: writing STOP and the e-stop byte blind");
+                self.motors_off_best_effort();
+                Err(e)
+            }
+            other => other,
+        }
+    }
+
+    /// Best effort, for a link that is given up: writes a `STOP` line (after
+    /// a `\n` that ends any partial line) and then the e-stop byte 0x18,
+    /// ignoring every error, with or without a session, reading nothing.
+    /// A device that hears either stops its motors; the e-stop byte latches
+    /// ESTOP until `RESET`. Returns whether both writes went out.
+    pub fn motors_off_best_effort(&mut self) -> bool {
+        let seq = self.next_seq();
+        let mut line = vec![b'\n'];
+        line.extend(protocol::encode_request(seq, &Request::Stop));
+        let stop_ok = self.port.write_all(&line).is_ok();
+        let estop_ok = self.port.write_all(&[protocol::ESTOP_BYTE]).is_ok();
+        let flushed = self.port.flush().is_ok();
+        self.position_known = false;
+        stop_ok && estop_ok && flushed
     }
 
     /// Emergency stop: the 0x18 byte, repeated until the device confirms

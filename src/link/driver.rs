@@ -45,7 +45,8 @@ impl<T: Read + Write, C: Clock> ArmDriver for ArmLink<T, C> {
     }
 
     fn motors_off(&mut self) -> Result<(), DriveError> {
-        Ok(self.stop()?)
+        // STOP, or STOP and the e-stop byte written blind if the link failed
+        Ok(ArmLink::motors_off(self)?)
     }
 
     fn estop(&mut self) -> Result<(), DriveError> {

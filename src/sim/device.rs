@@ -104,7 +104,12 @@ pub struct SimDevice {
     out: Vec<u8>,
     last: Option<(u8, Vec<u8>)>,
     mv: Option<ActiveMove>,
+    /// ESTOP / FAULT, kept across [`SimDevice::reboot`] (the firmware keeps
+    /// it in EEPROM); only RESET clears it
     latch: Latch,
+    /// HELLO seen since the last boot; before it every other request is
+    /// refused `ERR 9 NOSESSION`
+    session: bool,
     led: bool,
     /// wall ms of the last valid request (watchdog)
     last_request_ms: f64,
@@ -131,6 +136,7 @@ impl SimDevice {
             last: None,
             mv: None,
             latch: Latch::None,
+            session: false,
             led: false,
             last_request_ms: now_ms as f64,
             now_ms: now_ms as f64,
@@ -141,7 +147,10 @@ impl SimDevice {
         d
     }
 
+    /// `! BOOT` after a `\n` of its own: a line the reset cut off ends
+    /// there instead of swallowing the BOOT.
     fn boot(&mut self) {
+        self.out.push(b'\n');
         self.event(&Event::Boot {
             protocol: PROTOCOL_VERSION,
             fw_version: self.cfg.fw_version.clone(),
@@ -149,12 +158,14 @@ impl SimDevice {
     }
 
     /// A reset of the microcontroller (brown-out, hardware watchdog): the
-    /// motors stop where they are, nothing is remembered, `! BOOT` is sent.
-    /// No DONE is sent for a move that was running.
+    /// motors stop where they are, the last seq is forgotten and so is the
+    /// session (until HELLO), `! BOOT` is sent. A latched ESTOP or FAULT
+    /// stays latched, as the firmware keeps it in EEPROM. No DONE is sent
+    /// for a move that was running.
     pub fn reboot(&mut self, now_ms: u64) {
         self.advance(now_ms as f64);
         self.mv = None;
-        self.latch = Latch::None;
+        self.session = false;
         self.last = None;
         self.reader = LineReader::device();
         self.boot();
@@ -335,6 +346,12 @@ impl SimDevice {
                 if req != Request::Hello && self.retransmission(seq) {
                     return;
                 }
+                if req != Request::Hello && !self.session {
+                    // reset since the last HELLO: this may be a request the
+                    // device ran before the reset, retransmitted
+                    self.err(seq, ErrorCode::NoSession);
+                    return;
+                }
                 self.execute(seq, req);
             }
         }
@@ -377,6 +394,7 @@ impl SimDevice {
                 });
                 self.out.extend(protocol::encode_ok(seq, &body.fields()));
                 self.last = None;
+                self.session = true;
             }
             Request::Ping => self.ok(seq, OkBody::Empty),
             Request::Move(cmd) => match (self.latch, self.mv.is_some()) {
