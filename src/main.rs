@@ -37,8 +37,10 @@ enum Command {
     SimDevice(cli::link::SimDeviceArgs),
     /// Ask a device (simulated or real) who it is and what it is doing
     Status(cli::link::StatusArgs),
-    /// Run one motor of a device for DEG degrees (gripper: cm) or --ms milliseconds
+    /// Run one motor of a device for DEG degrees (gripper: cm) or --ms milliseconds (Ctrl-C: e-stop)
     Jog(cli::link::JogArgs),
+    /// Clear a device's latched emergency stop or fault (RESET); the arm's pose is then unknown
+    Reset(cli::link::ResetArgs),
     /// The main job on the embedded default: the whole cell against its digital twin
     DryRun(cli::cell::DryRunArgs),
     /// The pick cycle against a real device and camera (Ctrl-C: e-stop)
@@ -84,6 +86,7 @@ fn main() -> ExitCode {
         Command::SimDevice(a) => cli::link::sim_device(a, cli.config.as_deref()),
         Command::Status(a) => cli::link::status(a, cli.config.as_deref()),
         Command::Jog(a) => cli::link::jog(a, cli.config.as_deref()),
+        Command::Reset(a) => cli::link::reset(a, cli.config.as_deref()),
         Command::DryRun(a) => cli::cell::dry_run_cmd(a, cli.config.as_deref()),
         Command::Pick(a) => cli::cell::pick_cmd(a, cli.config.as_deref()),
         Command::Repeatability(a) => cli::cell::repeatability_cmd(a, cli.config.as_deref()),

@@ -241,11 +241,21 @@ fn lock(c: &Arc<Mutex<SimCell>>) -> std::sync::MutexGuard<'_, SimCell> {
     c.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// Run the dry run; `progress(cycle, report)` is called after each cycle.
+/// What the dry run tells its caller as it goes.
+#[derive(Debug, Clone, Copy)]
+pub enum DryRunProgress<'a> {
+    /// `--calibrate-motors`: motor `index` (of [`crate::arm::MOTORS`]) is
+    /// being measured; `what` names it
+    Calibrating { index: usize, what: &'a str },
+    /// cycle `cycle` (from 1) ended
+    Cycle { cycle: usize, row: &'a CycleRow },
+}
+
+/// Run the dry run; `progress` hears of each motor calibrated and each cycle.
 pub fn dry_run(
     cfg: &CellConfig,
     opts: &DryRunOptions,
-    mut progress: impl FnMut(usize, &CycleRow),
+    mut progress: impl FnMut(DryRunProgress<'_>),
 ) -> Result<DryRunReport, DryRunError> {
     if !(opts.speed.is_finite() && opts.speed > 0.0) {
         return Err(DryRunError::Setting(format!(
@@ -297,6 +307,7 @@ pub fn dry_run(
                 CalibrationPlan::raised(&nominal.cfg),
             )
         };
+        let mut index = 0;
         let cal = super::measure::calibrate_motors(
             &mut driver,
             &mut probe,
@@ -304,7 +315,10 @@ pub fn dry_run(
             &nominal,
             &cfg.home,
             &plan,
-            |_| {},
+            |what| {
+                progress(DryRunProgress::Calibrating { index, what });
+                index += 1;
+            },
         )
         .map_err(failed)?;
         motors = Some(MotorModel::new(cal.apply(&nominal.cfg), cfg.limits));
@@ -408,7 +422,10 @@ pub fn dry_run(
             );
         }
         let row = score(cfg, k + 1, &r, &before);
-        progress(k + 1, &row);
+        progress(DryRunProgress::Cycle {
+            cycle: k + 1,
+            row: &row,
+        });
         rows.push(row);
         // the operator empties the bin at the place spot
         let mut c = lock(&handle.cell);

@@ -7,6 +7,8 @@
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -23,12 +25,13 @@ use pickcell::cell::measure::{
     calibrate_motors, repeatability,
 };
 use pickcell::config::{CellConfig, MOTOR_NAMES, MotorModelConfig};
-use pickcell::link::client::{connect_serial, connect_tty};
+use pickcell::link::client::connect_tty;
 use pickcell::link::clock::SystemClock;
 use pickcell::link::transport::open_serial;
 use pickcell::sim::device::{SimHandle, spawn_pty};
 
 use super::load_config;
+use super::operator::{self, HomeConfirm};
 
 pub type SerialDriver = LinkDriver<serialport::TTYPort, SystemClock>;
 
@@ -44,12 +47,17 @@ pub struct ArmTarget {
     /// Seed of the simulated twin (with --sim)
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Simulated motion runs this many times faster than real time (with --sim)
-    #[arg(long, default_value_t = 20.0)]
+    /// Simulated motion runs this many times faster than real time (with
+    /// --sim; at most 50)
+    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true, value_parser = super::sim_speed)]
     pub speed: f64,
     /// Motor model from `calibrate motors` (default: the config's nominal model)
     #[arg(long, value_name = "FILE")]
     pub motors: Option<PathBuf>,
+    /// The arm stands at its home pose: do not ask before the first move
+    /// (later confirmations, between phases, are still asked at the terminal)
+    #[arg(long)]
+    pub home_confirmed: bool,
 }
 
 /// An open, HELLO'd link; keeps the simulated device alive when there is one.
@@ -57,14 +65,32 @@ pub struct Arm {
     pub driver: SerialDriver,
     pub sim: Option<SimHandle>,
     pub port: String,
+    /// how the operator confirms the home pose (real ports only)
+    confirm: HomeConfirm,
+    /// set by Ctrl-C, which has sent the e-stop byte
+    stopped: Arc<AtomicBool>,
+}
+
+impl Arm {
+    /// Whether Ctrl-C stopped the run (the e-stop byte went out).
+    pub fn interrupted(&self) -> bool {
+        self.stopped.load(Ordering::SeqCst)
+    }
 }
 
 /// Open the device: `--port`, or `--sim`, or the config's serial.port.
-pub fn open_arm(cfg: &CellConfig, t: &ArmTarget) -> Result<Arm> {
+/// `later_homes`: the command asks the operator to re-home between phases.
+/// Everything that needs no device is checked first (speed, whether the
+/// operator can answer); then the port is opened once, Ctrl-C is wired to
+/// the e-stop byte, HELLO, and a device latched in ESTOP or FAULT is refused.
+pub fn open_arm(cfg: &CellConfig, t: &ArmTarget, later_homes: bool) -> Result<Arm> {
+    let confirm = if t.sim {
+        HomeConfirm::Given
+    } else {
+        HomeConfirm::check(t.home_confirmed, later_homes)?
+    };
     let (port, sim) = if t.sim {
-        if !(t.speed.is_finite() && t.speed > 0.0) {
-            bail!("--speed must be a positive number, got {}", t.speed);
-        }
+        super::check_sim_speed(t.speed, "--speed")?;
         let h = spawn_pty(cfg, t.seed, t.speed).context("starting the simulated device")?;
         (h.path.display().to_string(), Some(h))
     } else {
@@ -73,33 +99,46 @@ pub fn open_arm(cfg: &CellConfig, t: &ArmTarget) -> Result<Arm> {
             None,
         )
     };
-    let link = connect_serial(&port, &cfg.serial)?;
+    let tty = open_serial(&port, cfg.serial.baud, 2)?;
+    let stopped = operator::estop_on_ctrl_c(&tty, &port)?;
+    let mut link = connect_tty(tty, &port, &cfg.serial)?;
+    operator::refuse_latched(&mut link)?;
     Ok(Arm {
         driver: LinkDriver::new(link),
         sim,
         port,
+        confirm,
+        stopped,
     })
 }
 
 /// The operator puts the arm at its home pose and confirms. In simulation
-/// the twin is put there by hand, as an operator would; on a real arm the
-/// operator is asked on the terminal.
-pub fn operator_homes(arm: &Arm, cfg: &CellConfig) -> Result<()> {
+/// the twin is put there by hand, as the real command asks a person to; on
+/// a real arm the operator is asked at the terminal (the first time not,
+/// with `--home-confirmed`).
+pub fn operator_homes(arm: &mut Arm, cfg: &CellConfig) -> Result<()> {
     if let Some(h) = &arm.sim {
         let mut cell = h.cell.lock().unwrap_or_else(|p| p.into_inner());
         cell.arm.set_joints(cfg.home);
         return Ok(());
     }
-    ask_home()
+    let first = std::mem::replace(&mut arm.confirm, HomeConfirm::Ask);
+    first.first()
 }
 
-/// Ask the operator at the terminal to put the arm at home.
-fn ask_home() -> Result<()> {
-    print!("put the arm at its home pose and press Enter (Ctrl-C to abort): ");
-    std::io::stdout().flush()?;
-    let mut line = String::new();
-    std::io::stdin().lock().read_line(&mut line)?;
-    Ok(())
+/// After an error of a command that drives the arm: Ctrl-C's e-stop is
+/// reported as what it is (exit 130); other errors pass on.
+fn finish_driving(arm: &Arm, r: Result<ExitCode>) -> Result<ExitCode> {
+    match r {
+        Err(e) if arm.interrupted() => {
+            eprintln!(
+                "pickcell: stopped by Ctrl-C ({e:#}): e-stop sent, motors off; the arm's pose is unknown: `pickcell reset --port {}` and re-home before the next run",
+                arm.port
+            );
+            Ok(ExitCode::from(130))
+        }
+        r => r,
+    }
 }
 
 /// `--localizer`, else the config's `localizer.kind`.
@@ -268,7 +307,10 @@ fn make_probe(
     seed: u64,
 ) -> Result<Box<dyn ArmProbe>> {
     Ok(match (kind, marker) {
-        (ProbeKind::Pose, _) => Box::new(arm.driver.sim_probe()),
+        (ProbeKind::Pose, _) => {
+            operator::refuse_sim_probe_on_real(&arm.driver.link.borrow(), "--probe pose")?;
+            Box::new(arm.driver.sim_probe())
+        }
         (ProbeKind::Operator, _) => Box::new(OperatorProbe),
         (ProbeKind::Marker, Some(m)) => {
             let frames = match m.frames {
@@ -328,13 +370,13 @@ impl TipProbe for OperatorProbe {
 #[derive(Args, Debug)]
 pub struct RepeatabilityArgs {
     /// Target in the table frame, cm (the SIFT paper's: 13,10)
-    #[arg(long, value_name = "X,Y", default_value = "13,10", value_parser = parse_xy)]
+    #[arg(long, value_name = "X,Y", default_value = "13,10", allow_hyphen_values = true, value_parser = parse_xy)]
     pub target: [f64; 2],
     /// Tip height at the target (cm above the table)
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true, value_parser = super::finite)]
     pub z: f64,
     /// How many moves (the SIFT paper: 12)
-    #[arg(long, default_value_t = 12)]
+    #[arg(long, default_value_t = 12, allow_hyphen_values = true, value_parser = super::at_least_one)]
     pub iterations: usize,
     #[command(flatten)]
     pub arm: ArmTarget,
@@ -369,14 +411,34 @@ fn parse_xy(s: &str) -> Result<[f64; 2], String> {
 /// The SIFT paper's Table 3 experiment.
 pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(config)?;
-    if a.iterations == 0 {
-        bail!("--iterations must be at least 1");
+    if let Some(dir) = &a.report {
+        super::check_writable_dir(dir, "--report")?;
     }
     let motors = motor_model(&cfg, a.arm.motors.as_deref())?;
     let kind = probe_kind(&a.arm, a.probe);
+    if kind == ProbeKind::Operator && !std::io::IsTerminal::is_terminal(&std::io::stdin()) {
+        bail!(
+            "--probe operator: the operator types each tip position at a terminal, and standard input is not one; nothing moved"
+        );
+    }
     // the camera and its calibration before the device
     let marker = marker_setup(&cfg, &a.arm, kind, a.camera.as_deref())?;
-    let mut arm = open_arm(&cfg, &a.arm)?;
+    let mut arm = open_arm(&cfg, &a.arm, false)?;
+    let r = run_repeatability(&cfg, &a, &motors, kind, marker, &mut arm);
+    finish_driving(&arm, r)
+}
+
+fn run_repeatability(
+    cfg: &CellConfig,
+    a: &RepeatabilityArgs,
+    motors: &MotorModel,
+    kind: ProbeKind,
+    marker: Option<MarkerSetup>,
+    arm: &mut Arm,
+) -> Result<ExitCode> {
+    let mut probe = make_probe(cfg, arm, kind, marker, a.arm.seed)?;
+    // the test starts from home: the operator puts the arm there
+    operator_homes(arm, cfg)?;
     let spec = RepeatSpec {
         target_cm: a.target,
         z_cm: a.z,
@@ -388,8 +450,7 @@ pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<
             eprintln!("  move {i:>2}/{}: error {e:.3} cm", a.iterations);
         }
     };
-    let mut probe = make_probe(&cfg, &arm, kind, marker, a.arm.seed)?;
-    let r = repeatability(&cfg, &motors, &mut arm.driver, &mut probe, spec, progress)?;
+    let r = repeatability(cfg, motors, &mut arm.driver, &mut probe, spec, progress)?;
     let out = json!({
         "target_cm": r.target_cm,
         "iterations": r.iterations,
@@ -480,7 +541,6 @@ fn check_repeatability(
         Ok(r) => Ok(Some(r)),
         Err(MeasureError::Probe(e)) => {
             eprintln!("pickcell: warning: repeatability {when} calibration not measured: {e}");
-            operator_homes(arm, cfg)?;
             Ok(None)
         }
         Err(e) => Err(e.into()),
@@ -490,6 +550,9 @@ fn check_repeatability(
 /// Measure each joint's rate per direction, start lag and backlash.
 pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(config)?;
+    if a.arm.port.is_none() && !a.arm.sim {
+        bail!("calibrate motors: give --port PATH (a real device) or --sim (the simulated twin)");
+    }
     let kind = probe_kind(&a.arm, a.probe);
     if kind == ProbeKind::Operator {
         bail!(
@@ -509,16 +572,34 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
         z_cm: 1.0,
         iterations: 12,
     };
-    let mut arm = open_arm(&cfg, &a.arm)?;
-    let mut probe = make_probe(&cfg, &arm, kind, marker, a.arm.seed)?;
+    // the operator re-homes between phases only with --check
+    let mut arm = open_arm(&cfg, &a.arm, a.check)?;
+    let r = run_calibrate_motors(&cfg, &a, kind, &nominal, marker, plan, spec, &mut arm);
+    finish_driving(&arm, r)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_calibrate_motors(
+    cfg: &CellConfig,
+    a: &CalibrateMotorsArgs,
+    kind: ProbeKind,
+    nominal: &MotorModel,
+    marker: Option<MarkerSetup>,
+    plan: CalibrationPlan,
+    spec: RepeatSpec,
+    arm: &mut Arm,
+) -> Result<ExitCode> {
+    let mut probe = make_probe(cfg, arm, kind, marker, a.arm.seed)?;
     // every phase starts from an established home pose
+    operator_homes(arm, cfg)?;
     let before = if a.check {
-        check_repeatability(&cfg, &nominal, &mut arm, &mut probe, spec, "before")?
+        let r = check_repeatability(cfg, nominal, arm, &mut probe, spec, "before")?;
+        operator_homes(arm, cfg)?;
+        r
     } else {
         None
     };
     let quiet = a.json;
-    operator_homes(&arm, &cfg)?;
     if !quiet {
         eprintln!(
             "  measured by {}; pulses from (base, shoulder, elbow, wrist deg):",
@@ -535,12 +616,12 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
             );
         }
     }
-    let model = ArmModel::from_config(&cfg);
+    let model = ArmModel::from_config(cfg);
     let cal: MotorCalibration = calibrate_motors(
         &mut arm.driver,
         &mut probe,
         &model,
-        &nominal,
+        nominal,
         &cfg.home,
         &plan,
         |m| {
@@ -565,9 +646,9 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
     );
     std::fs::write(&a.out, text).with_context(|| format!("{}: cannot write", a.out.display()))?;
     let calibrated = MotorModel::new(measured, cfg.limits);
-    operator_homes(&arm, &cfg)?;
     let after = if a.check {
-        check_repeatability(&cfg, &calibrated, &mut arm, &mut probe, spec, "after")?
+        operator_homes(arm, cfg)?;
+        check_repeatability(cfg, &calibrated, arm, &mut probe, spec, "after")?
     } else {
         None
     };
@@ -642,7 +723,7 @@ pub fn calibrate_motors_cmd(a: CalibrateMotorsArgs, config: Option<&Path>) -> Re
 #[derive(Args, Debug)]
 pub struct DryRunArgs {
     /// Pick cycles to run
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, allow_hyphen_values = true, value_parser = super::at_least_one)]
     pub cycles: usize,
     /// Seed of the twin (true arm parameters) and of the scattered objects
     #[arg(long, default_value_t = 1)]
@@ -651,8 +732,9 @@ pub struct DryRunArgs {
     #[arg(long, value_parser = ["sift", "unet"])]
     pub localizer: Option<String>,
     /// Simulated motion runs this many times faster than real time (the
-    /// watchdog and protocol timeouts stay in wall time); reported times are arm time
-    #[arg(long, default_value_t = 10.0)]
+    /// watchdog and protocol timeouts stay in wall time); reported times are
+    /// arm time. At most 50: faster, the results no longer match real time
+    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true, value_parser = super::sim_speed)]
     pub speed: f64,
     /// Move one motor at a time (the baseline for cycle times)
     #[arg(long)]
@@ -662,7 +744,7 @@ pub struct DryRunArgs {
     #[arg(long)]
     pub recalibrate: bool,
     /// Objects scattered on the table at a time
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, allow_hyphen_values = true, value_parser = super::at_least_one)]
     pub objects: usize,
     /// Classes to scatter, comma-separated, or `all` (default: the objects of
     /// the localizer's paper: SIFT's textured boxes, the U-Net's four parts)
@@ -703,11 +785,10 @@ pub struct DryRunArgs {
 /// The whole cell against its digital twin.
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::arm::motion::PlanMode;
-    use pickcell::cell::dryrun::{DryRunOptions, dry_run, write_report};
+    use pickcell::cell::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
     let cfg = load_config(config)?;
-    if a.cycles == 0 {
-        bail!("--cycles must be at least 1");
-    }
+    // the report folder before the run, so that no run's results are lost
+    super::check_writable_dir(&a.report, "--report")?;
     let localizer = localizer_kind(&cfg, a.localizer.as_deref());
     let motors = match &a.motors {
         Some(p) => Some(motor_model(&cfg, Some(p))?),
@@ -761,23 +842,19 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         calibrate_by_marker: a.motor_probe == DryRunProbe::Marker,
     };
     let quiet = a.json;
-    let n = a.cycles;
+    let bars = DryRunBars::new(quiet, a.calibrate_motors, a.cycles);
     let mut ok = 0;
-    let rep = dry_run(&cfg, &opts, |k, row| {
-        if row.outcome == pickcell::cell::state::Outcome::Success {
-            ok += 1;
+    let rep = dry_run(&cfg, &opts, |p| match p {
+        DryRunProgress::Calibrating { index, what } => bars.calibrating(index, what),
+        DryRunProgress::Cycle { cycle, row } => {
+            if row.outcome == pickcell::cell::state::Outcome::Success {
+                ok += 1;
+            }
+            bars.cycle(cycle, row.outcome.as_str(), ok);
         }
-        if !quiet {
-            eprint!(
-                "\rcycle {k}/{n}: {:<20} successes {ok}/{k}   ",
-                row.outcome.as_str()
-            );
-            let _ = std::io::stderr().flush();
-        }
-    })?;
-    if !quiet {
-        eprintln!();
-    }
+    });
+    bars.finish();
+    let rep = rep?;
     let files = write_report(&cfg, &rep, &a.report)?;
     if a.json {
         println!(
@@ -819,12 +896,12 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         );
     }
     println!(
-        "{:>5} {:<20} {:<12} {:>14} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8} {:>8} {:>8} {:>8}",
         "cycle",
         "outcome",
         "object",
         "target cm",
-        "err cm",
+        "locate err",
         "recog ms",
         "pick s",
         "place s",
@@ -833,7 +910,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     for r in &rep.rows {
         let t = &r.timings;
         println!(
-            "{:>5} {:<20} {:<12} {:>14} {:>8} {:>8.0} {:>8.1} {:>8.1} {:>8.1}",
+            "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8.0} {:>8.1} {:>8.1} {:>8.1}",
             r.cycle,
             r.outcome.as_str(),
             r.class.clone().unwrap_or_else(|| "-".into()),
@@ -841,14 +918,22 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
                 .map(|c| format!("({:.1}, {:.1})", c[0], c[1]))
                 .unwrap_or_else(|| "-".into()),
             r.error_cm
-                .map(|e| format!("{e:.2}"))
+                .map(|e| format!("{e:.2} cm"))
                 .unwrap_or_else(|| "-".into()),
             t.recognition_ms,
             t.picking_ms / 1000.0,
             t.placing_ms / 1000.0,
             t.complete_ms / 1000.0
         );
+        if r.outcome != pickcell::cell::state::Outcome::Success
+            && let Some(m) = &r.message
+        {
+            println!("{:>5} why: {m}", "");
+        }
     }
+    println!(
+        "locate err: how far the aim was from where the part truly lay, in the table plane (the localization and calibration error, not the placement's)"
+    );
     println!(
         "{} of {} cycles succeeded ({:.0} %); median cycle {:.1} s (arm time, {} moves), median recognition {:.0} ms ({})",
         rep.successes,
@@ -867,6 +952,65 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The dry run's progress on the terminal: the motor calibration (when
+/// asked for), then the cycles. Hidden with --json and when stderr is not
+/// a terminal.
+struct DryRunBars {
+    calibration: indicatif::ProgressBar,
+    cycles: indicatif::ProgressBar,
+}
+
+impl DryRunBars {
+    fn new(quiet: bool, calibrate: bool, cycles: usize) -> DryRunBars {
+        use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+        let bar = |len: usize, template: &str| {
+            let b = ProgressBar::with_draw_target(Some(len as u64), ProgressDrawTarget::stderr());
+            if let Ok(style) = ProgressStyle::with_template(template) {
+                b.set_style(style.progress_chars("=> "));
+            }
+            if quiet {
+                b.set_draw_target(ProgressDrawTarget::hidden());
+            }
+            b
+        };
+        let calibration = bar(
+            pickcell::arm::MOTORS,
+            "calibrating motors [{bar:20}] {pos}/{len} {msg} ({elapsed})",
+        );
+        if calibrate {
+            calibration.set_message("starting the twin");
+            calibration.enable_steady_tick(std::time::Duration::from_millis(200));
+        } else {
+            calibration.finish_and_clear();
+        }
+        DryRunBars {
+            calibration,
+            cycles: bar(cycles, "cycle {pos}/{len} [{bar:30}] {msg} ({elapsed})"),
+        }
+    }
+
+    fn calibrating(&self, index: usize, what: &str) {
+        self.calibration.set_position(index as u64);
+        self.calibration.set_message(what.to_string());
+    }
+
+    fn cycle(&self, k: usize, outcome: &str, successes: usize) {
+        if !self.calibration.is_finished() {
+            self.calibration.finish();
+        }
+        self.cycles.set_position(k as u64);
+        self.cycles
+            .set_message(format!("{outcome}, successes {successes}/{k}"));
+    }
+
+    fn finish(&self) {
+        if !self.calibration.is_finished() {
+            self.calibration.finish();
+        }
+        self.cycles.finish();
+    }
+}
+
 #[derive(Args, Debug)]
 pub struct PickArgs {
     /// Serial port of the device (default: serial.port of the config)
@@ -878,7 +1022,7 @@ pub struct PickArgs {
     #[arg(long, value_name = "N|PATH")]
     pub camera: Option<String>,
     /// Pick cycles to run
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = super::at_least_one)]
     pub cycles: usize,
     /// Localizer (default: localizer.kind of the config)
     #[arg(long, value_parser = ["sift", "unet"])]
@@ -898,9 +1042,6 @@ pub struct PickArgs {
 /// once (from the signal handler, on its own handle of the port), leaves the
 /// motors off, reports where the cycle stopped and exits non-zero.
 pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
-    use std::sync::Arc;
-    use std::sync::atomic::{AtomicBool, Ordering};
-
     use pickcell::arm::motion::PlanMode;
     use pickcell::cell::cycle::Cycle;
     use pickcell::cell::dryrun::make_localizer;
@@ -909,32 +1050,20 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::vision::calibration::TableMap;
 
     let cfg = load_config(config)?;
-    if a.cycles == 0 {
-        bail!("--cycles must be at least 1");
-    }
+    // Everything that can fail without moving anything comes first: whether
+    // the operator can confirm the home pose, the files, the camera.
+    let confirm = HomeConfirm::check(a.home_confirmed, false)?;
     let motors = motor_model(&cfg, a.motors.as_deref())?;
     let kind = localizer_kind(&cfg, a.localizer.as_deref());
-    // Everything that can fail without moving anything comes first.
     let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?;
     let localizer = make_localizer(&cfg, kind, &map.camera)?;
     let source = open_frames(&cfg, a.camera.as_deref())?;
     let port = a.port.clone().unwrap_or_else(|| cfg.serial.port.clone());
     let tty = open_serial(&port, cfg.serial.baud, 2)?;
     // A second handle on the port for the e-stop byte from the Ctrl-C handler.
-    let mut estop_port = tty
-        .try_clone_native()
-        .with_context(|| format!("{port}: cannot duplicate the port handle"))?;
-    let stopped = Arc::new(AtomicBool::new(false));
-    {
-        let stopped = stopped.clone();
-        ctrlc::set_handler(move || {
-            let _ = estop_port.write_all(&[pickcell::link::protocol::ESTOP_BYTE]);
-            let _ = estop_port.flush();
-            stopped.store(true, Ordering::SeqCst);
-        })
-        .context("installing the Ctrl-C handler")?;
-    }
-    let link = connect_tty(tty, &port, &cfg.serial)?;
+    let stopped = operator::estop_on_ctrl_c(&tty, &port)?;
+    let mut link = connect_tty(tty, &port, &cfg.serial)?;
+    operator::refuse_latched(&mut link)?;
     let eyes = VisionEyes::new(&cfg, source, localizer, map);
     let mut cycle = Cycle::new(&cfg, eyes, LinkDriver::new(link), SystemClock::new());
     cycle.set_motor_model(motors);
@@ -943,9 +1072,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     } else {
         PlanMode::Concurrent
     };
-    if !a.home_confirmed {
-        ask_home()?;
-    }
+    confirm.first()?;
     if stopped.load(Ordering::SeqCst) {
         bail!("{port}: stopped by Ctrl-C before any motion (e-stop sent)");
     }
@@ -974,12 +1101,19 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
                 .map(|m| format!(": {m}"))
                 .unwrap_or_default()
         );
-        if stopped.load(Ordering::SeqCst) || r.outcome == Outcome::EStop {
+        if stopped.load(Ordering::SeqCst) {
             eprintln!(
-                "pickcell: stopped by Ctrl-C in cycle {k} (state {:?}): e-stop sent, motors off; the arm's pose is unknown: RESET the device and re-home before the next run",
+                "pickcell: stopped by Ctrl-C in cycle {k} (state {:?}): e-stop sent, motors off; the arm's pose is unknown: `pickcell reset --port {port}` and re-home before the next run",
                 cycle.state
             );
             return Ok(ExitCode::from(130));
+        }
+        if r.outcome == Outcome::EStop {
+            eprintln!(
+                "pickcell: the device took an emergency stop in cycle {k} (its own e-stop, not this program; state {:?}): motors off; the arm's pose is unknown: check the arm, `pickcell reset --port {port}` and re-home before the next run",
+                cycle.state
+            );
+            return Ok(ExitCode::from(1));
         }
         if r.outcome != Outcome::Success {
             failed = true;

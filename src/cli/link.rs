@@ -1,7 +1,7 @@
-//! `sim-device`, `status` and `jog`: the serial link at the command line.
-//! `sim-device` serves the simulated arm on a pseudo-terminal; `status` and
-//! `jog` talk to any device, simulated or real, for an operator checking
-//! the wiring.
+//! `sim-device`, `status`, `jog` and `reset`: the serial link at the
+//! command line. `sim-device` serves the simulated arm on a pseudo-terminal;
+//! `status`, `jog` and `reset` talk to any device, simulated or real, for an
+//! operator checking the wiring or clearing a latched stop.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -12,11 +12,14 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use pickcell::config::{CellConfig, MOTOR_NAMES};
-use pickcell::link::client::connect_serial;
+use pickcell::link::client::{connect_serial, connect_tty};
 use pickcell::link::clock::{Clock, SystemClock};
+use pickcell::link::protocol::DeviceState;
+use pickcell::link::transport::open_serial;
 use pickcell::sim::device::spawn_pty;
 
 use super::load_config;
+use super::operator;
 
 #[derive(Args, Debug)]
 pub struct SimDeviceArgs {
@@ -24,8 +27,8 @@ pub struct SimDeviceArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Motion runs this many times faster than real time (watchdog and
-    /// protocol timeouts stay in wall time)
-    #[arg(long, default_value_t = 1.0)]
+    /// protocol timeouts stay in wall time; at most 50)
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     speed: f64,
     /// Make PATH a symbolic link to the pty (replacing an old link there)
     #[arg(long, value_name = "PATH")]
@@ -46,9 +49,7 @@ pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
         );
     }
     let cfg = load_config(config)?;
-    if !(a.speed.is_finite() && a.speed > 0.0) {
-        bail!("--speed must be a positive number, got {}", a.speed);
-    }
+    super::check_sim_speed(a.speed, "--speed")?;
     let handle = spawn_pty(&cfg, a.seed, a.speed).context("starting the simulated device")?;
     if let Some(link) = &a.link {
         match std::fs::symlink_metadata(link) {
@@ -160,7 +161,7 @@ pub struct JogArgs {
     ms: Option<i32>,
 }
 
-/// Run one motor for a while.
+/// Run one motor for a while. Ctrl-C sends the e-stop byte at once.
 pub fn jog(a: JogArgs, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(config)?;
     let Some(motor) = MOTOR_NAMES.iter().position(|n| *n == a.joint) else {
@@ -171,15 +172,43 @@ pub fn jog(a: JogArgs, config: Option<&Path>) -> Result<ExitCode> {
         );
     };
     let ms = match (a.ms, a.amount) {
+        (Some(0), _) => bail!("--ms must not be 0"),
         (Some(ms), _) => ms,
         (None, Some(amount)) => jog_ms(&cfg, motor, amount)?,
         (None, None) => bail!("give an amount or --ms"),
     };
-    let mut link = connect(&cfg, a.port.as_deref())?;
+    // the config's limit before the port is opened; the device's own
+    // (HELLO's max_ms) before the MOVE is sent
+    check_jog_ms(
+        ms,
+        cfg.motors.max_move_ms,
+        "motors.max_move_ms of the config",
+    )?;
+    let port = a.port.clone().unwrap_or_else(|| cfg.serial.port.clone());
+    let tty = open_serial(&port, cfg.serial.baud, 2)?;
+    let stopped = operator::estop_on_ctrl_c(&tty, &port)?;
+    let mut link = connect_tty(tty, &port, &cfg.serial)?;
+    let max_ms = link.info().map(|i| i.max_ms).unwrap_or(0);
+    check_jog_ms(ms, max_ms, "the device's max_ms")?;
+    operator::refuse_latched(&mut link)?;
     let mut cmd = [0i32; 5];
     cmd[motor] = ms;
     println!("MOVE {cmd:?} on {}", link.port_name());
-    let out = link.move_and_wait(cmd)?;
+    let out = match link.move_and_wait(cmd) {
+        Err(e) if stopped.load(Ordering::SeqCst) => {
+            eprintln!(
+                "pickcell: stopped by Ctrl-C ({e}): e-stop sent, motors off; clear it with `pickcell reset --port {port}`"
+            );
+            return Ok(ExitCode::from(130));
+        }
+        r => r?,
+    };
+    if stopped.load(Ordering::SeqCst) {
+        eprintln!(
+            "pickcell: stopped by Ctrl-C: e-stop sent, motors off; clear it with `pickcell reset --port {port}`"
+        );
+        return Ok(ExitCode::from(130));
+    }
     println!(
         "DONE {}: {} ran {} ms{}",
         out.why.name(),
@@ -191,6 +220,59 @@ pub fn jog(a: JogArgs, config: Option<&Path>) -> Result<ExitCode> {
             ""
         }
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Refuse a jog longer than `max_ms` (named by `what`) before it is sent.
+fn check_jog_ms(ms: i32, max_ms: u32, what: &str) -> Result<()> {
+    if ms.unsigned_abs() > max_ms {
+        bail!("--ms {ms} is longer than {what} ({max_ms} ms): jog in smaller steps; nothing sent");
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct ResetArgs {
+    /// Serial port of the device (default: serial.port of the config)
+    #[arg(long, value_name = "PATH")]
+    port: Option<String>,
+}
+
+/// Clear a latched ESTOP or FAULT (`RESET`); the motors stay off and the
+/// arm's pose is unknown afterwards.
+pub fn reset(a: ResetArgs, config: Option<&Path>) -> Result<ExitCode> {
+    let cfg = load_config(config)?;
+    let mut link = connect(&cfg, a.port.as_deref())?;
+    let before = link.status()?;
+    let fault = link.fault().map(|f| format!(" ({f})")).unwrap_or_default();
+    let port = link.port_name().to_string();
+    if before.state == DeviceState::Moving {
+        bail!("{port}: the device is running a move; not resetting (stop it first)");
+    }
+    link.reset()?;
+    let after = link.status()?;
+    match before.state {
+        DeviceState::Idle => println!(
+            "{port}: the device was IDLE (nothing latched); RESET sent, it is {} now",
+            after.state.name()
+        ),
+        s => {
+            println!(
+                "{port}: the device was {}{fault}; RESET cleared it and it is {} now, motors off",
+                s.name(),
+                after.state.name()
+            );
+            println!(
+                "the arm's pose is now unknown: put it at its home pose before the next run (pick asks you to confirm it)"
+            );
+        }
+    }
+    if after.state != DeviceState::Idle {
+        bail!(
+            "{port}: the device is still {} after RESET",
+            after.state.name()
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 

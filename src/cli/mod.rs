@@ -5,12 +5,13 @@ pub mod arm;
 pub mod cell;
 pub mod firmware;
 pub mod link;
+pub mod operator;
 pub mod unet;
 pub mod vision;
 
 use std::path::Path;
 
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
 use pickcell::config::CellConfig;
 
 /// Load the cell config named by `--config`, or the embedded default.
@@ -19,4 +20,64 @@ pub fn load_config(path: Option<&Path>) -> Result<CellConfig> {
         Some(p) => CellConfig::load(p)?,
         None => CellConfig::default_cell()?,
     })
+}
+
+/// The fastest the simulated device may run motion against wall time. Above
+/// it, the host's protocol timing (timeouts, heartbeats, the poll interval,
+/// all in wall time) no longer keeps up with the simulated motion and the
+/// results stop matching those at real time (docs/faults.md, "speed").
+pub const MAX_SIM_SPEED: f64 = 50.0;
+
+/// Refuse a simulation speed (`flag`) that is not a number in (0, MAX_SIM_SPEED].
+pub fn check_sim_speed(speed: f64, flag: &str) -> Result<()> {
+    if !(speed.is_finite() && speed > 0.0) {
+        bail!("{flag} must be a positive number, got {speed}");
+    }
+    if speed > MAX_SIM_SPEED {
+        bail!(
+            "{flag} {speed} is faster than the simulation keeps its results at (at most {MAX_SIM_SPEED}): the protocol's timeouts stay in wall time"
+        );
+    }
+    Ok(())
+}
+
+/// Make sure `dir` is a folder that can be written, before the work whose
+/// results go there: creates it, writes and removes a probe file.
+pub fn check_writable_dir(dir: &Path, flag: &str) -> Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("{flag} {}: cannot create the folder", dir.display()))?;
+    let probe = dir.join(".pickcell-write-check");
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("{flag} {}: cannot write in the folder", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// clap parser for a count of at least 1 (cycles, iterations, objects);
+/// with `allow_hyphen_values` a negative one reaches it and gets a reason.
+pub fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<i64>() {
+        Ok(n) if n >= 1 => usize::try_from(n).map_err(|_| format!("{n} is too large")),
+        Ok(n) => Err(format!("must be at least 1, got {n}")),
+        Err(_) => Err(format!("`{s}` is not a whole number")),
+    }
+}
+
+/// clap parser for a simulation speed: a number in (0, MAX_SIM_SPEED].
+pub fn sim_speed(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number"))?;
+    check_sim_speed(v, "the speed").map_err(|e| e.to_string())?;
+    Ok(v)
+}
+
+/// clap parser for a finite number (a length, a height).
+pub fn finite(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("must be a finite number, got {v}")),
+        Err(_) => Err(format!("`{s}` is not a number")),
+    }
 }
