@@ -188,7 +188,8 @@ fn every_vector_decodes_as_written() {
 fn device_lines_encode_back_to_their_bytes() {
     let mut checked = 0;
     for v in vectors().iter().filter(|v| v.kind != "req") {
-        if v.raw.contains(&b'\r') {
+        // '\r's and a leading '\n' (BOOT's) are not encoded back
+        if v.raw.contains(&b'\r') || v.raw.starts_with(b"\n") {
             continue;
         }
         let verb = v.kind.strip_prefix("rsp:").and_then(Verb::from_name);

@@ -13,6 +13,12 @@
  * the host always sees BOOT. --free-run starts the MCU at once and never
  * resets it (its BOOT then goes to nobody).
  *
+ * The emulated EEPROM is kept across every reset (simavr resets no EEPROM,
+ * like the chip), so the latched ESTOP / FAULT the firmware stores there
+ * survives the auto-reset and the AVR watchdog; it lasts as long as this
+ * process (a new harness is a new chip, EEPROM erased).
+ * tests/firmware_sim.rs checks it across an AVR-watchdog reset.
+ *
  * stdout, line buffered: first "PTY <path>" once UART0 is on the pty,
  * then (unless --log FILE is given, which receives them instead) the log:
  *   PIN <cycle> <ns> <name> <level>   a motor or LED pin changed; name is

@@ -194,6 +194,9 @@ pub struct ArmLink<T: Read + Write, C: Clock> {
     last_move: Option<u8>,
     /// seq of the move that was running when STOP was sent
     stop_sent_for: Option<u8>,
+    /// the session ended on a failure of the link (an I/O error, a link
+    /// fault), not on a reset of the device: `motors_off` writes blind
+    link_failed: bool,
     stats: LinkStats,
 }
 
@@ -225,6 +228,7 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             position_known: false,
             last_move: None,
             stop_sent_for: None,
+            link_failed: false,
             stats: LinkStats::default(),
         }
     }
@@ -269,6 +273,7 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
 
     fn io_err(&mut self, source: io::Error) -> LinkError {
         self.info = None;
+        self.link_failed = true;
         self.position_known = false;
         LinkError::Io {
             port: self.port_name.clone(),
@@ -412,6 +417,7 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
                 }
             }
         }
+        self.link_failed = true;
         Err(LinkError::LinkFault {
             port: self.port_name.clone(),
             verb: verb.name(),
@@ -522,6 +528,7 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             watchdog_ms,
         };
         self.info = Some(info.clone());
+        self.link_failed = false;
         // A latch survives resets of the device: ask whether it is latched
         // rather than assume it is not.
         let st = self.status()?;
@@ -689,15 +696,18 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
 
     /// The cell's "motors off": `STOP` in the session; if the link has
     /// failed (an I/O error, a link fault, no session after one), the
-    /// best-effort [`ArmLink::motors_off_best_effort`] instead. Returns the
+    /// best-effort [`ArmLink::motors_off_best_effort`] instead. A session
+    /// ended by a reset of the device (`BOOT`) is not a failed link: the
+    /// reset stopped the motors, and nothing is written blind. Returns the
     /// `STOP`'s error, if any.
     pub fn motors_off(&mut self) -> Result<(), LinkError> {
         match self.stop() {
-            Err(
-                e @ (LinkError::Io { .. }
-                | LinkError::LinkFault { .. }
-                | LinkError::NotConnected { .. }),
-            ) => {
+            Err(e @ (LinkError::Io { .. } | LinkError::LinkFault { .. })) => {
+                warn!(port = %self.port_name, error = %e, "STOP failed: writing STOP and the e-stop byte blind");
+                self.motors_off_best_effort();
+                Err(e)
+            }
+            Err(e @ LinkError::NotConnected { .. }) if self.link_failed => {
                 warn!(port = %self.port_name, error = %e, "STOP failed: writing STOP and the e-stop byte blind");
                 self.motors_off_best_effort();
                 Err(e)
@@ -751,6 +761,7 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
                 }
             }
         }
+        self.link_failed = true;
         Err(LinkError::LinkFault {
             port: self.port_name.clone(),
             verb: "ESTOP",

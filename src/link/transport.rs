@@ -42,24 +42,22 @@ pub enum TransportError {
     Pty { reason: String },
 }
 
-/// Is `path` a terminal? (Opens it non-blocking, asks, closes.)
-fn is_tty(path: &Path) -> io::Result<bool> {
-    use std::os::fd::AsRawFd;
-    use std::os::unix::fs::OpenOptionsExt;
-    let f = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
-        .open(path)?;
-    // SAFETY: isatty only inspects the open descriptor we own.
-    Ok(unsafe { libc::isatty(f.as_raw_fd()) } == 1)
-}
-
 /// Open a serial port exclusively (TIOCEXCL and an exclusive `flock`), 8N1
 /// at `baud`, with reads that wait at most `read_timeout_ms`.
+///
+/// The port is opened once: every open of an Arduino Uno's port pulses DTR
+/// and resets the board, so a second open (e.g. to ask whether it is a
+/// terminal first) would reset it twice.
 pub fn open_serial(port: &str, baud: u32, read_timeout_ms: u64) -> Result<TTYPort, TransportError> {
+    use std::os::fd::{AsRawFd, FromRawFd, IntoRawFd};
+    use std::os::unix::fs::OpenOptionsExt;
     let p = Path::new(port);
     let owned = || port.to_string();
+    let open_err = |e: &dyn std::fmt::Display| TransportError::Open {
+        port: owned(),
+        reason: e.to_string(),
+    };
+    // stat, which does not open it
     match std::fs::metadata(p) {
         Err(e) if e.kind() == io::ErrorKind::NotFound => {
             return Err(TransportError::Missing { port: owned() });
@@ -67,12 +65,7 @@ pub fn open_serial(port: &str, baud: u32, read_timeout_ms: u64) -> Result<TTYPor
         Err(e) if e.kind() == io::ErrorKind::PermissionDenied => {
             return Err(TransportError::Permission { port: owned() });
         }
-        Err(e) => {
-            return Err(TransportError::Open {
-                port: owned(),
-                reason: e.to_string(),
-            });
-        }
+        Err(e) => return Err(open_err(&e)),
         Ok(m) => {
             use std::os::unix::fs::FileTypeExt;
             if !m.file_type().is_char_device() {
@@ -80,41 +73,67 @@ pub fn open_serial(port: &str, baud: u32, read_timeout_ms: u64) -> Result<TTYPor
             }
         }
     }
-    match is_tty(p) {
-        Ok(true) => {}
-        Ok(false) => return Err(TransportError::NotATty { port: owned() }),
-        Err(e) if e.kind() == io::ErrorKind::PermissionDenied => {
-            return Err(TransportError::Permission { port: owned() });
+    // the one open
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
+        .open(p)
+        .map_err(|e| match e.kind() {
+            io::ErrorKind::NotFound => TransportError::Missing { port: owned() },
+            io::ErrorKind::PermissionDenied => TransportError::Permission { port: owned() },
+            _ if e.raw_os_error() == Some(libc::EBUSY) => TransportError::Busy { port: owned() },
+            _ => open_err(&e),
+        })?;
+    let fd = file.as_raw_fd();
+    // SAFETY: isatty, ioctl, flock, tcgetattr / tcsetattr and fcntl only
+    // act on the descriptor `file` owns; termios is initialised by tcgetattr.
+    unsafe {
+        if libc::isatty(fd) != 1 {
+            return Err(TransportError::NotATty { port: owned() });
         }
-        Err(e) if e.raw_os_error() == Some(libc::EBUSY) => {
-            return Err(TransportError::Busy { port: owned() });
+        // exclusive: further opens fail (EBUSY; root passes, the flock not)
+        if libc::ioctl(fd, libc::TIOCEXCL) != 0 {
+            return Err(open_err(&io::Error::last_os_error()));
         }
-        Err(e) => {
-            return Err(TransportError::Open {
-                port: owned(),
-                reason: e.to_string(),
+        if libc::flock(fd, libc::LOCK_EX | libc::LOCK_NB) != 0 {
+            let e = io::Error::last_os_error();
+            return Err(if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
+                TransportError::Busy { port: owned() }
+            } else {
+                open_err(&e)
             });
         }
+        // raw, receiver on, modem lines ignored (as serialport's open does)
+        let mut t = std::mem::MaybeUninit::<libc::termios>::uninit();
+        if libc::tcgetattr(fd, t.as_mut_ptr()) != 0 {
+            return Err(open_err(&io::Error::last_os_error()));
+        }
+        let mut t = t.assume_init();
+        t.c_cflag |= libc::CREAD | libc::CLOCAL;
+        libc::cfmakeraw(&mut t);
+        if libc::tcsetattr(fd, libc::TCSANOW, &t) != 0 {
+            return Err(open_err(&io::Error::last_os_error()));
+        }
+        // blocking from here on; reads wait through poll with the timeout
+        if libc::fcntl(fd, libc::F_SETFL, 0) != 0 {
+            return Err(open_err(&io::Error::last_os_error()));
+        }
     }
-    let builder = serialport::new(port, baud)
-        .data_bits(serialport::DataBits::Eight)
-        .parity(serialport::Parity::None)
-        .stop_bits(serialport::StopBits::One)
-        .flow_control(serialport::FlowControl::None)
-        .timeout(Duration::from_millis(read_timeout_ms.max(1)));
-    TTYPort::open(&builder).map_err(|e| match e.kind() {
-        serialport::ErrorKind::NoDevice => TransportError::Busy { port: owned() },
-        serialport::ErrorKind::Io(io::ErrorKind::NotFound) => {
-            TransportError::Missing { port: owned() }
-        }
-        serialport::ErrorKind::Io(io::ErrorKind::PermissionDenied) => {
-            TransportError::Permission { port: owned() }
-        }
-        _ => TransportError::Open {
-            port: owned(),
-            reason: e.to_string(),
-        },
-    })
+    // SAFETY: the descriptor is open, a terminal, and handed over whole.
+    let mut tty = unsafe { TTYPort::from_raw_fd(file.into_raw_fd()) };
+    tty.set_baud_rate(baud).map_err(|e| open_err(&e))?;
+    tty.set_data_bits(serialport::DataBits::Eight)
+        .map_err(|e| open_err(&e))?;
+    tty.set_parity(serialport::Parity::None)
+        .map_err(|e| open_err(&e))?;
+    tty.set_stop_bits(serialport::StopBits::One)
+        .map_err(|e| open_err(&e))?;
+    tty.set_flow_control(serialport::FlowControl::None)
+        .map_err(|e| open_err(&e))?;
+    tty.set_timeout(Duration::from_millis(read_timeout_ms.max(1)))
+        .map_err(|e| open_err(&e))?;
+    Ok(tty)
 }
 
 /// A pseudo-terminal pair: the device side (`master`), the side a host opens
@@ -597,6 +616,73 @@ mod tests {
         let e = open_serial("/dev/null", 115200, 5).unwrap_err();
         assert!(matches!(e, TransportError::NotATty { .. }), "{e}");
         assert!(e.to_string().contains("/dev/null"));
+    }
+
+    /// Opens of `path` while `f` runs, counted with inotify. Closes are
+    /// watched too: inotify merges an event into an identical one still
+    /// unread, so two opens in a row would read as one.
+    fn opens_during<R>(path: &Path, f: impl FnOnce() -> R) -> (usize, R) {
+        use std::os::unix::ffi::OsStrExt;
+        // SAFETY: plain inotify calls on a descriptor this function owns;
+        // events are read unaligned from a byte buffer.
+        unsafe {
+            let ino = libc::inotify_init1(libc::IN_NONBLOCK | libc::IN_CLOEXEC);
+            assert!(ino >= 0, "inotify_init1");
+            let c = std::ffi::CString::new(path.as_os_str().as_bytes()).unwrap();
+            let mask = libc::IN_OPEN | libc::IN_CLOSE_WRITE | libc::IN_CLOSE_NOWRITE;
+            assert!(libc::inotify_add_watch(ino, c.as_ptr(), mask) >= 0);
+            let r = f();
+            let mut opens = 0;
+            let mut buf = [0u8; 4096];
+            loop {
+                let n = libc::read(ino, buf.as_mut_ptr().cast(), buf.len());
+                if n <= 0 {
+                    break;
+                }
+                let mut off = 0;
+                while off < n as usize {
+                    let ev: libc::inotify_event =
+                        std::ptr::read_unaligned(buf.as_ptr().add(off).cast());
+                    if ev.mask & libc::IN_OPEN != 0 {
+                        opens += 1;
+                    }
+                    off += std::mem::size_of::<libc::inotify_event>() + ev.len as usize;
+                }
+            }
+            libc::close(ino);
+            (opens, r)
+        }
+    }
+
+    /// Every open of an Arduino Uno's port pulses DTR and resets the board:
+    /// `open_serial` opens the port once.
+    #[test]
+    fn open_serial_opens_the_port_once() {
+        let pair = pty_pair().unwrap();
+        let p = pair.path.to_str().unwrap().to_string();
+        let (opens, port) = opens_during(&pair.path, || open_serial(&p, 115200, 5));
+        let mut port = port.unwrap();
+        assert_eq!(opens, 1, "{p} was opened {opens} times");
+        // and it is the serial port it should be: raw, 8N1, exclusive
+        assert_eq!(port.baud_rate().unwrap(), 115200);
+        assert_eq!(port.data_bits().unwrap(), serialport::DataBits::Eight);
+        assert_eq!(port.parity().unwrap(), serialport::Parity::None);
+        assert_eq!(port.stop_bits().unwrap(), serialport::StopBits::One);
+        assert_eq!(port.timeout(), Duration::from_millis(5));
+        let mut master = pair.master;
+        master.write_all(b"a\r\n\x18").unwrap();
+        master.flush().unwrap();
+        let mut got = Vec::new();
+        let mut buf = [0u8; 16];
+        for _ in 0..50 {
+            match port.read(&mut buf) {
+                Ok(n) => got.extend_from_slice(&buf[..n]),
+                Err(_) if got.len() >= 4 => break,
+                Err(_) => {}
+            }
+        }
+        assert_eq!(got, b"a\r\n\x18", "not a raw port");
+        port.write_all(b"\n").unwrap();
     }
 
     #[test]
