@@ -436,3 +436,54 @@ fn a_camera_lost_at_the_marker_look_homes_and_ends_the_cycle() {
     let moves = log.borrow().moves.clone();
     assert!(!moves.is_empty());
 }
+
+/// Regression (issue 15, `--speed` above about 100 spoiled the dry run):
+/// the speed factor scales the motors' run time only, never the host's work
+/// between moves, so a cycle's arm time is the same at every speed.
+#[test]
+fn arm_time_does_not_scale_the_hosts_work_with_the_speed_factor() {
+    let c = cfg();
+    let run = |speed: f64| {
+        let a = sighting(&c, 0, 13.0, 10.0, 5.0);
+        let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
+        let (mut cy, log) = make(
+            vec![look(vec![a.clone()]), look(vec![]), look(vec![placed])],
+            None,
+        );
+        cy.speed = speed;
+        cy.confirm_home();
+        let r = cy.run_cycle();
+        assert_eq!(r.outcome, Outcome::Success, "{:?}", r.message);
+        let motors: f64 = log
+            .borrow()
+            .moves
+            .iter()
+            .map(|m| {
+                m.iter()
+                    .map(|v| f64::from(v.unsigned_abs()))
+                    .fold(0.0, f64::max)
+            })
+            .sum();
+        (r.timings, motors)
+    };
+    let (slow, motors) = run(1.0);
+    let (fast, motors_fast) = run(100.0);
+    assert_eq!(motors, motors_fast, "the same moves at both speeds");
+    // every clock reading of this fake host takes 10 ms: the motion phases
+    // hold the motors' time and little more
+    assert!(slow.pick_and_place_ms >= motors, "{slow:?} vs {motors}");
+    for t in [slow, fast] {
+        assert!(
+            (t.complete_ms - slow.complete_ms).abs() <= 0.01 * slow.complete_ms,
+            "complete {} ms at speed 100 against {} ms at speed 1",
+            fast.complete_ms,
+            slow.complete_ms
+        );
+        assert!(
+            (t.picking_ms - slow.picking_ms).abs() <= 0.01 * slow.picking_ms,
+            "picking {} ms at speed 100 against {} ms at speed 1",
+            fast.picking_ms,
+            slow.picking_ms
+        );
+    }
+}

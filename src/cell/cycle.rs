@@ -109,8 +109,10 @@ pub trait ArmDriver {
 }
 
 /// Phase times of one cycle (ms), as the SIFT paper's Table 2 columns.
-/// Motion phases are in arm time: wall time multiplied by the simulator's
-/// speed factor (1 on real hardware).
+/// Motion phases are in arm time: the motors' own run time as the device
+/// reported it, plus the host's and the link's time at the wall clock (on
+/// real hardware, where the speed factor is 1, that is the wall time). The
+/// simulator's speed factor scales only the motors, never the host's work.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct CycleTimings {
     /// localization: descriptor (or network) time of the first look
@@ -128,8 +130,11 @@ pub struct CycleTimings {
     /// the whole cycle, looks, motions and confirmations included (motions
     /// in arm time)
     pub complete_ms: f64,
-    /// wall time of all motions (homing included), for converting to arm time
+    /// wall time spent in MOVEs (homing included)
     pub motion_wall_ms: f64,
+    /// the same MOVEs in arm time: the longest motor's reported run time,
+    /// plus the wall time around it (link, heartbeat)
+    pub motion_arm_ms: f64,
 }
 
 /// The result of one cycle.
@@ -384,7 +389,8 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             r
         });
         if r.timings.complete_ms == 0.0 {
-            r.timings.complete_ms = self.now() - t0 + r.timings.motion_wall_ms * (self.speed - 1.0);
+            r.timings.complete_ms =
+                self.now() - t0 + r.timings.motion_arm_ms - r.timings.motion_wall_ms;
         }
         r
     }
@@ -406,10 +412,6 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             }
         }
         reports
-    }
-
-    fn arm_ms(&self, wall_ms: f64) -> f64 {
-        wall_ms * self.speed
     }
 
     /// Carry out one action; may queue the next event.
@@ -508,10 +510,13 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             Action::PlanChosen => self.plan_chosen(),
             Action::Execute(m) => {
                 let t = self.now();
+                let before = self.report.timings;
                 let r = self.execute(m);
                 let wall = self.now() - t;
-                self.report.timings.motion_wall_ms += wall;
-                let dt = self.arm_ms(wall);
+                let after = self.report.timings;
+                // looks and planning at the wall clock, moves in arm time
+                let dt = wall - (after.motion_wall_ms - before.motion_wall_ms)
+                    + (after.motion_arm_ms - before.motion_arm_ms);
                 match m {
                     Motion::Pick => self.report.timings.picking_ms += dt,
                     Motion::Place => self.report.timings.placing_ms += dt,
@@ -551,7 +556,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 r.rate_factor = self.rate_factor;
                 r.timings.pick_and_place_ms = r.timings.picking_ms + r.timings.placing_ms;
                 r.timings.complete_ms =
-                    self.now() - cycle_t0 + r.timings.motion_wall_ms * (self.speed - 1.0);
+                    self.now() - cycle_t0 + r.timings.motion_arm_ms - r.timings.motion_wall_ms;
                 return Some(r);
             }
         }
@@ -724,6 +729,24 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
     /// Execute a motion; on failure returns the event for the machine. A
     /// pick stops at its approach to correct it with the gripper marker,
     /// then runs the rest of the (corrected) plan.
+    /// Count one MOVE's time: `wall` ms at the wall clock, in which the
+    /// motors ran `ran` (as the device reported; `None` when the move
+    /// failed, and its wall time is scaled by the speed factor instead).
+    fn count_move_time(&mut self, wall: f64, ran: Option<&MotorCommand>) {
+        let arm = match ran {
+            Some(ran) => {
+                let motors = ran
+                    .iter()
+                    .map(|m| f64::from(m.unsigned_abs()))
+                    .fold(0.0, f64::max);
+                (wall - motors / self.speed).max(0.0) + motors
+            }
+            None => wall * self.speed,
+        };
+        self.report.timings.motion_wall_ms += wall;
+        self.report.timings.motion_arm_ms += arm;
+    }
+
     fn execute(&mut self, m: Motion) -> Result<(), Event> {
         let Some(points) = self.waypoints(m) else {
             self.report.message = Some(format!("{m:?}: nothing planned"));
@@ -795,7 +818,10 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         let mut cur = pose;
         for cmd in &plan.moves {
             self.report.moves += 1;
-            match self.driver.run_move(cmd) {
+            let t = self.now();
+            let result = self.driver.run_move(cmd);
+            self.count_move_time(self.now() - t, result.as_ref().ok());
+            match result {
                 Ok(ran) => {
                     cur = self.tracker.apply(&cur, &ran);
                     self.pose = Some(cur);

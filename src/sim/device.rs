@@ -36,6 +36,11 @@ use crate::link::transport::{TransportError, pty_pair};
 use crate::sim::arm::{SimArm, SimCell};
 use crate::sim::world::{ScatterOptions, World};
 
+/// The twin integrates motion in steps of at most this much motion time
+/// (ms), so that its physics does not depend on `speed` or on the thread's
+/// wake-ups.
+pub const PHYSICS_STEP_MS: f64 = 2.0;
+
 /// Firmware version the simulator reports.
 pub const SIM_FW_VERSION: &str = "sim-0.1.0";
 
@@ -220,15 +225,27 @@ impl SimDevice {
         let to_m = from_m + (to - self.now_ms) * self.cfg.speed;
         mv.elapsed_ms = to_m;
         let cmd = mv.cmd;
+        let longest = cmd
+            .iter()
+            .map(|m| f64::from(m.unsigned_abs()))
+            .fold(0.0, f64::max);
         let mut cell = lock(&self.cell);
         let SimCell { arm, world } = &mut *cell;
-        for (i, &m) in cmd.iter().enumerate() {
-            let len = f64::from(m.unsigned_abs());
-            let a = from_m.min(len);
-            let b = to_m.min(len);
-            if b > a {
-                arm.drive(world, i, m.signum() as i8, a, b);
+        // The joints move together in steps of at most PHYSICS_STEP_MS of
+        // motion, whatever the speed and however late the thread woke, so
+        // contacts and stalls come out the same at every speed.
+        let mut t = from_m.min(longest);
+        let end = to_m.min(longest);
+        while t < end {
+            let next = (t + PHYSICS_STEP_MS).min(end);
+            for (i, &m) in cmd.iter().enumerate() {
+                let len = f64::from(m.unsigned_abs());
+                let (a, b) = (t.min(len), next.min(len));
+                if b > a {
+                    arm.drive(world, i, m.signum() as i8, a, b);
+                }
             }
+            t = next;
         }
         drop(cell);
         self.now_ms = to;
