@@ -48,7 +48,7 @@ pub struct ArmTarget {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Simulated motion runs this many times faster than real time (with
-    /// --sim; at most 50)
+    /// --sim; at most 100)
     #[arg(long, default_value_t = 20.0, allow_hyphen_values = true, value_parser = super::sim_speed)]
     pub speed: f64,
     /// Motor model from `calibrate motors` (default: the config's nominal model)
@@ -733,7 +733,7 @@ pub struct DryRunArgs {
     pub localizer: Option<String>,
     /// Simulated motion runs this many times faster than real time (the
     /// watchdog and protocol timeouts stay in wall time); reported times are
-    /// arm time. At most 50: faster, the results no longer match real time
+    /// arm time. At most 100 (docs/faults.md, "Simulation speed")
     #[arg(long, default_value_t = 10.0, allow_hyphen_values = true, value_parser = super::sim_speed)]
     pub speed: f64,
     /// Move one motor at a time (the baseline for cycle times)

@@ -27,7 +27,7 @@ pub struct SimDeviceArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Motion runs this many times faster than real time (watchdog and
-    /// protocol timeouts stay in wall time; at most 50)
+    /// protocol timeouts stay in wall time; at most 100)
     #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     speed: f64,
     /// Make PATH a symbolic link to the pty (replacing an old link there)

@@ -22,11 +22,13 @@ pub fn load_config(path: Option<&Path>) -> Result<CellConfig> {
     })
 }
 
-/// The fastest the simulated device may run motion against wall time. Above
-/// it, the host's protocol timing (timeouts, heartbeats, the poll interval,
-/// all in wall time) no longer keeps up with the simulated motion and the
-/// results stop matching those at real time (docs/faults.md, "speed").
-pub const MAX_SIM_SPEED: f64 = 50.0;
+/// The fastest the simulated device may run motion against wall time. The
+/// twin's physics and the cycle's arm time do not depend on the speed (equal
+/// results from 1 to 10^6, docs/faults.md "Simulation speed"), but no run is
+/// faster above about 20 (the host's work bounds it), and the device thread
+/// wakes every 2 ms of wall time, so a STOP or an e-stop lands up to
+/// 2 ms x speed later in motion time: 0.2 s at 100.
+pub const MAX_SIM_SPEED: f64 = 100.0;
 
 /// Refuse a simulation speed (`flag`) that is not a number in (0, MAX_SIM_SPEED].
 pub fn check_sim_speed(speed: f64, flag: &str) -> Result<()> {
@@ -35,7 +37,7 @@ pub fn check_sim_speed(speed: f64, flag: &str) -> Result<()> {
     }
     if speed > MAX_SIM_SPEED {
         bail!(
-            "{flag} {speed} is faster than the simulation keeps its results at (at most {MAX_SIM_SPEED}): the protocol's timeouts stay in wall time"
+            "{flag} {speed} is more than the simulation allows (at most {MAX_SIM_SPEED}): above it a STOP lands too late in motion time, and no run is faster"
         );
     }
     Ok(())

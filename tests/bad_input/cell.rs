@@ -182,13 +182,13 @@ pub fn cases() -> Vec<Case> {
             "dry-run at speed 1000",
             &["dry-run", "--speed", "1000"],
             2,
-            "at most 50",
+            "at most 100",
         ),
         Case::new(
             "dry-run at speed 1e9",
             &["dry-run", "--speed", "1e9"],
             2,
-            "at most 50",
+            "at most 100",
         ),
         Case::new(
             "dry-run with no objects",
@@ -311,7 +311,7 @@ pub fn cases() -> Vec<Case> {
             "repeatability --sim at speed 500",
             &["repeatability", "--sim", "--speed", "500"],
             2,
-            "at most 50",
+            "at most 100",
         ),
         Case::new(
             "repeatability --port and --sim together",

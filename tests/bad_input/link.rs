@@ -145,7 +145,7 @@ pub fn cases() -> Vec<Case> {
             "sim-device at speed 1000",
             &["sim-device", "--speed", "1000"],
             1,
-            "at most 50",
+            "at most 100",
         ),
         Case::new(
             "sim-device at a negative speed",
