@@ -297,7 +297,7 @@ pub fn calibrate_camera(
 fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, VisionError> {
     let text = std::fs::read_to_string(path).map_err(|e| VisionError::Calibration {
         file: path.to_path_buf(),
-        key: "-".into(),
+        key: String::new(),
         reason: format!("cannot read: {e} (make it with `pickcell calibrate`)"),
     })?;
     let de = toml::Deserializer::new(&text);
@@ -311,13 +311,13 @@ fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, VisionErr
 fn write_toml<T: Serialize>(path: &Path, header: &str, value: &T) -> Result<(), VisionError> {
     let body = toml::to_string_pretty(value).map_err(|e| VisionError::Calibration {
         file: path.to_path_buf(),
-        key: "-".into(),
+        key: String::new(),
         reason: e.to_string(),
     })?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| VisionError::Calibration {
             file: path.to_path_buf(),
-            key: "-".into(),
+            key: String::new(),
             reason: format!("cannot create folder: {e}"),
         })?;
     }
@@ -330,7 +330,7 @@ fn write_toml<T: Serialize>(path: &Path, header: &str, value: &T) -> Result<(), 
     text.push_str(&body);
     std::fs::write(path, text).map_err(|e| VisionError::Calibration {
         file: path.to_path_buf(),
-        key: "-".into(),
+        key: String::new(),
         reason: format!("cannot write: {e}"),
     })
 }
@@ -452,7 +452,7 @@ pub struct MarkedPoint {
 pub fn read_points(path: &Path) -> Result<Vec<MarkedPoint>, VisionError> {
     let text = std::fs::read_to_string(path).map_err(|e| VisionError::Calibration {
         file: path.to_path_buf(),
-        key: "-".into(),
+        key: String::new(),
         reason: format!("cannot read: {e}"),
     })?;
     let mut out = Vec::new();

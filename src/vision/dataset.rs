@@ -29,9 +29,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::CellConfig;
 use crate::sim::camera::{SimCamera, Surface};
 use crate::sim::world::{ScatterOptions, World};
-use crate::vision::Frame;
 use crate::vision::targets::{ChwImage, TargetCase, TargetObject, TargetSpec, render_target};
 use crate::vision::unet::{ChannelOrder, resample_to_chw};
+use crate::vision::{Frame, VisionError};
 
 /// The `format` value of a dataset index.
 pub const DATASET_FORMAT: &str = "pickcell-unet-dataset/1";
@@ -220,12 +220,13 @@ impl Dataset {
     /// Read frame `entry`'s image as 8-bit RGB.
     pub fn image(&self, entry: &FrameEntry) -> Result<image::RgbImage, DatasetError> {
         let path = self.dir.join(&entry.image);
-        Ok(image::open(&path)
-            .map_err(|e| DatasetError::Image {
+        crate::vision::source::read_rgb(&path).map_err(|e| match e {
+            VisionError::Image { path, reason } => DatasetError::Image { path, reason },
+            other => DatasetError::Image {
                 path: path.clone(),
-                reason: e.to_string(),
-            })?
-            .to_rgb8())
+                reason: other.to_string(),
+            },
+        })
     }
 
     /// Render the target images of `case` for every frame into

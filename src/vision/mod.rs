@@ -21,6 +21,7 @@ pub mod dataset;
 pub mod draw;
 pub mod eval;
 pub mod marker;
+pub mod picture;
 pub mod refine;
 pub mod sift;
 pub mod source;
@@ -48,8 +49,9 @@ pub enum VisionError {
     /// A frame is not what a localizer needs (type, size).
     #[error("bad frame: {reason}")]
     BadFrame { reason: String },
-    /// A calibration file is missing, unreadable or inconsistent.
-    #[error("{file}: {key}: {reason}")]
+    /// A calibration file is missing, unreadable or inconsistent (`key`
+    /// empty: the file as a whole).
+    #[error("{}: {}{reason}", .file.display(), key_prefix(.key))]
     Calibration {
         file: PathBuf,
         key: String,
@@ -81,6 +83,14 @@ pub enum VisionError {
     /// An OpenCV call failed.
     #[error("OpenCV {op}: {reason}")]
     OpenCv { op: String, reason: String },
+}
+
+/// `key: ` for an error about one key, nothing for one about the whole file.
+fn key_prefix(key: &str) -> String {
+    match key.trim() {
+        "" | "-" | "." => String::new(),
+        k => format!("{k}: "),
+    }
 }
 
 impl VisionError {

@@ -733,8 +733,8 @@ pub fn read_snapshot_axis(snapshot: &Path) -> Result<Option<f64>, VisionError> {
         key: key.into(),
         reason,
     };
-    let text = std::fs::read_to_string(&file).map_err(|e| bad("-", format!("cannot read: {e}")))?;
-    let a: AxisFile = toml::from_str(&text).map_err(|e| bad("-", e.message().to_string()))?;
+    let text = std::fs::read_to_string(&file).map_err(|e| bad("", format!("cannot read: {e}")))?;
+    let a: AxisFile = toml::from_str(&text).map_err(|e| bad("", e.message().to_string()))?;
     if !a.axis_deg.is_finite() || a.axis_deg.abs() > 180.0 {
         return Err(bad(
             "axis_deg",
@@ -754,7 +754,7 @@ pub fn write_snapshot_axis(
     let file = snapshot_axis_file(snapshot);
     let err = |e: std::io::Error| VisionError::Calibration {
         file: file.clone(),
-        key: "-".into(),
+        key: String::new(),
         reason: format!("cannot write: {e}"),
     };
     match axis_deg {
@@ -801,7 +801,8 @@ pub fn snapshot_axis_deg(
 pub fn snapshot_from_rect(image: &Mat, rect: [i32; 4]) -> Result<Mat, VisionError> {
     let cv = VisionError::cv;
     let [x, y, w, h] = rect;
-    if x < 0 || y < 0 || w <= 0 || h <= 0 || x + w > image.cols() || y + h > image.rows() {
+    let past = |a: i32, b: i32, n: i32| i64::from(a) + i64::from(b) > i64::from(n);
+    if x < 0 || y < 0 || w <= 0 || h <= 0 || past(x, w, image.cols()) || past(y, h, image.rows()) {
         return Err(VisionError::Setting {
             key: "--rect".into(),
             reason: format!(

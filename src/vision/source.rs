@@ -10,20 +10,18 @@ use opencv::imgcodecs;
 use opencv::prelude::*;
 use opencv::videoio;
 
+use super::picture::check_picture;
 use super::{Frame, FrameSource, VisionError};
 
 /// Image file extensions read by [`ImageFiles`] from a directory.
 pub const IMAGE_EXTENSIONS: [&str; 7] = ["png", "jpg", "jpeg", "bmp", "tif", "tiff", "ppm"];
 
 /// Read one image file as BGR `CV_8UC3` (grey images are converted).
+/// Pictures over the size limit are refused from their header, before
+/// decoding ([`check_picture`]).
 pub fn read_bgr(path: &Path) -> Result<Mat, VisionError> {
     let name = path.to_string_lossy();
-    if !path.is_file() {
-        return Err(VisionError::Image {
-            path: path.to_path_buf(),
-            reason: "no such file".into(),
-        });
-    }
+    check_picture(path)?;
     let m = imgcodecs::imread(&name, imgcodecs::IMREAD_COLOR).map_err(|e| VisionError::Image {
         path: path.to_path_buf(),
         reason: e.message,
@@ -35,6 +33,26 @@ pub fn read_bgr(path: &Path) -> Result<Mat, VisionError> {
         });
     }
     Ok(m)
+}
+
+/// Read one image file as 8-bit RGB with the `image` crate, after the same
+/// size guard as [`read_bgr`].
+pub fn read_rgb(path: &Path) -> Result<image::RgbImage, VisionError> {
+    check_picture(path)?;
+    Ok(image::open(path)
+        .map_err(|e| VisionError::Image {
+            path: path.to_path_buf(),
+            reason: image_reason(&e),
+        })?
+        .to_rgb8())
+}
+
+/// An `image` error as one line (the OS reason of an I/O error, not its Debug form).
+pub fn image_reason(e: &image::ImageError) -> String {
+    match e {
+        image::ImageError::IoError(io) => io.to_string(),
+        other => other.to_string(),
+    }
 }
 
 /// Write an image (format from the extension).

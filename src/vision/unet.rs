@@ -255,6 +255,11 @@ impl UnetOptions {
     }
 }
 
+/// What to do about a missing or unloadable ONNX Runtime library.
+const ORT_HINT: &str = "install it with scripts/setup.sh (or scripts/fetch-onnxruntime.sh), \
+    or name a libonnxruntime.so in the cell file's `localizer.onnxruntime` \
+    or in the ORT_DYLIB_PATH environment variable (which wins when set)";
+
 /// The process's one ONNX Runtime environment (ONNX Runtime allows one).
 static ENVIRONMENT: Mutex<Option<Environment>> = Mutex::new(None);
 
@@ -271,15 +276,13 @@ fn environment(lib: &Path, setting: &str) -> Result<Environment, VisionError> {
         return Ok(env.clone());
     }
     if !lib.is_file() {
-        return Err(lib_err(
-            "ONNX Runtime library not found; run scripts/fetch-onnxruntime.sh (or make setup), \
-             or point the setting at libonnxruntime.so"
-                .into(),
-        ));
+        return Err(lib_err(format!(
+            "ONNX Runtime library not found; {ORT_HINT}"
+        )));
     }
-    let abs = std::fs::canonicalize(lib).map_err(|e| lib_err(e.to_string()))?;
+    let abs = std::fs::canonicalize(lib).map_err(|e| lib_err(format!("{e}; {ORT_HINT}")))?;
     let env = ort::init_from(&abs)
-        .map_err(|e| lib_err(e.to_string()))?
+        .map_err(|e| lib_err(format!("cannot load it: {e}; {ORT_HINT}")))?
         .with_name("pickcell")
         .build()
         .map_err(|e| lib_err(e.to_string()))?;
@@ -770,6 +773,10 @@ pair_distance_px = [8.0, 20.0]
         assert!(
             msg.contains("libonnxruntime.so") && msg.contains("localizer.onnxruntime"),
             "{msg}"
+        );
+        assert!(
+            msg.contains("ORT_DYLIB_PATH") && msg.contains("scripts/setup.sh"),
+            "says how to install or point at the library: {msg}"
         );
     }
 }
