@@ -1070,5 +1070,48 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
         marker,
         localizer,
     };
+    check_place_on_table(&cfg, &c)?;
+    check_place_reachable(&cfg, &c)?;
     Ok(cfg)
+}
+
+/// The place spot lies on the table: within `workspace`, the part of the
+/// table the camera sees (a place spot off it can never be confirmed).
+fn check_place_on_table(cfg: &CellConfig, c: &Check) -> Result<(), ConfigError> {
+    let ws = &cfg.workspace;
+    for (i, (axis, r)) in [("x_cm", ws.x_cm), ("y_cm", ws.y_cm)]
+        .into_iter()
+        .enumerate()
+    {
+        let v = cfg.place_cm[i];
+        if !r.contains(v) {
+            return Err(c.err(
+                &format!("place.{axis}"),
+                format!(
+                    "{v}: the place spot is off the table (workspace.{axis} is {}..{} cm)",
+                    r.min, r.max
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The arm reaches the place spot for every class, at the heights the cycle
+/// places at (`GraspPlanner::plan_place`: the release height and the
+/// approach above it).
+fn check_place_reachable(cfg: &CellConfig, c: &Check) -> Result<(), ConfigError> {
+    let planner = crate::arm::grasp::GraspPlanner::from_config(cfg);
+    for class in &cfg.classes {
+        if let Err(e) = planner.plan_place(class) {
+            return Err(c.err(
+                "place",
+                format!(
+                    "the arm cannot reach the place spot ({}, {}) cm with a `{}`: {e}",
+                    cfg.place_cm[0], cfg.place_cm[1], class.name
+                ),
+            ));
+        }
+    }
+    Ok(())
 }

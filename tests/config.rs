@@ -185,3 +185,29 @@ fn finger_marker_colours_must_be_saturated_and_apart_from_the_ball() {
     assert_eq!(f.colour, [30, 200, 230]);
     assert!((f.radius_cm - 0.5).abs() < 1e-12);
 }
+
+#[test]
+fn place_spot_off_the_table_is_refused() {
+    expect_key(
+        &edit("[place]\nx_cm = 4.0", "[place]\nx_cm = 400.0"),
+        "place.x_cm",
+        "the place spot is off the table (workspace.x_cm is 0..30 cm)",
+    );
+    expect_key(
+        &edit("y_cm = 4.0\n", "y_cm = -2.0\n"),
+        "place.y_cm",
+        "off the table",
+    );
+}
+
+#[test]
+fn place_spot_out_of_the_arms_reach_is_refused() {
+    // on the table, but 28 cm from the base: beyond the arm, straight down or relaxed
+    let text = edit(
+        "[place]\nx_cm = 4.0\ny_cm = 4.0",
+        "[place]\nx_cm = 0.0\ny_cm = 20.0",
+    );
+    expect_key(&text, "place", "cannot reach the place spot (0, 20) cm");
+    // the shipped spot is reachable for every class
+    assert!(load(DEFAULT_CELL_TOML).is_ok());
+}
