@@ -13,8 +13,8 @@ work=target/sim-calibration
 rm -rf "$work"
 mkdir -p "$work"
 "$PICKCELL" sim-camera boards --board 9x6 --square-mm 25 --count 15 --seed 1 --out "$work/boards"
-"$PICKCELL" calibrate camera --images "$work/boards/*.png" --board 9x6 --square-mm 25 --out calibration/camera.toml
+"$PICKCELL" calibrate camera --images "$work/boards/*.png" --board 9x6 --square-mm 25 --out calibration/camera.toml --force
 "$PICKCELL" sim-camera table-board --board 9x6 --square-mm 20 --origin-cm 7,15 --seed 1 --out "$work/table.png"
 "$PICKCELL" calibrate table --image "$work/table.png" --board 9x6 --square-mm 20 --origin-cm 7,15 \
-  --camera calibration/camera.toml --out calibration/table.toml
+  --camera calibration/camera.toml --out calibration/table.toml --force
 "$PICKCELL" sift-model --all --out models/sift

@@ -189,6 +189,8 @@ fn calibrate_motors_refuses_what_cannot_work_before_moving() {
             "/dev/null-no-such-port",
             "--probe",
             probe,
+            // past the home confirmation (stdin is no terminal here), to the port
+            "--home-confirmed",
         ]);
         assert_eq!(out.status.code(), Some(1));
         let err = String::from_utf8_lossy(&out.stderr).into_owned();

@@ -119,7 +119,7 @@ fn errors_are_one_line_naming_the_file() {
         .args([
             "locate",
             "--model",
-            "x=/nonexistent/x.png",
+            "battery=/nonexistent/x.png",
             "/nonexistent/a.png",
         ])
         .output()

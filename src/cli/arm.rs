@@ -15,6 +15,7 @@ use pickcell::arm::{ArmModel, Joints};
 use pickcell::config::{self, CellConfig};
 
 use super::load_config;
+use super::vision::num;
 
 #[derive(Subcommand, Debug)]
 pub enum ConfigCmd {
@@ -108,16 +109,16 @@ fn print_summary(cfg: &CellConfig) {
 #[derive(Args, Debug)]
 pub struct IkArgs {
     /// Tip x in the table frame (cm)
-    #[arg(allow_hyphen_values = true)]
+    #[arg(allow_hyphen_values = true, value_parser = num::finite)]
     pub x: f64,
     /// Tip y in the table frame (cm)
-    #[arg(allow_hyphen_values = true)]
+    #[arg(allow_hyphen_values = true, value_parser = num::finite)]
     pub y: f64,
     /// Tip z above the table (cm)
-    #[arg(allow_hyphen_values = true)]
+    #[arg(allow_hyphen_values = true, value_parser = num::finite)]
     pub z: f64,
     /// Preferred approach pitch (deg; -90 = straight down, the config default)
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = num::finite)]
     pub pitch: Option<f64>,
     /// Use the sequential (one motor at a time) plan for the motor ms
     #[arg(long)]
@@ -208,16 +209,16 @@ pub fn ik(a: IkArgs, config: Option<&Path>) -> Result<ExitCode> {
 #[derive(Args, Debug)]
 pub struct FkArgs {
     /// Base angle (deg)
-    #[arg(allow_hyphen_values = true)]
+    #[arg(allow_hyphen_values = true, value_parser = num::finite)]
     pub base: f64,
     /// Shoulder angle (deg)
-    #[arg(allow_hyphen_values = true)]
+    #[arg(allow_hyphen_values = true, value_parser = num::finite)]
     pub shoulder: f64,
     /// Elbow angle (deg)
-    #[arg(allow_hyphen_values = true)]
+    #[arg(allow_hyphen_values = true, value_parser = num::finite)]
     pub elbow: f64,
     /// Wrist angle (deg)
-    #[arg(allow_hyphen_values = true)]
+    #[arg(allow_hyphen_values = true, value_parser = num::finite)]
     pub wrist: f64,
     /// Print JSON
     #[arg(long)]
@@ -260,7 +261,7 @@ pub struct WorkspaceArgs {
     #[arg(long, value_name = "OUT")]
     pub png: PathBuf,
     /// Tip height of the map (cm above the table)
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true, value_parser = num::finite)]
     pub z: f64,
 }
 
@@ -274,13 +275,13 @@ pub fn workspace(a: WorkspaceArgs, config: Option<&Path>) -> Result<ExitCode> {
 #[derive(Args, Debug)]
 pub struct PlanArgs {
     /// Object centre x in the table frame (cm)
-    #[arg(default_value_t = 13.0, allow_hyphen_values = true)]
+    #[arg(default_value_t = 13.0, allow_hyphen_values = true, value_parser = num::finite)]
     pub x: f64,
     /// Object centre y in the table frame (cm)
-    #[arg(default_value_t = 10.0, allow_hyphen_values = true)]
+    #[arg(default_value_t = 10.0, allow_hyphen_values = true, value_parser = num::finite)]
     pub y: f64,
     /// Direction of the object's long axis in the table frame (deg); default: radial
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = num::finite)]
     pub angle: Option<f64>,
     /// Object class (default: the first in the config)
     #[arg(long)]

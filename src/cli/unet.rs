@@ -19,10 +19,12 @@ use pickcell::vision::dataset::{
 use pickcell::vision::eval::{Evaluator, Predicted, Truth};
 use pickcell::vision::refine::PoseRefiner;
 use pickcell::vision::sift::{SiftLocalizer, SiftOptions, load_database};
-use pickcell::vision::source::read_bgr;
+use pickcell::vision::source::{read_bgr, read_rgb};
 use pickcell::vision::targets::{TargetCase, TargetSpec};
 use pickcell::vision::unet::{ChannelOrder, UnetLocalizer, UnetOptions, resample_to_chw};
 use pickcell::vision::{Frame, Localizer};
+
+use super::vision::num;
 
 #[derive(Subcommand, Debug)]
 pub enum DatasetCmd {
@@ -38,16 +40,16 @@ pub struct GenerateArgs {
     #[arg(long)]
     out: PathBuf,
     /// number of frames
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = num::positive_count)]
     count: usize,
     /// seed of scenes, lighting and noise
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = num::seed)]
     seed: u64,
     /// target case (1: big and small circle at the ends; 2: big at the centre)
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=2))]
+    #[arg(long, default_value_t = 2, allow_negative_numbers = true, value_parser = clap::value_parser!(u32).range(1..=2))]
     case: u32,
     /// stored image side (px)
-    #[arg(long, default_value_t = 288)]
+    #[arg(long, default_value_t = 288, allow_negative_numbers = true, value_parser = num::side_px)]
     size: u32,
     /// folder of pictures used as table surfaces (instead of the procedural ones)
     #[arg(long)]
@@ -59,10 +61,10 @@ pub struct GenerateArgs {
     #[arg(long, value_delimiter = ',')]
     classes: Vec<String>,
     /// at most this many objects a frame
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, allow_negative_numbers = true, value_parser = num::count)]
     max_objects: usize,
     /// seed of the true simulated camera
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = num::seed)]
     camera_seed: u64,
     /// draw the arm at its home pose
     #[arg(long)]
@@ -71,13 +73,13 @@ pub struct GenerateArgs {
     #[arg(long)]
     keep_frames: bool,
     /// big circle radius (px of the stored image)
-    #[arg(long, default_value_t = 6.0)]
+    #[arg(long, default_value_t = 6.0, allow_negative_numbers = true, value_parser = num::positive)]
     big_radius: f64,
     /// small circle radius (px)
-    #[arg(long, default_value_t = 3.5)]
+    #[arg(long, default_value_t = 3.5, allow_negative_numbers = true, value_parser = num::positive)]
     small_radius: f64,
     /// end circles at this fraction of the centre-to-end distance
-    #[arg(long, default_value_t = 0.65)]
+    #[arg(long, default_value_t = 0.65, allow_negative_numbers = true, value_parser = num::fraction)]
     end_fraction: f64,
 }
 
@@ -87,16 +89,16 @@ pub struct TargetsArgs {
     #[arg(long)]
     dataset: PathBuf,
     /// target case to render
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=2))]
+    #[arg(long, default_value_t = 2, allow_negative_numbers = true, value_parser = clap::value_parser!(u32).range(1..=2))]
     case: u32,
     /// import labelme point annotations (*.json beside their images) from this folder first
     #[arg(long)]
     from_labelme: Option<PathBuf>,
     /// image side for imported photos (px)
-    #[arg(long, default_value_t = 288)]
+    #[arg(long, default_value_t = 288, allow_negative_numbers = true, value_parser = num::side_px)]
     size: u32,
     /// circle geometry for imported photos: big radius, small radius (px), end fraction
-    #[arg(long, num_args = 3, value_names = ["BIG", "SMALL", "FRACTION"], default_values_t = [6.0, 3.5, 0.65])]
+    #[arg(long, num_args = 3, value_names = ["BIG", "SMALL", "FRACTION"], default_values_t = [6.0, 3.5, 0.65], allow_negative_numbers = true, value_parser = num::positive)]
     circles: Vec<f64>,
 }
 
@@ -124,7 +126,7 @@ pub struct EvalArgs {
     #[arg(long)]
     meta: Option<PathBuf>,
     /// evaluate only the first N frames
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = num::positive_count)]
     limit: Option<usize>,
     /// write the network's output images here (U-Net)
     #[arg(long)]
@@ -142,7 +144,7 @@ pub struct BenchArgs {
     #[arg(long)]
     dataset: PathBuf,
     /// frames to time (the dataset is cycled)
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, allow_negative_numbers = true, value_parser = num::positive_count)]
     frames: usize,
     /// U-Net model (default: config `localizer.unet_model`)
     #[arg(long)]
@@ -194,6 +196,8 @@ fn pictures_in(dir: &Path) -> Result<Vec<PathBuf>> {
             .and_then(|x| x.to_str())
             .map(|x| x.to_ascii_lowercase());
         if matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg")) {
+            // refuse a picture over the size limit now, not frames later
+            pickcell::vision::picture::check_picture(&p).context("--backgrounds")?;
             out.push(p);
         }
     }
@@ -279,6 +283,12 @@ fn generate(a: GenerateArgs, cfg: &CellConfig) -> Result<ExitCode> {
 
 fn targets(a: TargetsArgs, cfg: &CellConfig) -> Result<ExitCode> {
     let case = parse_case(a.case)?;
+    if a.circles.get(2).is_some_and(|f| *f > 1.0) {
+        bail!(
+            "--circles: FRACTION {} must be at most 1 (of the centre-to-end distance)",
+            a.circles[2]
+        );
+    }
     if let Some(src) = &a.from_labelme {
         import_labelme(src, &a, cfg)?;
     }
@@ -313,9 +323,7 @@ fn import_labelme(src: &Path, a: &TargetsArgs, cfg: &CellConfig) -> Result<()> {
     for (i, f) in files.iter().enumerate() {
         let (img_name, objects) = labelme_objects(f, &classes)?;
         let img_path = f.parent().unwrap_or(Path::new(".")).join(&img_name);
-        let img = image::open(&img_path)
-            .with_context(|| format!("{} (imagePath of {})", img_path.display(), f.display()))?
-            .to_rgb8();
+        let img = read_rgb(&img_path).with_context(|| format!("imagePath of {}", f.display()))?;
         let (w, h) = (img.width(), img.height());
         let chw = resample_to_chw(
             img.as_raw(),

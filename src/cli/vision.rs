@@ -24,21 +24,130 @@ use pickcell::vision::source::{expand_images, read_bgr, write_image};
 
 use super::load_config;
 
+/// Value parsers for numeric flags: negative numbers reach them (the flags
+/// take `allow_negative_numbers`), and each refuses what cannot work with a
+/// reason; clap names the flag. Shared by the vision, U-Net and arm commands.
+pub mod num {
+    fn number(s: &str) -> Result<f64, String> {
+        let v: f64 = s
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{s}` is not a number"))?;
+        if !v.is_finite() {
+            return Err(format!("`{s}` is not a finite number"));
+        }
+        Ok(v)
+    }
+
+    fn whole(s: &str, what: &str) -> Result<i128, String> {
+        s.trim()
+            .parse::<i128>()
+            .map_err(|_| format!("`{s}` is not a whole number ({what})"))
+    }
+
+    /// Any finite number (NaN and infinities refused).
+    pub fn finite(s: &str) -> Result<f64, String> {
+        number(s)
+    }
+
+    /// A finite number above 0 (a length, a radius).
+    pub fn positive(s: &str) -> Result<f64, String> {
+        let v = number(s)?;
+        if v > 0.0 {
+            Ok(v)
+        } else {
+            Err(format!("must be more than 0, got {v}"))
+        }
+    }
+
+    /// A finite number of 0 or more (a noise level, a blur).
+    pub fn non_negative(s: &str) -> Result<f64, String> {
+        let v = number(s)?;
+        if v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(format!("cannot be negative, got {v}"))
+        }
+    }
+
+    /// A fraction in (0, 1].
+    pub fn fraction(s: &str) -> Result<f64, String> {
+        let v = number(s)?;
+        if v > 0.0 && v <= 1.0 {
+            Ok(v)
+        } else {
+            Err(format!("must be more than 0 and at most 1, got {v}"))
+        }
+    }
+
+    /// A count of things, 0 or more.
+    pub fn count(s: &str) -> Result<usize, String> {
+        let v = whole(s, "a count")?;
+        if v < 0 {
+            return Err(format!("a count cannot be negative, got {v}"));
+        }
+        usize::try_from(v).map_err(|_| format!("{v} is too large"))
+    }
+
+    /// A count of things, at least 1.
+    pub fn positive_count(s: &str) -> Result<usize, String> {
+        let v = count(s)?;
+        if v == 0 {
+            return Err("must be at least 1".into());
+        }
+        Ok(v)
+    }
+
+    /// A size in pixels, at least 1 and at most 16384.
+    pub fn side_px(s: &str) -> Result<u32, String> {
+        let v = whole(s, "pixels")?;
+        if !(1..=16_384).contains(&v) {
+            return Err(format!("must be within [1, 16384] px, got {v}"));
+        }
+        Ok(v as u32)
+    }
+
+    /// A seed: a whole number of 0 or more.
+    pub fn seed(s: &str) -> Result<u64, String> {
+        let v = whole(s, "a seed")?;
+        if v < 0 {
+            return Err(format!("a seed is 0 or more, got {v}"));
+        }
+        u64::try_from(v).map_err(|_| format!("{v} is too large for a seed"))
+    }
+
+    /// Lowe's ratio of SIFT matching, in (0, 1].
+    pub fn ratio(s: &str) -> Result<f64, String> {
+        fraction(s)
+    }
+
+    /// Fewest inliers of a SIFT match: at least 4 (a homography needs four points).
+    pub fn min_inliers(s: &str) -> Result<usize, String> {
+        let v = count(s)?;
+        if v < 4 {
+            return Err(format!(
+                "must be at least 4 (a homography needs four points), got {v}"
+            ));
+        }
+        Ok(v)
+    }
+}
+
 /// Options that pick the simulated camera.
 #[derive(Args, Debug, Clone)]
 pub struct SimCameraOpts {
     /// Seed of the simulated camera's true parameters (the shipped calibration is for seed 1)
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = num::seed)]
     pub camera_seed: u64,
     /// Table surface: plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet,
     /// a picture file, or a folder of pictures (one chosen by the scene seed)
     #[arg(long, default_value = "plastic-plate")]
     pub surface: String,
     /// Sensor noise (grey levels, standard deviation)
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true, value_parser = num::non_negative)]
     pub noise: f64,
     /// Gaussian blur sigma (px)
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = num::non_negative)]
     pub blur: f64,
     /// Keep the lighting constant between frames
     #[arg(long)]
@@ -84,7 +193,7 @@ pub enum SimCameraCmd {
     /// Print the simulated camera's TRUE parameters (what calibration should recover)
     Truth {
         /// Seed of the simulated camera's true parameters
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = num::seed)]
         camera_seed: u64,
     },
     /// Render a scattered scene and print the true object poses in pixels
@@ -92,10 +201,10 @@ pub enum SimCameraCmd {
         #[command(flatten)]
         cam: SimCameraOpts,
         /// Scene seed (object poses, lighting, noise)
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = num::seed)]
         seed: u64,
         /// Number of objects
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, default_value_t = 5, allow_negative_numbers = true, value_parser = num::count)]
         objects: usize,
         /// Only these classes (repeatable)
         #[arg(long = "class")]
@@ -117,11 +226,11 @@ pub enum SimCameraCmd {
         /// Inner corners, COLSxROWS
         #[arg(long, default_value = "9x6")]
         board: String,
-        #[arg(long, default_value_t = 25.0)]
+        #[arg(long, default_value_t = 25.0, allow_negative_numbers = true, value_parser = num::positive)]
         square_mm: f64,
-        #[arg(long, default_value_t = 15)]
+        #[arg(long, default_value_t = 15, allow_negative_numbers = true, value_parser = num::positive_count)]
         count: usize,
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = num::seed)]
         seed: u64,
         /// Output folder
         #[arg(long, default_value = "sim-boards")]
@@ -133,12 +242,12 @@ pub enum SimCameraCmd {
         cam: SimCameraOpts,
         #[arg(long, default_value = "9x6")]
         board: String,
-        #[arg(long, default_value_t = 20.0)]
+        #[arg(long, default_value_t = 20.0, allow_negative_numbers = true, value_parser = num::positive)]
         square_mm: f64,
         /// Table position (cm) of the first inner corner, X,Y
-        #[arg(long, default_value = "7,15", value_parser = parse_pair)]
+        #[arg(long, default_value = "7,15", allow_hyphen_values = true, value_parser = parse_pair)]
         origin_cm: [f64; 2],
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = num::seed)]
         seed: u64,
         #[arg(long, default_value = "sim-table-board.png")]
         out: PathBuf,
@@ -150,14 +259,8 @@ fn parse_pair(s: &str) -> std::result::Result<[f64; 2], String> {
     if parts.len() != 2 {
         return Err(format!("expected X,Y, got `{s}`"));
     }
-    let a = parts[0]
-        .trim()
-        .parse::<f64>()
-        .map_err(|e| format!("`{}`: {e}", parts[0]))?;
-    let b = parts[1]
-        .trim()
-        .parse::<f64>()
-        .map_err(|e| format!("`{}`: {e}", parts[1]))?;
+    let a = num::finite(parts[0])?;
+    let b = num::finite(parts[1])?;
     Ok([a, b])
 }
 
@@ -310,13 +413,16 @@ pub enum CalibrateCmd {
         /// Inner corners, COLSxROWS
         #[arg(long, default_value = "9x6")]
         board: String,
-        #[arg(long, default_value_t = 25.0)]
+        #[arg(long, default_value_t = 25.0, allow_negative_numbers = true, value_parser = num::positive)]
         square_mm: f64,
         /// Keep fx/fy = 1 (OpenCV's CALIB_FIX_ASPECT_RATIO)
         #[arg(long)]
         fix_aspect: bool,
         #[arg(long, default_value = "calibration/camera.toml")]
         out: PathBuf,
+        /// Replace --out when it exists (else it is kept and nothing is computed)
+        #[arg(long)]
+        force: bool,
         #[arg(long)]
         json: bool,
     },
@@ -328,13 +434,13 @@ pub enum CalibrateCmd {
         /// Chessboard lying on the table, inner corners COLSxROWS
         #[arg(long, conflicts_with = "points")]
         board: Option<String>,
-        #[arg(long, default_value_t = 20.0)]
+        #[arg(long, default_value_t = 20.0, allow_negative_numbers = true, value_parser = num::positive)]
         square_mm: f64,
         /// Table position (cm) of the board's first inner corner (the one nearest the picture's top-left), X,Y
-        #[arg(long, value_parser = parse_pair, default_value = "7,15")]
+        #[arg(long, value_parser = parse_pair, default_value = "7,15", allow_hyphen_values = true)]
         origin_cm: [f64; 2],
         /// Table direction of the board's x axis (deg, CCW from table +x)
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = num::finite)]
         board_angle_deg: f64,
         /// Marked points file: lines `u_px v_px x_cm y_cm`
         #[arg(long)]
@@ -345,9 +451,24 @@ pub enum CalibrateCmd {
         /// Output (default: the config's camera.table_calibration)
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Replace the output when it exists (else it is kept and nothing is computed)
+        #[arg(long)]
+        force: bool,
         #[arg(long)]
         json: bool,
     },
+}
+
+/// Refuse to overwrite a calibration file unless `--force`: it is the
+/// result of a session at the cell, and a mistyped command would lose it.
+fn keep_existing(out: &Path, force: bool, what: &str) -> Result<()> {
+    if !force && out.exists() {
+        bail!(
+            "{}: a {what} is already there and is kept; pass --force to replace it, or --out another file",
+            out.display()
+        );
+    }
+    Ok(())
 }
 
 fn command_line() -> String {
@@ -363,8 +484,10 @@ pub fn calibrate(c: CalibrateCmd, global: Option<&Path>) -> Result<ExitCode> {
             square_mm,
             fix_aspect,
             out,
+            force,
             json,
         } => {
+            keep_existing(&out, force, "camera calibration")?;
             let spec = parse_board(&board, square_mm)?;
             let files = expand_images(&images)?;
             let cal = calibration::calibrate_camera(&files, &spec, fix_aspect)?;
@@ -416,11 +539,13 @@ pub fn calibrate(c: CalibrateCmd, global: Option<&Path>) -> Result<ExitCode> {
             points,
             camera,
             out,
+            force,
             json,
         } => {
             let cfg = load_config(global)?;
             let cam_file = camera.unwrap_or(cfg.camera.calibration.clone());
             let out = out.unwrap_or(cfg.camera.table_calibration.clone());
+            keep_existing(&out, force, "table calibration")?;
             let cam = CameraCalibration::load(&cam_file)?;
             let table: TableCalibration = match (board, points) {
                 (Some(b), None) => {
@@ -492,13 +617,13 @@ pub struct SiftModelArgs {
     #[arg(long)]
     pub image: Option<PathBuf>,
     /// Rectangle in --image: X,Y,W,H (px); its centre is the object's centre
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub rect: Option<String>,
     /// With --image: the part lay at this angle on the table (deg from table
     /// +x, e.g. 0 against a straightedge along x); its axis in the snapshot
     /// is then computed through the calibration and written beside it
     /// (<class>.toml), for the U-Net refinement and SIFT angles
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = num::finite)]
     pub table_angle_deg: Option<f64>,
     /// Output folder (default: the config's localizer.sift_models)
     #[arg(long)]
@@ -670,10 +795,10 @@ pub struct LocateArgs {
     #[arg(long = "model")]
     pub models: Vec<String>,
     /// Lowe's ratio (default: the config's localizer.sift_ratio)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = num::ratio)]
     pub ratio: Option<f64>,
     /// Fewest inliers (default: the config's localizer.sift_min_inliers)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = num::min_inliers)]
     pub min_inliers: Option<usize>,
     /// One JSON line per picture
     #[arg(long)]
@@ -681,6 +806,40 @@ pub struct LocateArgs {
     /// Annotated picture (with several images: OUT-<n>.png)
     #[arg(long)]
     pub annotate: Option<PathBuf>,
+}
+
+/// One `--model CLASS=PNG`: the class must be one of the config's, the
+/// picture named.
+fn model_pair<'a>(cfg: &CellConfig, m: &'a str) -> Result<(&'a str, &'a str)> {
+    let known = || {
+        cfg.classes
+            .iter()
+            .map(|c| c.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let Some((class, path)) = m.split_once('=') else {
+        bail!("--model `{m}`: expected CLASS=PNG (classes: {})", known());
+    };
+    let class = class.trim();
+    if class.is_empty() {
+        bail!(
+            "--model `{m}`: no class before `=` (classes of {}: {})",
+            cfg.source.display(),
+            known()
+        );
+    }
+    if cfg.class(class).is_none() {
+        bail!(
+            "--model `{m}`: `{class}` is not a class of {} (classes: {})",
+            cfg.source.display(),
+            known()
+        );
+    }
+    if path.trim().is_empty() {
+        bail!("--model `{m}`: no picture after `=`");
+    }
+    Ok((class, path))
 }
 
 /// Build the SIFT localizer from `--model` pairs or the config's database.
@@ -701,11 +860,12 @@ pub fn build_sift(
         let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
         pickcell::vision::sift::load_database(&cfg.localizer.sift_models, &names, &opts)?
     } else {
-        let mut v = Vec::new();
+        let mut v: Vec<SiftModel> = Vec::new();
         for m in models {
-            let Some((class, path)) = m.split_once('=') else {
-                bail!("--model `{m}`: expected CLASS=PNG");
-            };
+            let (class, path) = model_pair(cfg, m)?;
+            if v.iter().any(|k| k.class == class) {
+                bail!("--model `{m}`: class `{class}` is given twice");
+            }
             v.push(SiftModel::load(class, Path::new(path), &opts)?);
         }
         v
@@ -747,8 +907,11 @@ fn locate_unet(a: &LocateArgs, cfg: &CellConfig) -> Result<ExitCode> {
     }
     let files = image_files(&a.images)?;
     let many = files.len() > 1;
+    let mut unread = 0;
     for (n, f) in files.iter().enumerate() {
-        let frame = Frame::new(read_bgr(f)?, n as u64, 0.0, f.display().to_string())?;
+        let Some(frame) = read_frame(f, n, a.json, &mut unread) else {
+            continue;
+        };
         let t = Instant::now();
         let dets = loc.locate(&frame)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
@@ -778,7 +941,36 @@ fn locate_unet(a: &LocateArgs, cfg: &CellConfig) -> Result<ExitCode> {
             }
         }
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(locate_exit(unread, files.len()))
+}
+
+/// Read picture `n` of `locate`; one that cannot be read (missing, not a
+/// picture, too large) is reported on one line naming it and skipped.
+fn read_frame(f: &Path, n: usize, json: bool, unread: &mut usize) -> Option<Frame> {
+    match read_bgr(f).and_then(|m| Frame::new(m, n as u64, 0.0, f.display().to_string())) {
+        Ok(frame) => Some(frame),
+        Err(e) => {
+            *unread += 1;
+            if json {
+                println!(
+                    "{}",
+                    json!({"image": f.display().to_string(), "error": e.to_string()})
+                );
+            } else {
+                eprintln!("pickcell: skipped {e}");
+            }
+            None
+        }
+    }
+}
+
+/// Exit 1 when some pictures could not be read (the others were located).
+fn locate_exit(unread: usize, total: usize) -> ExitCode {
+    if unread == 0 {
+        return ExitCode::SUCCESS;
+    }
+    eprintln!("pickcell: {unread} of {total} pictures could not be read (see above)");
+    ExitCode::from(1)
 }
 
 pub fn locate(a: LocateArgs, global: Option<&Path>) -> Result<ExitCode> {
@@ -802,9 +994,11 @@ pub fn locate(a: LocateArgs, global: Option<&Path>) -> Result<ExitCode> {
     let mut loc = build_sift(&cfg, &a.models, a.ratio, a.min_inliers)?;
     let files = image_files(&a.images)?;
     let many = files.len() > 1;
+    let mut unread = 0;
     for (n, f) in files.iter().enumerate() {
-        let m = read_bgr(f)?;
-        let frame = Frame::new(m, n as u64, 0.0, f.display().to_string())?;
+        let Some(frame) = read_frame(f, n, a.json, &mut unread) else {
+            continue;
+        };
         let t = Instant::now();
         let hits = loc.locate_detailed(&frame.image)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
@@ -849,24 +1043,24 @@ pub fn locate(a: LocateArgs, global: Option<&Path>) -> Result<ExitCode> {
             }
         }
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(locate_exit(unread, files.len()))
 }
 
 #[derive(Args, Debug)]
 pub struct BenchSiftArgs {
     /// Frames to time (320x240 each)
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, allow_negative_numbers = true, value_parser = num::positive_count)]
     pub frames: usize,
     /// Objects per scene
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, allow_negative_numbers = true, value_parser = num::count)]
     pub objects: usize,
     /// Untimed frames first
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, allow_negative_numbers = true, value_parser = num::count)]
     pub warmup: usize,
     /// Folder for the frames and their truth (for scripts/bench_sift.py)
     #[arg(long, default_value = "target/bench-sift")]
     pub out: PathBuf,
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = num::seed)]
     pub seed: u64,
     /// Print JSON
     #[arg(long)]
