@@ -44,6 +44,11 @@ fn short_dry_run_over_a_real_pty_writes_its_report() {
         serde_json::from_str(&std::fs::read_to_string(rep.join("report.json")).unwrap()).unwrap();
     let rows = full["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 2);
+    // unattended, as pick runs: the operator touched the arm only after a fault
+    assert!(rows[0]["intervention"].is_null(), "{}", rows[0]);
+    let touched = rows.iter().filter(|r| !r["intervention"].is_null()).count();
+    assert_eq!(v["interventions"].as_u64(), Some(touched as u64), "{v}");
+    assert_eq!(v["operator_rehome"], false);
     for r in rows {
         if let Some(e) = r["error_cm"].as_f64() {
             // the localizer and calibration put the target on the object
@@ -53,13 +58,54 @@ fn short_dry_run_over_a_real_pty_writes_its_report() {
 }
 
 #[test]
+fn hand_re_homing_is_opt_in_and_counted_as_an_intervention() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "dry-run",
+            "--cycles",
+            "2",
+            "--speed",
+            "20",
+            "--operator-rehome",
+            "--report",
+        ])
+        .arg(dir.path())
+        .output()
+        .expect("runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let full: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap())
+            .unwrap();
+    let rows = full["rows"].as_array().unwrap();
+    // the arm is put at home once at the start, by hand again before cycle 2
+    assert!(rows[0]["intervention"].is_null(), "{}", rows[0]);
+    let second = rows[1]["intervention"].as_str().unwrap_or_default();
+    assert!(second.contains("by hand"), "{}", rows[1]);
+    assert_eq!(full["interventions"], 1);
+    assert!(text.contains("1 intervention ("), "{text}");
+    let csv = std::fs::read_to_string(dir.path().join("cycles.csv")).unwrap();
+    assert!(
+        csv.lines().next().unwrap().ends_with(",intervention"),
+        "{csv}"
+    );
+}
+
+#[test]
 fn dry_run_rejects_bad_options_with_one_line() {
     let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .args(["dry-run", "--cycles", "0"])
         .output()
         .expect("runs");
-    assert_eq!(out.status.code(), Some(1));
+    // a usage error: exit code 2, as clap's
+    assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(err.contains("--cycles"), "{err}");

@@ -7,7 +7,11 @@
 //! control it.
 //!
 //! Between cycles the twin's "operator" empties the place spot (a bin) and,
-//! when no object is left to pick, scatters a new set on the table.
+//! when no object is left to pick, scatters a new set on the table. As with
+//! `pick`, the arm is put at home once, at the start. Anything more the
+//! operator does to the arm (put it back at home by hand with
+//! `operator_rehome`, or clear the device and re-home it after a fault) is
+//! an intervention, counted in the report.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -66,9 +70,10 @@ pub struct DryRunOptions {
     pub motors: Option<MotorModel>,
     /// table map to use (None: load the config's calibration files)
     pub map: Option<TableMap>,
-    /// the operator puts the arm back at home and confirms it before every
-    /// cycle (false: only once, so dead-reckoning drift accumulates)
-    pub rehome: bool,
+    /// the operator puts the arm back at home by hand and confirms it before
+    /// every cycle, an intervention each time (false, as `pick` runs: only
+    /// once, at the start)
+    pub operator_rehome: bool,
     /// measure the twin's motors first (`calibrate motors`) and use that model
     pub calibrate_motors: bool,
     /// measure them by the gripper marker through the simulated camera, as
@@ -114,6 +119,9 @@ pub struct CycleRow {
     pub moves: usize,
     pub timings: CycleTimings,
     pub message: Option<String>,
+    /// what the operator did to the arm or the device before this cycle,
+    /// if anything (an intervention)
+    pub intervention: Option<String>,
 }
 
 /// The dry run's result.
@@ -127,6 +135,10 @@ pub struct DryRunReport {
     /// median object recognition (capture + locate + map), ms
     pub median_locate_ms: f64,
     pub failures: BTreeMap<String, usize>,
+    /// cycles before which the operator touched the arm or the device
+    pub interventions: usize,
+    /// whether the operator put the arm back at home before every cycle
+    pub operator_rehome: bool,
     pub localizer: String,
     pub mode: String,
     pub speed: f64,
@@ -382,12 +394,18 @@ pub fn dry_run(
             }
             c.world.clone()
         };
-        if opts.rehome && k > 0 && cycle.state == CellState::Ready {
+        let mut intervention = None;
+        if opts.operator_rehome && k > 0 && cycle.state == CellState::Ready {
             // the operator puts the arm at home by hand and confirms it
             lock(&handle.cell).arm.set_joints(cfg.home);
             cycle.confirm_home();
+            intervention = Some("re-homed the arm by hand".to_string());
         }
         if !matches!(cycle.state, CellState::Ready) {
+            intervention = Some(format!(
+                "cleared the device and re-homed the arm by hand after {:?}",
+                cycle.state
+            ));
             // After a fault the operator clears the device, puts the arm at
             // home by hand and confirms it, as on a real cell.
             lock(&handle.cell).arm.set_joints(cfg.home);
@@ -421,7 +439,8 @@ pub fn dry_run(
                 "dry run: the twin after the cycle"
             );
         }
-        let row = score(cfg, k + 1, &r, &before);
+        let mut row = score(cfg, k + 1, &r, &before);
+        row.intervention = intervention;
         progress(DryRunProgress::Cycle {
             cycle: k + 1,
             row: &row,
@@ -464,6 +483,7 @@ fn score(cfg: &CellConfig, k: usize, r: &CycleReport, before: &World) -> CycleRo
         moves: r.moves,
         timings: r.timings,
         message: r.message.clone(),
+        intervention: None,
     }
 }
 
@@ -492,6 +512,8 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
         median_cycle_s: median(&mut cyc),
         median_locate_ms: median(&mut loc),
         failures,
+        interventions: rows.iter().filter(|r| r.intervention.is_some()).count(),
+        operator_rehome: opts.operator_rehome,
         localizer: match opts.localizer {
             LocalizerKind::Sift => "sift".into(),
             LocalizerKind::Unet => "unet".into(),
@@ -521,13 +543,13 @@ pub fn write_report(
     std::fs::write(&json, text).map_err(|e| io(&json, e))?;
     let csv = dir.join("cycles.csv");
     let mut s = String::from(
-        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message\n",
+        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message,intervention\n",
     );
     let f = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_default();
     for r in &rep.rows {
         let t = &r.timings;
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\"\n",
+            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\",\"{}\"\n",
             r.cycle,
             r.outcome.as_str(),
             r.class.clone().unwrap_or_default(),
@@ -545,7 +567,8 @@ pub fn write_report(
             t.placing_ms,
             t.pick_and_place_ms,
             t.complete_ms,
-            r.message.clone().unwrap_or_default().replace('"', "'")
+            r.message.clone().unwrap_or_default().replace('"', "'"),
+            r.intervention.clone().unwrap_or_default()
         ));
     }
     std::fs::write(&csv, s).map_err(|e| io(&csv, e))?;

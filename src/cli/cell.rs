@@ -766,10 +766,11 @@ pub struct DryRunArgs {
         requires = "calibrate_motors"
     )]
     pub motor_probe: DryRunProbe,
-    /// Do not have the operator put the arm back at home before each cycle
-    /// (dead-reckoning drift then accumulates over the run)
+    /// Have the operator put the arm back at home by hand before every cycle,
+    /// for comparison: each time is counted as an intervention (by default,
+    /// as `pick` runs, the arm is put at home once, at the start)
     #[arg(long)]
-    pub no_rehome: bool,
+    pub operator_rehome: bool,
     /// Have the operator lay parts at any angle within 15 deg of radial, not
     /// only at angles the gripper can take (wide boxes are then often left alone)
     #[arg(long)]
@@ -836,7 +837,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         objects: a.objects,
         motors,
         map,
-        rehome: !a.no_rehome,
+        operator_rehome: a.operator_rehome,
         fit_layout: !a.any_layout,
         calibrate_motors: a.calibrate_motors,
         calibrate_by_marker: a.motor_probe == DryRunProbe::Marker,
@@ -863,6 +864,8 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
                 "cycles": rep.cycles,
                 "successes": rep.successes,
                 "success_rate": rep.success_rate,
+                "interventions": rep.interventions,
+                "operator_rehome": rep.operator_rehome,
                 "median_cycle_s": rep.median_cycle_s,
                 "median_locate_ms": rep.median_locate_ms,
                 "failures": rep.failures,
@@ -930,15 +933,25 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         {
             println!("{:>5} why: {m}", "");
         }
+        if let Some(i) = &r.intervention {
+            println!("{:>5} before it the operator {i}", "");
+        }
     }
     println!(
         "locate err: how far the aim was from where the part truly lay, in the table plane (the localization and calibration error, not the placement's)"
     );
     println!(
-        "{} of {} cycles succeeded ({:.0} %); median cycle {:.1} s (arm time, {} moves), median recognition {:.0} ms ({})",
+        "{} of {} cycles succeeded ({:.0} %), {} intervention{} ({}); median cycle {:.1} s (arm time, {} moves), median recognition {:.0} ms ({})",
         rep.successes,
         rep.cycles,
         rep.success_rate * 100.0,
+        rep.interventions,
+        if rep.interventions == 1 { "" } else { "s" },
+        if rep.operator_rehome {
+            "the operator re-homed the arm before every cycle"
+        } else {
+            "unattended: the arm was put at home once"
+        },
         rep.median_cycle_s,
         rep.mode,
         rep.median_locate_ms,
