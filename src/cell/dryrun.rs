@@ -590,8 +590,14 @@ pub fn write_report(
         })
         .collect();
     let timings = dir.join("timings.png");
-    crate::plot::draw_timing_bars(
+    let failed: Vec<bool> = rep
+        .rows
+        .iter()
+        .map(|r| r.outcome != Outcome::Success)
+        .collect();
+    crate::plot::draw_cycle_timings(
         &bars,
+        &failed,
         &format!(
             "Cycle phases ({} localizer, {} moves), arm time",
             rep.localizer, rep.mode
