@@ -18,7 +18,8 @@ fn locate_json_and_annotation() {
             "locate",
             "--json",
             "--model",
-            &format!("box={DATA}/box.png"),
+            // a class of the config (the SIFT paper's textured box)
+            &format!("matchbox={DATA}/box.png"),
             &format!("{DATA}/box_in_scene.png"),
             &format!("{DATA}/baboon.jpg"),
             "--annotate",
@@ -46,7 +47,7 @@ fn locate_json_and_annotation() {
     );
     assert!(first["ms"].as_f64().unwrap() > 0.0);
     let d = &first["detections"][0];
-    assert_eq!(d["class"], "box");
+    assert_eq!(d["class"], "matchbox");
     for key in ["center_px", "center_minmax_px"] {
         assert_eq!(d[key].as_array().unwrap().len(), 2, "{key}");
     }

@@ -487,9 +487,9 @@ pub fn calibrate(c: CalibrateCmd, global: Option<&Path>) -> Result<ExitCode> {
             force,
             json,
         } => {
-            keep_existing(&out, force, "camera calibration")?;
             let spec = parse_board(&board, square_mm)?;
             let files = expand_images(&images)?;
+            keep_existing(&out, force, "camera calibration")?;
             let cal = calibration::calibrate_camera(&files, &spec, fix_aspect)?;
             cal.save(
                 &out,
@@ -545,8 +545,8 @@ pub fn calibrate(c: CalibrateCmd, global: Option<&Path>) -> Result<ExitCode> {
             let cfg = load_config(global)?;
             let cam_file = camera.unwrap_or(cfg.camera.calibration.clone());
             let out = out.unwrap_or(cfg.camera.table_calibration.clone());
-            keep_existing(&out, force, "table calibration")?;
             let cam = CameraCalibration::load(&cam_file)?;
+            keep_existing(&out, force, "table calibration")?;
             let table: TableCalibration = match (board, points) {
                 (Some(b), None) => {
                     let spec = parse_board(&b, square_mm)?;
