@@ -65,10 +65,11 @@ impl HomeConfirm {
 /// `yes` or an empty line (Enter) confirm; the end of input or any other
 /// answer is an error, before any motion.
 pub fn ask_home() -> Result<()> {
-    print!(
+    // on stderr, so that a --json output on stdout stays clean
+    eprint!(
         "put the arm at its home pose, then press Enter or type y to confirm (anything else aborts): "
     );
-    std::io::stdout().flush()?;
+    std::io::stderr().flush()?;
     let mut line = String::new();
     let n = std::io::stdin()
         .lock()

@@ -28,6 +28,39 @@ pub fn cases() -> Vec<Case> {
         .device(Device::Sim)
         .input(Input::Text("\n")),
         Case::new(
+            "repeatability on a port, confirmed by Enter at a terminal (control)",
+            &[
+                "repeatability",
+                "--port",
+                "{port}",
+                "--probe",
+                "pose",
+                "--iterations",
+                "1",
+            ],
+            0,
+            "mean error",
+        )
+        .device(Device::Sim)
+        .input(Input::Terminal("\n"))
+        .moves(),
+        Case::new(
+            "repeatability on a port, answered no at a terminal",
+            &[
+                "repeatability",
+                "--port",
+                "{port}",
+                "--probe",
+                "pose",
+                "--iterations",
+                "1",
+            ],
+            1,
+            "not confirmed (answer `n`)",
+        )
+        .device(Device::Sim)
+        .input(Input::Terminal("n\n")),
+        Case::new(
             "repeatability on a port without a confirmation",
             &["repeatability", "--port", "{port}", "--probe", "pose"],
             1,

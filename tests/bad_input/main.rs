@@ -42,6 +42,8 @@ pub enum Input {
     Null,
     /// these bytes, then end of input (a pipe, not a terminal)
     Text(&'static str),
+    /// a pseudo-terminal, on which these bytes are typed
+    Terminal(&'static str),
 }
 
 /// Prepares the case's folder (files the command reads or must not touch).
@@ -61,6 +63,10 @@ pub struct Case {
     /// files under `{tmp}` that must not be created, changed or removed
     pub untouched: &'static [&'static str],
     pub setup: Option<Setup>,
+    /// the control case of a refusal: the command must reach the device
+    /// and move (at least one MOVE), so the suite shows that its checks
+    /// let a right input through
+    pub moves: bool,
 }
 
 impl Case {
@@ -80,7 +86,13 @@ impl Case {
             says,
             untouched: &[],
             setup: None,
+            moves: false,
         }
+    }
+    /// This input is right: the command must move the arm.
+    pub const fn moves(mut self) -> Case {
+        self.moves = true;
+        self
     }
     pub const fn device(mut self, d: Device) -> Case {
         self.device = d;
@@ -245,14 +257,34 @@ fn run_case(c: &Case) -> Result<(), String> {
         .env("RUST_LOG", "off")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
+    // the terminal's master side stays open until the command ends
+    let mut terminal = None;
     cmd.stdin(match c.input {
         Input::Null => Stdio::null(),
         Input::Text(_) => Stdio::piped(),
+        Input::Terminal(_) => {
+            let pair = pickcell::link::transport::pty_pair().map_err(|e| e.to_string())?;
+            let slave = std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .open(&pair.path)
+                .map_err(|e| format!("{}: {e}", pair.path.display()))?;
+            terminal = Some(pair);
+            Stdio::from(slave)
+        }
     });
     let mut child = cmd.spawn().map_err(|e| format!("spawn: {e}"))?;
-    if let Input::Text(t) = c.input {
-        let mut stdin = child.stdin.take().unwrap();
-        let _ = stdin.write_all(t.as_bytes());
+    match c.input {
+        Input::Text(t) => {
+            let mut stdin = child.stdin.take().unwrap();
+            let _ = stdin.write_all(t.as_bytes());
+        }
+        Input::Terminal(t) => {
+            if let Some(pair) = terminal.as_mut() {
+                let _ = pair.master.write_all(t.as_bytes());
+            }
+        }
+        Input::Null => {}
     }
     let out = wait_with_timeout(child, Duration::from_secs(240))?;
     let text = format!(
@@ -272,9 +304,13 @@ fn run_case(c: &Case) -> Result<(), String> {
         why.push("it panicked".into());
     }
     let moves = dev.moves();
-    if moves > 0 {
+    if moves > 0 && !c.moves {
         why.push(format!("{moves} move(s) reached the device"));
     }
+    if moves == 0 && c.moves {
+        why.push("no move reached the device, though the input is right".into());
+    }
+    drop(terminal);
     for (f, b) in c.untouched.iter().zip(&before) {
         if file_state(&tmp.path().join(f)) != *b {
             why.push(format!("{f} was written, changed or removed"));
