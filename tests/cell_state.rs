@@ -384,3 +384,39 @@ fn a_path_refused_mid_pick_homes_with_the_pose_kept_and_ends_path_refused() {
         assert_eq!(a.last(), Some(&Action::EndCycle(Outcome::PathRefused)));
     }
 }
+
+/// Regression (issue 16 item 7, `fault` in cycle 19 of the unattended run):
+/// a refused path home ends the cycle `path_refused`, not `fault`, and the
+/// pose stays known.
+#[test]
+fn a_refused_path_home_ends_path_refused_not_fault() {
+    use Event::*;
+    let mut events = vec![
+        HomeConfirmed,
+        StartCycle,
+        FrameCaptured,
+        Located { count: 1 },
+        Chosen,
+        Planned,
+        MotionDone,
+        PickNotConfirmed,
+        MotionDone,
+        FrameCaptured,
+        Located { count: 1 },
+        Chosen,
+        Planned,
+        MotionDone,
+        PickNotConfirmed,
+    ];
+    events.push(MotionRefused);
+    let (s, a) = run(&events);
+    assert_eq!(
+        s,
+        CellState::Faulted {
+            outcome: Outcome::PathRefused
+        }
+    );
+    assert!(a.contains(&Action::MotorsOff), "{a:?}");
+    assert!(!a.contains(&Action::ForgetPose), "{a:?}");
+    assert_eq!(a.last(), Some(&Action::EndCycle(Outcome::PathRefused)));
+}

@@ -150,6 +150,43 @@ pub fn legs(
     Ok(out)
 }
 
+/// The legs of a path from `from` to `to` that first raises the shoulder
+/// alone by 15, 30 or 45 deg (up to `shoulder_max_rad`), each part checked
+/// as [`legs`] checks it: for a low pose whose direct path would touch the
+/// table (raising the shoulder lifts a forward-reaching arm). The direct
+/// path's error when none is clear.
+pub fn legs_lifting_first(
+    arm: &ArmModel,
+    motors: &MotorModel,
+    from: &JointState,
+    to: &Joints,
+    mode: PlanMode,
+    shoulder_max_rad: f64,
+) -> Result<Vec<Joints>, PathError> {
+    let direct = match legs(arm, motors, from, to, mode) {
+        Ok(l) => return Ok(l),
+        Err(e) => e,
+    };
+    let lifted = |deg: f64| -> Option<Vec<Joints>> {
+        let shoulder_rad = (from.joints.shoulder_rad + deg.to_radians()).min(shoulder_max_rad);
+        if shoulder_rad <= from.joints.shoulder_rad {
+            return None;
+        }
+        let lift = Joints {
+            shoulder_rad,
+            ..from.joints
+        };
+        let mut out = legs(arm, motors, from, &lift, mode).ok()?;
+        let up = motors.plan(from, &lift, mode).ok()?.expected;
+        out.extend(legs(arm, motors, &up, to, mode).ok()?);
+        Some(out)
+    };
+    [15.0, 30.0, 45.0]
+        .into_iter()
+        .find_map(lifted)
+        .ok_or(direct)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn split(
     arm: &ArmModel,
@@ -210,6 +247,51 @@ mod tests {
             )
             .expect("pickable")
             .approach
+    }
+
+    /// Regression (issue 16 item 7): from a grasp pose at (13, 18) cm the
+    /// direct path home sweeps the fingers over the table; raising the
+    /// shoulder first gives a clear one.
+    #[test]
+    fn a_low_pose_goes_home_by_raising_the_shoulder_first() {
+        let (cfg, arm, motors, planner) = setup();
+        let (x, y) = (13.0, 18.0);
+        let radial = (y - cfg.table.base_y_cm).atan2(x - cfg.table.base_x_cm);
+        let at = planner
+            .plan_pick(
+                &cfg.classes[0],
+                &ObjectPose {
+                    x_cm: x,
+                    y_cm: y,
+                    angle_rad: radial,
+                },
+            )
+            .expect("pickable")
+            .at;
+        let from = JointState::at(at);
+        let mode = PlanMode::Concurrent;
+        assert!(legs(&arm, &motors, &from, &cfg.home, mode).is_err());
+        let max = cfg.limits.rotary_rad[1].max;
+        let l = legs_lifting_first(&arm, &motors, &from, &cfg.home, mode, max).expect("a path");
+        let first = l[0].to_array();
+        let start = at.to_array();
+        assert!(first[1] > start[1] + 0.2, "the shoulder rises first");
+        for k in [0, 2, 3, 4] {
+            assert_eq!(first[k], start[k], "joint {k} waits");
+        }
+        assert_eq!(l.last(), Some(&cfg.home));
+        // a pose whose direct path is clear keeps it
+        let approach = approach(&cfg, &planner, x, y);
+        let direct = legs(&arm, &motors, &JointState::at(approach), &cfg.home, mode).unwrap();
+        let same = legs_lifting_first(
+            &arm,
+            &motors,
+            &JointState::at(approach),
+            &cfg.home,
+            mode,
+            max,
+        );
+        assert_eq!(same.unwrap(), direct);
     }
 
     #[test]

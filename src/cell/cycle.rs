@@ -726,9 +726,6 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         })
     }
 
-    /// Execute a motion; on failure returns the event for the machine. A
-    /// pick stops at its approach to correct it with the gripper marker,
-    /// then runs the rest of the (corrected) plan.
     /// Count one MOVE's time: `wall` ms at the wall clock, in which the
     /// motors ran `ran` (as the device reported; `None` when the move
     /// failed, and its wall time is scaled by the speed factor instead).
@@ -747,6 +744,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         self.report.timings.motion_arm_ms += arm;
     }
 
+    /// Execute a motion; on failure returns the event for the machine. A
+    /// pick stops at its approach to correct it with the gripper marker,
+    /// then runs the rest of the (corrected) plan.
     fn execute(&mut self, m: Motion) -> Result<(), Event> {
         let Some(points) = self.waypoints(m) else {
             self.report.message = Some(format!("{m:?}: nothing planned"));
@@ -774,13 +774,23 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
     }
 
     /// Plan and run the moves from the dead-reckoned pose to `target`, in
-    /// legs that keep the fingertips off the table ([`crate::arm::path`]).
+    /// legs that keep the fingertips off the table ([`crate::arm::path`]);
+    /// where the direct path would touch the table, the shoulder is raised
+    /// first ([`path::legs_lifting_first`]).
     fn move_to(&mut self, target: &Joints) -> Result<(), Event> {
         let Some(pose) = self.pose else {
             self.report.message = Some("the arm's pose is not known".into());
             return Err(Event::MotionRefused);
         };
-        let legs = match path::legs(&self.model, &self.motors, &pose, target, self.mode) {
+        // the direct path, else one that raises the shoulder first
+        let legs = match path::legs_lifting_first(
+            &self.model,
+            &self.motors,
+            &pose,
+            target,
+            self.mode,
+            self.cfg.limits.rotary_rad[1].max,
+        ) {
             Ok(l) => l,
             Err(e) => {
                 self.report.message = Some(e.to_string());

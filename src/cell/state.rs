@@ -326,6 +326,16 @@ pub fn step(state: CellState, event: Event) -> (CellState, Vec<Action>) {
         // ran before it is dead-reckoned, so the pose is still known; go
         // home and end the cycle (the executor marks the part failed).
         (S::Moving { .. }, E::MotionRefused) => home_then(AfterHome::End(Outcome::PathRefused)),
+        // No clear path home either (even raising the shoulder first): the
+        // pose is still known, nothing moved, but the arm cannot get home by
+        // itself; the cycle ends `path_refused` (not a fault of the cell),
+        // motors off, and an operator must bring the arm home.
+        (S::Homing { .. }, E::MotionRefused) => (
+            S::Faulted {
+                outcome: Outcome::PathRefused,
+            },
+            vec![A::MotorsOff, A::EndCycle(Outcome::PathRefused)],
+        ),
         // The camera failed while the pick looked at the gripper marker: the
         // pose is still dead reckoned, so home open loop and end the cycle
         // (it cannot be confirmed without a picture).
