@@ -49,6 +49,13 @@ fn short_dry_run_over_a_real_pty_writes_its_report() {
     let touched = rows.iter().filter(|r| !r["intervention"].is_null()).count();
     assert_eq!(v["interventions"].as_u64(), Some(touched as u64), "{v}");
     assert_eq!(v["operator_rehome"], false);
+    for r in rows.iter().filter(|r| r["outcome"] == "success") {
+        // a part was taken, so the fingers closed near the planned point
+        let g = &r["grasp_error"];
+        let across = g["across_cm"].as_f64().expect("a grasp error");
+        assert!(across.abs() < 2.0, "{g}");
+        assert!(g["height_cm"].as_f64().unwrap().abs() < 3.0, "{g}");
+    }
     for r in rows {
         if let Some(e) = r["error_cm"].as_f64() {
             // the localizer and calibration put the target on the object
@@ -91,10 +98,13 @@ fn hand_re_homing_is_opt_in_and_counted_as_an_intervention() {
     assert_eq!(full["interventions"], 1);
     assert!(text.contains("1 intervention ("), "{text}");
     let csv = std::fs::read_to_string(dir.path().join("cycles.csv")).unwrap();
-    assert!(
-        csv.lines().next().unwrap().ends_with(",intervention"),
-        "{csv}"
-    );
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = header.iter().position(|c| *c == "intervention");
+    let col = col.unwrap_or_else(|| panic!("no intervention column: {csv}"));
+    // counted from the end: the quoted message before it may hold commas
+    let from_end = header.len() - 1 - col;
+    let second = csv.lines().nth(2).unwrap().rsplit(',').nth(from_end);
+    assert!(second.is_some_and(|f| f.contains("by hand")), "{csv}");
 }
 
 #[test]

@@ -157,6 +157,9 @@ pub struct CycleReport {
     pub marker_missed: u32,
     /// the motors' rate factor the cell used (1 = as calibrated)
     pub rate_factor: f64,
+    /// where the last attempt meant the fingertips to close (table frame,
+    /// cm): the part's centre at the grip height, as first planned
+    pub grasp_point_cm: Option<[f64; 3]>,
 }
 
 /// The executor: owns the state machine's state and the dead-reckoned pose.
@@ -271,6 +274,7 @@ fn blank_report() -> CycleReport {
         servo_cm: Vec::new(),
         marker_missed: 0,
         rate_factor: 1.0,
+        grasp_point_cm: None,
     }
 }
 
@@ -664,6 +668,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     .as_ref()
                     .map(|l| self.count_near_place(l, s.class))
                     .unwrap_or(0);
+                self.report.grasp_point_cm = Some(pick.grip_point_cm);
                 self.pick = Some(pick);
                 self.place = Some(place);
                 self.aim = [s.x_cm, s.y_cm];

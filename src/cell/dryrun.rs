@@ -32,7 +32,7 @@ use crate::arm::motion::{MotorModel, PlanMode};
 use crate::config::{CellConfig, LocalizerKind};
 use crate::link::client::ConnectError;
 use crate::link::clock::SystemClock;
-use crate::sim::arm::SimCell;
+use crate::sim::arm::{FingerClose, SimCell};
 use crate::sim::camera::SimCamera;
 use crate::sim::device::{SimError, spawn_pty};
 use crate::sim::world::{ScatterOptions, World};
@@ -122,6 +122,52 @@ pub struct CycleRow {
     /// what the operator did to the arm or the device before this cycle,
     /// if anything (an intervention)
     pub intervention: Option<String>,
+    /// the twin's true fingertips as the fingers began to close at the
+    /// grasp, against the planned grasp point (truth, for scoring only)
+    pub grasp_error: Option<GraspError>,
+}
+
+/// Where the true fingertips were as the fingers began to close, less the
+/// planned grasp point (cm), in the arm's frame at that point.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GraspError {
+    /// across the arm (tangential, + counter-clockwise seen from above)
+    pub across_cm: f64,
+    /// along the arm (radial, + away from the base)
+    pub along_cm: f64,
+    /// above the planned point (+ too high)
+    pub height_cm: f64,
+    /// the gripper's true pitch (deg; straight down is -90)
+    pub pitch_deg: f64,
+}
+
+impl GraspError {
+    /// The close of `closes` nearest `planned` across the table, in the
+    /// frame of the arm whose base stands at `base` (table cm).
+    pub fn nearest(closes: &[FingerClose], planned: [f64; 3], base: [f64; 2]) -> Option<Self> {
+        let c = closes.iter().min_by(|a, b| {
+            let d = |c: &FingerClose| (c.tip_cm[0] - planned[0]).hypot(c.tip_cm[1] - planned[1]);
+            d(a).total_cmp(&d(b))
+        })?;
+        let radial = (planned[1] - base[1]).atan2(planned[0] - base[0]);
+        let (s, co) = radial.sin_cos();
+        let (dx, dy) = (c.tip_cm[0] - planned[0], c.tip_cm[1] - planned[1]);
+        Some(GraspError {
+            across_cm: -dx * s + dy * co,
+            along_cm: dx * co + dy * s,
+            height_cm: c.tip_cm[2] - planned[2],
+            pitch_deg: c.pitch_rad.to_degrees(),
+        })
+    }
+}
+
+/// Means of the absolute grasp errors over the cycles that closed (cm).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GraspErrorSummary {
+    pub cycles: usize,
+    pub mean_abs_across_cm: f64,
+    pub mean_abs_along_cm: f64,
+    pub mean_abs_height_cm: f64,
 }
 
 /// The dry run's result.
@@ -137,6 +183,8 @@ pub struct DryRunReport {
     pub failures: BTreeMap<String, usize>,
     /// cycles before which the operator touched the arm or the device
     pub interventions: usize,
+    /// the grasp errors' means (truth at closing against the plan)
+    pub grasp_error: Option<GraspErrorSummary>,
     /// whether the operator put the arm back at home before every cycle
     pub operator_rehome: bool,
     pub localizer: String,
@@ -441,6 +489,10 @@ pub fn dry_run(
         }
         let mut row = score(cfg, k + 1, &r, &before);
         row.intervention = intervention;
+        let closes = lock(&handle.cell).arm.take_closes();
+        row.grasp_error = r.grasp_point_cm.and_then(|p| {
+            GraspError::nearest(&closes, p, [cfg.table.base_x_cm, cfg.table.base_y_cm])
+        });
         progress(DryRunProgress::Cycle {
             cycle: k + 1,
             row: &row,
@@ -484,7 +536,23 @@ fn score(cfg: &CellConfig, k: usize, r: &CycleReport, before: &World) -> CycleRo
         timings: r.timings,
         message: r.message.clone(),
         intervention: None,
+        grasp_error: None,
     }
+}
+
+fn summarize_grasp(rows: &[CycleRow]) -> Option<GraspErrorSummary> {
+    let e: Vec<GraspError> = rows.iter().filter_map(|r| r.grasp_error).collect();
+    if e.is_empty() {
+        return None;
+    }
+    let mean =
+        |f: fn(&GraspError) -> f64| e.iter().map(|g| f(g).abs()).sum::<f64>() / e.len() as f64;
+    Some(GraspErrorSummary {
+        cycles: e.len(),
+        mean_abs_across_cm: mean(|g| g.across_cm),
+        mean_abs_along_cm: mean(|g| g.along_cm),
+        mean_abs_height_cm: mean(|g| g.height_cm),
+    })
 }
 
 fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
@@ -513,6 +581,7 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
         median_locate_ms: median(&mut loc),
         failures,
         interventions: rows.iter().filter(|r| r.intervention.is_some()).count(),
+        grasp_error: summarize_grasp(&rows),
         operator_rehome: opts.operator_rehome,
         localizer: match opts.localizer {
             LocalizerKind::Sift => "sift".into(),
@@ -543,13 +612,13 @@ pub fn write_report(
     std::fs::write(&json, text).map_err(|e| io(&json, e))?;
     let csv = dir.join("cycles.csv");
     let mut s = String::from(
-        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message,intervention\n",
+        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message,intervention,grasp_across_cm,grasp_along_cm,grasp_height_cm,grasp_pitch_deg\n",
     );
     let f = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_default();
     for r in &rep.rows {
         let t = &r.timings;
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\",\"{}\"\n",
+            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\",\"{}\",{},{},{},{}\n",
             r.cycle,
             r.outcome.as_str(),
             r.class.clone().unwrap_or_default(),
@@ -568,7 +637,11 @@ pub fn write_report(
             t.pick_and_place_ms,
             t.complete_ms,
             r.message.clone().unwrap_or_default().replace('"', "'"),
-            r.intervention.clone().unwrap_or_default()
+            r.intervention.clone().unwrap_or_default(),
+            f(r.grasp_error.map(|g| g.across_cm)),
+            f(r.grasp_error.map(|g| g.along_cm)),
+            f(r.grasp_error.map(|g| g.height_cm)),
+            f(r.grasp_error.map(|g| g.pitch_deg)),
         ));
     }
     std::fs::write(&csv, s).map_err(|e| io(&csv, e))?;
@@ -663,4 +736,34 @@ pub fn recalibrate(cfg: &CellConfig, camera_seed: u64) -> Result<TableMap, DryRu
         },
     )?;
     Ok(TableMap::new(cam, table)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{FingerClose, GraspError};
+
+    fn close(x: f64, y: f64, z: f64) -> FingerClose {
+        FingerClose {
+            tip_cm: [x, y, z],
+            pitch_rad: -std::f64::consts::FRAC_PI_2,
+        }
+    }
+
+    #[test]
+    fn the_grasp_error_is_split_along_and_across_the_arm_at_the_nearest_close() {
+        // straight ahead of the base (radial +x): along = dx, across = dy
+        let closes = [close(30.0, 30.0, 5.0), close(11.0, 0.5, 0.3)];
+        let e = GraspError::nearest(&closes, [10.0, 0.0, 0.0], [0.0, 0.0]).unwrap();
+        assert!((e.along_cm - 1.0).abs() < 1e-12, "{e:?}");
+        assert!((e.across_cm - 0.5).abs() < 1e-12, "{e:?}");
+        assert!((e.height_cm - 0.3).abs() < 1e-12, "{e:?}");
+        assert!((e.pitch_deg + 90.0).abs() < 1e-9, "{e:?}");
+        // to the left (radial +y): counter-clockwise across is -x
+        let e =
+            GraspError::nearest(&[close(-0.5, 11.0, -0.2)], [0.0, 10.0, 0.0], [0.0, 0.0]).unwrap();
+        assert!((e.along_cm - 1.0).abs() < 1e-12, "{e:?}");
+        assert!((e.across_cm - 0.5).abs() < 1e-12, "{e:?}");
+        assert!((e.height_cm + 0.2).abs() < 1e-12, "{e:?}");
+        assert!(GraspError::nearest(&[], [0.0, 10.0, 0.0], [0.0, 0.0]).is_none());
+    }
 }

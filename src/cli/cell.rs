@@ -866,6 +866,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
                 "success_rate": rep.success_rate,
                 "interventions": rep.interventions,
                 "operator_rehome": rep.operator_rehome,
+                "grasp_error": rep.grasp_error,
                 "median_cycle_s": rep.median_cycle_s,
                 "median_locate_ms": rep.median_locate_ms,
                 "failures": rep.failures,
@@ -959,6 +960,12 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     );
     for (why, n) in &rep.failures {
         println!("  {why}: {n}");
+    }
+    if let Some(g) = &rep.grasp_error {
+        println!(
+            "grasp error as the fingers closed (the twin's truth against the planned point, {} closes): mean |across| {:.2} cm, |along| {:.2} cm, |height| {:.2} cm",
+            g.cycles, g.mean_abs_across_cm, g.mean_abs_along_cm, g.mean_abs_height_cm
+        );
     }
     let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
     println!("wrote {}", names.join(", "));

@@ -118,8 +118,19 @@ pub struct SimArm {
     /// gripper opening when the current move began (cm): closing fingers
     /// gather a part that lay between them at that opening
     open_at_move_start: f64,
+    /// where the fingers began to close, since the last `take_closes`
+    closes: Vec<FingerClose>,
     classes: Vec<ObjectClass>,
     rng: ChaCha8Rng,
+}
+
+/// The twin's true fingertips as a close of the gripper began.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FingerClose {
+    /// fingertip centre, table frame (cm)
+    pub tip_cm: [f64; 3],
+    /// the gripper's pitch (rad; straight down is -pi/2)
+    pub pitch_rad: f64,
 }
 
 /// Standard normal draw (Box-Muller) without another dependency.
@@ -151,6 +162,7 @@ impl SimArm {
             moves: 0,
             held: None,
             open_at_move_start: 0.0,
+            closes: Vec::new(),
             classes: cfg.classes.clone(),
             params,
             rng,
@@ -182,6 +194,12 @@ impl SimArm {
     /// The gripper tip in the table frame (cm).
     pub fn tip_table_cm(&self) -> [f64; 3] {
         self.model.fk_table(&self.true_joints()).tip_cm
+    }
+
+    /// Where the fingers began to close since the last call (truth, for
+    /// scoring only).
+    pub fn take_closes(&mut self) -> Vec<FingerClose> {
+        std::mem::take(&mut self.closes)
     }
 
     pub fn held(&self) -> Option<Held> {
@@ -304,6 +322,13 @@ impl SimArm {
         }
         if after >= before {
             return after;
+        }
+        if before == self.open_at_move_start {
+            let j = self.true_joints();
+            self.closes.push(FingerClose {
+                tip_cm: self.tip_table_cm(),
+                pitch_rad: j.pitch_rad(),
+            });
         }
         if let Some(h) = self.find_grasp(world, before, after) {
             if let Some(o) = world.objects.get_mut(h.index) {
