@@ -15,7 +15,7 @@ use pickcell::arm::{ArmModel, Joints};
 use pickcell::config::{self, CellConfig};
 
 use super::load_config;
-use super::vision::num;
+use super::num;
 
 #[derive(Subcommand, Debug)]
 pub enum ConfigCmd {

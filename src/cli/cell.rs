@@ -49,7 +49,7 @@ pub struct ArmTarget {
     pub seed: u64,
     /// Simulated motion runs this many times faster than real time (with
     /// --sim; at most 100)
-    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true, value_parser = super::sim_speed)]
+    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true, value_parser = super::num::sim_speed)]
     pub speed: f64,
     /// Motor model from `calibrate motors` (default: the config's nominal model)
     #[arg(long, value_name = "FILE")]
@@ -373,10 +373,10 @@ pub struct RepeatabilityArgs {
     #[arg(long, value_name = "X,Y", default_value = "13,10", allow_hyphen_values = true, value_parser = parse_xy)]
     pub target: [f64; 2],
     /// Tip height at the target (cm above the table)
-    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true, value_parser = super::finite)]
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true, value_parser = super::num::finite)]
     pub z: f64,
     /// How many moves (the SIFT paper: 12)
-    #[arg(long, default_value_t = 12, allow_hyphen_values = true, value_parser = super::at_least_one)]
+    #[arg(long, default_value_t = 12, allow_hyphen_values = true, value_parser = super::num::positive_count)]
     pub iterations: usize,
     #[command(flatten)]
     pub arm: ArmTarget,
@@ -723,7 +723,7 @@ fn run_calibrate_motors(
 #[derive(Args, Debug)]
 pub struct DryRunArgs {
     /// Pick cycles to run
-    #[arg(long, default_value_t = 3, allow_hyphen_values = true, value_parser = super::at_least_one)]
+    #[arg(long, default_value_t = 3, allow_hyphen_values = true, value_parser = super::num::positive_count)]
     pub cycles: usize,
     /// Seed of the twin (true arm parameters) and of the scattered objects
     #[arg(long, default_value_t = 1)]
@@ -734,7 +734,7 @@ pub struct DryRunArgs {
     /// Simulated motion runs this many times faster than real time (the
     /// watchdog and protocol timeouts stay in wall time); reported times are
     /// arm time. At most 100 (docs/faults.md, "Simulation speed")
-    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true, value_parser = super::sim_speed)]
+    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true, value_parser = super::num::sim_speed)]
     pub speed: f64,
     /// Move one motor at a time (the baseline for cycle times)
     #[arg(long)]
@@ -744,7 +744,7 @@ pub struct DryRunArgs {
     #[arg(long)]
     pub recalibrate: bool,
     /// Objects scattered on the table at a time
-    #[arg(long, default_value_t = 4, allow_hyphen_values = true, value_parser = super::at_least_one)]
+    #[arg(long, default_value_t = 4, allow_hyphen_values = true, value_parser = super::num::positive_count)]
     pub objects: usize,
     /// Classes to scatter, comma-separated, or `all` (default: the objects of
     /// the localizer's paper: SIFT's textured boxes, the U-Net's four parts)
@@ -1042,7 +1042,7 @@ pub struct PickArgs {
     #[arg(long, value_name = "N|PATH")]
     pub camera: Option<String>,
     /// Pick cycles to run
-    #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = super::at_least_one)]
+    #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = super::num::positive_count)]
     pub cycles: usize,
     /// Localizer (default: localizer.kind of the config)
     #[arg(long, value_parser = ["sift", "unet"])]

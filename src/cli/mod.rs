@@ -5,6 +5,7 @@ pub mod arm;
 pub mod cell;
 pub mod firmware;
 pub mod link;
+pub mod num;
 pub mod operator;
 pub mod unet;
 pub mod vision;
@@ -53,33 +54,4 @@ pub fn check_writable_dir(dir: &Path, flag: &str) -> Result<()> {
         .with_context(|| format!("{flag} {}: cannot write in the folder", dir.display()))?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
-}
-
-/// clap parser for a count of at least 1 (cycles, iterations, objects);
-/// with `allow_hyphen_values` a negative one reaches it and gets a reason.
-pub fn at_least_one(s: &str) -> Result<usize, String> {
-    match s.trim().parse::<i64>() {
-        Ok(n) if n >= 1 => usize::try_from(n).map_err(|_| format!("{n} is too large")),
-        Ok(n) => Err(format!("must be at least 1, got {n}")),
-        Err(_) => Err(format!("`{s}` is not a whole number")),
-    }
-}
-
-/// clap parser for a simulation speed: a number in (0, MAX_SIM_SPEED].
-pub fn sim_speed(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{s}` is not a number"))?;
-    check_sim_speed(v, "the speed").map_err(|e| e.to_string())?;
-    Ok(v)
-}
-
-/// clap parser for a finite number (a length, a height).
-pub fn finite(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() => Ok(v),
-        Ok(v) => Err(format!("must be a finite number, got {v}")),
-        Err(_) => Err(format!("`{s}` is not a number")),
-    }
 }

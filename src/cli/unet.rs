@@ -24,7 +24,7 @@ use pickcell::vision::targets::{TargetCase, TargetSpec};
 use pickcell::vision::unet::{ChannelOrder, UnetLocalizer, UnetOptions, resample_to_chw};
 use pickcell::vision::{Frame, Localizer};
 
-use super::vision::num;
+use super::num;
 
 #[derive(Subcommand, Debug)]
 pub enum DatasetCmd {

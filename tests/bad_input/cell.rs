@@ -185,7 +185,7 @@ pub fn cases() -> Vec<Case> {
             "dry-run with a negative cycle count",
             &["dry-run", "--cycles", "-1"],
             2,
-            "must be at least 1",
+            "a count cannot be negative, got -1",
         ),
         Case::new(
             "dry-run with zero cycles",
@@ -257,7 +257,7 @@ pub fn cases() -> Vec<Case> {
             "pick with a negative cycle count",
             &["pick", "--cycles", "-1"],
             2,
-            "must be at least 1",
+            "a count cannot be negative, got -1",
         ),
         Case::new(
             "pick with an unknown localizer",
@@ -307,7 +307,7 @@ pub fn cases() -> Vec<Case> {
             "repeatability with negative iterations",
             &["repeatability", "--sim", "--iterations", "-3"],
             2,
-            "must be at least 1",
+            "a count cannot be negative, got -3",
         ),
         Case::new(
             "repeatability with a NaN target",
