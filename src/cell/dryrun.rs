@@ -450,9 +450,13 @@ pub fn dry_run(
             intervention = Some("re-homed the arm by hand".to_string());
         }
         if !matches!(cycle.state, CellState::Ready) {
+            let after = match cycle.state {
+                CellState::Faulted { outcome } => outcome.as_str().to_string(),
+                CellState::EStopped => "an e-stop".to_string(),
+                s => format!("{s:?}"),
+            };
             intervention = Some(format!(
-                "cleared the device and re-homed the arm by hand after {:?}",
-                cycle.state
+                "cleared the device and re-homed the arm by hand after {after}"
             ));
             // After a fault the operator clears the device, puts the arm at
             // home by hand and confirms it, as on a real cell.

@@ -25,9 +25,7 @@ use pickcell::cell::measure::{
     calibrate_motors, repeatability,
 };
 use pickcell::config::{CellConfig, MOTOR_NAMES, MotorModelConfig};
-use pickcell::link::client::connect_tty;
 use pickcell::link::clock::SystemClock;
-use pickcell::link::transport::open_serial;
 use pickcell::sim::device::{SimHandle, spawn_pty};
 
 use super::load_config;
@@ -90,7 +88,7 @@ pub fn open_arm(cfg: &CellConfig, t: &ArmTarget, later_homes: bool) -> Result<Ar
         HomeConfirm::check(t.home_confirmed, later_homes)?
     };
     let (port, sim) = if t.sim {
-        super::check_sim_speed(t.speed, "--speed")?;
+        // the speed was checked by its parser (cli::num::sim_speed)
         let h = spawn_pty(cfg, t.seed, t.speed).context("starting the simulated device")?;
         (h.path.display().to_string(), Some(h))
     } else {
@@ -99,10 +97,7 @@ pub fn open_arm(cfg: &CellConfig, t: &ArmTarget, later_homes: bool) -> Result<Ar
             None,
         )
     };
-    let tty = open_serial(&port, cfg.serial.baud, 2)?;
-    let stopped = operator::estop_on_ctrl_c(&tty, &port)?;
-    let mut link = connect_tty(tty, &port, &cfg.serial)?;
-    operator::refuse_latched(&mut link)?;
+    let operator::Guarded { link, stopped } = operator::open_guarded(cfg, &port)?;
     Ok(Arm {
         driver: LinkDriver::new(link),
         sim,
@@ -1079,11 +1074,8 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     let localizer = make_localizer(&cfg, kind, &map.camera)?;
     let source = open_frames(&cfg, a.camera.as_deref())?;
     let port = a.port.clone().unwrap_or_else(|| cfg.serial.port.clone());
-    let tty = open_serial(&port, cfg.serial.baud, 2)?;
-    // A second handle on the port for the e-stop byte from the Ctrl-C handler.
-    let stopped = operator::estop_on_ctrl_c(&tty, &port)?;
-    let mut link = connect_tty(tty, &port, &cfg.serial)?;
-    operator::refuse_latched(&mut link)?;
+    // Ctrl-C sends the e-stop byte on a second handle of the port
+    let operator::Guarded { link, stopped } = operator::open_guarded(&cfg, &port)?;
     let eyes = VisionEyes::new(&cfg, source, localizer, map);
     let mut cycle = Cycle::new(&cfg, eyes, LinkDriver::new(link), SystemClock::new());
     cycle.set_motor_model(motors);

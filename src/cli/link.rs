@@ -12,10 +12,9 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use pickcell::config::{CellConfig, MOTOR_NAMES};
-use pickcell::link::client::{connect_serial, connect_tty};
+use pickcell::link::client::connect_serial;
 use pickcell::link::clock::{Clock, SystemClock};
 use pickcell::link::protocol::DeviceState;
-use pickcell::link::transport::open_serial;
 use pickcell::sim::device::spawn_pty;
 
 use super::load_config;
@@ -28,7 +27,7 @@ pub struct SimDeviceArgs {
     seed: u64,
     /// Motion runs this many times faster than real time (watchdog and
     /// protocol timeouts stay in wall time; at most 100)
-    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true, value_parser = super::num::sim_speed)]
     speed: f64,
     /// Make PATH a symbolic link to the pty (replacing an old link there)
     #[arg(long, value_name = "PATH")]
@@ -49,7 +48,6 @@ pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
         );
     }
     let cfg = load_config(config)?;
-    super::check_sim_speed(a.speed, "--speed")?;
     let handle = spawn_pty(&cfg, a.seed, a.speed).context("starting the simulated device")?;
     if let Some(link) = &a.link {
         match std::fs::symlink_metadata(link) {
@@ -185,30 +183,21 @@ pub fn jog(a: JogArgs, config: Option<&Path>) -> Result<ExitCode> {
         "motors.max_move_ms of the config",
     )?;
     let port = a.port.clone().unwrap_or_else(|| cfg.serial.port.clone());
-    let tty = open_serial(&port, cfg.serial.baud, 2)?;
-    let stopped = operator::estop_on_ctrl_c(&tty, &port)?;
-    let mut link = connect_tty(tty, &port, &cfg.serial)?;
+    let operator::Guarded { mut link, stopped } = operator::open_guarded(&cfg, &port)?;
     let max_ms = link.info().map(|i| i.max_ms).unwrap_or(0);
     check_jog_ms(ms, max_ms, "the device's max_ms")?;
-    operator::refuse_latched(&mut link)?;
     let mut cmd = [0i32; 5];
     cmd[motor] = ms;
     println!("MOVE {cmd:?} on {}", link.port_name());
-    let out = match link.move_and_wait(cmd) {
-        Err(e) if stopped.load(Ordering::SeqCst) => {
-            eprintln!(
-                "pickcell: stopped by Ctrl-C ({e}): e-stop sent, motors off; clear it with `pickcell reset --port {port}`"
-            );
-            return Ok(ExitCode::from(130));
-        }
-        r => r?,
-    };
+    let result = link.move_and_wait(cmd);
+    // Ctrl-C during the move: the e-stop ended it, whatever DONE said
     if stopped.load(Ordering::SeqCst) {
         eprintln!(
             "pickcell: stopped by Ctrl-C: e-stop sent, motors off; clear it with `pickcell reset --port {port}`"
         );
         return Ok(ExitCode::from(130));
     }
+    let out = result?;
     println!(
         "DONE {}: {} ran {} ms{}",
         out.why.name(),
@@ -244,7 +233,7 @@ pub fn reset(a: ResetArgs, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(config)?;
     let mut link = connect(&cfg, a.port.as_deref())?;
     let before = link.status()?;
-    let fault = link.fault().map(|f| format!(" ({f})")).unwrap_or_default();
+    let fault = operator::fault_name(&link);
     let port = link.port_name().to_string();
     if before.state == DeviceState::Moving {
         bail!("{port}: the device is running a move; not resetting (stop it first)");

@@ -10,9 +10,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 
-use pickcell::link::client::{ArmLink, DeviceInfo};
+use pickcell::config::CellConfig;
+use pickcell::link::client::{ArmLink, DeviceInfo, LATCHED_FAULT, SerialLink, connect_tty};
 use pickcell::link::clock::Clock;
-use pickcell::link::protocol::DeviceState;
+use pickcell::link::transport::open_serial;
 
 /// How the operator confirms that the arm stands at its home pose.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -92,24 +93,49 @@ fn parse_confirmation(n: usize, line: &str) -> Result<()> {
     }
 }
 
-/// Refuse to run on a device latched in ESTOP or FAULT: an operator must
-/// look at the arm and clear it with `pickcell reset` first.
-pub fn refuse_latched<T: std::io::Read + Write, C: Clock>(link: &mut ArmLink<T, C>) -> Result<()> {
-    let st = link.status()?;
-    let port = link.port_name().to_string();
-    match st.state {
-        DeviceState::Estop => bail!(
-            "{port}: the device is latched in emergency stop (its own e-stop, or an earlier run's): check the arm, then clear it with `pickcell reset --port {port}`; nothing moved"
-        ),
-        DeviceState::Fault => bail!(
-            "{port}: the device has a latched fault{}: check the arm and the wiring, then clear it with `pickcell reset --port {port}`; nothing moved",
-            link.fault().map(|f| format!(" ({f})")).unwrap_or_default()
-        ),
-        DeviceState::Moving => {
-            bail!("{port}: the device is running a move started by someone else; nothing sent")
-        }
-        DeviceState::Idle => Ok(()),
+/// ` (NAME)` of the latched fault when the link saw which one, else empty
+/// (a fault found latched at HELLO has no name).
+pub fn fault_name<T: std::io::Read + Write, C: Clock>(link: &ArmLink<T, C>) -> String {
+    match link.fault() {
+        Some(f) if f != LATCHED_FAULT => format!(" ({f})"),
+        _ => String::new(),
     }
+}
+
+/// Refuse to run on a device latched in ESTOP or FAULT (as HELLO's STATUS
+/// found it): an operator must look at the arm and clear it with
+/// `pickcell reset` first.
+pub fn refuse_latched<T: std::io::Read + Write, C: Clock>(link: &ArmLink<T, C>) -> Result<()> {
+    let port = link.port_name();
+    if link.estop_latched() {
+        bail!(
+            "{port}: the device is latched in emergency stop (its own e-stop, or an earlier run's): check the arm, then clear it with `pickcell reset --port {port}`; nothing moved"
+        );
+    }
+    if link.fault().is_some() {
+        bail!(
+            "{port}: the device has a latched fault{}: check the arm and the wiring, then clear it with `pickcell reset --port {port}`; nothing moved",
+            fault_name(link)
+        );
+    }
+    Ok(())
+}
+
+/// A device opened for motion: the port opened once, Ctrl-C wired to the
+/// e-stop byte, HELLO, and a latched device refused, all before any MOVE.
+pub struct Guarded {
+    pub link: SerialLink,
+    /// set by Ctrl-C, which has sent the e-stop byte
+    pub stopped: Arc<AtomicBool>,
+}
+
+/// Open `port` for motion (see [`Guarded`]).
+pub fn open_guarded(cfg: &CellConfig, port: &str) -> Result<Guarded> {
+    let tty = open_serial(port, cfg.serial.baud, 2)?;
+    let stopped = estop_on_ctrl_c(&tty, port)?;
+    let link = connect_tty(tty, port, &cfg.serial)?;
+    refuse_latched(&link)?;
+    Ok(Guarded { link, stopped })
 }
 
 /// Whether HELLO came from pickcell's simulated device, the only one that

@@ -701,19 +701,17 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
     /// reset stopped the motors, and nothing is written blind. Returns the
     /// `STOP`'s error, if any.
     pub fn motors_off(&mut self) -> Result<(), LinkError> {
-        match self.stop() {
-            Err(e @ (LinkError::Io { .. } | LinkError::LinkFault { .. })) => {
-                warn!(port = %self.port_name, error = %e, "STOP failed: writing STOP and the e-stop byte blind");
-                self.motors_off_best_effort();
-                Err(e)
-            }
-            Err(e @ LinkError::NotConnected { .. }) if self.link_failed => {
-                warn!(port = %self.port_name, error = %e, "STOP failed: writing STOP and the e-stop byte blind");
-                self.motors_off_best_effort();
-                Err(e)
-            }
-            other => other,
+        let r = self.stop();
+        let blind = match &r {
+            Err(LinkError::Io { .. } | LinkError::LinkFault { .. }) => true,
+            Err(LinkError::NotConnected { .. }) => self.link_failed,
+            _ => false,
+        };
+        if let (true, Err(e)) = (blind, &r) {
+            warn!(port = %self.port_name, error = %e, "STOP failed: writing STOP and the e-stop byte blind");
+            self.motors_off_best_effort();
         }
+        r
     }
 
     /// Best effort, for a link that is given up: writes a `STOP` line (after

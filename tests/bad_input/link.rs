@@ -144,13 +144,13 @@ pub fn cases() -> Vec<Case> {
         Case::new(
             "sim-device at speed 1000",
             &["sim-device", "--speed", "1000"],
-            1,
+            2,
             "at most 100",
         ),
         Case::new(
             "sim-device at a negative speed",
             &["sim-device", "--speed", "-2"],
-            1,
+            2,
             "positive number",
         ),
         Case::new(
