@@ -6,8 +6,11 @@ use std::collections::VecDeque;
 use std::rc::Rc;
 
 use pickcell::arm::ArmModel;
+use pickcell::arm::estimate::Ray;
 use pickcell::arm::motion::MotorCommand;
-use pickcell::cell::cycle::{ArmDriver, Cycle, DriveError, Eyes, EyesError, Look, Sighting};
+use pickcell::cell::cycle::{
+    ArmDriver, Cycle, DriveError, Eyes, EyesError, Look, MarkerLook, Sighting,
+};
 use pickcell::cell::state::{CellState, Outcome, SkipReason};
 use pickcell::config::CellConfig;
 use pickcell::link::clock::{Clock, VirtualClock};
@@ -127,7 +130,7 @@ fn a_good_cycle_picks_places_and_comes_home() {
     assert_eq!(log.borrow().moves.len(), r.moves);
     // dead reckoning is back at home
     let home = c.home.to_array();
-    let pose = cy.pose.unwrap().joints.to_array();
+    let pose = cy.pose().unwrap().joints.to_array();
     for i in 0..5 {
         assert!((home[i] - pose[i]).abs() < 1e-3, "motor {i}");
     }
@@ -205,7 +208,7 @@ fn a_link_fault_stops_everything_and_needs_home() {
     assert!(r.message.unwrap().contains("/dev/ttyUSB0"));
     assert_eq!(log.borrow().moves.len(), 3, "no move after the failing one");
     assert!(log.borrow().offs >= 1, "motors off");
-    assert!(cy.pose.is_none());
+    assert!(cy.pose().is_none());
     // a new cycle without re-homing sends nothing
     let r2 = cy.run_cycle();
     assert_ne!(r2.outcome, Outcome::Success);
@@ -301,15 +304,18 @@ fn place_is_confirmed_only_by_a_new_object_at_the_place_spot() {
     assert_eq!(r.outcome, Outcome::PlaceNotConfirmed);
 }
 
-/// Scripted looks, and a gripper marker seen where dead reckoning expects it
+/// Scripted looks, and a gripper marker seen where the estimate expects it
 /// plus `offset` (cm, table frame): an arm that is truly off by that much
-/// until the cycle corrects its aim.
+/// until the cycle corrects its estimate.
 struct MarkerEyes {
     looks: ScriptEyes,
     offset: Option<[f64; 2]>,
     asked: Vec<[f64; 3]>,
     /// the camera is gone when the marker is looked for
     camera_lost: bool,
+    /// a second blob of the finger marker's colour, this far (cm) from
+    /// where the finger marker is expected, is seen instead of it
+    finger_off: Option<f64>,
 }
 
 impl MarkerEyes {
@@ -319,6 +325,7 @@ impl MarkerEyes {
             offset,
             asked: Vec::new(),
             camera_lost: false,
+            finger_off: None,
         }
     }
 }
@@ -340,40 +347,67 @@ fn marker_cell(
     )
 }
 
+/// The camera of the fake cell: the ray from it through `p` (table cm).
+fn ray_through(p: [f64; 3]) -> Ray {
+    let o = [15.0, 5.0, 35.0];
+    let d = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
+    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    Ray {
+        origin_cm: o,
+        dir: [d[0] / n, d[1] / n, d[2] / n],
+        sd_rad: 1.0 / 560.0,
+    }
+}
+
 impl Eyes for MarkerEyes {
     fn look(&mut self) -> Result<Look, EyesError> {
         self.looks.look()
     }
-    fn find_marker(
+    fn find_markers(
         &mut self,
         expect_cm: [f64; 3],
-    ) -> Result<Option<pickcell::cell::cycle::MarkerFix>, EyesError> {
+        finger_cm: Option<[f64; 3]>,
+    ) -> Result<MarkerLook, EyesError> {
         self.asked.push(expect_cm);
         if self.camera_lost {
             return Err(EyesError::Camera("/dev/video0: no frame".into()));
         }
         let Some(d) = self.offset else {
-            return Ok(None);
+            return Ok(MarkerLook::default());
         };
         // the true arm is off by `d` until the first correction takes it out
         let k = if self.asked.len() == 1 { 1.0 } else { 0.0 };
-        Ok(Some(pickcell::cell::cycle::MarkerFix {
-            x_cm: expect_cm[0] + k * d[0],
-            y_cm: expect_cm[1] + k * d[1],
-            center_px: [0.0, 0.0],
-        }))
+        Ok(MarkerLook {
+            gripper: Some(ray_through([
+                expect_cm[0] + k * d[0],
+                expect_cm[1] + k * d[1],
+                expect_cm[2],
+            ])),
+            finger: self
+                .finger_off
+                .zip(finger_cm)
+                .map(|(off, f)| ray_through([f[0] + off, f[1] - off, f[2]])),
+        })
     }
 }
 
 fn marker_cycle(offset: Option<[f64; 2]>) -> (pickcell::cell::cycle::CycleReport, usize) {
+    marker_cycle_with(offset, None)
+}
+
+fn marker_cycle_with(
+    offset: Option<[f64; 2]>,
+    finger_off: Option<f64>,
+) -> (pickcell::cell::cycle::CycleReport, usize) {
     let c = cfg();
     let a = sighting(&c, 0, 18.0, 9.0, 0.0);
     let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
     let log = Rc::new(RefCell::new(Log::default()));
-    let eyes = MarkerEyes::new(
+    let mut eyes = MarkerEyes::new(
         vec![look(vec![a]), look(vec![]), look(vec![placed])],
         offset,
     );
+    eyes.finger_off = finger_off;
     let mut cy = marker_cell(&c, eyes, &log);
     cy.confirm_home();
     let r = cy.run_cycle();
@@ -398,7 +432,7 @@ fn the_marker_where_expected_changes_nothing() {
 }
 
 #[test]
-fn a_marker_seen_off_target_moves_the_aim_until_it_is_on() {
+fn a_marker_seen_off_target_corrects_the_estimate_until_the_tip_is_on() {
     let (open, _) = marker_cycle(None);
     let (r, asked) = marker_cycle(Some([0.0, 1.0]));
     assert!(asked >= 3, "looked again after the correction: {asked}");
@@ -410,6 +444,54 @@ fn a_marker_seen_off_target_moves_the_aim_until_it_is_on() {
         r.servo_cm
     );
     assert!(r.moves > open.moves, "{} vs {}", r.moves, open.moves);
+}
+
+#[test]
+fn a_sighting_far_from_a_diverged_estimate_widens_it_and_is_then_taken() {
+    // the arm is truly 5 cm from where the estimate has it: far outside its
+    // covariance, so the first sighting is refused as it stands
+    let (r, asked) = marker_cycle(Some([3.0, 4.0]));
+    assert_eq!(r.sightings_refused, 1, "{r:?}");
+    assert_eq!(r.estimate_widened, 1, "{r:?}");
+    assert_eq!(r.marker_missed, 0);
+    assert!(r.servo_cm[0] > 3.0, "{:?}", r.servo_cm);
+    let tol = cfg().marker.servo_tolerance_cm;
+    assert!(
+        r.servo_cm.last().is_some_and(|&d| d <= tol),
+        "{:?}",
+        r.servo_cm
+    );
+    assert!(asked >= 3);
+    // a small offset is inside the covariance: taken at once
+    let (r, _) = marker_cycle(Some([0.3, 0.2]));
+    assert_eq!((r.sightings_refused, r.estimate_widened), (0, 0));
+}
+
+#[test]
+fn a_finger_blob_that_no_pose_explains_is_not_used() {
+    // the finger marker's colour seen 8 cm from where it can be: even with
+    // the estimate widened no pose puts both balls on their rays, so that
+    // look does not correct the estimate (open loop), and it says so
+    let (r, _) = marker_cycle_with(Some([0.0, 0.0]), Some(8.0));
+    assert!(r.sightings_refused >= 1, "{r:?}");
+    assert_eq!(r.estimate_widened, 0, "{r:?}");
+    assert!(r.marker_missed >= 1, "{r:?}");
+    assert!(r.servo_cm.is_empty(), "{:?}", r.servo_cm);
+    // the same finger marker where it should be is used
+    let (r, _) = marker_cycle_with(Some([0.0, 0.0]), Some(0.0));
+    assert_eq!((r.sightings_refused, r.marker_missed), (0, 0), "{r:?}");
+}
+
+#[test]
+fn a_marker_lost_for_every_look_runs_open_loop_and_grows_the_uncertainty() {
+    let (open, asked) = marker_cycle(None);
+    assert_eq!(asked, 2);
+    assert_eq!(open.marker_missed, 2);
+    let (seen, _) = marker_cycle(Some([0.0, 0.0]));
+    let (o, s) = (open.grasp_sd.unwrap(), seen.grasp_sd.unwrap());
+    // the closes are judged with the uncertainty the cell really had
+    assert!(o.height_cm > s.height_cm, "{o:?} vs {s:?}");
+    assert!(o.across_cm > 2.0 * s.across_cm, "{o:?} vs {s:?}");
 }
 
 #[test]

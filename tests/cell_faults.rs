@@ -547,7 +547,7 @@ fn run_cycles(rig: &mut Rig, cycles: usize, label: &str) -> Run {
                 outcome: Outcome::LinkFault
             }
         );
-        assert!(rig.cycle.pose.is_none());
+        assert!(rig.cycle.pose().is_none());
         // the failing move was the cycle's last
         let (_, last) = drive.moves.last().expect("a move failed");
         assert!(last.is_err(), "cycle {k}");
@@ -703,7 +703,7 @@ fn noisy_link_with_the_shipped_retries_faults_only_when_they_run_out() {
 fn assert_stopped_for_good(rig: &mut Rig, r: &CycleReport, outcome: Outcome, state: CellState) {
     assert_eq!(r.outcome, outcome, "{}", describe(r));
     assert_eq!(rig.cycle.state, state);
-    assert!(rig.cycle.pose.is_none(), "the pose must be forgotten");
+    assert!(rig.cycle.pose().is_none(), "the pose must be forgotten");
     let (_, moves_then) = rig.tap.borrow().injected.expect("the fault was injected");
     // the move in flight was the last one the driver was asked for
     let drive = rig.drive.borrow();

@@ -13,6 +13,7 @@
 //!
 //! The `+` direction of every joint is the protocol's `+` motor direction.
 
+pub mod estimate;
 pub mod grasp;
 pub mod kinematics;
 pub mod motion;

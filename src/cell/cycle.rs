@@ -14,10 +14,9 @@
 use serde::Serialize;
 
 use super::state::{Action, CellState, Event, Motion, Outcome, SkipReason, step};
+use crate::arm::estimate::{BallRay, EstimateError, PoseEstimate, Prior, Ray, TipSd};
 use crate::arm::grasp::{GraspError, GraspPlan, GraspPlanner, ObjectPose, across_cm};
-use crate::arm::motion::{
-    JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
-};
+use crate::arm::motion::{JointState, MotionError, MotorCommand, MotorModel, PlanMode};
 use crate::arm::{ArmModel, Joints, path};
 use crate::config::{CellConfig, PickPolicy};
 use crate::link::clock::Clock;
@@ -48,27 +47,32 @@ pub struct Look {
     pub matching_ms: f64,
 }
 
-/// The gripper marker as the camera saw it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct MarkerFix {
-    /// where its centre is (table frame, cm), on the pixel's ray at the
-    /// height it was expected at
-    pub x_cm: f64,
-    pub y_cm: f64,
-    /// its centre in the image (px)
-    pub center_px: [f64; 2],
+/// The balls on the arm as one picture showed them: the camera's ray
+/// through each one's seen centre (table frame), `None` where it was not
+/// seen.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MarkerLook {
+    /// the gripper marker
+    pub gripper: Option<Ray>,
+    /// the finger marker, where the cell has one
+    pub finger: Option<Ray>,
 }
 
 /// Capture, localize and map to table cm.
 pub trait Eyes {
     fn look(&mut self) -> Result<Look, EyesError>;
-    /// Look for the gripper marker near where dead reckoning puts it
-    /// (`expect_cm`, table frame); `Ok(None)` when it is not seen. Eyes that
-    /// cannot see a marker (no camera model, test fakes) keep this default,
-    /// and the cycle then runs open loop.
-    fn find_marker(&mut self, expect_cm: [f64; 3]) -> Result<Option<MarkerFix>, EyesError> {
-        let _ = expect_cm;
-        Ok(None)
+    /// Take one picture and look in it for the gripper marker near where
+    /// the estimate puts it (`gripper_cm`, table frame) and for the finger
+    /// marker near `finger_cm` (`None`: the cell has none). Eyes that cannot
+    /// see a marker (no camera model, test fakes) keep this default, and
+    /// the cycle then runs open loop.
+    fn find_markers(
+        &mut self,
+        gripper_cm: [f64; 3],
+        finger_cm: Option<[f64; 3]>,
+    ) -> Result<MarkerLook, EyesError> {
+        let _ = (gripper_cm, finger_cm);
+        Ok(MarkerLook::default())
     }
 }
 
@@ -160,9 +164,17 @@ pub struct CycleReport {
     /// where the last attempt meant the fingertips to close (table frame,
     /// cm): the part's centre at the grip height, as first planned
     pub grasp_point_cm: Option<[f64; 3]>,
+    /// the estimate's own uncertainty of the tip as the fingers began to
+    /// close (sd, cm, in the arm's frame at the grasp point)
+    pub grasp_sd: Option<TipSd>,
+    /// marker sightings the estimate refused as too far from its prediction
+    pub sightings_refused: u32,
+    /// times the estimate was widened to find the pose again after a
+    /// refused sighting
+    pub estimate_widened: u32,
 }
 
-/// The executor: owns the state machine's state and the dead-reckoned pose.
+/// The executor: owns the state machine's state and the pose estimate.
 pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     pub state: CellState,
     pub eyes: E,
@@ -170,22 +182,17 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     pub clock: S,
     planner: GraspPlanner,
     model: ArmModel,
-    /// the motor model as calibrated; `motors` is it scaled by `rate_factor`
+    /// the motor model as calibrated; `motors` is it scaled by the
+    /// estimate's rate factor (the battery sags as the cell works)
     calibrated: MotorModel,
-    /// all motors' rates relative to the calibrated model, as the marker
-    /// showed them (the battery sags as the cell works)
-    pub rate_factor: f64,
-    /// the pose last set home, and the moves run since (ms each motor ran)
-    home_state: Option<JointState>,
-    since_home: Vec<MotorCommand>,
     motors: MotorModel,
-    tracker: JointTracker,
     cfg: CellConfig,
     pub mode: PlanMode,
     /// simulator speed factor: arm time = wall time * speed
     pub speed: f64,
-    /// dead-reckoned pose; None when unknown
-    pub pose: Option<JointState>,
+    /// the arm's pose: dead reckoning corrected by the markers; None when
+    /// unknown
+    estimate: Option<PoseEstimate>,
     // per-cycle scratch
     look: Option<Look>,
     chosen: Option<Sighting>,
@@ -194,11 +201,6 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     place: Option<GraspPlan>,
     /// objects of the chosen class near the place spot before the pick
     place_count_before: usize,
-    /// where the pick plan aims the tip (table cm): the chosen part's
-    /// centre, shifted by what the marker showed
-    aim: [f64; 2],
-    /// whether this pick's looks at the marker fitted the rate factor yet
-    fitted: bool,
     /// objects whose pick failed in an earlier cycle
     failed: Vec<FailedPart>,
     report: CycleReport,
@@ -234,13 +236,9 @@ enum PlanFailure {
 /// can be located a little off.
 pub const FAILED_RADIUS_CM: f64 = 2.0;
 
-/// The motors' rate factor is searched within this range (1 = as calibrated).
-pub const RATE_FACTOR_RANGE: (f64, f64) = (0.7, 1.2);
-/// Weight of one look's rate factor against the running estimate.
-pub const RATE_SMOOTHING: f64 = 0.5;
-/// Joint motor time since home (ms, summed over motors) below which a look
-/// says too little about the rates.
-pub const RATE_FIT_MIN_MS: u64 = 3000;
+/// A sighting kept after the estimate was widened must fit the balls to
+/// their rays within this (cm, RMS); farther, it is taken for another blob.
+pub const RELOCATE_RESIDUAL_CM: f64 = 0.3;
 
 /// A part whose pick failed: left alone while other parts can be picked;
 /// tried again when it is all that is left, until it has failed
@@ -275,6 +273,9 @@ fn blank_report() -> CycleReport {
         marker_missed: 0,
         rate_factor: 1.0,
         grasp_point_cm: None,
+        grasp_sd: None,
+        sightings_refused: 0,
+        estimate_widened: 0,
     }
 }
 
@@ -292,24 +293,18 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             clock,
             planner: GraspPlanner::from_config(cfg),
             model: ArmModel::from_config(cfg),
-            tracker: JointTracker::new(motors.clone()),
             calibrated: motors.clone(),
-            rate_factor: 1.0,
-            home_state: None,
-            since_home: Vec::new(),
             motors,
             cfg: cfg.clone(),
             mode: PlanMode::Concurrent,
             speed: 1.0,
-            pose: None,
+            estimate: None,
             look: None,
             chosen: None,
             skipped: Vec::new(),
             pick: None,
             place: None,
             place_count_before: 0,
-            aim: [0.0, 0.0],
-            fitted: false,
             failed: Vec::new(),
             report: blank_report(),
             pending: Vec::new(),
@@ -319,49 +314,31 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
     /// Replace the motor model (after `calibrate motors`).
     pub fn set_motor_model(&mut self, m: MotorModel) {
         self.calibrated = m;
-        self.rate_factor = 1.0;
-        self.apply_rate_factor();
+        if let Some(e) = &mut self.estimate {
+            e.rate_factor = 1.0;
+        }
+        self.refresh_motors();
     }
 
-    fn apply_rate_factor(&mut self) {
-        self.motors = self.calibrated.scaled(self.rate_factor);
-        self.tracker = JointTracker::new(self.motors.clone());
+    /// The dead-reckoned and corrected pose (None when unknown).
+    pub fn pose(&self) -> Option<JointState> {
+        self.estimate.map(|e| e.state)
     }
 
-    /// The rate factor that best explains where the marker was seen after
-    /// the moves run since home (a 1-D search over `RATE_FACTOR_RANGE`);
-    /// None when those moves are too short to tell.
-    fn fit_rate_factor(&self, seen: [f64; 2]) -> Option<f64> {
-        let home = self.home_state?;
-        let total: u64 = self
-            .since_home
-            .iter()
-            .flat_map(|m| m[..4].iter().map(|v| v.unsigned_abs() as u64))
-            .sum();
-        if total < RATE_FIT_MIN_MS {
-            return None;
-        }
-        let off = self.cfg.marker.offset_cm;
-        let miss = |k: f64| {
-            let t = JointTracker::new(self.calibrated.scaled(k));
-            let mut s = home;
-            for m in &self.since_home {
-                s = t.apply(&s, m);
-            }
-            let p = self.model.marker_table(&s.joints, off);
-            (p[0] - seen[0]).hypot(p[1] - seen[1])
-        };
-        let (lo, hi) = RATE_FACTOR_RANGE;
-        let n = 120;
-        let mut best = (f64::INFINITY, 1.0);
-        for i in 0..=n {
-            let k = lo + (hi - lo) * i as f64 / n as f64;
-            let e = miss(k);
-            if e < best.0 {
-                best = (e, k);
-            }
-        }
-        Some(best.1)
+    /// The pose estimate with its covariance (None when unknown).
+    pub fn estimate(&self) -> Option<&PoseEstimate> {
+        self.estimate.as_ref()
+    }
+
+    /// All motors' rates relative to the calibrated model, as the estimate
+    /// has them (1 when the pose is unknown).
+    pub fn rate_factor(&self) -> f64 {
+        self.estimate.map_or(1.0, |e| e.rate_factor)
+    }
+
+    /// Plan with the calibrated motors scaled by the estimate's rate factor.
+    fn refresh_motors(&mut self) {
+        self.motors = self.calibrated.scaled(self.rate_factor());
     }
 
     /// The operator confirms the arm stands at home.
@@ -432,15 +409,21 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 }
             }
             Action::ForgetPose => {
-                self.pose = None;
-                self.home_state = None;
-                self.since_home.clear();
+                self.estimate = None;
+                self.refresh_motors();
             }
             Action::SetPoseHome => {
-                let home = JointState::at(self.cfg.home);
-                self.pose = Some(home);
-                self.home_state = Some(home);
-                self.since_home.clear();
+                let mut e = PoseEstimate::new(
+                    JointState::at(self.cfg.home),
+                    &Prior::at_home(),
+                    self.cfg.limits,
+                );
+                // the battery has not changed with the operator's hands
+                if let Some(old) = &self.estimate {
+                    e.rate_factor = old.rate_factor;
+                }
+                self.estimate = Some(e);
+                self.refresh_motors();
             }
             Action::ClearSkips => {
                 self.skipped.clear();
@@ -557,7 +540,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 }
                 r.target = self.chosen.clone();
                 r.skipped = self.skipped.clone();
-                r.rate_factor = self.rate_factor;
+                r.rate_factor = self.rate_factor();
                 r.timings.pick_and_place_ms = r.timings.picking_ms + r.timings.placing_ms;
                 r.timings.complete_ms =
                     self.now() - cycle_t0 + r.timings.motion_arm_ms - r.timings.motion_wall_ms;
@@ -671,7 +654,6 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 self.report.grasp_point_cm = Some(pick.grip_point_cm);
                 self.pick = Some(pick);
                 self.place = Some(place);
-                self.aim = [s.x_cm, s.y_cm];
                 self.pending.push(Event::Planned);
             }
             Err(e) => {
@@ -693,7 +675,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
     /// The whole pick and place, from the dead-reckoned pose, in legs that
     /// keep the tip off the table (what [`Self::move_to`] will run).
     fn check_paths(&self, pick: &GraspPlan, place: &GraspPlan) -> Result<(), path::PathError> {
-        let Some(mut cur) = self.pose else {
+        let Some(mut cur) = self.pose() else {
             return Ok(());
         };
         let points = [
@@ -760,12 +742,15 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         if m == Motion::Pick && self.cfg.marker.servo_steps > 0 {
             self.move_to(&points[0])?;
             self.report.servo_cm.clear();
-            self.fitted = false;
             self.servo(ServoStage::Approach)?;
             if let Some(p) = self.pick {
                 self.move_to(&p.at)?;
             }
             self.servo(ServoStage::Grasp)?;
+            if let (Some(e), Some(p)) = (&self.estimate, self.pick) {
+                let at = [p.grip_point_cm[0], p.grip_point_cm[1]];
+                self.report.grasp_sd = Some(e.tip_sd(&self.model, at));
+            }
             let rest = self.waypoints(m).unwrap_or_default();
             for target in rest.iter().skip(2) {
                 self.move_to(target)?;
@@ -778,12 +763,12 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         Ok(())
     }
 
-    /// Plan and run the moves from the dead-reckoned pose to `target`, in
+    /// Plan and run the moves from the estimated pose to `target`, in
     /// legs that keep the fingertips off the table ([`crate::arm::path`]);
     /// where the direct path would touch the table, the shoulder is raised
     /// first ([`path::legs_lifting_first`]).
     fn move_to(&mut self, target: &Joints) -> Result<(), Event> {
-        let Some(pose) = self.pose else {
+        let Some(pose) = self.pose() else {
             self.report.message = Some("the arm's pose is not known".into());
             return Err(Event::MotionRefused);
         };
@@ -815,7 +800,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
     }
 
     fn run_leg(&mut self, target: &Joints) -> Result<(), Event> {
-        let Some(pose) = self.pose else {
+        let Some(pose) = self.pose() else {
             self.report.message = Some("the arm's pose is not known".into());
             return Err(Event::MotionRefused);
         };
@@ -830,7 +815,6 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 return Err(Event::MotionRefused);
             }
         };
-        let mut cur = pose;
         for cmd in &plan.moves {
             self.report.moves += 1;
             let t = self.now();
@@ -838,15 +822,13 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             self.count_move_time(self.now() - t, result.as_ref().ok());
             match result {
                 Ok(ran) => {
-                    cur = self.tracker.apply(&cur, &ran);
-                    self.pose = Some(cur);
-                    if self.home_state.is_some() {
-                        self.since_home.push(ran);
+                    if let Some(e) = &mut self.estimate {
+                        e.predict(&self.calibrated, &ran);
+                        tracing::trace!(
+                            joints_deg = ?e.state.joints.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
+                            "dead-reckoned pose after the move"
+                        );
                     }
-                    tracing::trace!(
-                        joints_deg = ?cur.joints.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
-                        "dead-reckoned pose after the move"
-                    );
                 }
                 Err(e) => {
                     self.report.message = Some(e.to_string());
@@ -864,139 +846,168 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         Ok(())
     }
 
-    /// Look at the gripper marker at a stage of the pick (above the part,
-    /// or down at it with the fingers open), and while the tip is seen
-    /// farther than the tolerance from the part's centre, shift the plan's
-    /// aim by the error and move to the shifted pose (at most
-    /// `marker.servo_steps` corrections per stage). Down at the part a shift
-    /// larger than the fingers' clearance lifts first, so no finger is
-    /// dragged across the part. The first look of a pick also fits the
-    /// motors' rate factor. A marker not seen, or a shifted plan that is not
-    /// feasible, leaves the plan as it is (open loop), logged.
+    /// Look at the markers at a stage of the pick (above the part, or down
+    /// at it with the fingers open) and correct the estimate by what they
+    /// show; while the estimated tip, or the gripper ball (for the pitch),
+    /// is farther than the tolerance from where this stage's plan puts it,
+    /// move there from the corrected estimate and look again (at most
+    /// `marker.servo_steps` corrections per stage). Down at the part a
+    /// correction larger than the fingers' clearance across it lifts first,
+    /// so no finger is dragged across the part. Markers not seen leave the
+    /// estimate to dead reckoning (open loop), logged and counted.
     fn servo(&mut self, stage: ServoStage) -> Result<(), Event> {
-        let (Some(chosen), Some(_)) = (self.chosen.clone(), self.pick) else {
+        let (Some(chosen), Some(p)) = (self.chosen.clone(), self.pick) else {
             return Ok(());
         };
         let Some(class) = self.cfg.classes.get(chosen.class).cloned() else {
             return Ok(());
         };
         let mk = self.cfg.marker;
-        let want = nalgebra::Vector2::new(chosen.x_cm, chosen.y_cm);
+        let target = match stage {
+            ServoStage::Approach => p.approach,
+            ServoStage::Grasp => p.at,
+        };
         for step in 0..=mk.servo_steps {
-            let Some(pose) = self.pose else {
+            if !self.observe_markers(step)? {
+                return Ok(());
+            }
+            let Some(pose) = self.pose() else {
                 return Ok(());
             };
-            let mut expect = self.model.marker_table(&pose.joints, mk.offset_cm);
-            let mut tip = self.model.tip_table(&pose.joints);
-            let fix = match self.eyes.find_marker(expect) {
-                Ok(Some(f)) => f,
-                Ok(None) => {
-                    tracing::warn!(
-                        step,
-                        "gripper marker not seen near ({:.1}, {:.1}, {:.1}) cm: this look runs open loop (set marker.servo_steps = 0 if no marker is fitted)",
-                        expect[0],
-                        expect[1],
-                        expect[2]
-                    );
-                    self.report.marker_missed += 1;
-                    return Ok(());
-                }
-                Err(e @ EyesError::Camera(_)) => {
-                    // no picture: the part cannot be confirmed either
-                    self.report.message = Some(format!("gripper marker: {e}"));
-                    return Err(Event::CaptureFailed);
-                }
-                Err(e) => {
-                    tracing::warn!(step, "gripper marker: {e}: the approach runs open loop");
-                    self.report.marker_missed += 1;
-                    return Ok(());
-                }
-            };
-            if !self.fitted
-                && let Some(k) = self.fit_rate_factor([fix.x_cm, fix.y_cm])
-            {
-                self.fitted = true;
-                // smooth over cycles (gear play makes one look noisy), then
-                // re-track this cycle's moves with the new rates
-                self.rate_factor = (1.0 - RATE_SMOOTHING) * self.rate_factor + RATE_SMOOTHING * k;
-                self.apply_rate_factor();
-                if let Some(home) = self.home_state {
-                    let mut s = home;
-                    for m in &self.since_home {
-                        s = self.tracker.apply(&s, m);
-                    }
-                    self.pose = Some(s);
-                    expect = self.model.marker_table(&s.joints, mk.offset_cm);
-                    tip = self.model.tip_table(&s.joints);
-                }
-                tracing::debug!(
-                    fit = k,
-                    factor = self.rate_factor,
-                    "motor rate factor from the marker"
-                );
-            }
-            // the tip is where the marker is seen, offset as the model says
-            let seen = [fix.x_cm + tip.x - expect[0], fix.y_cm + tip.y - expect[1]];
-            let err = [want.x - seen[0], want.y - seen[1]];
-            let dist = err[0].hypot(err[1]);
+            let (dist, across_off) = self.pose_distance(&pose.joints, &target);
             self.report.servo_cm.push(dist);
-            tracing::debug!(?stage, step, ?seen, want = ?[want.x, want.y], dist, "servo look");
+            tracing::debug!(?stage, step, dist, "servo look");
             if dist <= mk.servo_tolerance_cm || step == mk.servo_steps {
                 return Ok(());
             }
-            let aim = [self.aim[0] + err[0], self.aim[1] + err[1]];
-            // the part has not moved, only the aim: keep its deviation from
-            // radial as it was (the radial direction turns with the aim)
-            let turn = self.model.radial_dir_table(aim[0], aim[1])
-                - self.model.radial_dir_table(chosen.x_cm, chosen.y_cm);
-            let pose_aim = ObjectPose {
-                x_cm: aim[0],
-                y_cm: aim[1],
-                angle_rad: chosen.angle_rad + turn,
-            };
-            let planned = self
-                .planner
-                .plan_pick(&class, &pose_aim)
-                .map_err(|e| e.to_string());
-            // a correction whose moves would dip into the table is not made
-            // (the rest of the pick and the place are checked from here)
-            let planned = planned.and_then(|p| match self.place {
-                Some(q) => self
-                    .check_paths(&p, &q)
-                    .map(|_| p)
-                    .map_err(|e| e.to_string()),
-                None => Ok(p),
-            });
-            match planned {
-                Ok(p) => {
-                    let before = self.pick;
-                    self.aim = aim;
-                    self.pick = Some(p);
-                    match stage {
-                        ServoStage::Approach => self.move_to(&p.approach)?,
-                        ServoStage::Grasp => {
-                            let across = across_cm(&class, p.deviation_rad);
-                            let clearance = (p.at.gripper_cm - across) / 2.0 * 0.8;
-                            if dist > clearance {
-                                // up first: a finger may stand on the part
-                                if let Some(b) = before {
-                                    self.move_to(&b.approach)?;
-                                }
-                                self.move_to(&p.approach)?;
-                            }
-                            self.move_to(&p.at)?;
-                        }
-                    }
-                }
-                Err(e) => {
-                    tracing::warn!(
-                        "servo: the corrected pick is not feasible ({e}): keeping the plan"
-                    );
-                    return Ok(());
+            if stage == ServoStage::Grasp {
+                let across = across_cm(&class, p.deviation_rad);
+                let clearance = (p.at.gripper_cm - across) / 2.0 * 0.8;
+                if across_off > clearance {
+                    // up first: a finger may stand on the part
+                    self.move_to(&p.approach)?;
                 }
             }
+            self.move_to(&target)?;
         }
         Ok(())
+    }
+
+    /// How far the arm at `at` is from `target` (cm): the larger of the
+    /// tip's distance and the pitch's error at the fingers' length, and the
+    /// tip's distance across the table. A tip below the table (the grip
+    /// presses the fingers onto it) counts as on it: the table stops them.
+    fn pose_distance(&self, at: &Joints, target: &Joints) -> (f64, f64) {
+        let (mut t0, mut t1) = (self.model.tip_table(at), self.model.tip_table(target));
+        t0.z = t0.z.max(0.0);
+        t1.z = t1.z.max(0.0);
+        let pitch = (at.pitch_rad() - target.pitch_rad()).abs() * self.cfg.geometry.gripper_cm;
+        (
+            (t0 - t1).norm().max(pitch),
+            (t0.x - t1.x).hypot(t0.y - t1.y),
+        )
+    }
+
+    /// Take one picture of the markers and correct the estimate by what it
+    /// shows; whether it was corrected. A sighting the estimate refuses as
+    /// too far from its prediction may mean that the estimate has diverged:
+    /// it is widened and the sighting tried again, and kept only if the
+    /// balls then fit their rays. A camera with no picture ends the pick
+    /// (it could not be confirmed either).
+    fn observe_markers(&mut self, step: u32) -> Result<bool, Event> {
+        let Some(est) = self.estimate else {
+            return Ok(false);
+        };
+        let mk = self.cfg.marker;
+        let j = est.joints();
+        let expect = self.model.marker_table(&j, mk.offset_cm);
+        let expect_finger = mk
+            .finger
+            .map(|f| self.model.finger_marker_table(&j, f.radius_cm));
+        let look = match self.eyes.find_markers(expect, expect_finger) {
+            Ok(l) => l,
+            Err(e @ EyesError::Camera(_)) => {
+                self.report.message = Some(format!("gripper marker: {e}"));
+                return Err(Event::CaptureFailed);
+            }
+            Err(e) => {
+                tracing::warn!(step, "gripper marker: {e}: this look runs open loop");
+                self.report.marker_missed += 1;
+                return Ok(false);
+            }
+        };
+        let model = &self.model;
+        let gball = |j: &Joints| model.marker_table(j, mk.offset_cm);
+        let fr = mk.finger.map_or(0.0, |f| f.radius_cm);
+        let fball = |j: &Joints| model.finger_marker_table(j, fr);
+        let mut obs = Vec::new();
+        if let Some(ray) = look.gripper {
+            obs.push(BallRay { ray, ball: &gball });
+        }
+        if let (Some(ray), Some(_)) = (look.finger, mk.finger) {
+            obs.push(BallRay { ray, ball: &fball });
+        }
+        if obs.is_empty() {
+            tracing::warn!(
+                step,
+                "gripper marker not seen near ({:.1}, {:.1}, {:.1}) cm: this look runs open loop (set marker.servo_steps = 0 if no marker is fitted)",
+                expect[0],
+                expect[1],
+                expect[2]
+            );
+            self.report.marker_missed += 1;
+            return Ok(false);
+        }
+        let mut e = est;
+        let result = match e.update(&obs) {
+            Err(EstimateError::Refused { nis, .. }) => {
+                self.report.sightings_refused += 1;
+                let mut w = est;
+                w.widen(&Prior::relocate());
+                match w.relocate(&obs) {
+                    Ok(u) if u.residual_cm <= RELOCATE_RESIDUAL_CM => {
+                        tracing::warn!(
+                            nis,
+                            "the markers were far from the estimate: it was widened and found again"
+                        );
+                        self.report.estimate_widened += 1;
+                        e = w;
+                        Ok(u)
+                    }
+                    Ok(u) => Err(format!(
+                        "the balls stay {:.2} cm off their rays even with the estimate widened",
+                        u.residual_cm
+                    )),
+                    Err(err) => Err(err.to_string()),
+                }
+            }
+            other => other.map_err(|err| err.to_string()),
+        };
+        match result {
+            Ok(u) => {
+                tracing::debug!(
+                    step,
+                    balls = obs.len(),
+                    nis = u.nis,
+                    residual_cm = u.residual_cm,
+                    joints_deg = ?e.state.joints.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
+                    sd_deg = ?e.sd()[..4].iter().map(|v| (v.to_degrees() * 100.0).round() / 100.0).collect::<Vec<_>>(),
+                    rate = e.rate_factor,
+                    "estimate corrected by the markers"
+                );
+                self.estimate = Some(e);
+                self.refresh_motors();
+                Ok(true)
+            }
+            Err(why) => {
+                tracing::warn!(
+                    step,
+                    "marker sighting not used: {why}: this look runs open loop"
+                );
+                self.report.marker_missed += 1;
+                Ok(false)
+            }
+        }
     }
 
     fn confirm_pick(&mut self) {

@@ -27,6 +27,7 @@ use super::eyes::{CellLocalizer, LiveSimCamera, VisionEyes};
 use super::marker_cal::{MarkerProbe, marker_plan};
 use super::measure::{CalibrationPlan, JointProbe};
 use super::state::{CellState, Outcome};
+use crate::arm::estimate::TipSd;
 use crate::arm::grasp::check_fits;
 use crate::arm::motion::{MotorModel, PlanMode};
 use crate::config::{CellConfig, LocalizerKind};
@@ -125,6 +126,9 @@ pub struct CycleRow {
     /// the twin's true fingertips as the fingers began to close at the
     /// grasp, against the planned grasp point (truth, for scoring only)
     pub grasp_error: Option<GraspError>,
+    /// the estimator's own uncertainty of the tip at that moment (sd), to
+    /// judge whether it is honest
+    pub grasp_sd: Option<TipSd>,
 }
 
 /// Where the true fingertips were as the fingers began to close, less the
@@ -168,6 +172,10 @@ pub struct GraspErrorSummary {
     pub mean_abs_across_cm: f64,
     pub mean_abs_along_cm: f64,
     pub mean_abs_height_cm: f64,
+    /// share of the closes whose true error was within twice the
+    /// estimator's sd, across, along and in height (an honest filter:
+    /// about 95 % each)
+    pub within_2sd: Option<[f64; 3]>,
 }
 
 /// The dry run's result.
@@ -541,6 +549,7 @@ fn score(cfg: &CellConfig, k: usize, r: &CycleReport, before: &World) -> CycleRo
         message: r.message.clone(),
         intervention: None,
         grasp_error: None,
+        grasp_sd: r.grasp_sd,
     }
 }
 
@@ -551,11 +560,26 @@ fn summarize_grasp(rows: &[CycleRow]) -> Option<GraspErrorSummary> {
     }
     let mean =
         |f: fn(&GraspError) -> f64| e.iter().map(|g| f(g).abs()).sum::<f64>() / e.len() as f64;
+    let judged: Vec<(GraspError, TipSd)> = rows
+        .iter()
+        .filter_map(|r| Some((r.grasp_error?, r.grasp_sd?)))
+        .collect();
+    let share = |f: fn(&GraspError, &TipSd) -> bool| {
+        judged.iter().filter(|(g, s)| f(g, s)).count() as f64 / judged.len() as f64
+    };
+    let within_2sd = (!judged.is_empty()).then(|| {
+        [
+            share(|g, s| g.across_cm.abs() <= 2.0 * s.across_cm),
+            share(|g, s| g.along_cm.abs() <= 2.0 * s.along_cm),
+            share(|g, s| g.height_cm.abs() <= 2.0 * s.height_cm),
+        ]
+    });
     Some(GraspErrorSummary {
         cycles: e.len(),
         mean_abs_across_cm: mean(|g| g.across_cm),
         mean_abs_along_cm: mean(|g| g.along_cm),
         mean_abs_height_cm: mean(|g| g.height_cm),
+        within_2sd,
     })
 }
 
@@ -616,13 +640,13 @@ pub fn write_report(
     std::fs::write(&json, text).map_err(|e| io(&json, e))?;
     let csv = dir.join("cycles.csv");
     let mut s = String::from(
-        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message,intervention,grasp_across_cm,grasp_along_cm,grasp_height_cm,grasp_pitch_deg\n",
+        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message,intervention,grasp_across_cm,grasp_along_cm,grasp_height_cm,grasp_pitch_deg,grasp_sd_across_cm,grasp_sd_along_cm,grasp_sd_height_cm\n",
     );
     let f = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_default();
     for r in &rep.rows {
         let t = &r.timings;
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\",\"{}\",{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\",\"{}\",{},{},{},{},{},{},{}\n",
             r.cycle,
             r.outcome.as_str(),
             r.class.clone().unwrap_or_default(),
@@ -646,6 +670,9 @@ pub fn write_report(
             f(r.grasp_error.map(|g| g.along_cm)),
             f(r.grasp_error.map(|g| g.height_cm)),
             f(r.grasp_error.map(|g| g.pitch_deg)),
+            f(r.grasp_sd.map(|g| g.across_cm)),
+            f(r.grasp_sd.map(|g| g.along_cm)),
+            f(r.grasp_sd.map(|g| g.height_cm)),
         ));
     }
     std::fs::write(&csv, s).map_err(|e| io(&csv, e))?;

@@ -7,12 +7,13 @@
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use super::cycle::{Eyes, EyesError, Look, MarkerFix, Sighting};
+use super::cycle::{Eyes, EyesError, Look, MarkerLook, Sighting};
+use crate::arm::estimate::Ray;
 use crate::config::{CellConfig, MarkerConfig};
 use crate::sim::arm::SimCell;
 use crate::sim::camera::SimCamera;
 use crate::vision::calibration::TableMap;
-use crate::vision::marker::{MarkerBlob, MarkerSearch, find_marker};
+use crate::vision::marker::{MarkerBlob, MarkerSearch, find_marker, sight_sd_px};
 use crate::vision::sift::SiftLocalizer;
 use crate::vision::{Detection, Frame, FrameSource, Localizer, VisionError};
 
@@ -117,32 +118,52 @@ impl<F: FrameSource> Eyes for VisionEyes<F> {
         })
     }
 
-    fn find_marker(&mut self, expect_cm: [f64; 3]) -> Result<Option<MarkerFix>, EyesError> {
+    fn find_markers(
+        &mut self,
+        gripper_cm: [f64; 3],
+        finger_cm: Option<[f64; 3]>,
+    ) -> Result<MarkerLook, EyesError> {
         let frame = next_frame(&mut self.source)?;
-        let Some(blob) = marker_blob(&frame, &self.map, &self.cfg.marker, expect_cm)? else {
-            return Ok(None);
+        let mk = self.cfg.marker;
+        let fx = self.map.camera.fx.max(1.0);
+        // a ball the arm half hides is not measured; a partly hidden one
+        // counts for less
+        let ray = |blob: Option<(MarkerBlob, f64)>| {
+            let (b, r_px) = blob?;
+            let sd_px = sight_sd_px(b.area_px, r_px)?;
+            self.map.ray(b.center_px).map(|(origin_cm, dir)| Ray {
+                origin_cm,
+                dir,
+                sd_rad: sd_px / fx,
+            })
         };
-        Ok(self
-            .map
-            .px_to_table_at(blob.center_px, expect_cm[2])
-            .map(|[x, y]| MarkerFix {
-                x_cm: x,
-                y_cm: y,
-                center_px: blob.center_px,
-            }))
+        let gripper = ray(marker_blob_anywhere(&frame, &self.map, &mk, gripper_cm)?);
+        let finger = match (mk.finger, finger_cm) {
+            (Some(f), Some(at)) => {
+                let ball = MarkerConfig {
+                    colour: f.colour,
+                    radius_cm: f.radius_cm,
+                    ..mk
+                };
+                ray(marker_blob_anywhere(&frame, &self.map, &ball, at)?)
+            }
+            _ => None,
+        };
+        Ok(MarkerLook { gripper, finger })
     }
 }
 
 /// The gripper marker in a frame, looked for around where the table point
-/// `expect_cm` shows (the ball's centre as dead reckoning puts it); `None`
-/// when that point is behind the camera or no blob of the ball's colour and
-/// at least a third of its expected size is there.
+/// `expect_cm` shows (the ball's centre as dead reckoning puts it), with
+/// the radius (px) the ball was expected to show at; `None` when that point
+/// is behind the camera or no blob of the ball's colour and at least a
+/// third of its expected size is there.
 pub fn marker_blob(
     frame: &Frame,
     map: &TableMap,
     mk: &MarkerConfig,
     expect_cm: [f64; 3],
-) -> Result<Option<MarkerBlob>, EyesError> {
+) -> Result<Option<(MarkerBlob, f64)>, EyesError> {
     let Some(near) = map.project(expect_cm) else {
         return Ok(None);
     };
@@ -159,7 +180,30 @@ pub fn marker_blob(
         min_area_px: min_area,
     };
     let (w, h) = (frame.width_px() as usize, frame.height_px() as usize);
-    Ok(find_marker(&bytes, w, h, &search))
+    Ok(find_marker(&bytes, w, h, &search).map(|b| (b, r_px)))
+}
+
+/// [`marker_blob`] within the marker's `search_px` of where `expect_cm`
+/// shows and, failing that, in the whole picture: the ball's colour is the
+/// only one of its kind in the cell, and a pose that dead reckoning has
+/// lost can be many centimetres off.
+pub fn marker_blob_anywhere(
+    frame: &Frame,
+    map: &TableMap,
+    mk: &MarkerConfig,
+    expect_cm: [f64; 3],
+) -> Result<Option<(MarkerBlob, f64)>, EyesError> {
+    let whole = f64::from(frame.width_px().max(frame.height_px()));
+    for window in [mk.search_px, whole] {
+        let m = MarkerConfig {
+            search_px: window,
+            ..*mk
+        };
+        if let Some(b) = marker_blob(frame, map, &m, expect_cm)? {
+            return Ok(Some(b));
+        }
+    }
+    Ok(None)
 }
 
 /// The next frame, or why there is none.

@@ -21,9 +21,10 @@
 //! The joint fits of single pictures are only the start: after each joint,
 //! [`JointProbe::refine`] smooths over the whole record (docs/marker.md).
 
+use crate::arm::estimate::{MOVE_LAG_SD_MS, MOVE_RATE_SD};
 use nalgebra::{Point3, Vector3};
 
-use super::eyes::{marker_blob, next_frame};
+use super::eyes::{marker_blob_anywhere, next_frame};
 use super::measure::{
     CalEvent, CalibrationPlan, JointProbe, MeasureError, MotorFit, ProbeError, Refinement,
     TipProbe, replay_drifting, tracking_model,
@@ -33,6 +34,7 @@ use crate::arm::{ArmModel, Joints, MOTORS};
 use crate::config::{CellConfig, FingerMarker, MOTOR_NAMES, MarkerConfig, MotorModelConfig};
 use crate::vision::FrameSource;
 use crate::vision::calibration::TableMap;
+use crate::vision::marker::SIGHT_SD_PX;
 
 /// A fit that leaves the seen ball farther than this (px) from anywhere the
 /// joint can put it, once the first sighting's leftover is taken off, is
@@ -189,15 +191,11 @@ impl<F: FrameSource> MarkerProbe<F> {
         let err = |e: super::cycle::EyesError| ProbeError(e.to_string());
         let frame = next_frame(&mut self.source).map_err(err)?;
         self.looks += 1;
-        let whole = f64::from(self.map.camera.width_px.max(self.map.camera.height_px));
-        for window in [search_px, whole] {
-            let mk = MarkerConfig {
-                search_px: window,
-                ..ball
-            };
-            if let Some(b) = marker_blob(&frame, &self.map, &mk, expect_cm).map_err(err)? {
-                return Ok(b.center_px);
-            }
+        let mk = MarkerConfig { search_px, ..ball };
+        if let Some((b, _)) =
+            marker_blob_anywhere(&frame, &self.map, &mk, expect_cm).map_err(err)?
+        {
+            return Ok(b.center_px);
         }
         let (what, key) = if ball.colour == self.marker.colour {
             ("gripper marker", "colour")
@@ -550,18 +548,6 @@ impl<F: FrameSource> TipProbe for MarkerProbe<F> {
         Ok([x + tip.x - m[0], y + tip.y - m[1], tip.z])
     }
 }
-
-/// A DC motor's travel scatters from move to move (the same on-time does
-/// not give the same travel twice): by this fraction of the travel (sd)...
-pub const MOVE_RATE_SD: f64 = 0.02;
-
-/// ...and by this much start lag (ms, sd). Both are assumptions about the
-/// arm, not measured: the OWI's gearmotors under one battery.
-pub const MOVE_LAG_SD_MS: f64 = 10.0;
-
-/// The scatter of the ball's seen centre about where the model puts it (px,
-/// sd): the blob's centroid, and the lens model above the table.
-const SIGHT_SD_PX: f64 = 1.0;
 
 /// For each move of the record and rotary joint it ran: the event's index,
 /// the joint and the scatter (sd, rad) of its travel under `model`.

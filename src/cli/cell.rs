@@ -961,6 +961,14 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
             "grasp error as the fingers closed (the twin's truth against the planned point, {} closes): mean |across| {:.2} cm, |along| {:.2} cm, |height| {:.2} cm",
             g.cycles, g.mean_abs_across_cm, g.mean_abs_along_cm, g.mean_abs_height_cm
         );
+        if let Some([a, l, h]) = g.within_2sd {
+            println!(
+                "  within twice the estimator's own sd: across {:.0} %, along {:.0} %, height {:.0} % (honest: about 95 %)",
+                a * 100.0,
+                l * 100.0,
+                h * 100.0
+            );
+        }
     }
     let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
     println!("wrote {}", names.join(", "));

@@ -792,6 +792,20 @@ impl TableMap {
         (Vector3::new(p_cm[0], p_cm[1], p_cm[2]) - self.centre).norm()
     }
 
+    /// A pixel -> its ray: the camera centre and the unit direction
+    /// through the pixel (table frame); `None` for a pixel with no finite
+    /// ray.
+    pub fn ray(&self, px: [f64; 2]) -> Option<([f64; 3], [f64; 3])> {
+        let [x, y] = self.camera.undistort_normalized(px[0], px[1]);
+        let d = self.r_wc * Vector3::new(x, y, 1.0);
+        let n = d.norm();
+        if !n.is_finite() || n < 1e-12 {
+            return None;
+        }
+        let d = d / n;
+        Some((self.camera_centre_cm(), [d.x, d.y, d.z]))
+    }
+
     /// A pixel -> the table point (cm) at height `z_cm` above the table on
     /// that pixel's ray (for object tops). `None` if the ray misses the plane.
     pub fn px_to_table_at(&self, px: [f64; 2], z_cm: f64) -> Option<[f64; 2]> {

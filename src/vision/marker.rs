@@ -8,6 +8,33 @@
 
 use serde::Serialize;
 
+/// The scatter of a ball's seen centre about where the model puts it (px,
+/// sd): the blob's centroid (a sphere's image is centred a little off its
+/// centre's projection, and the arm can cut it), and the lens model above
+/// the table.
+pub const SIGHT_SD_PX: f64 = 1.0;
+
+/// A ball showing less than this share of its expected area is not
+/// measured: too much of it is hidden for its centroid to say where it is.
+pub const MIN_VISIBLE: f64 = 0.5;
+
+/// The scatter (px, sd) of a ball's seen centre, from the blob's area and
+/// the radius (px) the ball should show at: [`SIGHT_SD_PX`] for a whole
+/// ball, more for one the arm partly hides (a disc cut to a share q of its
+/// area has its centroid moved by up to some 0.8 (1 - q) of its radius);
+/// `None` below [`MIN_VISIBLE`].
+pub fn sight_sd_px(area_px: usize, r_px: f64) -> Option<f64> {
+    if !(r_px.is_finite() && r_px > 0.0) {
+        return None;
+    }
+    let q = area_px as f64 / (std::f64::consts::PI * r_px * r_px);
+    if q < MIN_VISIBLE {
+        return None;
+    }
+    let hidden = (1.0 - q).clamp(0.0, 1.0);
+    Some(SIGHT_SD_PX.hypot(0.8 * r_px * hidden))
+}
+
 /// A blob of the marker's colour.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct MarkerBlob {
@@ -219,6 +246,18 @@ mod tests {
     fn a_blob_smaller_than_the_minimum_is_dropped() {
         let img = scene(200, 150, Some(([100.0, 75.0], 2.0, MAGENTA)));
         assert_eq!(find_marker(&img, 200, 150, &search([100.0, 75.0])), None);
+    }
+
+    #[test]
+    fn a_partly_hidden_ball_is_measured_with_more_scatter_and_a_half_hidden_one_not_at_all() {
+        let r = 10.0;
+        let whole = std::f64::consts::PI * r * r;
+        assert_eq!(sight_sd_px(whole as usize + 1, r), Some(SIGHT_SD_PX));
+        let part = sight_sd_px((0.7 * whole) as usize, r).unwrap();
+        assert!(part > 2.0 && part < 3.0, "{part}");
+        assert_eq!(sight_sd_px((0.4 * whole) as usize, r), None);
+        assert_eq!(sight_sd_px(100, f64::NAN), None);
+        assert_eq!(sight_sd_px(100, 0.0), None);
     }
 
     #[test]
