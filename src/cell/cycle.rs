@@ -13,8 +13,9 @@
 
 use serde::Serialize;
 
+use super::servo::{self, MarkerOutcome};
 use super::state::{Action, CellState, Event, Motion, Outcome, SkipReason, step};
-use crate::arm::estimate::{BallRay, EstimateError, PoseEstimate, Prior, Ray, TipSd};
+use crate::arm::estimate::{PoseEstimate, Prior, Ray, TipSd};
 use crate::arm::grasp::{GraspError, GraspPlan, GraspPlanner, ObjectPose, across_cm};
 use crate::arm::motion::{JointState, MotionError, MotorCommand, MotorModel, PlanMode};
 use crate::arm::{ArmModel, Joints, path};
@@ -172,6 +173,10 @@ pub struct CycleReport {
     /// times the estimate was widened to find the pose again after a
     /// refused sighting
     pub estimate_widened: u32,
+    /// each accepted marker look's normalized innovation squared per degree
+    /// of freedom (about 1 on average for an honest filter; a real cell can
+    /// watch it without knowing the truth)
+    pub marker_nis: Vec<f64>,
 }
 
 /// The executor: owns the state machine's state and the pose estimate.
@@ -236,10 +241,6 @@ enum PlanFailure {
 /// can be located a little off.
 pub const FAILED_RADIUS_CM: f64 = 2.0;
 
-/// A sighting kept after the estimate was widened must fit the balls to
-/// their rays within this (cm, RMS); farther, it is taken for another blob.
-pub const RELOCATE_RESIDUAL_CM: f64 = 0.3;
-
 /// A part whose pick failed: left alone while other parts can be picked;
 /// tried again when it is all that is left, until it has failed
 /// [`FAILED_CYCLES`] cycles; forgotten once [`FAILED_MISSES`] looks in a
@@ -276,6 +277,7 @@ fn blank_report() -> CycleReport {
         grasp_sd: None,
         sightings_refused: 0,
         estimate_widened: 0,
+        marker_nis: Vec::new(),
     }
 }
 
@@ -874,7 +876,12 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             let Some(pose) = self.pose() else {
                 return Ok(());
             };
-            let (dist, across_off) = self.pose_distance(&pose.joints, &target);
+            let (dist, across_off) = servo::pose_distance(
+                &self.model,
+                self.cfg.geometry.gripper_cm,
+                &pose.joints,
+                &target,
+            );
             self.report.servo_cm.push(dist);
             tracing::debug!(?stage, step, dist, "servo look");
             if dist <= mk.servo_tolerance_cm || step == mk.servo_steps {
@@ -893,39 +900,19 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         Ok(())
     }
 
-    /// How far the arm at `at` is from `target` (cm): the larger of the
-    /// tip's distance and the pitch's error at the fingers' length, and the
-    /// tip's distance across the table. A tip below the table (the grip
-    /// presses the fingers onto it) counts as on it: the table stops them.
-    fn pose_distance(&self, at: &Joints, target: &Joints) -> (f64, f64) {
-        let (mut t0, mut t1) = (self.model.tip_table(at), self.model.tip_table(target));
-        t0.z = t0.z.max(0.0);
-        t1.z = t1.z.max(0.0);
-        let pitch = (at.pitch_rad() - target.pitch_rad()).abs() * self.cfg.geometry.gripper_cm;
-        (
-            (t0 - t1).norm().max(pitch),
-            (t0.x - t1.x).hypot(t0.y - t1.y),
-        )
-    }
-
     /// Take one picture of the markers and correct the estimate by what it
-    /// shows; whether it was corrected. A sighting the estimate refuses as
-    /// too far from its prediction may mean that the estimate has diverged:
-    /// it is widened and the sighting tried again, and kept only if the
-    /// balls then fit their rays. A camera with no picture ends the pick
-    /// (it could not be confirmed either).
+    /// shows ([`servo::correct_by_markers`]); whether it was corrected. A
+    /// camera with no picture ends the pick (it could not be confirmed
+    /// either); markers not seen or not used leave the look open loop,
+    /// logged and counted.
     fn observe_markers(&mut self, step: u32) -> Result<bool, Event> {
-        let Some(est) = self.estimate else {
+        let Some(est) = &mut self.estimate else {
             return Ok(false);
         };
         let mk = self.cfg.marker;
-        let j = est.joints();
-        let expect = self.model.marker_table(&j, mk.offset_cm);
-        let expect_finger = mk
-            .finger
-            .map(|f| self.model.finger_marker_table(&j, f.radius_cm));
-        let look = match self.eyes.find_markers(expect, expect_finger) {
-            Ok(l) => l,
+        let expect = self.model.marker_table(&est.joints(), mk.offset_cm);
+        let outcome = match servo::correct_by_markers(&mut self.eyes, &self.model, &mk, est) {
+            Ok(o) => o,
             Err(e @ EyesError::Camera(_)) => {
                 self.report.message = Some(format!("gripper marker: {e}"));
                 return Err(Event::CaptureFailed);
@@ -936,74 +923,52 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 return Ok(false);
             }
         };
-        let model = &self.model;
-        let gball = |j: &Joints| model.marker_table(j, mk.offset_cm);
-        let fr = mk.finger.map_or(0.0, |f| f.radius_cm);
-        let fball = |j: &Joints| model.finger_marker_table(j, fr);
-        let mut obs = Vec::new();
-        if let Some(ray) = look.gripper {
-            obs.push(BallRay { ray, ball: &gball });
-        }
-        if let (Some(ray), Some(_)) = (look.finger, mk.finger) {
-            obs.push(BallRay { ray, ball: &fball });
-        }
-        if obs.is_empty() {
-            tracing::warn!(
-                step,
-                "gripper marker not seen near ({:.1}, {:.1}, {:.1}) cm: this look runs open loop (set marker.servo_steps = 0 if no marker is fitted)",
-                expect[0],
-                expect[1],
-                expect[2]
-            );
-            self.report.marker_missed += 1;
-            return Ok(false);
-        }
-        let mut e = est;
-        let result = match e.update(&obs) {
-            Err(EstimateError::Refused { nis, .. }) => {
-                self.report.sightings_refused += 1;
-                let mut w = est;
-                w.widen(&Prior::relocate());
-                match w.relocate(&obs) {
-                    Ok(u) if u.residual_cm <= RELOCATE_RESIDUAL_CM => {
-                        tracing::warn!(
-                            nis,
-                            "the markers were far from the estimate: it was widened and found again"
-                        );
-                        self.report.estimate_widened += 1;
-                        e = w;
-                        Ok(u)
-                    }
-                    Ok(u) => Err(format!(
-                        "the balls stay {:.2} cm off their rays even with the estimate widened",
-                        u.residual_cm
-                    )),
-                    Err(err) => Err(err.to_string()),
+        match outcome {
+            MarkerOutcome::Corrected {
+                update,
+                balls,
+                widened,
+            } => {
+                if widened {
+                    tracing::warn!(
+                        "the markers were far from the estimate: it was widened and found again"
+                    );
+                    self.report.sightings_refused += 1;
+                    self.report.estimate_widened += 1;
                 }
-            }
-            other => other.map_err(|err| err.to_string()),
-        };
-        match result {
-            Ok(u) => {
+                self.report.marker_nis.push(update.nis / update.dof as f64);
                 tracing::debug!(
                     step,
-                    balls = obs.len(),
-                    nis = u.nis,
-                    residual_cm = u.residual_cm,
-                    joints_deg = ?e.state.joints.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
-                    sd_deg = ?e.sd()[..4].iter().map(|v| (v.to_degrees() * 100.0).round() / 100.0).collect::<Vec<_>>(),
-                    rate = e.rate_factor,
+                    balls,
+                    nis = update.nis,
+                    residual_cm = update.residual_cm,
+                    joints_deg = ?est.state.joints.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
+                    sd_deg = ?est.sd()[..4].iter().map(|v| (v.to_degrees() * 100.0).round() / 100.0).collect::<Vec<_>>(),
+                    rate = est.rate_factor,
                     "estimate corrected by the markers"
                 );
-                self.estimate = Some(e);
                 self.refresh_motors();
                 Ok(true)
             }
-            Err(why) => {
+            MarkerOutcome::NotSeen => {
+                tracing::warn!(
+                    step,
+                    "gripper marker not seen (expected near ({:.1}, {:.1}, {:.1}) cm): this look runs open loop (set marker.servo_steps = 0 if no marker is fitted)",
+                    expect[0],
+                    expect[1],
+                    expect[2]
+                );
+                self.report.marker_missed += 1;
+                Ok(false)
+            }
+            MarkerOutcome::NotUsed { refused, why } => {
                 tracing::warn!(
                     step,
                     "marker sighting not used: {why}: this look runs open loop"
                 );
+                if refused {
+                    self.report.sightings_refused += 1;
+                }
                 self.report.marker_missed += 1;
                 Ok(false)
             }

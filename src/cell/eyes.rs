@@ -124,33 +124,79 @@ impl<F: FrameSource> Eyes for VisionEyes<F> {
         finger_cm: Option<[f64; 3]>,
     ) -> Result<MarkerLook, EyesError> {
         let frame = next_frame(&mut self.source)?;
-        let mk = self.cfg.marker;
-        let fx = self.map.camera.fx.max(1.0);
-        // a ball the arm half hides is not measured; a partly hidden one
-        // counts for less
-        let ray = |blob: Option<(MarkerBlob, f64)>| {
-            let (b, r_px) = blob?;
-            let sd_px = sight_sd_px(b.area_px, r_px)?;
-            self.map.ray(b.center_px).map(|(origin_cm, dir)| Ray {
-                origin_cm,
-                dir,
-                sd_rad: sd_px / fx,
-            })
-        };
-        let gripper = ray(marker_blob_anywhere(&frame, &self.map, &mk, gripper_cm)?);
-        let finger = match (mk.finger, finger_cm) {
-            (Some(f), Some(at)) => {
-                let ball = MarkerConfig {
-                    colour: f.colour,
-                    radius_cm: f.radius_cm,
-                    ..mk
-                };
-                ray(marker_blob_anywhere(&frame, &self.map, &ball, at)?)
-            }
-            _ => None,
-        };
-        Ok(MarkerLook { gripper, finger })
+        markers_in(&frame, &self.map, &self.cfg.marker, gripper_cm, finger_cm)
     }
+}
+
+/// A camera that only looks at the arm's markers (the closed-loop
+/// repeatability test): it locates no parts.
+pub struct MarkerCamera<F: FrameSource> {
+    pub source: F,
+    pub map: TableMap,
+    marker: MarkerConfig,
+}
+
+impl<F: FrameSource> MarkerCamera<F> {
+    pub fn new(cfg: &CellConfig, source: F, map: TableMap) -> Self {
+        MarkerCamera {
+            source,
+            map,
+            marker: cfg.marker,
+        }
+    }
+}
+
+impl<F: FrameSource> Eyes for MarkerCamera<F> {
+    fn look(&mut self) -> Result<Look, EyesError> {
+        Err(EyesError::Localizer(
+            "this camera looks only for the arm's markers".into(),
+        ))
+    }
+
+    fn find_markers(
+        &mut self,
+        gripper_cm: [f64; 3],
+        finger_cm: Option<[f64; 3]>,
+    ) -> Result<MarkerLook, EyesError> {
+        let frame = next_frame(&mut self.source)?;
+        markers_in(&frame, &self.map, &self.marker, gripper_cm, finger_cm)
+    }
+}
+
+/// The rays through the gripper marker and the finger marker in one frame,
+/// each looked for near where the estimate puts it and then in the whole
+/// picture. A ball the arm half hides is not measured; a partly hidden one
+/// counts for less ([`sight_sd_px`]).
+pub fn markers_in(
+    frame: &Frame,
+    map: &TableMap,
+    mk: &MarkerConfig,
+    gripper_cm: [f64; 3],
+    finger_cm: Option<[f64; 3]>,
+) -> Result<MarkerLook, EyesError> {
+    let fx = map.camera.fx.max(1.0);
+    let ray = |blob: Option<(MarkerBlob, f64)>| {
+        let (b, r_px) = blob?;
+        let sd_px = sight_sd_px(b.area_px, r_px)?;
+        map.ray(b.center_px).map(|(origin_cm, dir)| Ray {
+            origin_cm,
+            dir,
+            sd_rad: sd_px / fx,
+        })
+    };
+    let gripper = ray(marker_blob_anywhere(frame, map, mk, gripper_cm)?);
+    let finger = match (mk.finger, finger_cm) {
+        (Some(f), Some(at)) => {
+            let ball = MarkerConfig {
+                colour: f.colour,
+                radius_cm: f.radius_cm,
+                ..*mk
+            };
+            ray(marker_blob_anywhere(frame, map, &ball, at)?)
+        }
+        _ => None,
+    };
+    Ok(MarkerLook { gripper, finger })
 }
 
 /// The gripper marker in a frame, looked for around where the table point

@@ -11,7 +11,11 @@
 use nalgebra::Point3;
 use serde::Serialize;
 
-use super::cycle::{ArmDriver, DriveError};
+use super::cycle::{ArmDriver, DriveError, Eyes};
+use super::servo::{
+    DriveEstimatedError, MarkerOutcome, correct_by_markers, drive_estimated, pose_distance,
+};
+use crate::arm::estimate::{PoseEstimate, Prior};
 use crate::arm::motion::{
     JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
 };
@@ -235,29 +239,12 @@ pub fn repeatability<D: ArmDriver, P: TipProbe>(
     spec: RepeatSpec,
     mut progress: impl FnMut(usize, f64),
 ) -> Result<Repeatability, MeasureError> {
-    let RepeatSpec {
-        target_cm,
-        z_cm,
-        iterations,
-    } = spec;
     let model = ArmModel::from_config(cfg);
-    let p = Point3::new(target_cm[0], target_cm[1], z_cm);
-    let sol = model
-        .ik_table(p, cfg.grasp.pitch_preferred_rad)
-        .map_err(|source| MeasureError::Target {
-            x_cm: p.x,
-            y_cm: p.y,
-            z_cm: p.z,
-            source,
-        })?;
-    let target = Joints {
-        gripper_cm: cfg.home.gripper_cm,
-        ..sol.joints
-    };
+    let target = repeat_target(cfg, &model, &spec)?;
     let mut state = JointState::at(cfg.home);
     let mut achieved = Vec::new();
     let mut errors = Vec::new();
-    for i in 0..iterations {
+    for i in 0..spec.iterations {
         drive_to(
             driver,
             &model,
@@ -267,7 +254,7 @@ pub fn repeatability<D: ArmDriver, P: TipProbe>(
             PlanMode::Concurrent,
         )?;
         let t = probe.tip_cm(&target)?;
-        let e = (t[0] - target_cm[0]).hypot(t[1] - target_cm[1]);
+        let e = (t[0] - spec.target_cm[0]).hypot(t[1] - spec.target_cm[1]);
         achieved.push(t);
         errors.push(e);
         progress(i + 1, e);
@@ -280,15 +267,118 @@ pub fn repeatability<D: ArmDriver, P: TipProbe>(
             PlanMode::Concurrent,
         )?;
     }
+    Ok(summarize_repeat(spec, achieved, errors))
+}
+
+/// The correction of [`repeatability_closed_loop`]: the camera's look at
+/// the markers on the way to the target.
+pub struct ClosedLoop<'a, E: Eyes + ?Sized> {
+    pub eyes: &'a mut E,
+    /// corrections at the target after the first move (the cell's
+    /// `marker.servo_steps`)
+    pub steps: u32,
+    /// stop correcting when the estimated tip is this close (cm)
+    pub tolerance_cm: f64,
+}
+
+/// The repeatability test with the camera's correction on the way: from
+/// home to the target, where the markers' look corrects the pose estimate
+/// ([`crate::arm::estimate`]) and the arm moves again from it until the
+/// estimated tip is within the tolerance (at most `steps` corrections);
+/// then the probe measures, and the arm returns home. The estimate carries
+/// from move to move: home is confirmed once, at the start. A look that
+/// sees no marker leaves that move open loop.
+pub fn repeatability_closed_loop<D: ArmDriver, P: TipProbe, E: Eyes + ?Sized>(
+    cfg: &CellConfig,
+    motors: &MotorModel,
+    driver: &mut D,
+    probe: &mut P,
+    look: ClosedLoop<'_, E>,
+    spec: RepeatSpec,
+    mut progress: impl FnMut(usize, f64),
+) -> Result<Repeatability, MeasureError> {
+    let model = ArmModel::from_config(cfg);
+    let target = repeat_target(cfg, &model, &spec)?;
+    let mut est = PoseEstimate::new(JointState::at(cfg.home), &Prior::at_home(), cfg.limits);
+    let mode = PlanMode::Concurrent;
+    let drive = |driver: &mut D, est: &mut PoseEstimate, to: &Joints| {
+        drive_estimated(driver, &model, motors, est, to, mode).map_err(|e| match e {
+            DriveEstimatedError::Path(e) => MeasureError::Path(e),
+            DriveEstimatedError::Motion(e) => MeasureError::Motion(e),
+            DriveEstimatedError::Drive(e) => MeasureError::Drive(e),
+        })
+    };
+    let ClosedLoop {
+        eyes,
+        steps,
+        tolerance_cm,
+    } = look;
+    let mut achieved = Vec::new();
+    let mut errors = Vec::new();
+    for i in 0..spec.iterations {
+        drive(driver, &mut est, &target)?;
+        for step in 0..=steps {
+            let outcome = correct_by_markers(eyes, &model, &cfg.marker, &mut est)
+                .map_err(|e| ProbeError(format!("the camera's correction: {e}")))?;
+            if !matches!(outcome, MarkerOutcome::Corrected { .. }) {
+                tracing::warn!(move_ = i + 1, step, ?outcome, "this move runs open loop");
+                break;
+            }
+            let (d, _) = pose_distance(&model, cfg.geometry.gripper_cm, &est.joints(), &target);
+            tracing::debug!(
+                move_ = i + 1,
+                step,
+                ?outcome,
+                dist = d,
+                "closed loop: corrected"
+            );
+            if d <= tolerance_cm || step == steps {
+                break;
+            }
+            drive(driver, &mut est, &target)?;
+        }
+        let t = probe.tip_cm(&target)?;
+        let e = (t[0] - spec.target_cm[0]).hypot(t[1] - spec.target_cm[1]);
+        achieved.push(t);
+        errors.push(e);
+        progress(i + 1, e);
+        drive(driver, &mut est, &cfg.home)?;
+    }
+    Ok(summarize_repeat(spec, achieved, errors))
+}
+
+/// The joints of the repeatability target: the tip `z_cm` above
+/// `target_cm`, at the preferred pitch, the gripper as at home.
+fn repeat_target(
+    cfg: &CellConfig,
+    model: &ArmModel,
+    spec: &RepeatSpec,
+) -> Result<Joints, MeasureError> {
+    let p = Point3::new(spec.target_cm[0], spec.target_cm[1], spec.z_cm);
+    let sol = model
+        .ik_table(p, cfg.grasp.pitch_preferred_rad)
+        .map_err(|source| MeasureError::Target {
+            x_cm: p.x,
+            y_cm: p.y,
+            z_cm: p.z,
+            source,
+        })?;
+    Ok(Joints {
+        gripper_cm: cfg.home.gripper_cm,
+        ..sol.joints
+    })
+}
+
+fn summarize_repeat(spec: RepeatSpec, achieved: Vec<[f64; 3]>, errors: Vec<f64>) -> Repeatability {
     let n = errors.len().max(1) as f64;
-    Ok(Repeatability {
-        target_cm,
-        iterations,
+    Repeatability {
+        target_cm: spec.target_cm,
+        iterations: spec.iterations,
         mean_error_cm: errors.iter().sum::<f64>() / n,
         max_error_cm: errors.iter().cloned().fold(0.0, f64::max),
         achieved_cm: achieved,
         errors_cm: errors,
-    })
+    }
 }
 
 /// Measured timing of one motor.

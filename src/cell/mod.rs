@@ -7,4 +7,5 @@ pub mod dryrun;
 pub mod eyes;
 pub mod marker_cal;
 pub mod measure;
+pub mod servo;
 pub mod state;

@@ -19,10 +19,11 @@ use pickcell::arm::ArmModel;
 use pickcell::arm::Joints;
 use pickcell::arm::motion::MotorModel;
 use pickcell::cell::drive::LinkDriver;
+use pickcell::cell::eyes::MarkerCamera;
 use pickcell::cell::marker_cal::{MarkerProbe, marker_plan};
 use pickcell::cell::measure::{
-    CalibrationPlan, JointProbe, MotorCalibration, ProbeError, RepeatSpec, TipProbe,
-    calibrate_motors, repeatability,
+    CalibrationPlan, ClosedLoop, JointProbe, MotorCalibration, ProbeError, RepeatSpec, TipProbe,
+    calibrate_motors, repeatability, repeatability_closed_loop,
 };
 use pickcell::config::{CellConfig, MOTOR_NAMES, MotorModelConfig};
 use pickcell::link::clock::SystemClock;
@@ -248,6 +249,12 @@ fn marker_setup(
     if kind != ProbeKind::Marker {
         return Ok(None);
     }
+    camera_setup(cfg, t, camera).map(Some)
+}
+
+/// The camera calibration and, on a real port, the camera itself (the
+/// simulated camera looks at the twin once it runs).
+fn camera_setup(cfg: &CellConfig, t: &ArmTarget, camera: Option<&str>) -> Result<MarkerSetup> {
     let map = pickcell::vision::calibration::TableMap::load(
         &cfg.camera.calibration,
         &cfg.camera.table_calibration,
@@ -257,7 +264,28 @@ fn marker_setup(
     } else {
         Some(open_frames(cfg, camera)?)
     };
-    Ok(Some(MarkerSetup { map, frames }))
+    Ok(MarkerSetup { map, frames })
+}
+
+/// The frames of a camera setup: the camera, or the simulated camera
+/// looking at the twin.
+fn setup_frames(
+    cfg: &CellConfig,
+    arm: &Arm,
+    frames: Option<Box<dyn pickcell::vision::FrameSource>>,
+    seed: u64,
+) -> Result<Box<dyn pickcell::vision::FrameSource>> {
+    Ok(match frames {
+        Some(f) => f,
+        None => {
+            let h = arm.sim.as_ref().context("no camera for the marker")?;
+            Box::new(pickcell::cell::eyes::LiveSimCamera::new(
+                pickcell::sim::camera::SimCamera::for_cell(cfg, 1)?,
+                h.cell.clone(),
+                seed,
+            ))
+        }
+    })
 }
 
 /// A camera by `--camera` (index, /dev/video* path, or pictures), else the
@@ -308,17 +336,7 @@ fn make_probe(
         }
         (ProbeKind::Operator, _) => Box::new(OperatorProbe),
         (ProbeKind::Marker, Some(m)) => {
-            let frames = match m.frames {
-                Some(f) => f,
-                None => {
-                    let h = arm.sim.as_ref().context("no camera for the marker")?;
-                    Box::new(pickcell::cell::eyes::LiveSimCamera::new(
-                        pickcell::sim::camera::SimCamera::for_cell(cfg, 1)?,
-                        h.cell.clone(),
-                        seed,
-                    ))
-                }
-            };
+            let frames = setup_frames(cfg, arm, m.frames, seed)?;
             Box::new(MarkerProbe::new(cfg, frames, m.map))
         }
         (ProbeKind::Marker, None) => bail!("the marker probe needs its camera set up"),
@@ -385,6 +403,11 @@ pub struct RepeatabilityArgs {
     /// Write report.json and repeatability.png here
     #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
+    /// Correct each move with the camera's look at the markers, as the
+    /// pick does (the pose estimator, docs/estimator.md); without it the
+    /// test runs open loop, the SIFT paper's experiment
+    #[arg(long)]
+    pub closed_loop: bool,
     /// Print JSON
     #[arg(long)]
     pub json: bool,
@@ -416,10 +439,20 @@ pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<
             "--probe operator: the operator types each tip position at a terminal, and standard input is not one; nothing moved"
         );
     }
-    // the camera and its calibration before the device
+    if a.closed_loop && kind == ProbeKind::Marker && !a.arm.sim {
+        bail!(
+            "--closed-loop corrects each move with the marker, so the marker cannot also judge it: measure with --probe operator on a real arm; nothing moved"
+        );
+    }
+    // the cameras and their calibration before the device
     let marker = marker_setup(&cfg, &a.arm, kind, a.camera.as_deref())?;
+    let closed = if a.closed_loop {
+        Some(camera_setup(&cfg, &a.arm, a.camera.as_deref())?)
+    } else {
+        None
+    };
     let mut arm = open_arm(&cfg, &a.arm, false)?;
-    let r = run_repeatability(&cfg, &a, &motors, kind, marker, &mut arm);
+    let r = run_repeatability(&cfg, &a, &motors, kind, marker, closed, &mut arm);
     finish_driving(&arm, r)
 }
 
@@ -429,9 +462,17 @@ fn run_repeatability(
     motors: &MotorModel,
     kind: ProbeKind,
     marker: Option<MarkerSetup>,
+    closed: Option<MarkerSetup>,
     arm: &mut Arm,
 ) -> Result<ExitCode> {
     let mut probe = make_probe(cfg, arm, kind, marker, a.arm.seed)?;
+    let mut eyes = match closed {
+        Some(m) => {
+            let frames = setup_frames(cfg, arm, m.frames, a.arm.seed.wrapping_add(1))?;
+            Some(MarkerCamera::new(cfg, frames, m.map))
+        }
+        None => None,
+    };
     // the test starts from home: the operator puts the arm there
     operator_homes(arm, cfg)?;
     let spec = RepeatSpec {
@@ -445,8 +486,27 @@ fn run_repeatability(
             eprintln!("  move {i:>2}/{}: error {e:.3} cm", a.iterations);
         }
     };
-    let r = repeatability(cfg, motors, &mut arm.driver, &mut probe, spec, progress)?;
+    let r = match &mut eyes {
+        Some(eyes) => {
+            let look = ClosedLoop {
+                eyes,
+                steps: cfg.marker.servo_steps,
+                tolerance_cm: cfg.marker.servo_tolerance_cm,
+            };
+            repeatability_closed_loop(
+                cfg,
+                motors,
+                &mut arm.driver,
+                &mut probe,
+                look,
+                spec,
+                progress,
+            )?
+        }
+        None => repeatability(cfg, motors, &mut arm.driver, &mut probe, spec, progress)?,
+    };
     let out = json!({
+        "closed_loop": a.closed_loop,
         "target_cm": r.target_cm,
         "iterations": r.iterations,
         "errors_cm": r.errors_cm,
@@ -474,8 +534,15 @@ fn run_repeatability(
         println!("{out}");
     } else {
         println!(
-            "repeatability at ({:.1}, {:.1}) cm, {} moves from home:",
-            r.target_cm[0], r.target_cm[1], r.iterations
+            "repeatability at ({:.1}, {:.1}) cm, {} moves from home, {}:",
+            r.target_cm[0],
+            r.target_cm[1],
+            r.iterations,
+            if a.closed_loop {
+                "each corrected by the markers"
+            } else {
+                "open loop"
+            }
         );
         println!(
             "{:>4}  {:>8} {:>8}  {:>8}",
