@@ -356,6 +356,7 @@ fn ray_through(p: [f64; 3]) -> Ray {
         origin_cm: o,
         dir: [d[0] / n, d[1] / n, d[2] / n],
         sd_rad: 1.0 / 560.0,
+        range_cm: None,
     }
 }
 
@@ -426,7 +427,13 @@ fn the_marker_where_expected_changes_nothing() {
     assert_eq!(asked, 2);
     assert_eq!(r.marker_missed, 0);
     assert_eq!(r.servo_cm.len(), 2);
-    assert!(r.servo_cm.iter().all(|&d| d < 0.02), "{:?}", r.servo_cm);
+    // above the part the estimate is where the plan wants it; down at it
+    // the fingers stopped on the table where the descent met it, a
+    // millimetre or less from the pressed target's vertical: within
+    // the tolerance, so no correction moves
+    let tol = cfg().marker.servo_tolerance_cm;
+    assert!(r.servo_cm[0] < 0.02, "{:?}", r.servo_cm);
+    assert!(r.servo_cm.iter().all(|&d| d < tol), "{:?}", r.servo_cm);
     assert!((r.rate_factor - 1.0).abs() < 0.01, "{}", r.rate_factor);
     assert_eq!(r.moves, open.moves, "no correction moves");
 }

@@ -80,6 +80,13 @@ fn both_markers_are_seen_on_the_rays_through_their_true_centres() {
         );
         // and far from where dead reckoning put the ball
         assert!(miss_cm(&ray, expect) > 0.5);
+        // its size gives its distance along the ray, within its own sd
+        let (range, sd) = ray.range_cm.expect("the whole ball gives a range");
+        let depth = (Vector3::from(truth) - Vector3::from(ray.origin_cm)).norm();
+        assert!(
+            (range - depth).abs() < 2.5 * sd && sd < 0.6,
+            "({x}, {y}, {z}): range {range:.2} cm, true {depth:.2}, sd {sd:.2}"
+        );
         if let Some(f) = look.finger {
             fingers_seen += 1;
             // within its own scatter (wider where the arm hides a part of it)

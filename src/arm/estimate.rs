@@ -26,6 +26,8 @@ pub const STATE: usize = MOTORS + 1;
 pub const RATE: usize = MOTORS;
 
 pub type StateVector = SVector<f64, STATE>;
+/// Residuals that should be zero at the true state, and their sd.
+type Residuals<'a> = dyn Fn(&StateVector) -> (DVector<f64>, DVector<f64>) + 'a;
 pub type StateCov = SMatrix<f64, STATE, STATE>;
 
 /// A DC motor's travel scatters from move to move (the same on-time does
@@ -55,6 +57,10 @@ pub const CLOSE_SD: f64 = 0.5;
 /// battery loses some 10 % over 15 - 30 minutes of motor time.
 pub const RATE_WALK_SD_PER_S: f64 = 0.003;
 
+/// How exactly the table stops the fingertips (cm, sd): the fingers' rubber
+/// and the table's give.
+pub const TABLE_CONTACT_SD_CM: f64 = 0.05;
+
 /// An observation whose normalized innovation squared exceeds this per
 /// degree of freedom (chi-square at about 1e-4 for 2 - 4 dof) is refused.
 pub const GATE_NIS_PER_DOF: f64 = 9.0;
@@ -71,6 +77,10 @@ pub struct Ray {
     /// angular scatter of the seen centre (rad, sd): pixel sd over focal
     /// length
     pub sd_rad: f64,
+    /// the ball's distance from the origin along the ray, from its
+    /// apparent size, and its sd (cm); `None` where the ball was not seen
+    /// whole
+    pub range_cm: Option<(f64, f64)>,
 }
 
 /// One observation: a ray, and where the model puts the ball it went
@@ -264,26 +274,139 @@ impl PoseEstimate {
         if obs.is_empty() {
             return Err(EstimateError::Singular);
         }
-        let m = 2 * obs.len();
-        let x0 = vector(&self.state, self.rate_factor);
+        let m: usize = obs
+            .iter()
+            .map(|o| 2 + usize::from(o.ray.range_cm.is_some()))
+            .sum();
         // residuals: the ball's offset from its ray, across the ray (cm),
-        // and their sd (the angular scatter at the ball's depth)
+        // and their sd (the angular scatter at the ball's depth); along the
+        // ray, its offset from the range its size gives
         let resid = |x: &StateVector| -> (DVector<f64>, DVector<f64>) {
             let j = joints_of(x);
             let mut r = DVector::zeros(m);
             let mut sd = DVector::zeros(m);
-            for (n, o) in obs.iter().enumerate() {
+            let mut k = 0;
+            for o in obs {
                 let d = Vector3::from(o.ray.dir).normalize();
                 let (u, v) = basis(d);
                 let p = Vector3::from((o.ball)(&j)) - Vector3::from(o.ray.origin_cm);
-                r[2 * n] = u.dot(&p);
-                r[2 * n + 1] = v.dot(&p);
                 let s = o.ray.sd_rad * d.dot(&p).abs().max(1.0);
-                sd[2 * n] = s;
-                sd[2 * n + 1] = s;
+                r[k] = u.dot(&p);
+                r[k + 1] = v.dot(&p);
+                sd[k] = s;
+                sd[k + 1] = s;
+                k += 2;
+                if let Some((range, range_sd)) = o.ray.range_cm {
+                    r[k] = d.dot(&p) - range;
+                    sd[k] = range_sd.max(1e-3);
+                    k += 1;
+                }
             }
             (r, sd)
         };
+        self.solve(m, &resid, gate)
+    }
+
+    /// The fingertips cannot be inside the table: the table stops them
+    /// (the twin's joint stalls there, the real arm's clutch slips). When
+    /// the estimate puts the tip below the surface, the tip is on it: the
+    /// estimate is corrected by that (the tip's height 0, sd
+    /// [`TABLE_CONTACT_SD_CM`]), which with a ball's ray fixes the pitch.
+    /// Whether it was.
+    pub fn table_contact(&mut self, arm: &ArmModel) -> bool {
+        if arm.tip_table(&self.state.joints).z >= 0.0 {
+            return false;
+        }
+        self.contact_update(arm)
+    }
+
+    /// [`Self::predict`] through a MOVE in a cell with a table: where the
+    /// move's prediction takes the tip below the surface, the joints
+    /// stalled as the tip reached it (the mean goes back along the move to
+    /// where the tip crosses the surface, or stays where it was if it was
+    /// already on it), and the estimate is corrected by the contact
+    /// ([`Self::table_contact`]). Whether the table stopped the tip.
+    pub fn predict_on_table(
+        &mut self,
+        calibrated: &MotorModel,
+        ran: &MotorCommand,
+        arm: &ArmModel,
+    ) -> bool {
+        let before = self.state.joints;
+        self.predict(calibrated, ran);
+        let after = self.state.joints;
+        let z = |j: &Joints| arm.tip_table(j).z;
+        if z(&after) >= 0.0 {
+            return false;
+        }
+        let lerp = |f: f64| {
+            let (a, b) = (before.to_array(), after.to_array());
+            // the gripper is not stopped by the table
+            Joints::from_array(std::array::from_fn(|i| {
+                if i < 4 {
+                    a[i] + (b[i] - a[i]) * f
+                } else {
+                    b[i]
+                }
+            }))
+        };
+        let stalled = if z(&before) <= 0.0 {
+            lerp(0.0)
+        } else {
+            let (mut lo, mut hi) = (0.0, 1.0);
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if z(&lerp(mid)) >= 0.0 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            lerp(lo)
+        };
+        self.state.joints = stalled;
+        // on the surface: the height is known, the rest as predicted
+        self.contact_update(arm);
+        true
+    }
+
+    fn contact_update(&mut self, arm: &ArmModel) -> bool {
+        let resid = |x: &StateVector| {
+            let z = arm.tip_table(&joints_of(x)).z;
+            (
+                DVector::from_element(1, z),
+                DVector::from_element(1, TABLE_CONTACT_SD_CM),
+            )
+        };
+        // a stall on the table says nothing about the motors' rates: the
+        // rate factor is kept out of this update
+        let (k, var_k) = (self.rate_factor, self.cov[(RATE, RATE)]);
+        let cross: Vec<f64> = (0..STATE).map(|i| self.cov[(i, RATE)]).collect();
+        for i in 0..MOTORS {
+            self.cov[(i, RATE)] = 0.0;
+            self.cov[(RATE, i)] = 0.0;
+        }
+        self.cov[(RATE, RATE)] = 0.0;
+        let ok = self.solve(1, &resid, false).is_ok();
+        self.rate_factor = k;
+        self.cov[(RATE, RATE)] = var_k;
+        if !ok {
+            for (i, c) in cross.iter().enumerate().take(MOTORS) {
+                self.cov[(i, RATE)] = *c;
+                self.cov[(RATE, i)] = *c;
+            }
+        }
+        ok
+    }
+
+    /// The iterated update for `m` residuals that should be zero.
+    fn solve(
+        &mut self,
+        m: usize,
+        resid: &Residuals<'_>,
+        gate: bool,
+    ) -> Result<UpdateResult, EstimateError> {
+        let x0 = vector(&self.state, self.rate_factor);
         let jacobian = |x: &StateVector| -> DMatrix<f64> {
             let mut h = DMatrix::zeros(m, STATE);
             for i in 0..MOTORS {
@@ -441,6 +564,7 @@ mod tests {
             origin_cm: o,
             dir: [d.x, d.y, d.z],
             sd_rad: 1.0 / 560.0,
+            range_cm: None,
         }
     }
 
@@ -549,6 +673,43 @@ mod tests {
             moved > 3.0,
             "the ball moved {moved} cm to the sighting's ray: {p:?}"
         );
+    }
+
+    #[test]
+    fn a_tip_estimated_inside_the_table_is_put_on_it() {
+        let (cfg, arm, _) = shipped();
+        let ik = arm
+            .ik_table(
+                nalgebra::Point3::new(16.0, 8.0, 0.2),
+                -std::f64::consts::FRAC_PI_2,
+            )
+            .expect("reachable");
+        // dead reckoning lowered the elbow 4 deg more than the table allows
+        let mut low = ik.joints;
+        low.elbow_rad -= 4f64.to_radians();
+        let z0 = arm.tip_table(&low).z;
+        assert!(z0 < -0.3, "{z0}");
+        let mut e = PoseEstimate::new(JointState::at(low), &Prior::at_home(), cfg.limits);
+        let before = e.tip_sd(&arm, [16.0, 8.0]);
+        assert!(e.table_contact(&arm));
+        let z = arm.tip_table(&e.joints()).z;
+        assert!(z.abs() < 0.05, "tip at {z} cm");
+        let after = e.tip_sd(&arm, [16.0, 8.0]);
+        assert!(
+            after.height_cm < 0.1 && after.height_cm < before.height_cm,
+            "{after:?}"
+        );
+        // above the table nothing changes
+        let ik = arm
+            .ik_table(
+                nalgebra::Point3::new(16.0, 8.0, 2.0),
+                -std::f64::consts::FRAC_PI_2,
+            )
+            .expect("reachable");
+        let mut e2 = PoseEstimate::new(JointState::at(ik.joints), &Prior::at_home(), cfg.limits);
+        let copy = e2;
+        assert!(!e2.table_contact(&arm));
+        assert_eq!(e2, copy);
     }
 
     #[test]

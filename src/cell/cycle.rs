@@ -168,6 +168,8 @@ pub struct CycleReport {
     /// the estimate's own uncertainty of the tip as the fingers began to
     /// close (sd, cm, in the arm's frame at the grasp point)
     pub grasp_sd: Option<TipSd>,
+    /// where the estimate put the tip at that moment (table cm)
+    pub grasp_estimate_cm: Option<[f64; 3]>,
     /// marker sightings the estimate refused as too far from its prediction
     pub sightings_refused: u32,
     /// times the estimate was widened to find the pose again after a
@@ -275,6 +277,7 @@ fn blank_report() -> CycleReport {
         rate_factor: 1.0,
         grasp_point_cm: None,
         grasp_sd: None,
+        grasp_estimate_cm: None,
         sightings_refused: 0,
         estimate_widened: 0,
         marker_nis: Vec::new(),
@@ -752,6 +755,8 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             if let (Some(e), Some(p)) = (&self.estimate, self.pick) {
                 let at = [p.grip_point_cm[0], p.grip_point_cm[1]];
                 self.report.grasp_sd = Some(e.tip_sd(&self.model, at));
+                let t = self.model.tip_table(&e.joints());
+                self.report.grasp_estimate_cm = Some([t.x, t.y, t.z]);
             }
             let rest = self.waypoints(m).unwrap_or_default();
             for target in rest.iter().skip(2) {
@@ -775,18 +780,38 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             return Err(Event::MotionRefused);
         };
         // the direct path, else one that raises the shoulder first
-        let legs = match path::legs_lifting_first(
-            &self.model,
-            &self.motors,
-            &pose,
-            target,
-            self.mode,
-            self.cfg.limits.rotary_rad[1].max,
-        ) {
+        let plan = |c: &Self, pose: &JointState| {
+            path::legs_lifting_first(
+                &c.model,
+                &c.motors,
+                pose,
+                target,
+                c.mode,
+                c.cfg.limits.rotary_rad[1].max,
+            )
+        };
+        let legs = match plan(self, &pose) {
             Ok(l) => l,
-            Err(e) => {
-                self.report.message = Some(e.to_string());
-                return Err(Event::MotionRefused);
+            Err(first) => {
+                // the estimate may be what puts the path into the table:
+                // one look at the markers, and the path planned again
+                tracing::info!("{first}: looking at the markers before giving up");
+                let again = if self.observe_markers(0)? {
+                    self.pose().map(|p| plan(self, &p))
+                } else {
+                    None
+                };
+                match again {
+                    Some(Ok(l)) => l,
+                    Some(Err(e)) => {
+                        self.report.message = Some(e.to_string());
+                        return Err(Event::MotionRefused);
+                    }
+                    None => {
+                        self.report.message = Some(first.to_string());
+                        return Err(Event::MotionRefused);
+                    }
+                }
             }
         };
         if legs.len() > 1 {
@@ -825,7 +850,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             match result {
                 Ok(ran) => {
                     if let Some(e) = &mut self.estimate {
-                        e.predict(&self.calibrated, &ran);
+                        if e.predict_on_table(&self.calibrated, &ran, &self.model) {
+                            tracing::trace!("the move took the tip to the table: it stalled there");
+                        }
                         tracing::trace!(
                             joints_deg = ?e.state.joints.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
                             "dead-reckoned pose after the move"

@@ -129,6 +129,11 @@ pub struct CycleRow {
     /// the estimator's own uncertainty of the tip at that moment (sd), to
     /// judge whether it is honest
     pub grasp_sd: Option<TipSd>,
+    /// the true fingertips at that close against where the estimate had
+    /// them (what `grasp_sd` is the uncertainty of)
+    pub estimate_error: Option<GraspError>,
+    /// the NIS per degree of freedom of each marker look the estimate took
+    pub marker_nis: Vec<f64>,
 }
 
 /// Where the true fingertips were as the fingers began to close, less the
@@ -149,17 +154,28 @@ impl GraspError {
     /// The close of `closes` nearest `planned` across the table, in the
     /// frame of the arm whose base stands at `base` (table cm).
     pub fn nearest(closes: &[FingerClose], planned: [f64; 3], base: [f64; 2]) -> Option<Self> {
+        Self::nearest_against(closes, planned, planned, base)
+    }
+
+    /// The close of `closes` nearest `planned` across the table, against
+    /// the point `against`, in the arm's frame at `planned`.
+    pub fn nearest_against(
+        closes: &[FingerClose],
+        planned: [f64; 3],
+        against: [f64; 3],
+        base: [f64; 2],
+    ) -> Option<Self> {
         let c = closes.iter().min_by(|a, b| {
             let d = |c: &FingerClose| (c.tip_cm[0] - planned[0]).hypot(c.tip_cm[1] - planned[1]);
             d(a).total_cmp(&d(b))
         })?;
         let radial = (planned[1] - base[1]).atan2(planned[0] - base[0]);
         let (s, co) = radial.sin_cos();
-        let (dx, dy) = (c.tip_cm[0] - planned[0], c.tip_cm[1] - planned[1]);
+        let (dx, dy) = (c.tip_cm[0] - against[0], c.tip_cm[1] - against[1]);
         Some(GraspError {
             across_cm: -dx * s + dy * co,
             along_cm: dx * co + dy * s,
-            height_cm: c.tip_cm[2] - planned[2],
+            height_cm: c.tip_cm[2] - against[2],
             pitch_deg: c.pitch_rad.to_degrees(),
         })
     }
@@ -172,9 +188,9 @@ pub struct GraspErrorSummary {
     pub mean_abs_across_cm: f64,
     pub mean_abs_along_cm: f64,
     pub mean_abs_height_cm: f64,
-    /// share of the closes whose true error was within twice the
-    /// estimator's sd, across, along and in height (an honest filter:
-    /// about 95 % each)
+    /// share of the closes at which the true tip was within twice the
+    /// estimator's sd of where the estimate had it, across, along and in
+    /// height (an honest filter: about 95 % each)
     pub within_2sd: Option<[f64; 3]>,
 }
 
@@ -193,6 +209,9 @@ pub struct DryRunReport {
     pub interventions: usize,
     /// the grasp errors' means (truth at closing against the plan)
     pub grasp_error: Option<GraspErrorSummary>,
+    /// mean NIS per degree of freedom over every marker look the estimate
+    /// took (about 1 for an honest filter; above it, overconfident)
+    pub marker_nis_per_dof: Option<f64>,
     /// whether the operator put the arm back at home before every cycle
     pub operator_rehome: bool,
     pub localizer: String,
@@ -502,9 +521,15 @@ pub fn dry_run(
         let mut row = score(cfg, k + 1, &r, &before);
         row.intervention = intervention;
         let closes = lock(&handle.cell).arm.take_closes();
-        row.grasp_error = r.grasp_point_cm.and_then(|p| {
-            GraspError::nearest(&closes, p, [cfg.table.base_x_cm, cfg.table.base_y_cm])
-        });
+        let base = [cfg.table.base_x_cm, cfg.table.base_y_cm];
+        row.grasp_error = r
+            .grasp_point_cm
+            .and_then(|p| GraspError::nearest(&closes, p, base));
+        // the same close against where the estimate had the tip
+        row.estimate_error = r
+            .grasp_point_cm
+            .zip(r.grasp_estimate_cm)
+            .and_then(|(p, e)| GraspError::nearest_against(&closes, p, e, base));
         progress(DryRunProgress::Cycle {
             cycle: k + 1,
             row: &row,
@@ -550,6 +575,8 @@ fn score(cfg: &CellConfig, k: usize, r: &CycleReport, before: &World) -> CycleRo
         intervention: None,
         grasp_error: None,
         grasp_sd: r.grasp_sd,
+        estimate_error: None,
+        marker_nis: r.marker_nis.clone(),
     }
 }
 
@@ -562,7 +589,7 @@ fn summarize_grasp(rows: &[CycleRow]) -> Option<GraspErrorSummary> {
         |f: fn(&GraspError) -> f64| e.iter().map(|g| f(g).abs()).sum::<f64>() / e.len() as f64;
     let judged: Vec<(GraspError, TipSd)> = rows
         .iter()
-        .filter_map(|r| Some((r.grasp_error?, r.grasp_sd?)))
+        .filter_map(|r| Some((r.estimate_error?, r.grasp_sd?)))
         .collect();
     let share = |f: fn(&GraspError, &TipSd) -> bool| {
         judged.iter().filter(|(g, s)| f(g, s)).count() as f64 / judged.len() as f64
@@ -610,6 +637,13 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
         failures,
         interventions: rows.iter().filter(|r| r.intervention.is_some()).count(),
         grasp_error: summarize_grasp(&rows),
+        marker_nis_per_dof: {
+            let v: Vec<f64> = rows
+                .iter()
+                .flat_map(|r| r.marker_nis.iter().copied())
+                .collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        },
         operator_rehome: opts.operator_rehome,
         localizer: match opts.localizer {
             LocalizerKind::Sift => "sift".into(),

@@ -5,6 +5,8 @@
 //! table and arm each time it is asked, like a camera would see them.
 
 use std::sync::{Arc, Mutex};
+
+use nalgebra::Vector3;
 use std::time::Instant;
 
 use super::cycle::{Eyes, EyesError, Look, MarkerLook, Sighting};
@@ -175,16 +177,26 @@ pub fn markers_in(
     finger_cm: Option<[f64; 3]>,
 ) -> Result<MarkerLook, EyesError> {
     let fx = map.camera.fx.max(1.0);
-    let ray = |blob: Option<(MarkerBlob, f64)>| {
+    let ray = |blob: Option<(MarkerBlob, f64)>, radius_cm: f64| {
         let (b, r_px) = blob?;
         let sd_px = sight_sd_px(b.area_px, r_px)?;
-        map.ray(b.center_px).map(|(origin_cm, dir)| Ray {
+        let (origin_cm, dir) = map.ray(b.center_px)?;
+        let range_cm = if b.is_whole() {
+            range_from_size(map, origin_cm, dir, radius_cm, b.area_px)
+        } else {
+            None
+        };
+        Some(Ray {
             origin_cm,
             dir,
             sd_rad: sd_px / fx,
+            range_cm,
         })
     };
-    let gripper = ray(marker_blob_anywhere(frame, map, mk, gripper_cm)?);
+    let gripper = ray(
+        marker_blob_anywhere(frame, map, mk, gripper_cm)?,
+        mk.radius_cm,
+    );
     let finger = match (mk.finger, finger_cm) {
         (Some(f), Some(at)) => {
             let ball = MarkerConfig {
@@ -192,11 +204,73 @@ pub fn markers_in(
                 radius_cm: f.radius_cm,
                 ..*mk
             };
-            ray(marker_blob_anywhere(frame, map, &ball, at)?)
+            ray(marker_blob_anywhere(frame, map, &ball, at)?, f.radius_cm)
         }
         _ => None,
     };
     Ok(MarkerLook { gripper, finger })
+}
+
+/// The scatter of a whole ball's radius as its area gives it (px, sd): a
+/// fixed part (the blob's edge pixels) and a share of the radius (the
+/// shading at the rim, the highlight). Assumptions, to be measured on a
+/// real camera.
+pub const SIZE_SD_PX: f64 = 0.2;
+pub const SIZE_SD_SHARE: f64 = 0.005;
+
+/// The radius (px) of a disc of the blob's area that a ball of `radius_cm`
+/// shows at the table point `p`: the calibrated camera's image of the ball's
+/// cross-section across the ray (the lens's distortion and the obliquity
+/// off the optical axis included).
+fn image_radius_px(
+    map: &TableMap,
+    p: Vector3<f64>,
+    dir: Vector3<f64>,
+    radius_cm: f64,
+) -> Option<f64> {
+    let a = if dir.z.abs() < 0.9 {
+        Vector3::z()
+    } else {
+        Vector3::x()
+    };
+    let u = dir.cross(&a).normalize() * radius_cm;
+    let v = dir.cross(&u).normalize() * radius_cm;
+    let px = |q: Vector3<f64>| map.project([q.x, q.y, q.z]);
+    let (u0, u1, v0, v1) = (px(p - u)?, px(p + u)?, px(p - v)?, px(p + v)?);
+    // conjugate semi-diameters of the ellipse: its area is pi |du x dv|
+    let du = [(u1[0] - u0[0]) / 2.0, (u1[1] - u0[1]) / 2.0];
+    let dv = [(v1[0] - v0[0]) / 2.0, (v1[1] - v0[1]) / 2.0];
+    Some((du[0] * dv[1] - du[1] * dv[0]).abs().sqrt())
+}
+
+/// The distance (cm) along the ray at which a ball of `radius_cm` shows an
+/// image of `area_px`, with its sd; `None` when no distance between 3 cm and
+/// 3 m gives it.
+pub fn range_from_size(
+    map: &TableMap,
+    origin_cm: [f64; 3],
+    dir: [f64; 3],
+    radius_cm: f64,
+    area_px: usize,
+) -> Option<(f64, f64)> {
+    let r_seen = (area_px as f64 / std::f64::consts::PI).sqrt();
+    let (o, d) = (Vector3::from(origin_cm), Vector3::from(dir).normalize());
+    let at = |t: f64| image_radius_px(map, o + d * t, d, radius_cm);
+    let (mut lo, mut hi) = (3.0, 300.0);
+    if !(at(lo)? >= r_seen && at(hi)? <= r_seen) {
+        return None;
+    }
+    for _ in 0..50 {
+        let mid = 0.5 * (lo + hi);
+        if at(mid)? > r_seen {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let t = 0.5 * (lo + hi);
+    let sd_r = SIZE_SD_PX + SIZE_SD_SHARE * r_seen;
+    Some((t, t * sd_r / r_seen.max(1.0)))
 }
 
 /// The gripper marker in a frame, looked for around where the table point

@@ -101,15 +101,27 @@ pub fn correct_by_markers<E: Eyes + ?Sized>(
     Ok(outcome)
 }
 
-/// How far the arm at `at` is from `target` (cm): the larger of the tip's
-/// distance and the pitch's error at the fingers' length `finger_cm`, and
-/// the tip's distance across the table. A tip below the table (the grip
-/// presses the fingers onto it) counts as on it: the table stops them.
+/// The gripper's pitch may differ from the plan's by this much (rad) before
+/// a correction is made for it alone: the grasp's angle tolerance is wider,
+/// and with the fingers stopped on the table the pitch the plan asks for
+/// may not be reachable at all.
+pub const PITCH_TOLERANCE_RAD: f64 = 3.0 * std::f64::consts::PI / 180.0;
+
+/// How far the arm at `at` is from `target` (cm): the tip's distance, or,
+/// if the pitch is off by more than [`PITCH_TOLERANCE_RAD`], that error at
+/// the fingers' length `finger_cm` if larger; and the tip's distance across
+/// the table. A tip below the table (the grip presses the fingers onto it)
+/// counts as on it: the table stops them.
 pub fn pose_distance(model: &ArmModel, finger_cm: f64, at: &Joints, target: &Joints) -> (f64, f64) {
     let (mut t0, mut t1) = (model.tip_table(at), model.tip_table(target));
     t0.z = t0.z.max(0.0);
     t1.z = t1.z.max(0.0);
-    let pitch = (at.pitch_rad() - target.pitch_rad()).abs() * finger_cm;
+    let dp = (at.pitch_rad() - target.pitch_rad()).abs();
+    let pitch = if dp > PITCH_TOLERANCE_RAD {
+        dp * finger_cm
+    } else {
+        0.0
+    };
     (
         (t0 - t1).norm().max(pitch),
         (t0.x - t1.x).hypot(t0.y - t1.y),
@@ -148,7 +160,7 @@ pub fn drive_estimated<D: ArmDriver + ?Sized>(
         let plan = motors.plan(&est.state, &leg, mode)?;
         for cmd in &plan.moves {
             let ran = driver.run_move(cmd)?;
-            est.predict(calibrated, &ran);
+            est.predict_on_table(calibrated, &ran, model);
             ran_all.push(ran);
         }
     }

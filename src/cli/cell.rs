@@ -929,6 +929,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
                 "interventions": rep.interventions,
                 "operator_rehome": rep.operator_rehome,
                 "grasp_error": rep.grasp_error,
+                "marker_nis_per_dof": rep.marker_nis_per_dof,
                 "median_cycle_s": rep.median_cycle_s,
                 "median_locate_ms": rep.median_locate_ms,
                 "failures": rep.failures,
@@ -1030,12 +1031,15 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         );
         if let Some([a, l, h]) = g.within_2sd {
             println!(
-                "  within twice the estimator's own sd: across {:.0} %, along {:.0} %, height {:.0} % (honest: about 95 %)",
+                "  the true tip within twice the estimator's sd of its estimate: across {:.0} %, along {:.0} %, height {:.0} % (honest: about 95 %)",
                 a * 100.0,
                 l * 100.0,
                 h * 100.0
             );
         }
+    }
+    if let Some(n) = rep.marker_nis_per_dof {
+        println!("  marker looks: mean NIS per degree of freedom {n:.2} (honest: about 1)");
     }
     let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
     println!("wrote {}", names.join(", "));

@@ -42,6 +42,20 @@ pub struct MarkerBlob {
     pub center_px: [f64; 2],
     /// pixels in the blob
     pub area_px: usize,
+    /// the farthest pixel's distance from the centroid (px): about
+    /// `sqrt(area / pi)` for a whole disc, more for one cut by something in
+    /// front of it
+    pub reach_px: f64,
+}
+
+impl MarkerBlob {
+    /// Whether the blob is a whole disc (or the slight ellipse of a ball
+    /// off the optical axis), not one partly hidden: its farthest pixel is
+    /// within 8 % and a pixel of the radius its area gives.
+    pub fn is_whole(&self) -> bool {
+        let r = (self.area_px as f64 / std::f64::consts::PI).sqrt();
+        self.reach_px <= 1.08 * r + 1.0
+    }
 }
 
 /// What to look for, and where.
@@ -138,8 +152,10 @@ pub fn find_marker(
         seen[start] = true;
         stack.push(start);
         let (mut n, mut su, mut sv) = (0usize, 0.0f64, 0.0f64);
+        let mut members = Vec::new();
         while let Some(i) = stack.pop() {
             let (x, y) = (i % ww, i / ww);
+            members.push(i);
             n += 1;
             su += (x + u0) as f64;
             sv += (y + v0) as f64;
@@ -163,9 +179,15 @@ pub fn find_marker(
             }
         }
         if best.is_none_or(|b| n > b.area_px) {
+            let c = [su / n as f64, sv / n as f64];
+            let reach = members
+                .iter()
+                .map(|&i| ((i % ww + u0) as f64 - c[0]).hypot((i / ww + v0) as f64 - c[1]))
+                .fold(0.0, f64::max);
             best = Some(MarkerBlob {
-                center_px: [su / n as f64, sv / n as f64],
+                center_px: c,
                 area_px: n,
+                reach_px: reach,
             });
         }
     }
@@ -227,6 +249,22 @@ mod tests {
     fn nothing_on_a_scene_without_the_marker() {
         let img = scene(200, 150, None);
         assert_eq!(find_marker(&img, 200, 150, &search([100.0, 75.0])), None);
+    }
+
+    #[test]
+    fn a_disc_cut_by_an_edge_is_not_whole() {
+        let mut img = scene(200, 150, Some(([110.0, 70.0], 20.0, [225, 40, 200])));
+        let b = find_marker(&img, 200, 150, &search([110.0, 70.0])).expect("found");
+        assert!(b.is_whole(), "{b:?}");
+        // grey out the disc's left third, as a finger in front of it would
+        for v in 0..150 {
+            for u in 0..104 {
+                let i = (v * 200 + u) * 3;
+                img[i..i + 3].copy_from_slice(&[90, 90, 90]);
+            }
+        }
+        let cut = find_marker(&img, 200, 150, &search([110.0, 70.0])).expect("found");
+        assert!(!cut.is_whole(), "{cut:?}");
     }
 
     #[test]
