@@ -127,3 +127,60 @@ fn motor_calibration_recovers_the_twins_true_parameters() {
     );
     assert!(after.mean_error_cm < before.mean_error_cm);
 }
+
+/// The closed-loop test (`repeatability --closed-loop`): each move is
+/// corrected by the camera's look at the markers, judged by the twin's
+/// truth. On a twin whose rates are the nominal model's only within 10 %,
+/// open loop wanders off by centimetres; the closed loop stays near the
+/// target.
+#[test]
+fn the_closed_loop_repeats_far_better_than_open_loop_on_nominal_rates() {
+    use pickcell::cell::eyes::{LiveSimCamera, MarkerCamera};
+    use pickcell::cell::measure::{ClosedLoop, repeatability_closed_loop};
+    use pickcell::sim::camera::SimCamera;
+    use pickcell::vision::calibration::TableMap;
+
+    let seed = 1;
+    let (cfg, _dev, mut drv) = setup(seed);
+    let motors = MotorModel::new(cfg.motors, cfg.limits);
+    let mut probe = drv.sim_probe();
+    let open = repeatability(&cfg, &motors, &mut drv, &mut probe, SPEC, |_, _| {}).unwrap();
+
+    let clock = VirtualClock::new();
+    let cell = new_cell(&cfg, seed);
+    let dev = Arc::new(Mutex::new(SimDevice::new(
+        cell.clone(),
+        DeviceConfig::from_cell(&cfg, 1.0),
+        clock.now_ms(),
+    )));
+    let mut link = ArmLink::new(
+        SimPort::new(dev, clock.clone()),
+        clock,
+        "sim",
+        LinkOptions::default(),
+    );
+    link.hello().unwrap();
+    let mut drv = LinkDriver::new(link);
+    let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration).unwrap();
+    let camera = LiveSimCamera::new(SimCamera::for_cell(&cfg, 1).unwrap(), cell, 5);
+    let mut eyes = MarkerCamera::new(&cfg, camera, map);
+    let look = ClosedLoop {
+        eyes: &mut eyes,
+        steps: cfg.marker.servo_steps,
+        tolerance_cm: cfg.marker.servo_tolerance_cm,
+        reference: None,
+    };
+    let mut probe = drv.sim_probe();
+    let closed =
+        repeatability_closed_loop(&cfg, &motors, &mut drv, &mut probe, look, SPEC, |_, _| {})
+            .unwrap();
+    assert_eq!(closed.errors_cm.len(), 12);
+    assert!(open.mean_error_cm > 2.0, "open loop {open:?}");
+    assert!(
+        closed.mean_error_cm < 0.25 * open.mean_error_cm && closed.mean_error_cm < 1.5,
+        "closed {:.2} cm against open {:.2} cm: {:?}",
+        closed.mean_error_cm,
+        open.mean_error_cm,
+        closed.errors_cm
+    );
+}

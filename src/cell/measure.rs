@@ -279,6 +279,11 @@ pub struct ClosedLoop<'a, E: Eyes + ?Sized> {
     pub steps: u32,
     /// stop correcting when the estimated tip is this close (cm)
     pub tolerance_cm: f64,
+    /// a pose where the camera sees both balls (the gripper's pose of the
+    /// marker calibration), visited on the way to each move: there the
+    /// whole pose is observed, the pitch included, which one ball at the
+    /// target may leave free
+    pub reference: Option<Joints>,
 }
 
 /// The repeatability test with the camera's correction on the way: from
@@ -312,10 +317,21 @@ pub fn repeatability_closed_loop<D: ArmDriver, P: TipProbe, E: Eyes + ?Sized>(
         eyes,
         steps,
         tolerance_cm,
+        reference,
     } = look;
     let mut achieved = Vec::new();
     let mut errors = Vec::new();
     for i in 0..spec.iterations {
+        if let Some(r) = &reference {
+            drive(driver, &mut est, r)?;
+            let outcome = correct_by_markers(eyes, &model, &cfg.marker, &mut est)
+                .map_err(|e| ProbeError(format!("the camera's correction: {e}")))?;
+            tracing::debug!(
+                move_ = i + 1,
+                ?outcome,
+                "closed loop: at the reference pose"
+            );
+        }
         drive(driver, &mut est, &target)?;
         for step in 0..=steps {
             let outcome = correct_by_markers(eyes, &model, &cfg.marker, &mut est)

@@ -488,10 +488,17 @@ fn run_repeatability(
     };
     let r = match &mut eyes {
         Some(eyes) => {
+            // where both balls are seen: the marker calibration's pose
+            // for the gripper (only a cell with a finger marker has one)
+            let reference = match cfg.marker.finger {
+                Some(_) => Some(marker_plan(cfg, &eyes.map, &motors.cfg)?.poses[4]),
+                None => None,
+            };
             let look = ClosedLoop {
                 eyes,
                 steps: cfg.marker.servo_steps,
                 tolerance_cm: cfg.marker.servo_tolerance_cm,
+                reference,
             };
             repeatability_closed_loop(
                 cfg,

@@ -116,6 +116,21 @@ pub fn cases() -> Vec<Case> {
             1,
             "not one; nothing moved",
         ),
+        Case::new(
+            "repeatability --closed-loop judged by the marker that corrects it, on a port",
+            &[
+                "repeatability",
+                "--port",
+                "{port}",
+                "--closed-loop",
+                "--probe",
+                "marker",
+                "--home-confirmed",
+            ],
+            1,
+            "cannot also judge it",
+        )
+        .device(Device::Sim),
         // simulator-only probes on a real device
         Case::new(
             "repeatability --probe pose on the firmware",
