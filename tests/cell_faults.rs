@@ -679,8 +679,10 @@ fn noisy_link_cycles_run_every_move_exactly_once() {
 #[test]
 fn noisy_link_with_the_shipped_retries_faults_only_when_they_run_out() {
     // enough cycles that the retries run out at least once whatever the
-    // cell's moves are (about one cycle in three or four did at 1 % noise)
-    let cycles = 30;
+    // cell's moves are: at 1 % noise they run out in bursts (about one
+    // cycle in three or four with the old dead reckoning; with the pose
+    // estimator's moves 6 of 60 did, none of them in the first 44)
+    let cycles = 60;
     let opts = LinkOptions::from_config(&cfg().serial);
     assert_eq!(opts.retries, 5);
     let mut rig = Rig::new(TWIN, NOISY, opts, None);

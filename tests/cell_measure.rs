@@ -10,16 +10,30 @@ use pickcell::cell::measure::{CalibrationPlan, RepeatSpec, calibrate_motors, rep
 use pickcell::config::CellConfig;
 use pickcell::link::client::{ArmLink, LinkOptions};
 use pickcell::link::clock::{Clock, VirtualClock};
+use pickcell::sim::arm::SimCell;
 use pickcell::sim::device::{DeviceConfig, SimDevice, SimPort, new_cell};
 
 type Driver = LinkDriver<SimPort<VirtualClock>, VirtualClock>;
 
 fn setup(seed: u64) -> (CellConfig, Arc<Mutex<SimDevice>>, Driver) {
+    let (cfg, _cell, dev, drv) = rig(seed);
+    (cfg, dev, drv)
+}
+
+/// [`setup`], and the twin's cell for a simulated camera.
+fn rig(
+    seed: u64,
+) -> (
+    CellConfig,
+    Arc<Mutex<SimCell>>,
+    Arc<Mutex<SimDevice>>,
+    Driver,
+) {
     let cfg = CellConfig::default_cell().unwrap();
     let clock = VirtualClock::new();
     let cell = new_cell(&cfg, seed);
     let dev = Arc::new(Mutex::new(SimDevice::new(
-        cell,
+        cell.clone(),
         DeviceConfig::from_cell(&cfg, 1.0),
         clock.now_ms(),
     )));
@@ -30,7 +44,7 @@ fn setup(seed: u64) -> (CellConfig, Arc<Mutex<SimDevice>>, Driver) {
         LinkOptions::default(),
     );
     link.hello().unwrap();
-    (cfg, dev, LinkDriver::new(link))
+    (cfg, cell, dev, LinkDriver::new(link))
 }
 
 const SPEC: RepeatSpec = RepeatSpec {
@@ -146,21 +160,7 @@ fn the_closed_loop_repeats_far_better_than_open_loop_on_nominal_rates() {
     let mut probe = drv.sim_probe();
     let open = repeatability(&cfg, &motors, &mut drv, &mut probe, SPEC, |_, _| {}).unwrap();
 
-    let clock = VirtualClock::new();
-    let cell = new_cell(&cfg, seed);
-    let dev = Arc::new(Mutex::new(SimDevice::new(
-        cell.clone(),
-        DeviceConfig::from_cell(&cfg, 1.0),
-        clock.now_ms(),
-    )));
-    let mut link = ArmLink::new(
-        SimPort::new(dev, clock.clone()),
-        clock,
-        "sim",
-        LinkOptions::default(),
-    );
-    link.hello().unwrap();
-    let mut drv = LinkDriver::new(link);
+    let (_, cell, _dev, mut drv) = rig(seed);
     let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration).unwrap();
     let camera = LiveSimCamera::new(SimCamera::for_cell(&cfg, 1).unwrap(), cell, 5);
     let mut eyes = MarkerCamera::new(&cfg, camera, map);
