@@ -316,6 +316,29 @@ pub fn fit_spread_rad(cfg: &CellConfig) -> Vec<f64> {
 }
 
 /// Objects the operator would consider "still to pick": outside the place zone.
+/// How the twin's operator lays parts on the table: `objects` at a time,
+/// of `classes` (empty: all), each with its long axis near the arm's
+/// radial direction ([`RADIAL_SPREAD_DEG`]; tighter for wide boxes with
+/// `fit_layout`, [`fit_spread_rad`]).
+pub fn operator_layout(
+    cfg: &CellConfig,
+    objects: usize,
+    classes: &[usize],
+    fit_layout: bool,
+) -> ScatterOptions {
+    ScatterOptions {
+        count: objects,
+        classes: classes.to_vec(),
+        radial_spread_rad: Some(RADIAL_SPREAD_DEG.to_radians()),
+        class_spread_rad: if fit_layout {
+            fit_spread_rad(cfg)
+        } else {
+            Vec::new()
+        },
+        ..ScatterOptions::default()
+    }
+}
+
 fn pickable(cfg: &CellConfig, w: &World) -> usize {
     let [px, py] = cfg.place_cm;
     w.objects
@@ -437,17 +460,7 @@ pub fn dry_run(
         cycle.set_motor_model(m.clone());
     }
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xD2F_2C0FFEE);
-    let scatter = ScatterOptions {
-        count: opts.objects,
-        classes: opts.classes.clone(),
-        radial_spread_rad: Some(RADIAL_SPREAD_DEG.to_radians()),
-        class_spread_rad: if opts.fit_layout {
-            fit_spread_rad(cfg)
-        } else {
-            Vec::new()
-        },
-        ..ScatterOptions::default()
-    };
+    let scatter = operator_layout(cfg, opts.objects, &opts.classes, opts.fit_layout);
     {
         let mut c = lock(&handle.cell);
         c.world = World::scatter(cfg, &scatter, &mut rng);

@@ -296,7 +296,9 @@ pub fn open_frames(
     camera: Option<&str>,
 ) -> Result<Box<dyn pickcell::vision::FrameSource>> {
     use pickcell::config::CameraSource;
-    use pickcell::vision::source::{Camera, CameraDevice, ImageFiles, open_configured_camera};
+    use pickcell::vision::source::{
+        Camera, CameraDevice, HttpSnapshot, ImageFiles, open_configured_camera,
+    };
     Ok(match camera {
         Some(s) if !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) => {
             Box::new(Camera::open(
@@ -306,6 +308,17 @@ pub fn open_frames(
             )?)
         }
         Some(s) if s.starts_with("/dev/") => Box::new(Camera::open(
+            CameraDevice::Path(PathBuf::from(s)),
+            cfg.camera.width_px,
+            cfg.camera.height_px,
+        )?),
+        Some(s)
+            if s.starts_with("http://")
+                && [".jpg", ".jpeg", ".png"].iter().any(|e| s.ends_with(e)) =>
+        {
+            Box::new(HttpSnapshot::new(s)?)
+        }
+        Some(s) if s.contains("://") => Box::new(Camera::open(
             CameraDevice::Path(PathBuf::from(s)),
             cfg.camera.width_px,
             cfg.camera.height_px,

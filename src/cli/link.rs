@@ -32,6 +32,14 @@ pub struct SimDeviceArgs {
     /// Make PATH a symbolic link to the pty (replacing an old link there)
     #[arg(long, value_name = "PATH")]
     link: Option<PathBuf>,
+    /// Also serve the simulated camera over HTTP on ADDR (for example
+    /// 127.0.0.1:8090), as a cell's IP camera: `pick --camera
+    /// http://ADDR/frame.jpg` looks at the twin from another process
+    /// (/stream.mjpg to watch). The twin's operator then empties the place
+    /// spot after the cell's picture of each new part there, and lays new
+    /// parts (those of the config's localizer) when one or none is left
+    #[arg(long, value_name = "ADDR")]
+    camera_stream: Option<String>,
     #[command(flatten)]
     firmware: super::firmware::FirmwareArgs,
 }
@@ -62,9 +70,36 @@ pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
         std::os::unix::fs::symlink(&handle.path, link)
             .with_context(|| format!("{}: cannot create the link", link.display()))?;
     }
+    let _camera = match &a.camera_stream {
+        Some(addr) => {
+            // the parts the config's localizer is made for, laid as the
+            // dry run's operator lays them
+            let classes = pickcell::cell::dryrun::paper_classes(&cfg, cfg.localizer.kind);
+            let layout = pickcell::cell::dryrun::operator_layout(&cfg, 4, &classes, true);
+            {
+                use rand::SeedableRng;
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed ^ 0xD2F_2C0FFEE);
+                let mut c = handle.cell.lock().unwrap_or_else(|p| p.into_inner());
+                c.world = pickcell::sim::world::World::scatter(&cfg, &layout, &mut rng);
+            }
+            let camera = pickcell::sim::camera::SimCamera::for_cell(&cfg, 1)?;
+            Some(pickcell::sim::stream::serve_camera(
+                addr,
+                &cfg,
+                camera,
+                handle.cell.clone(),
+                layout,
+                a.seed,
+            )?)
+        }
+        None => None,
+    };
     println!("{}", handle.path.display());
     if let Some(link) = &a.link {
         println!("{} -> {}", link.display(), handle.path.display());
+    }
+    if let Some(c) = &_camera {
+        println!("http://{}/frame.jpg", c.addr);
     }
     eprintln!(
         "pickcell sim-device: seed {}, speed {}x, serving until Ctrl-C",

@@ -7,4 +7,5 @@ pub mod arm;
 pub mod camera;
 pub mod device;
 pub mod firmware;
+pub mod stream;
 pub mod world;

@@ -263,3 +263,116 @@ pub fn open_configured_camera(cfg: &crate::config::CameraConfig) -> Result<Camer
     };
     Camera::open(device, cfg.width_px, cfg.height_px)
 }
+
+/// A network camera's snapshot URL (`http://HOST:PORT/PATH`, for example
+/// `http://127.0.0.1:8090/frame.jpg`): each frame is one HTTP request, so
+/// every picture shows the scene at the moment it is asked for (a video
+/// stream's buffer would hand out frames from before the last move).
+pub struct HttpSnapshot {
+    url: String,
+    host: String,
+    addr: String,
+    path: String,
+    index: u64,
+    t0: Instant,
+}
+
+/// Fewest seconds a snapshot may take before the camera counts as gone.
+pub const SNAPSHOT_TIMEOUT_S: u64 = 10;
+
+impl HttpSnapshot {
+    /// Parse the URL (nothing is connected until the first frame).
+    pub fn new(url: &str) -> Result<HttpSnapshot, VisionError> {
+        let err = |reason: &str| VisionError::Camera {
+            device: url.to_string(),
+            reason: reason.to_string(),
+        };
+        let rest = url
+            .strip_prefix("http://")
+            .ok_or_else(|| err("a snapshot URL starts with http://"))?;
+        let (host_port, path) = match rest.find('/') {
+            Some(i) => (&rest[..i], &rest[i..]),
+            None => (rest, "/"),
+        };
+        if host_port.is_empty() {
+            return Err(err("no host in the URL"));
+        }
+        let addr = if host_port.contains(':') {
+            host_port.to_string()
+        } else {
+            format!("{host_port}:80")
+        };
+        let host = host_port.split(':').next().unwrap_or(host_port).to_string();
+        Ok(HttpSnapshot {
+            url: url.to_string(),
+            host,
+            addr,
+            path: path.to_string(),
+            index: 0,
+            t0: Instant::now(),
+        })
+    }
+
+    fn fetch(&self) -> Result<Vec<u8>, String> {
+        use std::io::{Read, Write};
+        use std::net::ToSocketAddrs;
+        let timeout = std::time::Duration::from_secs(SNAPSHOT_TIMEOUT_S);
+        let sock = self
+            .addr
+            .to_socket_addrs()
+            .map_err(|e| format!("cannot resolve {}: {e}", self.addr))?
+            .next()
+            .ok_or_else(|| format!("cannot resolve {}", self.addr))?;
+        let mut s = std::net::TcpStream::connect_timeout(&sock, timeout)
+            .map_err(|e| format!("cannot connect: {e}"))?;
+        s.set_read_timeout(Some(timeout))
+            .map_err(|e| e.to_string())?;
+        s.set_write_timeout(Some(timeout))
+            .map_err(|e| e.to_string())?;
+        write!(
+            s,
+            "GET {} HTTP/1.0\r\nHost: {}\r\nConnection: close\r\n\r\n",
+            self.path, self.host
+        )
+        .map_err(|e| format!("cannot send the request: {e}"))?;
+        let mut all = Vec::new();
+        s.take(64 << 20)
+            .read_to_end(&mut all)
+            .map_err(|e| format!("reading the answer: {e}"))?;
+        let head_end = all
+            .windows(4)
+            .position(|w| w == b"\r\n\r\n")
+            .ok_or("the answer has no HTTP header")?;
+        let head = String::from_utf8_lossy(&all[..head_end]);
+        let status = head.lines().next().unwrap_or("");
+        if status.split_whitespace().nth(1) != Some("200") {
+            return Err(format!("the camera answered `{status}`"));
+        }
+        Ok(all[head_end + 4..].to_vec())
+    }
+}
+
+impl FrameSource for HttpSnapshot {
+    fn next_frame(&mut self) -> Result<Option<Frame>, VisionError> {
+        let err = |reason: String| VisionError::Camera {
+            device: self.url.clone(),
+            reason,
+        };
+        let body = self.fetch().map_err(err)?;
+        let buf = opencv::core::Vector::<u8>::from_slice(&body);
+        let m = imgcodecs::imdecode(&buf, imgcodecs::IMREAD_COLOR)
+            .map_err(|e| err(format!("not a picture: {}", e.message)))?;
+        if m.empty() {
+            return Err(err("the answer is not a picture".into()));
+        }
+        let i = self.index;
+        self.index += 1;
+        Frame::new(
+            m,
+            i,
+            self.t0.elapsed().as_secs_f64() * 1000.0,
+            self.url.clone(),
+        )
+        .map(Some)
+    }
+}
