@@ -316,7 +316,11 @@ pub fn open_frames(
             if s.starts_with("http://")
                 && [".jpg", ".jpeg", ".png"].iter().any(|e| s.ends_with(e)) =>
         {
-            Box::new(HttpSnapshot::new(s)?)
+            // one picture now: a camera that is not there is found before
+            // the device is opened
+            let mut cam = HttpSnapshot::new(s)?;
+            pickcell::vision::FrameSource::next_frame(&mut cam)?;
+            Box::new(cam)
         }
         Some(s) if s.contains("://") => Box::new(Camera::open(
             CameraDevice::Path(PathBuf::from(s)),

@@ -168,6 +168,20 @@ pub fn cases() -> Vec<Case> {
         .untouched(&["m.toml"]),
         // a device already latched
         Case::new(
+            "pick with a network camera that is not there",
+            &[
+                "pick",
+                "--port",
+                "{port}",
+                "--camera",
+                "http://127.0.0.1:9/frame.jpg",
+                "--home-confirmed",
+            ],
+            1,
+            "http://127.0.0.1:9/frame.jpg",
+        )
+        .device(Device::Sim),
+        Case::new(
             "pick on a device latched in ESTOP",
             &[
                 "pick",
