@@ -2,6 +2,7 @@
 //! --camera-stream`): a snapshot over HTTP shows the twin as it is at the
 //! request, and the twin's operator works between the cell's pictures.
 
+use pickcell::cell::dryrun::operator_rng;
 use pickcell::config::CellConfig;
 use pickcell::sim::camera::SimCamera;
 use pickcell::sim::device::new_cell;
@@ -9,6 +10,16 @@ use pickcell::sim::stream::serve_camera;
 use pickcell::sim::world::{ScatterOptions, WorldObject};
 use pickcell::vision::FrameSource;
 use pickcell::vision::source::HttpSnapshot;
+
+/// The cell moved the arm a little since the last picture (the operator
+/// takes an arm that stands still at home for three pictures as a cell that
+/// found nothing to pick).
+fn nudge(cell: &std::sync::Arc<std::sync::Mutex<pickcell::sim::arm::SimCell>>) {
+    let mut c = cell.lock().unwrap();
+    let mut j = c.arm.true_joints();
+    j.base_rad += 0.001;
+    c.arm.set_joints(j);
+}
 
 fn part_at(x: f64, y: f64) -> WorldObject {
     WorldObject {
@@ -26,10 +37,6 @@ fn snapshots_show_the_twin_and_the_operator_empties_the_place_spot_after_it_was_
     let cfg = CellConfig::default_cell().unwrap();
     let cell = new_cell(&cfg, 3);
     let [px, py] = cfg.place_cm;
-    {
-        let mut c = cell.lock().unwrap();
-        c.world.objects = vec![part_at(18.0, 9.0), part_at(22.0, 12.0)];
-    }
     let camera = SimCamera::for_cell(&cfg, 1).unwrap();
     let server = serve_camera(
         "127.0.0.1:0",
@@ -37,11 +44,19 @@ fn snapshots_show_the_twin_and_the_operator_empties_the_place_spot_after_it_was_
         camera,
         cell.clone(),
         ScatterOptions::default(),
+        operator_rng(5),
         5,
     )
     .unwrap();
+    // the server laid a table; this test lays its own
+    {
+        let mut c = cell.lock().unwrap();
+        assert!(!c.world.objects.is_empty());
+        c.world.objects = vec![part_at(18.0, 9.0), part_at(22.0, 12.0)];
+    }
     let url = format!("http://{}/frame.jpg", server.addr);
     let mut cam = HttpSnapshot::new(&url).unwrap();
+    nudge(&cell);
     let f = cam.next_frame().unwrap().expect("a frame");
     assert_eq!(
         (f.width_px(), f.height_px()),
@@ -50,6 +65,7 @@ fn snapshots_show_the_twin_and_the_operator_empties_the_place_spot_after_it_was_
     // a part is placed: the next picture shows it, then the operator takes
     // it away; the parts still to pick stay
     cell.lock().unwrap().world.objects.push(part_at(px, py));
+    nudge(&cell);
     cam.next_frame().unwrap().expect("a frame");
     let left: Vec<(f64, f64)> = {
         let c = cell.lock().unwrap();
@@ -60,12 +76,18 @@ fn snapshots_show_the_twin_and_the_operator_empties_the_place_spot_after_it_was_
     // until a picture has shown it
     cell.lock().unwrap().world.objects.push(part_at(px, py));
     assert_eq!(cell.lock().unwrap().world.objects.len(), 3);
-    // one part left to pick when a place is seen: the operator lays a new
-    // set (and none at the place spot)
+    // one part left to pick when a place is seen: it stays, nothing laid
     {
         let mut c = cell.lock().unwrap();
         c.world.objects = vec![part_at(18.0, 9.0), part_at(px, py)];
     }
+    nudge(&cell);
+    cam.next_frame().unwrap().expect("a frame");
+    assert_eq!(cell.lock().unwrap().world.objects, vec![part_at(18.0, 9.0)]);
+    // none left after the place: the operator lays a new set (none at the
+    // place spot)
+    cell.lock().unwrap().world.objects = vec![part_at(px, py)];
+    nudge(&cell);
     cam.next_frame().unwrap().expect("a frame");
     {
         let c = cell.lock().unwrap();
@@ -80,6 +102,14 @@ fn snapshots_show_the_twin_and_the_operator_empties_the_place_spot_after_it_was_
             c.world.objects
         );
     }
+    // three pictures in a row of an arm standing still at home (the one
+    // just taken and two more): the cell found nothing it could take, and
+    // the operator lays a new set
+    cell.lock().unwrap().world.objects = vec![part_at(18.0, 9.0)];
+    cam.next_frame().unwrap().expect("a frame");
+    assert_eq!(cell.lock().unwrap().world.objects, vec![part_at(18.0, 9.0)]);
+    cam.next_frame().unwrap().expect("a frame");
+    assert_ne!(cell.lock().unwrap().world.objects, vec![part_at(18.0, 9.0)]);
     // other paths are refused with a hint
     let bad = HttpSnapshot::new(&format!("http://{}/nothing.jpg", server.addr))
         .unwrap()

@@ -175,8 +175,8 @@ fn joints_of(x: &StateVector) -> Joints {
     Joints::from_array(std::array::from_fn(|i| x[i]))
 }
 
-/// A unit vector and two unit vectors perpendicular to it and each other.
-fn basis(d: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+/// Two unit vectors perpendicular to the unit vector `d` and to each other.
+pub fn basis(d: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
     let a = if d.z.abs() < 0.9 {
         Vector3::z()
     } else {
@@ -307,25 +307,15 @@ impl PoseEstimate {
         self.solve(m, &resid, gate)
     }
 
-    /// The fingertips cannot be inside the table: the table stops them
-    /// (the twin's joint stalls there, the real arm's clutch slips). When
-    /// the estimate puts the tip below the surface, the tip is on it: the
-    /// estimate is corrected by that (the tip's height 0, sd
+    /// [`Self::predict`] through a MOVE in a cell with a table. The
+    /// fingertips cannot be inside the table: it stops them (the twin's
+    /// joint stalls there, the real arm's clutch slips). Where the move's
+    /// prediction takes the tip below the surface, the joints stalled as the
+    /// tip reached it: the mean goes back along the move to where the tip
+    /// crosses the surface (or stays where it was if it was already on it),
+    /// and the estimate is corrected by the contact (the tip's height 0, sd
     /// [`TABLE_CONTACT_SD_CM`]), which with a ball's ray fixes the pitch.
-    /// Whether it was.
-    pub fn table_contact(&mut self, arm: &ArmModel) -> bool {
-        if arm.tip_table(&self.state.joints).z >= 0.0 {
-            return false;
-        }
-        self.contact_update(arm)
-    }
-
-    /// [`Self::predict`] through a MOVE in a cell with a table: where the
-    /// move's prediction takes the tip below the surface, the joints
-    /// stalled as the tip reached it (the mean goes back along the move to
-    /// where the tip crosses the surface, or stays where it was if it was
-    /// already on it), and the estimate is corrected by the contact
-    /// ([`Self::table_contact`]). Whether the table stopped the tip.
+    /// Whether the table stopped the tip.
     pub fn predict_on_table(
         &mut self,
         calibrated: &MotorModel,
@@ -370,6 +360,9 @@ impl PoseEstimate {
         true
     }
 
+    /// The update by the table's contact. The cross-covariances of the rate
+    /// factor are dropped by it: an approximation on the safe side (the
+    /// joints' own variances stay).
     fn contact_update(&mut self, arm: &ArmModel) -> bool {
         let resid = |x: &StateVector| {
             let z = arm.tip_table(&joints_of(x)).z;
@@ -676,40 +669,43 @@ mod tests {
     }
 
     #[test]
-    fn a_tip_estimated_inside_the_table_is_put_on_it() {
-        let (cfg, arm, _) = shipped();
+    fn a_move_into_the_table_stalls_where_the_tip_meets_it() {
+        let (cfg, arm, motors) = shipped();
         let ik = arm
             .ik_table(
-                nalgebra::Point3::new(16.0, 8.0, 0.2),
+                nalgebra::Point3::new(16.0, 8.0, 1.0),
                 -std::f64::consts::FRAC_PI_2,
             )
             .expect("reachable");
-        // dead reckoning lowered the elbow 4 deg more than the table allows
-        let mut low = ik.joints;
-        low.elbow_rad -= 4f64.to_radians();
-        let z0 = arm.tip_table(&low).z;
-        assert!(z0 < -0.3, "{z0}");
-        let mut e = PoseEstimate::new(JointState::at(low), &Prior::at_home(), cfg.limits);
-        let before = e.tip_sd(&arm, [16.0, 8.0]);
-        assert!(e.table_contact(&arm));
-        let z = arm.tip_table(&e.joints()).z;
-        assert!(z.abs() < 0.05, "tip at {z} cm");
-        let after = e.tip_sd(&arm, [16.0, 8.0]);
-        assert!(
-            after.height_cm < 0.1 && after.height_cm < before.height_cm,
-            "{after:?}"
+        let start = PoseEstimate::new(JointState::at(ik.joints), &Prior::at_home(), cfg.limits);
+        // the elbow down for 2 s: dead reckoning alone puts the tip well
+        // below the table
+        let down = [0, 0, -2000, 0, 0];
+        let mut plain = start;
+        plain.predict(&motors, &down);
+        assert!(arm.tip_table(&plain.joints()).z < -1.0);
+        let mut e = start;
+        assert!(e.predict_on_table(&motors, &down, &arm));
+        let tip = arm.tip_table(&e.joints());
+        assert!(tip.z.abs() < 0.05, "tip at {} cm", tip.z);
+        // it stopped on the way down, short of the dead-reckoned joints
+        let (a, b, c) = (
+            start.joints().elbow_rad,
+            e.joints().elbow_rad,
+            plain.joints().elbow_rad,
         );
-        // above the table nothing changes
-        let ik = arm
-            .ik_table(
-                nalgebra::Point3::new(16.0, 8.0, 2.0),
-                -std::f64::consts::FRAC_PI_2,
-            )
-            .expect("reachable");
-        let mut e2 = PoseEstimate::new(JointState::at(ik.joints), &Prior::at_home(), cfg.limits);
-        let copy = e2;
-        assert!(!e2.table_contact(&arm));
-        assert_eq!(e2, copy);
+        assert!(a > b && b > c, "{a} > {b} > {c}");
+        let sd = e.tip_sd(&arm, [16.0, 8.0]);
+        assert!(sd.height_cm < 0.1, "{sd:?}");
+        assert!(sd.height_cm < plain.tip_sd(&arm, [16.0, 8.0]).height_cm);
+        // the stall says nothing about the battery
+        assert_eq!(e.rate_factor, start.rate_factor);
+        // a move that stays above the table is a plain prediction
+        let mut up = start;
+        let mut up_plain = start;
+        assert!(!up.predict_on_table(&motors, &[0, 0, 500, 0, 0], &arm));
+        up_plain.predict(&motors, &[0, 0, 500, 0, 0]);
+        assert_eq!(up, up_plain);
     }
 
     #[test]

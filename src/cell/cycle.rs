@@ -189,10 +189,9 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     pub clock: S,
     planner: GraspPlanner,
     model: ArmModel,
-    /// the motor model as calibrated; `motors` is it scaled by the
-    /// estimate's rate factor (the battery sags as the cell works)
+    /// the motor model as calibrated; plans use it scaled by the estimate's
+    /// rate factor ([`Self::motors`]: the battery sags as the cell works)
     calibrated: MotorModel,
-    motors: MotorModel,
     cfg: CellConfig,
     pub mode: PlanMode,
     /// simulator speed factor: arm time = wall time * speed
@@ -298,8 +297,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             clock,
             planner: GraspPlanner::from_config(cfg),
             model: ArmModel::from_config(cfg),
-            calibrated: motors.clone(),
-            motors,
+            calibrated: motors,
             cfg: cfg.clone(),
             mode: PlanMode::Concurrent,
             speed: 1.0,
@@ -322,17 +320,11 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         if let Some(e) = &mut self.estimate {
             e.rate_factor = 1.0;
         }
-        self.refresh_motors();
     }
 
     /// The dead-reckoned and corrected pose (None when unknown).
     pub fn pose(&self) -> Option<JointState> {
         self.estimate.map(|e| e.state)
-    }
-
-    /// The pose estimate with its covariance (None when unknown).
-    pub fn estimate(&self) -> Option<&PoseEstimate> {
-        self.estimate.as_ref()
     }
 
     /// All motors' rates relative to the calibrated model, as the estimate
@@ -341,9 +333,10 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         self.estimate.map_or(1.0, |e| e.rate_factor)
     }
 
-    /// Plan with the calibrated motors scaled by the estimate's rate factor.
-    fn refresh_motors(&mut self) {
-        self.motors = self.calibrated.scaled(self.rate_factor());
+    /// The calibrated motors scaled by the estimate's rate factor: what
+    /// every plan uses.
+    fn motors(&self) -> MotorModel {
+        self.calibrated.scaled(self.rate_factor())
     }
 
     /// The operator confirms the arm stands at home.
@@ -413,10 +406,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     tracing::warn!("e-stop byte: {e}");
                 }
             }
-            Action::ForgetPose => {
-                self.estimate = None;
-                self.refresh_motors();
-            }
+            Action::ForgetPose => self.estimate = None,
             Action::SetPoseHome => {
                 let mut e = PoseEstimate::new(
                     JointState::at(self.cfg.home),
@@ -428,7 +418,6 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     e.rate_factor = old.rate_factor;
                 }
                 self.estimate = Some(e);
-                self.refresh_motors();
             }
             Action::ClearSkips => {
                 self.skipped.clear();
@@ -695,8 +684,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             self.cfg.home,
         ];
         for target in &points {
-            for leg in path::legs(&self.model, &self.motors, &cur, target, self.mode)? {
-                cur = self.motors.plan(&cur, &leg, self.mode)?.expected;
+            let motors = self.motors();
+            for leg in path::legs(&self.model, &motors, &cur, target, self.mode)? {
+                cur = motors.plan(&cur, &leg, self.mode)?.expected;
             }
         }
         Ok(())
@@ -783,7 +773,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         let plan = |c: &Self, pose: &JointState| {
             path::legs_lifting_first(
                 &c.model,
-                &c.motors,
+                &c.motors(),
                 pose,
                 target,
                 c.mode,
@@ -831,7 +821,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             self.report.message = Some("the arm's pose is not known".into());
             return Err(Event::MotionRefused);
         };
-        let plan = match self.motors.plan(&pose, target, self.mode) {
+        let plan = match self.motors().plan(&pose, target, self.mode) {
             Ok(p) => p,
             Err(
                 e @ (MotionError::TooLong { .. }
@@ -877,8 +867,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
 
     /// Look at the markers at a stage of the pick (above the part, or down
     /// at it with the fingers open) and correct the estimate by what they
-    /// show; while the estimated tip, or the gripper ball (for the pitch),
-    /// is farther than the tolerance from where this stage's plan puts it,
+    /// show; while the estimated tip is farther than the tolerance from
+    /// where this stage's plan puts it (or the pitch is off by more than
+    /// [`servo::PITCH_TOLERANCE_RAD`]),
     /// move there from the corrected estimate and look again (at most
     /// `marker.servo_steps` corrections per stage). Down at the part a
     /// correction larger than the fingers' clearance across it lifts first,
@@ -974,7 +965,6 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     rate = est.rate_factor,
                     "estimate corrected by the markers"
                 );
-                self.refresh_motors();
                 Ok(true)
             }
             MarkerOutcome::NotSeen => {

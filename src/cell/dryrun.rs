@@ -339,12 +339,10 @@ pub fn operator_layout(
     }
 }
 
-fn pickable(cfg: &CellConfig, w: &World) -> usize {
-    let [px, py] = cfg.place_cm;
-    w.objects
-        .iter()
-        .filter(|o| (o.x_cm - px).hypot(o.y_cm - py) > cfg.cycle.place_zone_cm)
-        .count()
+/// The twin's operator's random draws (the layouts of the parts it lays),
+/// the same for the dry run and `sim-device --camera-stream` of one seed.
+pub fn operator_rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed ^ 0xD2F_2C0FFEE)
 }
 
 fn lock(c: &Arc<Mutex<SimCell>>) -> std::sync::MutexGuard<'_, SimCell> {
@@ -459,7 +457,7 @@ pub fn dry_run(
     if let Some(m) = &motors {
         cycle.set_motor_model(m.clone());
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xD2F_2C0FFEE);
+    let mut rng = operator_rng(opts.seed);
     let scatter = operator_layout(cfg, opts.objects, &opts.classes, opts.fit_layout);
     {
         let mut c = lock(&handle.cell);
@@ -473,7 +471,7 @@ pub fn dry_run(
             let mut c = lock(&handle.cell);
             // the operator refills the table when it is empty or the cell
             // said there was nothing it could pick
-            let refill = pickable(cfg, &c.world) == 0
+            let refill = c.world.away_from_place(cfg) == 0
                 || rows.last().is_some_and(|r: &CycleRow| {
                     matches!(r.outcome, Outcome::NothingPickable | Outcome::NoObject)
                 });
@@ -549,12 +547,7 @@ pub fn dry_run(
         });
         rows.push(row);
         // the operator empties the bin at the place spot
-        let mut c = lock(&handle.cell);
-        let [px, py] = cfg.place_cm;
-        let zone = cfg.cycle.place_zone_cm;
-        c.world
-            .objects
-            .retain(|o| o.held || (o.x_cm - px).hypot(o.y_cm - py) > zone);
+        lock(&handle.cell).world.empty_place_spot(cfg);
     }
     drop(cycle);
     handle.stop();

@@ -10,7 +10,7 @@ use nalgebra::Vector3;
 use std::time::Instant;
 
 use super::cycle::{Eyes, EyesError, Look, MarkerLook, Sighting};
-use crate::arm::estimate::Ray;
+use crate::arm::estimate::{Ray, basis};
 use crate::config::{CellConfig, MarkerConfig};
 use crate::sim::arm::SimCell;
 use crate::sim::camera::SimCamera;
@@ -228,13 +228,8 @@ fn image_radius_px(
     dir: Vector3<f64>,
     radius_cm: f64,
 ) -> Option<f64> {
-    let a = if dir.z.abs() < 0.9 {
-        Vector3::z()
-    } else {
-        Vector3::x()
-    };
-    let u = dir.cross(&a).normalize() * radius_cm;
-    let v = dir.cross(&u).normalize() * radius_cm;
+    let (u, v) = basis(dir);
+    let (u, v) = (u * radius_cm, v * radius_cm);
     let px = |q: Vector3<f64>| map.project([q.x, q.y, q.z]);
     let (u0, u1, v0, v1) = (px(p - u)?, px(p + u)?, px(p - v)?, px(p + v)?);
     // conjugate semi-diameters of the ellipse: its area is pi |du x dv|

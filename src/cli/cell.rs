@@ -413,9 +413,10 @@ pub struct RepeatabilityArgs {
     /// How the tip is measured (default: pose with --sim, marker on a port)
     #[arg(long, value_enum)]
     pub probe: Option<ProbeKind>,
-    /// Camera for the marker: an index, a /dev/video* path or pictures
+    /// Camera for the marker: an index, a /dev/video* path, a network
+    /// camera's snapshot URL (http://HOST:PORT/frame.jpg) or pictures
     /// (default: camera.source of the config; with --sim the simulated camera)
-    #[arg(long, value_name = "N|PATH")]
+    #[arg(long, value_name = "N|PATH|URL")]
     pub camera: Option<String>,
     /// Write report.json and repeatability.png here
     #[arg(long, value_name = "DIR")]
@@ -464,7 +465,14 @@ pub fn repeatability_cmd(a: RepeatabilityArgs, config: Option<&Path>) -> Result<
     // the cameras and their calibration before the device
     let marker = marker_setup(&cfg, &a.arm, kind, a.camera.as_deref())?;
     let closed = if a.closed_loop {
-        Some(camera_setup(&cfg, &a.arm, a.camera.as_deref())?)
+        let setup = camera_setup(&cfg, &a.arm, a.camera.as_deref())?;
+        // where both balls are seen: the marker calibration's pose for the
+        // gripper (only a cell with a finger marker has one)
+        let reference = match cfg.marker.finger {
+            Some(_) => Some(marker_plan(&cfg, &setup.map, &motors.cfg)?.poses[4]),
+            None => None,
+        };
+        Some((setup, reference))
     } else {
         None
     };
@@ -479,14 +487,14 @@ fn run_repeatability(
     motors: &MotorModel,
     kind: ProbeKind,
     marker: Option<MarkerSetup>,
-    closed: Option<MarkerSetup>,
+    closed: Option<(MarkerSetup, Option<Joints>)>,
     arm: &mut Arm,
 ) -> Result<ExitCode> {
     let mut probe = make_probe(cfg, arm, kind, marker, a.arm.seed)?;
     let mut eyes = match closed {
-        Some(m) => {
+        Some((m, reference)) => {
             let frames = setup_frames(cfg, arm, m.frames, a.arm.seed.wrapping_add(1))?;
-            Some(MarkerCamera::new(cfg, frames, m.map))
+            Some((MarkerCamera::new(cfg, frames, m.map), reference))
         }
         None => None,
     };
@@ -504,18 +512,12 @@ fn run_repeatability(
         }
     };
     let r = match &mut eyes {
-        Some(eyes) => {
-            // where both balls are seen: the marker calibration's pose
-            // for the gripper (only a cell with a finger marker has one)
-            let reference = match cfg.marker.finger {
-                Some(_) => Some(marker_plan(cfg, &eyes.map, &motors.cfg)?.poses[4]),
-                None => None,
-            };
+        Some((eyes, reference)) => {
             let look = ClosedLoop {
                 eyes,
                 steps: cfg.marker.servo_steps,
                 tolerance_cm: cfg.marker.servo_tolerance_cm,
-                reference,
+                reference: *reference,
             };
             repeatability_closed_loop(
                 cfg,
@@ -596,9 +598,10 @@ pub struct CalibrateMotorsArgs {
     /// config
     #[arg(long, value_enum)]
     pub probe: Option<ProbeKind>,
-    /// Camera for the marker: an index, a /dev/video* path or pictures
+    /// Camera for the marker: an index, a /dev/video* path, a network
+    /// camera's snapshot URL (http://HOST:PORT/frame.jpg) or pictures
     /// (default: camera.source of the config; with --sim the simulated camera)
-    #[arg(long, value_name = "N|PATH")]
+    #[arg(long, value_name = "N|PATH|URL")]
     pub camera: Option<String>,
     /// Where to write the measured motor model
     #[arg(long, value_name = "FILE", default_value = "calibration/motors.toml")]
@@ -1134,10 +1137,12 @@ pub struct PickArgs {
     /// Serial port of the device (default: serial.port of the config)
     #[arg(long, value_name = "PATH")]
     pub port: Option<String>,
-    /// Camera: a device index (0 = /dev/video0), a /dev/video* path, or
-    /// pictures (a file, glob or folder) for a check without a camera
-    /// (default: camera.source of the config)
-    #[arg(long, value_name = "N|PATH")]
+    /// Camera: a device index (0 = /dev/video0), a /dev/video* path, a
+    /// network camera's snapshot URL (http://HOST:PORT/frame.jpg, one
+    /// request a picture; other URLs open as video streams), or pictures (a
+    /// file, glob or folder) for a check without a camera (default:
+    /// camera.source of the config)
+    #[arg(long, value_name = "N|PATH|URL")]
     pub camera: Option<String>,
     /// Pick cycles to run
     #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = super::num::positive_count)]

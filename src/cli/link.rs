@@ -37,7 +37,8 @@ pub struct SimDeviceArgs {
     /// http://ADDR/frame.jpg` looks at the twin from another process
     /// (/stream.mjpg to watch). The twin's operator then empties the place
     /// spot after the cell's picture of each new part there, and lays new
-    /// parts (those of the config's localizer) when one or none is left
+    /// parts (those of the config's localizer) when none is left or the
+    /// cell looked three times without moving the arm from home
     #[arg(long, value_name = "ADDR")]
     camera_stream: Option<String>,
     #[command(flatten)]
@@ -47,6 +48,11 @@ pub struct SimDeviceArgs {
 /// Serve the simulated device until Ctrl-C.
 pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
     if a.firmware.firmware {
+        if a.camera_stream.is_some() {
+            bail!(
+                "--camera-stream serves the simulated device's camera; with --firmware it is not built yet: leave one of them out"
+            );
+        }
         return super::firmware::sim_device(
             &a.firmware,
             a.seed,
@@ -57,6 +63,26 @@ pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
     }
     let cfg = load_config(config)?;
     let handle = spawn_pty(&cfg, a.seed, a.speed).context("starting the simulated device")?;
+    // the camera first: an address that cannot be served leaves no link
+    let camera_server = match &a.camera_stream {
+        Some(addr) => {
+            // the parts the config's localizer is made for, laid as the
+            // dry run's operator lays them
+            let classes = pickcell::cell::dryrun::paper_classes(&cfg, cfg.localizer.kind);
+            let layout = pickcell::cell::dryrun::operator_layout(&cfg, 4, &classes, true);
+            let camera = pickcell::sim::camera::SimCamera::for_cell(&cfg, 1)?;
+            Some(pickcell::sim::stream::serve_camera(
+                addr,
+                &cfg,
+                camera,
+                handle.cell.clone(),
+                layout,
+                pickcell::cell::dryrun::operator_rng(a.seed),
+                a.seed,
+            )?)
+        }
+        None => None,
+    };
     if let Some(link) = &a.link {
         match std::fs::symlink_metadata(link) {
             Ok(m) if m.file_type().is_symlink() => std::fs::remove_file(link)
@@ -70,35 +96,11 @@ pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
         std::os::unix::fs::symlink(&handle.path, link)
             .with_context(|| format!("{}: cannot create the link", link.display()))?;
     }
-    let _camera = match &a.camera_stream {
-        Some(addr) => {
-            // the parts the config's localizer is made for, laid as the
-            // dry run's operator lays them
-            let classes = pickcell::cell::dryrun::paper_classes(&cfg, cfg.localizer.kind);
-            let layout = pickcell::cell::dryrun::operator_layout(&cfg, 4, &classes, true);
-            {
-                use rand::SeedableRng;
-                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed ^ 0xD2F_2C0FFEE);
-                let mut c = handle.cell.lock().unwrap_or_else(|p| p.into_inner());
-                c.world = pickcell::sim::world::World::scatter(&cfg, &layout, &mut rng);
-            }
-            let camera = pickcell::sim::camera::SimCamera::for_cell(&cfg, 1)?;
-            Some(pickcell::sim::stream::serve_camera(
-                addr,
-                &cfg,
-                camera,
-                handle.cell.clone(),
-                layout,
-                a.seed,
-            )?)
-        }
-        None => None,
-    };
     println!("{}", handle.path.display());
     if let Some(link) = &a.link {
         println!("{} -> {}", link.display(), handle.path.display());
     }
-    if let Some(c) = &_camera {
+    if let Some(c) = &camera_server {
         println!("http://{}/frame.jpg", c.addr);
     }
     eprintln!(

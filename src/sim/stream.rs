@@ -11,11 +11,10 @@
 //! The twin's operator works between the cell's pictures (`/frame.jpg`;
 //! the stream's frames are only watched), as the dry run's does between
 //! cycles: after the picture that shows a part newly placed at the place
-//! spot (the cell's place confirmation) the operator empties the spot and,
-//! when at most one part is left to pick, lays a new set on the table; so
-//! does the operator when none is left, or after a third picture in a row
-//! with the arm not moving from home (the cell found nothing it could
-//! take).
+//! spot (the cell's place confirmation) the operator empties the spot; when
+//! no part is left to pick, or after a third picture in a row with the arm
+//! not moving from home (the cell found nothing it could take), it lays a
+//! new set on the table, drawn as the dry run's operator draws them.
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
@@ -26,7 +25,6 @@ use std::time::Duration;
 
 use opencv::core::{Vector, VectorToVec};
 use opencv::imgcodecs;
-use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::CellConfig;
@@ -37,7 +35,7 @@ use crate::sim::world::{ScatterOptions, World};
 /// Why the camera server did not start.
 #[derive(Debug, thiserror::Error)]
 pub enum StreamError {
-    #[error("camera stream: cannot listen on {addr}: {source}")]
+    #[error("camera stream: cannot listen on {addr}")]
     Bind {
         addr: String,
         #[source]
@@ -85,22 +83,6 @@ fn lock(c: &Arc<Mutex<SimCell>>) -> std::sync::MutexGuard<'_, SimCell> {
 }
 
 impl Scene {
-    fn at_place(&self, w: &World) -> usize {
-        let [px, py] = self.cfg.place_cm;
-        w.objects
-            .iter()
-            .filter(|o| !o.held && (o.x_cm - px).hypot(o.y_cm - py) <= self.cfg.cycle.place_zone_cm)
-            .count()
-    }
-
-    fn pickable(&self, w: &World) -> usize {
-        let [px, py] = self.cfg.place_cm;
-        w.objects
-            .iter()
-            .filter(|o| !o.held && (o.x_cm - px).hypot(o.y_cm - py) > self.cfg.cycle.place_zone_cm)
-            .count()
-    }
-
     /// One JPEG of the twin now; then, for the cell's own pictures
     /// (`operator`), the operator's turn.
     fn picture(&mut self, operator: bool, ext: &str) -> Option<Vec<u8>> {
@@ -126,7 +108,7 @@ impl Scene {
         }
         // the operator, between the cell's pictures
         let mut c = lock(&self.cell);
-        let placed = self.at_place(&world);
+        let placed = world.at_place(&self.cfg);
         let home = self.cfg.home.to_array();
         let near_home = arm
             .to_array()
@@ -144,39 +126,33 @@ impl Scene {
             0
         };
         self.last_arm = Some(a);
-        let held = world.objects.iter().any(|o| o.held);
         if placed > self.placed_seen {
-            // that picture showed the new part at the place spot: empty it,
-            // and lay new parts if at most one is left to pick
-            let [px, py] = self.cfg.place_cm;
-            let zone = self.cfg.cycle.place_zone_cm;
-            c.world
-                .objects
-                .retain(|o| o.held || (o.x_cm - px).hypot(o.y_cm - py) > zone);
+            // that picture showed the new part at the place spot
+            c.world.empty_place_spot(&self.cfg);
             self.placed_seen = 0;
-            if !held && self.pickable(&c.world) <= 1 {
-                c.world = World::scatter(&self.cfg, &self.scatter, &mut self.rng);
-            }
         } else {
             self.placed_seen = placed;
-            if !held && (self.pickable(&world) == 0 || (self.still >= 2 && near_home)) {
-                c.world = World::scatter(&self.cfg, &self.scatter, &mut self.rng);
-                self.placed_seen = 0;
-                self.still = 0;
-            }
+        }
+        let held = c.world.objects.iter().any(|o| o.held);
+        if !held && (c.world.away_from_place(&self.cfg) == 0 || (self.still >= 2 && near_home)) {
+            c.world = World::scatter(&self.cfg, &self.scatter, &mut self.rng);
+            self.placed_seen = 0;
+            self.still = 0;
         }
         Some(buf.to_vec())
     }
 }
 
 /// Serve the simulated camera on `addr` (for example 127.0.0.1:8090),
-/// with the operator laying parts as `scatter` says.
+/// with the operator laying parts as `scatter` says, drawn from `rng`
+/// (the table is laid once now).
 pub fn serve_camera(
     addr: &str,
     cfg: &CellConfig,
     camera: SimCamera,
     cell: Arc<Mutex<SimCell>>,
     scatter: ScatterOptions,
+    mut rng: ChaCha8Rng,
     seed: u64,
 ) -> Result<CameraServer, StreamError> {
     let listener = TcpListener::bind(addr).map_err(|source| StreamError::Bind {
@@ -193,12 +169,13 @@ pub fn serve_camera(
             addr: addr.to_string(),
             source,
         })?;
+    lock(&cell).world = World::scatter(cfg, &scatter, &mut rng);
     let scene = Arc::new(Mutex::new(Scene {
         cfg: cfg.clone(),
         camera,
         cell,
         scatter,
-        rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0CA_3E7A),
+        rng,
         seed,
         frames: 0,
         placed_seen: 0,

@@ -66,6 +66,34 @@ impl Default for ScatterOptions {
 }
 
 impl World {
+    /// Objects away from the place spot (beyond the config's place zone),
+    /// held ones included: what the operator reckons is left to pick.
+    pub fn away_from_place(&self, cfg: &CellConfig) -> usize {
+        let [px, py] = cfg.place_cm;
+        self.objects
+            .iter()
+            .filter(|o| (o.x_cm - px).hypot(o.y_cm - py) > cfg.cycle.place_zone_cm)
+            .count()
+    }
+
+    /// Objects lying at the place spot (within the place zone, not held).
+    pub fn at_place(&self, cfg: &CellConfig) -> usize {
+        let [px, py] = cfg.place_cm;
+        self.objects
+            .iter()
+            .filter(|o| !o.held && (o.x_cm - px).hypot(o.y_cm - py) <= cfg.cycle.place_zone_cm)
+            .count()
+    }
+
+    /// The operator empties the bin: every object in the place zone goes,
+    /// but one the gripper holds.
+    pub fn empty_place_spot(&mut self, cfg: &CellConfig) {
+        let [px, py] = cfg.place_cm;
+        let zone = cfg.cycle.place_zone_cm;
+        self.objects
+            .retain(|o| o.held || (o.x_cm - px).hypot(o.y_cm - py) > zone);
+    }
+
     /// Scatter objects at random, non-overlapping poses inside the workspace.
     /// Gives up on an object after many tries (a crowded table), so the result
     /// may hold fewer than `count`.

@@ -145,6 +145,7 @@ pub fn find_marker(
     let mut seen = vec![false; ww * wh];
     let mut best: Option<MarkerBlob> = None;
     let mut stack = Vec::new();
+    let mut members = Vec::new();
     for start in 0..ww * wh {
         if !mask[start] || seen[start] {
             continue;
@@ -152,7 +153,7 @@ pub fn find_marker(
         seen[start] = true;
         stack.push(start);
         let (mut n, mut su, mut sv) = (0usize, 0.0f64, 0.0f64);
-        let mut members = Vec::new();
+        members.clear();
         while let Some(i) = stack.pop() {
             let (x, y) = (i % ww, i / ww);
             members.push(i);

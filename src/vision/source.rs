@@ -277,7 +277,8 @@ pub struct HttpSnapshot {
     t0: Instant,
 }
 
-/// Fewest seconds a snapshot may take before the camera counts as gone.
+/// Seconds a snapshot may take (to connect, or to answer) before the
+/// camera counts as gone.
 pub const SNAPSHOT_TIMEOUT_S: u64 = 10;
 
 impl HttpSnapshot {
