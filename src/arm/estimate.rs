@@ -310,65 +310,61 @@ impl PoseEstimate {
     /// [`Self::predict`] through a MOVE in a cell with a table. The
     /// fingertips cannot be inside the table: it stops them (the twin's
     /// joint stalls there, the real arm's clutch slips). Where the move's
-    /// prediction takes the tip below the surface, the joints stalled as the
-    /// tip reached it: the mean goes back along the move to where the tip
-    /// crosses the surface (or stays where it was if it was already on it),
-    /// and the estimate is corrected by the contact (the tip's height 0, sd
-    /// [`TABLE_CONTACT_SD_CM`]), which with a ball's ray fixes the pitch.
-    /// Whether the table stopped the tip.
+    /// prediction takes the tip below the surface, the mean is dead
+    /// reckoned again joint by joint ([`apply_with_stalls`]): a joint whose
+    /// step would push the tip into the table stalls where it reaches it,
+    /// the others run on. Then the estimate is corrected by the contact
+    /// ([`contact_height`]): a prediction well below the surface says the
+    /// tip is on it (height 0, sd [`TABLE_CONTACT_SD_CM`]), which with a
+    /// ball's ray fixes the pitch; one that only just reaches it says the
+    /// tip is on the table or a little above it, and no more.
+    /// Whether the table may have stopped the tip.
     pub fn predict_on_table(
         &mut self,
         calibrated: &MotorModel,
         ran: &MotorCommand,
         arm: &ArmModel,
     ) -> bool {
-        let before = self.state.joints;
+        let before = self.state;
         self.predict(calibrated, ran);
         let after = self.state.joints;
-        let z = |j: &Joints| arm.tip_table(j).z;
-        if z(&after) >= 0.0 {
+        let free_z = arm.tip_table(&after).z;
+        if free_z >= 0.0 {
             return false;
         }
-        let lerp = |f: f64| {
-            let (a, b) = (before.to_array(), after.to_array());
-            // the gripper is not stopped by the table
-            Joints::from_array(std::array::from_fn(|i| {
-                if i < 4 {
-                    a[i] + (b[i] - a[i]) * f
-                } else {
-                    b[i]
-                }
-            }))
-        };
-        let stalled = if z(&before) <= 0.0 {
-            lerp(0.0)
-        } else {
-            let (mut lo, mut hi) = (0.0, 1.0);
-            for _ in 0..40 {
-                let mid = 0.5 * (lo + hi);
-                if z(&lerp(mid)) >= 0.0 {
-                    lo = mid;
-                } else {
-                    hi = mid;
-                }
-            }
-            lerp(lo)
-        };
+        let sd = self.tip_sd(arm, [0.0, 0.0]).height_cm;
+        // the joints that would push the tip into the table stall as it
+        // reaches it, the others run on
+        let motors = calibrated.scaled(self.rate_factor);
+        let stalled = apply_with_stalls(arm, &motors, &before, ran).joints;
         self.state.joints = stalled;
-        // on the surface: the height is known, the rest as predicted
-        self.contact_update(arm);
+        let (mean, var) = contact_height(free_z, sd);
+        self.contact_update(arm, mean, var);
         true
     }
 
-    /// The update by the table's contact. The cross-covariances of the rate
-    /// factor are dropped by it: an approximation on the safe side (the
-    /// joints' own variances stay).
-    fn contact_update(&mut self, arm: &ArmModel) -> bool {
+    /// The update by the table's contact: the tip's height has the
+    /// `mean` and variance `var` of [`contact_height`], stated as the
+    /// pseudo-observation that turns the predicted height into them (a
+    /// constrained Kalman filter's usual device); never tighter than
+    /// [`TABLE_CONTACT_SD_CM`]. The cross-covariances of the rate factor
+    /// are dropped by it: an approximation on the safe side (the joints'
+    /// own variances stay).
+    fn contact_update(&mut self, arm: &ArmModel, mean: f64, var: f64) -> bool {
+        let z0 = arm.tip_table(&self.state.joints).z;
+        let prior = self.tip_sd(arm, [0.0, 0.0]).height_cm.powi(2).max(1e-12);
+        // the gain that leaves `var`, and the observation that moves the
+        // height to `mean` with it
+        let gain = (1.0 - var / prior).clamp(1e-3, 1.0);
+        let r_var = (prior * (1.0 - gain) / gain).max(TABLE_CONTACT_SD_CM.powi(2));
+        let gain = prior / (prior + r_var);
+        let seen = z0 + (mean - z0) / gain;
+        let r_sd = r_var.sqrt();
         let resid = |x: &StateVector| {
             let z = arm.tip_table(&joints_of(x)).z;
             (
-                DVector::from_element(1, z),
-                DVector::from_element(1, TABLE_CONTACT_SD_CM),
+                DVector::from_element(1, z - seen),
+                DVector::from_element(1, r_sd),
             )
         };
         // a stall on the table says nothing about the motors' rates: the
@@ -534,6 +530,115 @@ impl PoseEstimate {
             height_cm: c[(2, 2)].max(0.0).sqrt(),
             pitch_rad: c[(3, 3)].max(0.0).sqrt(),
         }
+    }
+}
+
+/// The tip's height after a move whose free prediction ends `free_z` cm
+/// below the table's surface (`free_z` < 0) with sd `sd`: the true free end
+/// is normal about it, and the table stops the tip at 0, so the height is
+/// that normal rectified at 0. Its mean and variance. A prediction several
+/// sd deep gives the surface itself (mean and variance about 0); one that
+/// just reaches it gives a tip that may well be a little above it.
+pub fn contact_height(free_z: f64, sd: f64) -> (f64, f64) {
+    if sd <= 0.0 {
+        return (free_z.max(0.0), 0.0);
+    }
+    let t = free_z / sd;
+    let (cdf, pdf) = (normal_cdf(t), (-0.5 * t * t).exp() / (2.0 * std::f64::consts::PI).sqrt());
+    let mean = free_z * cdf + sd * pdf;
+    let second = (free_z * free_z + sd * sd) * cdf + free_z * sd * pdf;
+    (mean.max(0.0), (second - mean * mean).max(0.0))
+}
+
+/// The standard normal distribution function (Abramowitz and Stegun
+/// 7.1.26, error below 1.5e-7).
+fn normal_cdf(t: f64) -> f64 {
+    let x = t.abs() / std::f64::consts::SQRT_2;
+    let k = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly = k
+        * (0.254_829_592
+            + k * (-0.284_496_736 + k * (1.421_413_741 + k * (-1.453_152_027 + k * 1.061_405_429))));
+    let erf = 1.0 - poly * (-x * x).exp();
+    if t >= 0.0 {
+        0.5 * (1.0 + erf)
+    } else {
+        0.5 * (1.0 - erf)
+    }
+}
+
+/// Time slices a MOVE is cut into by [`apply_with_stalls`].
+const STALL_SLICES: usize = 60;
+
+/// Dead reckoning through one MOVE on a table, joint by joint. Each motor
+/// runs as the model has it (start lag and gear play first, then its rate,
+/// all motors ending when their on-time does), but a pitch joint (shoulder,
+/// elbow, wrist) whose step would push the fingertips into the table goes
+/// only as far as the surface and stalls there, its clutch slipping, while
+/// the others run on. So a descent that reaches the table early keeps
+/// moving the tip along it with the joints that do not lower it, as a real
+/// arm does.
+pub fn apply_with_stalls(
+    model: &ArmModel,
+    motors: &MotorModel,
+    state: &JointState,
+    cmd: &MotorCommand,
+) -> JointState {
+    let free = JointTracker::new(motors.clone()).apply(state, cmd);
+    let (a, b) = (state.joints.to_array(), free.joints.to_array());
+    let ends: [f64; MOTORS] = cmd.map(|m| f64::from(m.unsigned_abs()));
+    let t_end = ends.iter().copied().fold(0.0, f64::max);
+    if t_end <= 0.0 {
+        return free;
+    }
+    // each joint travels at its rate over the last part of its on-time
+    let span: [(f64, f64); MOTORS] = std::array::from_fn(|i| {
+        let d = b[i] - a[i];
+        let dir: i8 = if d > 0.0 { 1 } else { -1 };
+        let rate = motors.rate(i, dir);
+        let active = if rate > 0.0 {
+            d.abs() / rate * 1000.0
+        } else {
+            0.0
+        };
+        ((ends[i] - active).max(0.0), ends[i])
+    });
+    let z = |q: &[f64; MOTORS]| model.tip_table(&Joints::from_array(*q)).z;
+    let mut q = a;
+    for k in 0..STALL_SLICES {
+        let t0 = t_end * k as f64 / STALL_SLICES as f64;
+        let t1 = t_end * (k + 1) as f64 / STALL_SLICES as f64;
+        for i in 0..MOTORS {
+            let (s0, s1) = span[i];
+            let overlap = (t1.min(s1) - t0.max(s0)).max(0.0);
+            if overlap <= 0.0 || s1 <= s0 {
+                continue;
+            }
+            let step = (b[i] - a[i]) * overlap / (s1 - s0);
+            let mut trial = q;
+            trial[i] += step;
+            if (1..4).contains(&i) && z(&trial) < 0.0 {
+                if z(&q) < 0.0 {
+                    continue;
+                }
+                // as far as the surface
+                let (mut lo, mut hi) = (0.0, 1.0);
+                for _ in 0..20 {
+                    let mid = 0.5 * (lo + hi);
+                    trial[i] = q[i] + step * mid;
+                    if z(&trial) >= 0.0 {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                trial[i] = q[i] + step * lo;
+            }
+            q = trial;
+        }
+    }
+    JointState {
+        joints: Joints::from_array(q),
+        last_dir: free.last_dir,
     }
 }
 
@@ -706,6 +811,67 @@ mod tests {
         assert!(!up.predict_on_table(&motors, &[0, 0, 500, 0, 0], &arm));
         up_plain.predict(&motors, &[0, 0, 500, 0, 0]);
         assert_eq!(up, up_plain);
+    }
+
+    #[test]
+    fn on_the_table_the_joints_that_would_dig_in_stall_and_the_others_run_on() {
+        let (_, arm, motors) = shipped();
+        let ik = arm
+            .ik_table(
+                nalgebra::Point3::new(16.0, 8.0, 0.5),
+                -std::f64::consts::FRAC_PI_2,
+            )
+            .expect("reachable");
+        let start = JointState::at(ik.joints);
+        // the elbow down for 2 s (it reaches the table early) and the base
+        // turning for 1 s (it never lowers the tip)
+        let cmd = [800, 0, -2000, 0, 0];
+        let free = JointTracker::new(motors.clone()).apply(&start, &cmd);
+        assert!(arm.tip_table(&free.joints).z < -1.0);
+        let s = apply_with_stalls(&arm, &motors, &start, &cmd);
+        let tip = arm.tip_table(&s.joints).z;
+        assert!(tip.abs() < 0.01, "tip {tip} cm above the table");
+        // the base ran its whole travel, the elbow stopped on the way down
+        assert!((s.joints.base_rad - free.joints.base_rad).abs() < 1e-9);
+        let (a, b, c) = (
+            start.joints.elbow_rad,
+            s.joints.elbow_rad,
+            free.joints.elbow_rad,
+        );
+        assert!(a > b && b > c, "{a} > {b} > {c}");
+        // a move that stays above the table is plain dead reckoning
+        let up = [0, 0, 500, 0, 0];
+        let (a, b) = (
+            apply_with_stalls(&arm, &motors, &start, &up)
+                .joints
+                .to_array(),
+            JointTracker::new(motors.clone())
+                .apply(&start, &up)
+                .joints
+                .to_array(),
+        );
+        assert!(
+            (0..MOTORS).all(|i| (a[i] - b[i]).abs() < 1e-9),
+            "{a:?} {b:?}"
+        );
+    }
+
+    #[test]
+    fn a_contact_that_only_just_reaches_the_table_leaves_the_tip_maybe_above_it() {
+        let sd = 0.2;
+        // just at the surface: half the time above it (the rectified normal)
+        let (m, v) = contact_height(-1e-9, sd);
+        assert!((m - sd / (2.0 * std::f64::consts::PI).sqrt()).abs() < 1e-6, "{m}");
+        assert!((v - sd * sd * (0.5 - 1.0 / (2.0 * std::f64::consts::PI))).abs() < 1e-6, "{v}");
+        // several sd deep: on the surface, and known to be
+        let (m, v) = contact_height(-4.0 * sd, sd);
+        assert!(m < 1e-3 && v < 1e-5, "{m} {v}");
+        // in between, deeper is lower and surer
+        let (m1, v1) = contact_height(-0.5 * sd, sd);
+        let (m2, v2) = contact_height(-1.5 * sd, sd);
+        assert!(m1 > m2 && v1 > v2, "{m1} {m2} {v1} {v2}");
+        assert!((normal_cdf(1.0) - 0.841_344_7).abs() < 1e-6);
+        assert!((normal_cdf(-2.0) - 0.022_750_1).abs() < 1e-6);
     }
 
     #[test]

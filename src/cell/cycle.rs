@@ -204,6 +204,9 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     chosen: Option<Sighting>,
     skipped: Vec<(Sighting, SkipReason)>,
     pick: Option<GraspPlan>,
+    /// after the last look down at the part, the estimated pose the
+    /// fingers close at (the plan's grip pose until then)
+    grasp_aim: Option<Joints>,
     place: Option<GraspPlan>,
     /// objects of the chosen class near the place spot before the pick
     place_count_before: usize,
@@ -259,6 +262,14 @@ struct FailedPart {
 /// (each cycle tries it twice).
 pub const FAILED_CYCLES: u8 = 2;
 
+/// A descent onto the table stops this far above it (cm), over the part,
+/// before the short press to the grip pose. The table stops the press
+/// where the fingertips reach it; a press this short ends within a
+/// millimetre or two of the hover's vertical, where one long descent,
+/// whose joints do not run in proportion, arcs and stops up to a
+/// centimetre or two short of the part.
+pub const HOVER_CM: f64 = 0.7;
+
 /// Looks in a row that must miss a failed object before it may be picked again.
 pub const FAILED_MISSES: u8 = 3;
 
@@ -306,6 +317,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             chosen: None,
             skipped: Vec::new(),
             pick: None,
+            grasp_aim: None,
             place: None,
             place_count_before: 0,
             failed: Vec::new(),
@@ -360,6 +372,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         self.report = blank_report();
         self.skipped.clear();
         self.chosen = None;
+        self.grasp_aim = None;
         let t0 = self.now();
         let reports = self.feed(Event::StartCycle);
         let mut r = reports.into_iter().last().unwrap_or_else(|| {
@@ -698,7 +711,12 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             Motion::Pick => {
                 let p = self.pick?;
                 let q = self.place?;
-                vec![p.approach, p.at, p.actuated, p.lift, q.approach]
+                let at = self.grasp_aim.unwrap_or(p.at);
+                let actuated = Joints {
+                    gripper_cm: p.actuated.gripper_cm,
+                    ..at
+                };
+                vec![p.approach, at, actuated, p.lift, q.approach]
             }
             Motion::Place => {
                 let q = self.place?;
@@ -739,9 +757,15 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             self.report.servo_cm.clear();
             self.servo(ServoStage::Approach)?;
             if let Some(p) = self.pick {
-                self.move_to(&p.at)?;
+                self.press_to(&p.at)?;
             }
             self.servo(ServoStage::Grasp)?;
+            // the fingers close where the arm now stands: driving on to the
+            // plan's grip pose, which the corrections left a little off,
+            // would slide the fingertips along the table as they close
+            if let Some(s) = self.pose() {
+                self.grasp_aim = Some(s.joints);
+            }
             if let (Some(e), Some(p)) = (&self.estimate, self.pick) {
                 let at = [p.grip_point_cm[0], p.grip_point_cm[1]];
                 self.report.grasp_sd = Some(e.tip_sd(&self.model, at));
@@ -865,6 +889,31 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         Ok(())
     }
 
+    /// The pose [`HOVER_CM`] above the table over the grip pose `at`, at
+    /// its pitch and opening; `None` when `at` is that high already or the
+    /// hover is out of reach (the descent then goes straight to `at`).
+    fn hover_over(&self, at: &Joints) -> Option<Joints> {
+        let tip = self.model.tip_table(at);
+        if tip.z >= HOVER_CM {
+            return None;
+        }
+        let above = nalgebra::Point3::new(tip.x, tip.y, HOVER_CM);
+        let s = self.model.ik_table(above, at.pitch_rad()).ok()?;
+        Some(Joints {
+            gripper_cm: at.gripper_cm,
+            ..s.joints
+        })
+    }
+
+    /// Down to the grip pose `at`: first to the hover over it, then the
+    /// short press the table stops ([`HOVER_CM`]).
+    fn press_to(&mut self, at: &Joints) -> Result<(), Event> {
+        if let Some(h) = self.hover_over(at) {
+            self.move_to(&h)?;
+        }
+        self.move_to(at)
+    }
+
     /// Look at the markers at a stage of the pick (above the part, or down
     /// at it with the fingers open) and correct the estimate by what they
     /// show; while the estimated tip is farther than the tolerance from
@@ -901,7 +950,15 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 &target,
             );
             self.report.servo_cm.push(dist);
-            tracing::debug!(?stage, step, dist, "servo look");
+            tracing::debug!(
+                ?stage,
+                step,
+                dist,
+                across_off,
+                pitch_off_deg = (pose.joints.pitch_rad() - target.pitch_rad()).to_degrees(),
+                tip = ?self.model.tip_table(&pose.joints),
+                "servo look"
+            );
             if dist <= mk.servo_tolerance_cm || step == mk.servo_steps {
                 return Ok(());
             }
@@ -912,6 +969,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     // up first: a finger may stand on the part
                     self.move_to(&p.approach)?;
                 }
+                // up to the hover and pressed again
+                self.press_to(&target)?;
+                continue;
             }
             self.move_to(&target)?;
         }
