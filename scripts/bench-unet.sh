@@ -28,7 +28,9 @@ PY="${PYTHON:-training/.venv/bin/python}"
 cargo build --release --quiet
 CFG="$(mktemp --suffix=.toml)"
 trap 'rm -f "${CFG}"' EXIT
-sed "s/^unet_threads = .*/unet_threads = ${THREADS}/" config/cell.toml > "${CFG}"
+# the copy lives elsewhere: its relative paths are made absolute (they are
+# taken from the config file's folder)
+sed -e "s/^unet_threads = .*/unet_threads = ${THREADS}/" -e "s|= \"\\.\\./|= \"${PWD}/|" config/cell.toml > "${CFG}"
 RUST_JSON="$(target/release/pickcell --config "${CFG}" bench-unet --dataset "${DATASET}" --model "${MODEL}" --frames "${FRAMES}" "${REFINE[@]}" --json)"
 PY_JSON="$("${PY}" scripts/bench_unet.py --dataset "${DATASET}" --model "${MODEL}" --frames "${FRAMES}" --threads "${THREADS}" "${PY_REFINE[@]}" --json)"
 "${PY}" - "${RUST_JSON}" "${PY_JSON}" <<'PYEOF'

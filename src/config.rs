@@ -442,7 +442,9 @@ pub const FINGER_MARKER_AT: f64 = 0.8;
 /// which two marker colours could be taken for one another.
 pub const MARKER_CHROMA_APART: f64 = 0.3;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// Which localizer finds the parts: the one type behind the config's
+/// `localizer.kind` and every command's `--localizer`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum LocalizerKind {
     Sift,
@@ -493,18 +495,45 @@ pub const DEFAULT_CELL_TOML: &str = include_str!("../config/cell.toml");
 pub const DEFAULT_CELL_NAME: &str = "config/cell.toml (embedded default)";
 
 impl CellConfig {
-    /// Load and validate a cell file.
+    /// Load and validate a cell file. Its relative paths (calibration,
+    /// models, the ONNX Runtime library) are taken from the file's folder,
+    /// so the same file works from any working directory.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
             file: path.to_path_buf(),
             reason: e.to_string(),
         })?;
-        Self::from_toml_str(&text, path)
+        let mut cfg = Self::from_toml_str(&text, path)?;
+        let folder = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        cfg.resolve_paths(&folder);
+        Ok(cfg)
     }
 
-    /// The embedded default cell.
+    /// The embedded default cell. Its relative paths are taken from the
+    /// `config/` folder of the data root ([`data_root`]), where the shipped
+    /// calibration, models and libraries are.
     pub fn default_cell() -> Result<Self, ConfigError> {
-        Self::from_toml_str(DEFAULT_CELL_TOML, Path::new(DEFAULT_CELL_NAME))
+        let mut cfg = Self::from_toml_str(DEFAULT_CELL_TOML, Path::new(DEFAULT_CELL_NAME))?;
+        cfg.resolve_paths(&data_root().join("config"));
+        Ok(cfg)
+    }
+
+    /// Make the file paths of the config absolute: a relative one is
+    /// joined to `folder` (and `..` taken out, so messages name a plain
+    /// path). Absolute paths stay as they are.
+    pub fn resolve_paths(&mut self, folder: &Path) {
+        for p in [
+            &mut self.camera.calibration,
+            &mut self.camera.table_calibration,
+            &mut self.localizer.sift_models,
+            &mut self.localizer.unet_model,
+            &mut self.localizer.onnxruntime,
+        ] {
+            *p = resolve(folder, p);
+        }
     }
 
     /// Parse and validate TOML text; `file` names it in errors.
@@ -517,6 +546,51 @@ impl CellConfig {
     pub fn class(&self, name: &str) -> Option<&ObjectClass> {
         self.classes.iter().find(|c| c.name == name)
     }
+}
+
+/// Names the folder the embedded default's files are found under: the
+/// calibration, models and third-party libraries shipped with pickcell.
+pub const DATA_ENV: &str = "PICKCELL_DATA";
+
+/// The data root: `$PICKCELL_DATA` where set, else the source tree pickcell
+/// was built from (so a built binary runs from any directory).
+pub fn data_root() -> PathBuf {
+    match std::env::var_os(DATA_ENV) {
+        Some(p) if !p.is_empty() => PathBuf::from(p),
+        _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")),
+    }
+}
+
+/// `path` taken from `folder` when relative, made absolute against the
+/// working directory where `folder` is relative, `.` and `..` removed.
+pub fn resolve(folder: &Path, path: &Path) -> PathBuf {
+    use std::path::Component;
+    let joined = if path.is_absolute() {
+        path.to_path_buf()
+    } else {
+        folder.join(path)
+    };
+    let joined = if joined.is_absolute() {
+        joined
+    } else {
+        match std::env::current_dir() {
+            Ok(d) => d.join(joined),
+            Err(_) => joined,
+        }
+    };
+    let mut out = PathBuf::new();
+    for c in joined.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                if !out.pop() {
+                    out.push(c);
+                }
+            }
+            other => out.push(other),
+        }
+    }
+    out
 }
 
 fn one_line(s: &str) -> String {

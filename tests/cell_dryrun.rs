@@ -1,5 +1,6 @@
 //! A short dry run as the operator runs it: the real binary, the simulated
-//! device on a real pty, the simulated camera, the shipped calibration.
+//! device on a real pty, the simulated camera, the shipped calibration,
+//! started from a directory that is not the checkout.
 
 use std::process::Command;
 
@@ -7,8 +8,10 @@ use std::process::Command;
 fn short_dry_run_over_a_real_pty_writes_its_report() {
     let dir = tempfile::tempdir().unwrap();
     let rep = dir.path().join("report");
+    // from elsewhere: the embedded default finds its calibration and
+    // models under the data root, not the working directory
     let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .current_dir(dir.path())
         .args([
             "dry-run", "--cycles", "2", "--speed", "20", "--json", "--report",
         ])
@@ -30,6 +33,8 @@ fn short_dry_run_over_a_real_pty_writes_its_report() {
         .map(|n| n.as_u64().unwrap())
         .sum();
     assert_eq!(successes + failures, 2, "every cycle has one outcome: {v}");
+    // the unattended cell takes parts: the figures below are about picks
+    assert!(successes >= 1, "no cycle succeeded: {v}");
     let rate = v["success_rate"].as_f64().unwrap();
     assert!((rate - successes as f64 / 2.0).abs() < 1e-9);
     assert!(v["median_locate_ms"].as_f64().unwrap() > 0.0);

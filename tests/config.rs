@@ -39,6 +39,61 @@ fn default_cell_is_valid() {
 }
 
 #[test]
+fn the_embedded_default_finds_its_files_from_any_directory() {
+    let c = CellConfig::default_cell().unwrap();
+    for p in [
+        &c.camera.calibration,
+        &c.camera.table_calibration,
+        &c.localizer.unet_model,
+    ] {
+        assert!(p.is_absolute() && p.is_file(), "{}", p.display());
+    }
+    assert!(c.localizer.sift_models.is_dir(), "{}", c.localizer.sift_models.display());
+    assert!(
+        !c.camera.calibration.components().any(|x| x.as_os_str() == ".."),
+        "a plain path: {}",
+        c.camera.calibration.display()
+    );
+}
+
+#[test]
+fn a_cell_files_relative_paths_are_taken_from_its_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let cell = dir.path().join("cells/a.toml");
+    std::fs::create_dir_all(cell.parent().unwrap()).unwrap();
+    let text = edit(
+        "table_calibration = \"../calibration/table.toml\"",
+        "table_calibration = \"/srv/cell/table.toml\"",
+    );
+    std::fs::write(&cell, text).unwrap();
+    let c = CellConfig::load(&cell).unwrap();
+    // relative: from the file's folder, `..` taken out
+    assert_eq!(c.camera.calibration, dir.path().join("calibration/camera.toml"));
+    assert_eq!(c.localizer.sift_models, dir.path().join("models/sift"));
+    // absolute: as written
+    assert_eq!(c.camera.table_calibration, Path::new("/srv/cell/table.toml"));
+}
+
+#[test]
+fn pickcell_data_moves_the_embedded_defaults_files() {
+    // the binary, so that the variable is its own; a missing calibration
+    // is one line naming the file under the data root
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .env("PICKCELL_DATA", "/nonexistent/pickcell")
+        .current_dir(std::env::temp_dir())
+        .args(["dry-run", "--cycles", "1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("/nonexistent/pickcell/calibration/camera.toml"),
+        "{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+}
+
+#[test]
 fn missing_file_names_the_file() {
     let e = CellConfig::load(Path::new("/nonexistent/cell.toml")).unwrap_err();
     assert!(matches!(e, ConfigError::Read { .. }));
