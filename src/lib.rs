@@ -13,4 +13,5 @@ pub mod config;
 pub mod link;
 pub mod plot;
 pub mod sim;
+pub mod stats;
 pub mod vision;

@@ -233,18 +233,6 @@ pub struct MotorCalibrationScore {
     pub rate_error_pct: [[f64; 2]; crate::arm::MOTORS],
 }
 
-pub fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
-}
 
 /// Build the localizer the config names; a U-Net's refinement (when
 /// `localizer.unet_refine`) undistorts with `camera`, the one the table map uses.
@@ -625,11 +613,11 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
     for r in rows.iter().filter(|r| r.outcome != Outcome::Success) {
         *failures.entry(r.outcome.as_str().to_string()).or_insert(0) += 1;
     }
-    let mut cyc: Vec<f64> = rows
+    let cyc: Vec<f64> = rows
         .iter()
         .map(|r| r.timings.complete_ms / 1000.0)
         .collect();
-    let mut loc: Vec<f64> = rows.iter().map(|r| r.timings.recognition_ms).collect();
+    let loc: Vec<f64> = rows.iter().map(|r| r.timings.recognition_ms).collect();
     DryRunReport {
         cycles: rows.len(),
         successes,
@@ -638,8 +626,8 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
         } else {
             successes as f64 / rows.len() as f64
         },
-        median_cycle_s: median(&mut cyc),
-        median_locate_ms: median(&mut loc),
+        median_cycle_s: crate::stats::median(&cyc).unwrap_or(0.0),
+        median_locate_ms: crate::stats::median(&loc).unwrap_or(0.0),
         failures,
         interventions: rows.iter().filter(|r| r.intervention.is_some()).count(),
         grasp_error: summarize_grasp(&rows),
@@ -838,3 +826,4 @@ mod tests {
         assert!(GraspError::nearest(&[], [0.0, 10.0, 0.0], [0.0, 0.0]).is_none());
     }
 }
+

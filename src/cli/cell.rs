@@ -138,13 +138,11 @@ fn finish_driving(arm: &Arm, r: Result<ExitCode>) -> Result<ExitCode> {
 }
 
 /// `--localizer`, else the config's `localizer.kind`.
-fn localizer_kind(cfg: &CellConfig, arg: Option<&str>) -> pickcell::config::LocalizerKind {
-    use pickcell::config::LocalizerKind;
-    match arg {
-        Some("unet") => LocalizerKind::Unet,
-        Some(_) => LocalizerKind::Sift,
-        None => cfg.localizer.kind,
-    }
+fn localizer_kind(
+    cfg: &CellConfig,
+    arg: Option<pickcell::config::LocalizerKind>,
+) -> pickcell::config::LocalizerKind {
+    arg.unwrap_or(cfg.localizer.kind)
 }
 
 /// The `[motors]` keys of a cell file, as `calibrate motors` writes them.
@@ -818,8 +816,8 @@ pub struct DryRunArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Localizer (default: localizer.kind of the config)
-    #[arg(long, value_parser = ["sift", "unet"])]
-    pub localizer: Option<String>,
+    #[arg(long, value_enum)]
+    pub localizer: Option<pickcell::config::LocalizerKind>,
     /// Simulated motion runs this many times faster than real time (the
     /// watchdog and protocol timeouts stay in wall time); reported times are
     /// arm time. At most 100 (docs/faults.md, "Simulation speed")
@@ -879,7 +877,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(config)?;
     // the report folder before the run, so that no run's results are lost
     super::check_writable_dir(&a.report, "--report")?;
-    let localizer = localizer_kind(&cfg, a.localizer.as_deref());
+    let localizer = localizer_kind(&cfg, a.localizer);
     let motors = match &a.motors {
         Some(p) => Some(motor_model(&cfg, Some(p))?),
         None => None,
@@ -1148,8 +1146,8 @@ pub struct PickArgs {
     #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = super::num::positive_count)]
     pub cycles: usize,
     /// Localizer (default: localizer.kind of the config)
-    #[arg(long, value_parser = ["sift", "unet"])]
-    pub localizer: Option<String>,
+    #[arg(long, value_enum)]
+    pub localizer: Option<pickcell::config::LocalizerKind>,
     /// Motor model from `calibrate motors` (default: the config's nominal one)
     #[arg(long, value_name = "FILE")]
     pub motors: Option<PathBuf>,
@@ -1177,7 +1175,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     // the operator can confirm the home pose, the files, the camera.
     let confirm = HomeConfirm::check(a.home_confirmed, false)?;
     let motors = motor_model(&cfg, a.motors.as_deref())?;
-    let kind = localizer_kind(&cfg, a.localizer.as_deref());
+    let kind = localizer_kind(&cfg, a.localizer);
     let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?;
     let localizer = make_localizer(&cfg, kind, &map.camera)?;
     let source = open_frames(&cfg, a.camera.as_deref())?;

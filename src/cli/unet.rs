@@ -8,9 +8,9 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, Subcommand, ValueEnum};
+use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use pickcell::config::CellConfig;
+use pickcell::config::{CellConfig, LocalizerKind};
 use pickcell::sim::camera::Surface;
 use pickcell::vision::dataset::{
     DATASET_FORMAT, Dataset, DatasetIndex, FrameEntry, FrameLabel, GenerateOptions,
@@ -102,20 +102,14 @@ pub struct TargetsArgs {
     circles: Vec<f64>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum LocalizerChoice {
-    Unet,
-    Sift,
-}
-
 #[derive(Args, Debug)]
 pub struct EvalArgs {
     /// labelled dataset folder
     #[arg(long)]
     dataset: PathBuf,
     /// which localizer
-    #[arg(long, value_enum, default_value_t = LocalizerChoice::Unet)]
-    localizer: LocalizerChoice,
+    #[arg(long, value_enum, default_value_t = LocalizerKind::Unet)]
+    localizer: LocalizerKind,
     /// print the report as JSON
     #[arg(long)]
     json: bool,
@@ -421,13 +415,13 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
     if let Some(dir) = &a.save_outputs {
         std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
     }
-    if a.localizer != LocalizerChoice::Unet && (a.refine || a.save_outputs.is_some()) {
+    if a.localizer != LocalizerKind::Unet && (a.refine || a.save_outputs.is_some()) {
         bail!(
             "--refine and --save-outputs are U-Net settings; they do not go with --localizer sift"
         );
     }
     match a.localizer {
-        LocalizerChoice::Unet if a.refine => {
+        LocalizerKind::Unet if a.refine => {
             let mut loc = UnetLocalizer::new(&unet_options(&cfg, a.model.clone(), a.meta.clone()))?;
             let r = PoseRefiner::from_config(&cfg, &loc.refine_classes())?;
             loc.set_refiner(Some(r));
@@ -458,7 +452,7 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
             bar.finish_and_clear();
             refine_counts = Some(loc.refine_counts());
         }
-        LocalizerChoice::Unet => {
+        LocalizerKind::Unet => {
             let mut loc = UnetLocalizer::new(&unet_options(&cfg, a.model.clone(), a.meta.clone()))?;
             let bar = progress(n, "eval unet");
             if a.json {
@@ -491,7 +485,7 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
             }
             bar.finish_and_clear();
         }
-        LocalizerChoice::Sift => {
+        LocalizerKind::Sift => {
             let names: Vec<String> = ds.class_names();
             let opts = SiftOptions::from_config(&cfg);
             let models = load_database(&cfg.localizer.sift_models, &names, &opts)?;
@@ -620,13 +614,6 @@ fn save_output(loc: &mut UnetLocalizer, img: &image::RgbImage, path: &Path) -> R
     Ok(())
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v[v.len() / 2]
-}
 
 /// One picture the bench times: packed pixels, and the camera frame when the
 /// refinement is timed too.
@@ -713,19 +700,19 @@ pub fn bench(a: BenchArgs, config: Option<&Path>) -> Result<ExitCode> {
         refine.push((t4 - t3).as_secs_f64() * 1e3);
         total.push((t4 - t0).as_secs_f64() * 1e3);
     }
-    let m = median(&mut total);
+    let m = pickcell::stats::median(&total).unwrap_or(f64::NAN);
     let res = serde_json::json!({
         "frames": a.frames,
         "image_px": [pictures[0].width, pictures[0].height],
         "refine": a.refine,
-        "median_refine_ms": median(&mut refine),
+        "median_refine_ms": pickcell::stats::median(&refine).unwrap_or(f64::NAN),
         "refine_counts": loc.refine_counts(),
         "threads": opts.threads,
         "median_ms": m,
         "fps": 1000.0 / m,
-        "median_preprocess_ms": median(&mut pre),
-        "median_inference_ms": median(&mut infer),
-        "median_decode_ms": median(&mut decode),
+        "median_preprocess_ms": pickcell::stats::median(&pre).unwrap_or(f64::NAN),
+        "median_inference_ms": pickcell::stats::median(&infer).unwrap_or(f64::NAN),
+        "median_decode_ms": pickcell::stats::median(&decode).unwrap_or(f64::NAN),
         "model": opts.model,
     });
     if a.json {
@@ -746,3 +733,4 @@ pub fn bench(a: BenchArgs, config: Option<&Path>) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
+

@@ -678,8 +678,8 @@ pub struct LocateArgs {
     pub images: Vec<String>,
     /// Localizer: sift, or unet (the config's `localizer.unet_model`; its
     /// detections refined as `localizer.unet_refine` says)
-    #[arg(long, default_value = "sift")]
-    pub localizer: String,
+    #[arg(long, value_enum, default_value_t = pickcell::config::LocalizerKind::Sift)]
+    pub localizer: pickcell::config::LocalizerKind,
     /// unet: report the circles' pose, without the snapshot refinement
     #[arg(long)]
     pub no_refine: bool,
@@ -867,11 +867,7 @@ fn locate_exit(unread: usize, total: usize) -> ExitCode {
 
 pub fn locate(a: LocateArgs, global: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(global)?;
-    let unet = match a.localizer.as_str() {
-        "sift" => false,
-        "unet" => true,
-        other => bail!("--localizer `{other}`: expected `sift` or `unet`"),
-    };
+    let unet = a.localizer == pickcell::config::LocalizerKind::Unet;
     if unet && (!a.models.is_empty() || a.ratio.is_some() || a.min_inliers.is_some()) {
         bail!(
             "--model, --ratio and --min-inliers are SIFT settings; they do not go with --localizer unet"
@@ -1003,18 +999,6 @@ fn score_frame(
     (h, mm, fp)
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
-}
 
 pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
     use opencv::core::{Mat, Rect};
@@ -1116,14 +1100,14 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
     let summary = json!({
         "impl": "rust",
         "frames": times.len(),
-        "median_ms": median(&mut times.clone()),
+        "median_ms": pickcell::stats::median(&times).unwrap_or(f64::NAN),
         "cpu_ms_per_frame": cpu_per_frame,
         "p90_ms": p90,
-        "median_detect_ms": median(&mut det_ms),
-        "median_match_ms": median(&mut match_ms),
-        "median_fit_ms": median(&mut fit_ms),
+        "median_detect_ms": pickcell::stats::median(&det_ms).unwrap_or(f64::NAN),
+        "median_match_ms": pickcell::stats::median(&match_ms).unwrap_or(f64::NAN),
+        "median_fit_ms": pickcell::stats::median(&fit_ms).unwrap_or(f64::NAN),
         "model_load_ms": load_ms,
-        "render_640x480_median_ms": median(&mut render_ms),
+        "render_640x480_median_ms": pickcell::stats::median(&render_ms).unwrap_or(f64::NAN),
         "objects": n_truth,
         "found": h_err.len(),
         "false_positives": fp,
@@ -1139,3 +1123,4 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
+

@@ -34,16 +34,9 @@ pub struct Predicted {
     pub angle_deg: f64,
 }
 
-/// Smallest absolute angle difference (deg) modulo `symmetry_deg`.
-pub fn angle_err_deg(a: f64, b: f64, symmetry_deg: f64) -> f64 {
-    let s = if symmetry_deg > 0.0 {
-        symmetry_deg
-    } else {
-        360.0
-    };
-    let d = (a - b).rem_euclid(s);
-    d.min(s - d)
-}
+/// Smallest absolute angle difference (deg) modulo `symmetry_deg`: the
+/// one definition, [`super::angle_diff_deg`].
+pub use super::angle_diff_deg as angle_err_deg;
 
 /// Figures of one class.
 #[derive(Debug, Clone, PartialEq, Serialize)]

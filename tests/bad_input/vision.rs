@@ -99,7 +99,7 @@ fn bad_points(tmp: &Path) {
 /// A cell file whose ONNX Runtime library is not there.
 fn no_onnxruntime(tmp: &Path) {
     let text = pickcell::config::DEFAULT_CELL_TOML.replace(
-        "onnxruntime = \"third_party/onnxruntime/libonnxruntime.so\"",
+        "onnxruntime = \"../third_party/onnxruntime/libonnxruntime.so\"",
         &format!(
             "onnxruntime = \"{}\"",
             tmp.join("none/libonnxruntime.so").display()
@@ -348,8 +348,8 @@ pub fn cases() -> Vec<Case> {
         Case::new(
             "locate with an unknown localizer",
             &["locate", "--localizer", "yolo", BOX],
-            1,
-            "expected `sift` or `unet`",
+            2,
+            "[possible values: sift, unet]",
         ),
         Case::new(
             "locate --localizer unet with a SIFT option",
