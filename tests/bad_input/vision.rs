@@ -109,6 +109,9 @@ fn no_onnxruntime(tmp: &Path) {
         text.contains("none/libonnxruntime.so"),
         "the cell names the library"
     );
+    // the file's other paths are taken from its folder: point them back at
+    // the shipped calibration and models
+    let text = text.replace("\"../", &format!("\"{}/", env!("CARGO_MANIFEST_DIR")));
     std::fs::write(tmp.join("cell.toml"), text).unwrap();
 }
 
