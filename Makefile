@@ -13,6 +13,7 @@ demo: setup
 	$(CARGO) run --release --quiet -- dry-run --cycles 3 --calibrate-motors --report report
 
 lint:
+	python3 scripts/check-layers.py
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --all-targets -- -D warnings
 

@@ -10,6 +10,11 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::domain::{
+    FINGER_MARKER_AT, Geometry, GraspConfig, JointLimits, Keepout, MOTOR_NAMES, MotorModelConfig,
+    MotorRate, ObjectClass, Range, TableToBase, Workspace,
+};
+
 /// A configuration problem, always tied to a file and (where there is one) a key.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -68,16 +73,8 @@ pub mod raw {
         pub localizer: Localizer,
     }
 
-    #[derive(Debug, Clone, Deserialize, Serialize)]
-    #[serde(deny_unknown_fields)]
-    pub struct Arm {
-        pub shoulder_height_cm: f64,
-        pub shoulder_offset_cm: f64,
-        pub upper_arm_cm: f64,
-        pub forearm_cm: f64,
-        pub gripper_cm: f64,
-        pub gripper_max_open_cm: f64,
-    }
+    /// `[arm]`: the geometry's fields as written (checked by `validate`)
+    pub type Arm = crate::domain::Geometry;
 
     #[derive(Debug, Clone, Deserialize, Serialize)]
     #[serde(deny_unknown_fields)]
@@ -250,100 +247,6 @@ pub mod raw {
     }
 }
 
-/// Index of a motor on the wire (PROTOCOL.md order).
-pub const MOTOR_NAMES: [&str; 5] = ["base", "shoulder", "elbow", "wrist", "gripper"];
-
-/// A closed range, in the units of the field it belongs to.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Range {
-    pub min: f64,
-    pub max: f64,
-}
-
-impl Range {
-    pub fn contains(&self, v: f64) -> bool {
-        v >= self.min && v <= self.max
-    }
-}
-
-/// Arm geometry (cm).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Geometry {
-    pub shoulder_height_cm: f64,
-    pub shoulder_offset_cm: f64,
-    pub upper_arm_cm: f64,
-    pub forearm_cm: f64,
-    pub gripper_cm: f64,
-    pub gripper_max_open_cm: f64,
-}
-
-/// Joint limits: the four rotary joints in radians, the gripper opening in cm.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct JointLimits {
-    /// base, shoulder, elbow, wrist (radians)
-    pub rotary_rad: [Range; 4],
-    pub gripper_cm: Range,
-}
-
-/// Timing of one motor: rates in joint units per second (rad/s for the
-/// rotary joints, cm/s for the gripper), by direction on the wire.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct MotorRate {
-    /// rate when the motor runs `+` (raise / counter-clockwise / open)
-    pub up_per_s: f64,
-    /// rate when the motor runs `-`
-    pub down_per_s: f64,
-    /// joint travel lost on a direction reversal (rad or cm)
-    pub backlash: f64,
-    /// time from power on to motion (ms)
-    pub lag_ms: f64,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct MotorModelConfig {
-    pub rates: [MotorRate; 5],
-    pub start_lag_ms: f64,
-    pub max_move_ms: u32,
-    pub split_long_moves: bool,
-}
-
-/// Table frame -> arm base frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct TableToBase {
-    pub base_x_cm: f64,
-    pub base_y_cm: f64,
-    /// table-frame direction of the arm's +x axis (radians, CCW from table +x)
-    pub base_yaw_rad: f64,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Keepout {
-    pub name: String,
-    pub x_cm: Range,
-    pub y_cm: Range,
-    pub z_cm: Range,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Workspace {
-    pub x_cm: Range,
-    pub y_cm: Range,
-    pub keepout: Vec<Keepout>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct GraspConfig {
-    pub approach_height_cm: f64,
-    pub grip_margin_cm: f64,
-    /// open this much wider than the part at the approach (cm), within the opening
-    pub open_extra_cm: f64,
-    /// fingertip height above the table at the grasp (cm)
-    pub grip_height_cm: f64,
-    pub angle_tolerance_rad: f64,
-    pub pitch_preferred_rad: f64,
-    pub pitch_relax_rad: f64,
-}
-
 /// Which object a cycle picks next.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -362,18 +265,6 @@ pub struct CycleConfig {
     pub place_zone_cm: f64,
     pub pick_confirm_cm: f64,
     pub place_confirm_cm: f64,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ObjectClass {
-    pub name: String,
-    pub length_cm: f64,
-    pub width_cm: f64,
-    pub height_cm: f64,
-    pub grip_width_cm: f64,
-    /// the class looks the same after this rotation (radians)
-    pub symmetry_rad: f64,
-    pub colour: [u8; 3],
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -435,10 +326,7 @@ pub struct FingerMarker {
     pub radius_cm: f64,
 }
 
-/// Where along the finger (wrist 0, fingertip 1) the finger marker sits.
-pub const FINGER_MARKER_AT: f64 = 0.8;
-
-/// Chromaticity distance ([`crate::vision::marker::chroma_distance`]) below
+/// Chromaticity distance ([`crate::domain::chroma_distance`]) below
 /// which two marker colours could be taken for one another.
 pub const MARKER_CHROMA_APART: f64 = 0.3;
 
@@ -1078,7 +966,7 @@ pub fn validate(raw: raw::Cell, file: &Path) -> Result<CellConfig, ConfigError> 
     saturated("marker.colour", m.colour)?;
     if let Some(f) = marker.finger {
         saturated("marker.finger_colour", f.colour)?;
-        if crate::vision::marker::chroma_distance(m.colour, f.colour) < MARKER_CHROMA_APART {
+        if crate::domain::chroma_distance(m.colour, f.colour) < MARKER_CHROMA_APART {
             return Err(c.err(
                 "marker.finger_colour",
                 format!(
@@ -1188,4 +1076,33 @@ fn check_place_reachable(cfg: &CellConfig, c: &Check) -> Result<(), ConfigError>
         }
     }
     Ok(())
+}
+
+// The arm's models built from a cell file. They live here, not in `arm`,
+// so that `arm` imports nothing above the domain types.
+
+impl crate::arm::ArmModel {
+    /// The kinematic model of the cell's arm.
+    pub fn from_config(cfg: &CellConfig) -> Self {
+        crate::arm::ArmModel {
+            geometry: cfg.geometry,
+            limits: cfg.limits,
+            table: cfg.table,
+            keepout: cfg.workspace.keepout.clone(),
+            pitch_relax_rad: cfg.grasp.pitch_relax_rad,
+        }
+    }
+}
+
+impl crate::arm::grasp::GraspPlanner {
+    /// The cell's grasp planner: its arm, grasp settings, workspace and place spot.
+    pub fn from_config(cfg: &CellConfig) -> Self {
+        crate::arm::grasp::GraspPlanner {
+            model: crate::arm::ArmModel::from_config(cfg),
+            grasp: cfg.grasp,
+            workspace: cfg.workspace.clone(),
+            gripper_cm: cfg.limits.gripper_cm,
+            place_cm: cfg.place_cm,
+        }
+    }
 }

@@ -7,11 +7,12 @@ use nalgebra::{Point3, Vector3};
 use pickcell::arm::ArmModel;
 use pickcell::arm::estimate::Ray;
 use pickcell::cell::cycle::Eyes;
-use pickcell::cell::dryrun::make_localizer;
-use pickcell::cell::eyes::{LiveSimCamera, VisionEyes};
+use pickcell::cell::eyes::VisionEyes;
+use pickcell::cell::eyes::make_localizer;
 use pickcell::config::{CellConfig, LocalizerKind};
 use pickcell::sim::camera::SimCamera;
 use pickcell::sim::device::new_cell;
+use pickcell::sim::live::LiveSimCamera;
 use pickcell::vision::calibration::TableMap;
 
 type Cell = std::sync::Arc<std::sync::Mutex<pickcell::sim::arm::SimCell>>;

@@ -8,7 +8,6 @@ use std::sync::{Arc, Mutex};
 use pickcell::arm::ArmModel;
 use pickcell::arm::motion::MotorModel;
 use pickcell::cell::drive::LinkDriver;
-use pickcell::cell::eyes::LiveSimCamera;
 use pickcell::cell::marker_cal::{MarkerProbe, marker_plan};
 use pickcell::cell::measure::{
     MeasureError, MotorCalibration, RepeatSpec, calibrate_motors, repeatability,
@@ -20,6 +19,7 @@ use pickcell::link::protocol::DeviceState;
 use pickcell::sim::arm::SimCell;
 use pickcell::sim::camera::SimCamera;
 use pickcell::sim::device::{DeviceConfig, SimDevice, SimPort, new_cell};
+use pickcell::sim::live::LiveSimCamera;
 use pickcell::vision::calibration::TableMap;
 
 type Driver = LinkDriver<SimPort<VirtualClock>, VirtualClock>;

@@ -149,9 +149,10 @@ fn motor_calibration_recovers_the_twins_true_parameters() {
 /// target.
 #[test]
 fn the_closed_loop_repeats_far_better_than_open_loop_on_nominal_rates() {
-    use pickcell::cell::eyes::{LiveSimCamera, MarkerCamera};
+    use pickcell::cell::eyes::MarkerCamera;
     use pickcell::cell::measure::{ClosedLoop, repeatability_closed_loop};
     use pickcell::sim::camera::SimCamera;
+    use pickcell::sim::live::LiveSimCamera;
     use pickcell::vision::calibration::TableMap;
 
     let seed = 1;

@@ -48,9 +48,16 @@ fn the_embedded_default_finds_its_files_from_any_directory() {
     ] {
         assert!(p.is_absolute() && p.is_file(), "{}", p.display());
     }
-    assert!(c.localizer.sift_models.is_dir(), "{}", c.localizer.sift_models.display());
     assert!(
-        !c.camera.calibration.components().any(|x| x.as_os_str() == ".."),
+        c.localizer.sift_models.is_dir(),
+        "{}",
+        c.localizer.sift_models.display()
+    );
+    assert!(
+        !c.camera
+            .calibration
+            .components()
+            .any(|x| x.as_os_str() == ".."),
         "a plain path: {}",
         c.camera.calibration.display()
     );
@@ -68,10 +75,16 @@ fn a_cell_files_relative_paths_are_taken_from_its_folder() {
     std::fs::write(&cell, text).unwrap();
     let c = CellConfig::load(&cell).unwrap();
     // relative: from the file's folder, `..` taken out
-    assert_eq!(c.camera.calibration, dir.path().join("calibration/camera.toml"));
+    assert_eq!(
+        c.camera.calibration,
+        dir.path().join("calibration/camera.toml")
+    );
     assert_eq!(c.localizer.sift_models, dir.path().join("models/sift"));
     // absolute: as written
-    assert_eq!(c.camera.table_calibration, Path::new("/srv/cell/table.toml"));
+    assert_eq!(
+        c.camera.table_calibration,
+        Path::new("/srv/cell/table.toml")
+    );
 }
 
 #[test]

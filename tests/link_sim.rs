@@ -804,10 +804,10 @@ fn motors_off_after_a_port_error_still_writes_stop_and_the_estop_byte() {
         fail.store(true, std::sync::atomic::Ordering::SeqCst);
         assert!(matches!(l.wait_move(t), Err(LinkError::Io { .. })));
         written.lock().unwrap().clear();
-        let r = if via_cell_driver {
-            LinkDriver::new(l).motors_off()
+        let r: Result<(), String> = if via_cell_driver {
+            LinkDriver::new(l).motors_off().map_err(|e| e.to_string())
         } else {
-            ArmDriver::motors_off(&mut l)
+            l.motors_off().map_err(|e| e.to_string())
         };
         assert!(r.is_err(), "the link is gone: {r:?}");
         let w = written.lock().unwrap().clone();

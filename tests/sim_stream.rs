@@ -2,10 +2,10 @@
 //! --camera-stream`): a snapshot over HTTP shows the twin as it is at the
 //! request, and the twin's operator works between the cell's pictures.
 
-use pickcell::cell::dryrun::operator_rng;
 use pickcell::config::CellConfig;
 use pickcell::sim::camera::SimCamera;
 use pickcell::sim::device::new_cell;
+use pickcell::sim::dryrun::operator_rng;
 use pickcell::sim::stream::serve_camera;
 use pickcell::sim::world::{ScatterOptions, WorldObject};
 use pickcell::vision::FrameSource;

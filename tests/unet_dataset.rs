@@ -8,8 +8,9 @@ use std::process::Command;
 
 use pickcell::config::CellConfig;
 use pickcell::sim::camera::Surface;
+use pickcell::sim::scenes::{GenerateOptions, generate_sim};
 use pickcell::vision::circles::{ChwView, LocatorParams, locate_circles};
-use pickcell::vision::dataset::{Dataset, GenerateOptions, generate_sim, targets_dir_name};
+use pickcell::vision::dataset::{Dataset, targets_dir_name};
 use pickcell::vision::eval::{Evaluator, Predicted, Truth};
 use pickcell::vision::targets::{ChwImage, TargetCase, TargetSpec};
 

@@ -9,8 +9,9 @@ use std::process::Command;
 
 use pickcell::config::CellConfig;
 use pickcell::sim::camera::{SimCamera, Surface};
+use pickcell::sim::scenes::{GenerateOptions, generate_sim};
 use pickcell::sim::world::{ScatterOptions, World};
-use pickcell::vision::dataset::{Dataset, GenerateOptions, generate_sim};
+use pickcell::vision::dataset::Dataset;
 use pickcell::vision::eval::{Evaluator, Predicted, Truth};
 use pickcell::vision::targets::TargetCase;
 use pickcell::vision::unet::{ChannelOrder, UnetLocalizer, UnetOptions};

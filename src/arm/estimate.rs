@@ -18,7 +18,7 @@ use nalgebra::{DMatrix, DVector, SMatrix, SVector, Vector3};
 
 use super::motion::{JointState, JointTracker, MotorCommand, MotorModel};
 use super::{ArmModel, Joints, MOTORS};
-use crate::config::JointLimits;
+use crate::domain::JointLimits;
 
 /// The state: base, shoulder, elbow, wrist (rad), gripper (cm), rate factor.
 pub const STATE: usize = MOTORS + 1;
@@ -544,7 +544,10 @@ pub fn contact_height(free_z: f64, sd: f64) -> (f64, f64) {
         return (free_z.max(0.0), 0.0);
     }
     let t = free_z / sd;
-    let (cdf, pdf) = (normal_cdf(t), (-0.5 * t * t).exp() / (2.0 * std::f64::consts::PI).sqrt());
+    let (cdf, pdf) = (
+        normal_cdf(t),
+        (-0.5 * t * t).exp() / (2.0 * std::f64::consts::PI).sqrt(),
+    );
     let mean = free_z * cdf + sd * pdf;
     let second = (free_z * free_z + sd * sd) * cdf + free_z * sd * pdf;
     (mean.max(0.0), (second - mean * mean).max(0.0))
@@ -557,7 +560,8 @@ fn normal_cdf(t: f64) -> f64 {
     let k = 1.0 / (1.0 + 0.327_591_1 * x);
     let poly = k
         * (0.254_829_592
-            + k * (-0.284_496_736 + k * (1.421_413_741 + k * (-1.453_152_027 + k * 1.061_405_429))));
+            + k * (-0.284_496_736
+                + k * (1.421_413_741 + k * (-1.453_152_027 + k * 1.061_405_429))));
     let erf = 1.0 - poly * (-x * x).exp();
     if t >= 0.0 {
         0.5 * (1.0 + erf)
@@ -861,8 +865,14 @@ mod tests {
         let sd = 0.2;
         // just at the surface: half the time above it (the rectified normal)
         let (m, v) = contact_height(-1e-9, sd);
-        assert!((m - sd / (2.0 * std::f64::consts::PI).sqrt()).abs() < 1e-6, "{m}");
-        assert!((v - sd * sd * (0.5 - 1.0 / (2.0 * std::f64::consts::PI))).abs() < 1e-6, "{v}");
+        assert!(
+            (m - sd / (2.0 * std::f64::consts::PI).sqrt()).abs() < 1e-6,
+            "{m}"
+        );
+        assert!(
+            (v - sd * sd * (0.5 - 1.0 / (2.0 * std::f64::consts::PI))).abs() < 1e-6,
+            "{v}"
+        );
         // several sd deep: on the surface, and known to be
         let (m, v) = contact_height(-4.0 * sd, sd);
         assert!(m < 1e-3 && v < 1e-5, "{m} {v}");

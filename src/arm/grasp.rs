@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use super::Joints;
 use super::kinematics::{ArmModel, IkError, IkSolution};
-use crate::config::{CellConfig, GraspConfig, ObjectClass, Range, Workspace};
+use crate::domain::{GraspConfig, ObjectClass, Range, Workspace};
 
 /// An object's pose on the table.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -139,16 +139,6 @@ pub struct GraspPlanner {
 }
 
 impl GraspPlanner {
-    pub fn from_config(cfg: &CellConfig) -> Self {
-        GraspPlanner {
-            model: ArmModel::from_config(cfg),
-            grasp: cfg.grasp,
-            workspace: cfg.workspace.clone(),
-            gripper_cm: cfg.limits.gripper_cm,
-            place_cm: cfg.place_cm,
-        }
-    }
-
     fn ik(&self, stage: &'static str, p: Point3<f64>) -> Result<IkSolution, GraspError> {
         self.model
             .ik_table(p, self.grasp.pitch_preferred_rad)

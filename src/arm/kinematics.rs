@@ -15,7 +15,7 @@ use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 
 use super::Joints;
-use crate::config::{CellConfig, Geometry, JointLimits, Keepout, TableToBase};
+use crate::domain::{Geometry, JointLimits, Keepout, TableToBase};
 
 /// Names of the rotary joints, in motor order.
 pub const JOINT_NAMES: [&str; 4] = ["base", "shoulder", "elbow", "wrist"];
@@ -93,16 +93,6 @@ pub struct ArmModel {
 const PITCH_STEP_RAD: f64 = 0.25 * PI / 180.0;
 
 impl ArmModel {
-    pub fn from_config(cfg: &CellConfig) -> Self {
-        ArmModel {
-            geometry: cfg.geometry,
-            limits: cfg.limits,
-            table: cfg.table,
-            keepout: cfg.workspace.keepout.clone(),
-            pitch_relax_rad: cfg.grasp.pitch_relax_rad,
-        }
-    }
-
     /// Table frame (cm) -> arm base frame (cm).
     pub fn table_to_base(&self, p: Point3<f64>) -> Point3<f64> {
         let (s, c) = self.table.base_yaw_rad.sin_cos();
@@ -170,13 +160,13 @@ impl ArmModel {
 
     /// Centre of the finger marker (table frame, cm): a ball of `radius_cm`
     /// on the outside of the left finger (looking out along the arm),
-    /// [`crate::config::FINGER_MARKER_AT`] of the way from the wrist to the
+    /// [`crate::domain::FINGER_MARKER_AT`] of the way from the wrist to the
     /// fingertip. It moves sideways by that fraction of half the gripper's
     /// opening.
     pub fn finger_marker_table(&self, j: &Joints, radius_cm: f64) -> [f64; 3] {
         let (pts, left) = self.chain_table(j);
         let tip = pts[3] + left * self.finger_spread_cm(j);
-        let at = crate::config::FINGER_MARKER_AT;
+        let at = crate::domain::FINGER_MARKER_AT;
         let p = pts[2] + (tip - pts[2]) * at + left * (FINGER_RADIUS_CM + radius_cm);
         [p.x, p.y, p.z]
     }

@@ -12,7 +12,7 @@
 use serde::Serialize;
 
 use super::{Joints, MOTORS};
-use crate::config::{JointLimits, MotorModelConfig};
+use crate::domain::{JointLimits, MotorModelConfig};
 
 /// Below this change a joint is not moved (rad for joints, cm for the gripper).
 const DEADBAND: [f64; MOTORS] = [
@@ -24,7 +24,7 @@ const DEADBAND: [f64; MOTORS] = [
 ];
 
 /// Motor names, protocol order.
-pub const MOTOR_NAMES: [&str; MOTORS] = crate::config::MOTOR_NAMES;
+pub const MOTOR_NAMES: [&str; MOTORS] = crate::domain::MOTOR_NAMES;
 
 /// Signed ms per motor, as in a `MOVE` request.
 pub type MotorCommand = [i32; MOTORS];
@@ -117,7 +117,7 @@ impl MotorModel {
         m
     }
 
-    fn limit(&self, i: usize) -> crate::config::Range {
+    fn limit(&self, i: usize) -> crate::domain::Range {
         if i < 4 {
             self.limits.rotary_rad[i]
         } else {

@@ -15,6 +15,25 @@ use crate::link::client::{ArmLink, LinkError};
 use crate::link::clock::Clock;
 use crate::link::protocol::DoneReason;
 
+impl From<LinkError> for DriveError {
+    /// The link's errors as the cell sees them: the device's own refusals
+    /// (an error reply, a value out of range, a fault other than the
+    /// watchdog) are `Refused`; a link that stopped answering is `LinkFault`.
+    fn from(e: LinkError) -> Self {
+        match e {
+            LinkError::DeviceReset { port } => DriveError::DeviceReset { port },
+            LinkError::Estop { port } => DriveError::EStop { port },
+            LinkError::Fault { port, name } if name.as_deref() == Some("WATCHDOG") => {
+                DriveError::Watchdog { port }
+            }
+            e @ (LinkError::DeviceError { .. }
+            | LinkError::Range { .. }
+            | LinkError::Fault { .. }) => DriveError::Refused(e.to_string()),
+            e => DriveError::LinkFault(e.to_string()),
+        }
+    }
+}
+
 /// A link shared by the driver and a probe.
 pub type SharedLink<T, C> = Rc<RefCell<ArmLink<T, C>>>;
 
@@ -88,5 +107,50 @@ impl<T: Read + Write, C: Clock> JointProbe for SimPoseProbe<T, C> {
             .get(i)
             .copied()
             .ok_or_else(|| ProbeError(format!("there is no motor {i}")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::CellConfig;
+    use crate::link::client::LinkOptions;
+    use crate::link::clock::VirtualClock;
+    use crate::sim::device::{DeviceConfig, SimDevice, SimPort, new_cell};
+    use std::sync::{Arc, Mutex};
+
+    #[test]
+    fn the_link_drives_moves_for_the_cell_and_maps_errors() {
+        let c = CellConfig::default_cell().unwrap();
+        let clock = VirtualClock::new();
+        let dev = Arc::new(Mutex::new(SimDevice::new(
+            new_cell(&c, 1),
+            DeviceConfig::from_cell(&c, 1.0),
+            0,
+        )));
+        let mut l = ArmLink::new(
+            SimPort::new(dev.clone(), clock.clone()),
+            clock.clone(),
+            "sim",
+            LinkOptions::default(),
+        );
+        l.hello().unwrap();
+        let mut driver = LinkDriver::new(l);
+        let d: &mut dyn ArmDriver = &mut driver;
+        assert_eq!(
+            d.run_move(&[100, 0, 0, -50, 0]).unwrap(),
+            [100, 0, 0, -50, 0]
+        );
+        d.estop().unwrap();
+        assert!(matches!(
+            d.run_move(&[10, 0, 0, 0, 0]),
+            Err(DriveError::EStop { .. })
+        ));
+        d.motors_off().unwrap();
+        dev.lock().unwrap().reboot(clock.now_ms());
+        assert!(matches!(
+            d.run_move(&[10, 0, 0, 0, 0]),
+            Err(DriveError::DeviceReset { .. })
+        ));
     }
 }

@@ -1,19 +1,15 @@
 //! The cell's [`Eyes`]: a frame source, a localizer and the calibrated
 //! pixel -> table map, turned into table-cm sightings. The same code serves
 //! the real camera (`pickcell pick`) and the simulated camera looking at the
-//! twin (`pickcell dry-run`): the simulated one renders the twin's true
+//! twin (`pickcell dry-run`, `sim::live`), which renders the twin's true
 //! table and arm each time it is asked, like a camera would see them.
-
-use std::sync::{Arc, Mutex};
 
 use nalgebra::Vector3;
 use std::time::Instant;
 
-use super::cycle::{Eyes, EyesError, Look, MarkerLook, Sighting};
+use super::ports::{Eyes, EyesError, Look, MarkerLook, Sighting};
 use crate::arm::estimate::{Ray, basis};
-use crate::config::{CellConfig, MarkerConfig};
-use crate::sim::arm::SimCell;
-use crate::sim::camera::SimCamera;
+use crate::config::{CellConfig, LocalizerKind, MarkerConfig};
 use crate::vision::calibration::TableMap;
 use crate::vision::marker::{MarkerBlob, MarkerSearch, find_marker, sight_sd_px};
 use crate::vision::sift::SiftLocalizer;
@@ -332,41 +328,35 @@ pub fn next_frame<F: FrameSource + ?Sized>(source: &mut F) -> Result<Frame, Eyes
     }
 }
 
-/// The simulated camera looking at the twin: each frame renders the twin's
-/// true table and arm at the moment it is taken.
-pub struct LiveSimCamera {
-    pub camera: SimCamera,
-    pub cell: Arc<Mutex<SimCell>>,
-    pub seed: u64,
-    index: u64,
-    t0: Instant,
-}
-
-impl LiveSimCamera {
-    pub fn new(camera: SimCamera, cell: Arc<Mutex<SimCell>>, seed: u64) -> Self {
-        LiveSimCamera {
-            camera,
-            cell,
-            seed,
-            index: 0,
-            t0: Instant::now(),
+/// Build the localizer the config names; a U-Net's refinement (when
+/// `localizer.unet_refine`) undistorts with `camera`, the one the table map uses.
+pub fn make_localizer(
+    cfg: &CellConfig,
+    kind: LocalizerKind,
+    camera: &crate::vision::calibration::CameraCalibration,
+) -> Result<CellLocalizer, VisionError> {
+    match kind {
+        LocalizerKind::Sift => {
+            let opts = crate::vision::sift::SiftOptions::from_config(cfg);
+            let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
+            let models =
+                crate::vision::sift::load_database(&cfg.localizer.sift_models, &names, &opts)?;
+            Ok(CellLocalizer::Sift(SiftLocalizer::new(models, opts)?))
         }
+        LocalizerKind::Unet => make_unet(cfg, camera),
     }
 }
 
-impl FrameSource for LiveSimCamera {
-    fn next_frame(&mut self) -> Result<Option<Frame>, VisionError> {
-        let (world, arm) = {
-            let c = self.cell.lock().unwrap_or_else(|p| p.into_inner());
-            (c.world.clone(), c.true_joints())
-        };
-        let i = self.index;
-        self.index += 1;
-        let m = self.camera.render(
-            &world,
-            Some(&arm),
-            self.seed.wrapping_mul(1_000_003).wrapping_add(i),
-        )?;
-        Frame::new(m, i, self.t0.elapsed().as_secs_f64() * 1000.0, "sim").map(Some)
+fn make_unet(
+    cfg: &CellConfig,
+    camera: &crate::vision::calibration::CameraCalibration,
+) -> Result<CellLocalizer, VisionError> {
+    use crate::vision::refine::PoseRefiner;
+    use crate::vision::unet::{UnetLocalizer, UnetOptions};
+    let mut u = UnetLocalizer::new(&UnetOptions::from_config(&cfg.localizer))?;
+    if cfg.localizer.unet_refine {
+        let r = PoseRefiner::for_camera(cfg, camera.clone(), &u.refine_classes())?;
+        u.set_refiner(Some(r));
     }
+    Ok(CellLocalizer::Other(Box::new(u)))
 }

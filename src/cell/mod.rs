@@ -3,9 +3,9 @@
 
 pub mod cycle;
 pub mod drive;
-pub mod dryrun;
 pub mod eyes;
 pub mod marker_cal;
 pub mod measure;
+pub mod ports;
 pub mod servo;
 pub mod state;

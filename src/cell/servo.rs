@@ -3,7 +3,7 @@
 //! pose estimate ([`crate::arm::estimate`]), and moves are driven from the
 //! estimate and predicted into it.
 
-use super::cycle::{ArmDriver, DriveError, Eyes, EyesError};
+use super::ports::{ArmDriver, DriveError, Eyes, EyesError};
 use crate::arm::estimate::{BallRay, EstimateError, PoseEstimate, Prior, UpdateResult};
 use crate::arm::motion::{MotionError, MotorCommand, MotorModel, PlanMode};
 use crate::arm::{ArmModel, Joints, path};

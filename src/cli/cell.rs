@@ -277,7 +277,7 @@ fn setup_frames(
         Some(f) => f,
         None => {
             let h = arm.sim.as_ref().context("no camera for the marker")?;
-            Box::new(pickcell::cell::eyes::LiveSimCamera::new(
+            Box::new(pickcell::sim::live::LiveSimCamera::new(
                 pickcell::sim::camera::SimCamera::for_cell(cfg, 1)?,
                 h.cell.clone(),
                 seed,
@@ -873,7 +873,7 @@ pub struct DryRunArgs {
 /// The whole cell against its digital twin.
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::arm::motion::PlanMode;
-    use pickcell::cell::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
+    use pickcell::sim::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
     let cfg = load_config(config)?;
     // the report folder before the run, so that no run's results are lost
     super::check_writable_dir(&a.report, "--report")?;
@@ -886,12 +886,12 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         if !a.json {
             eprintln!("calibrating the simulated camera and table ...");
         }
-        Some(pickcell::cell::dryrun::recalibrate(&cfg, 1)?)
+        Some(pickcell::sim::dryrun::recalibrate(&cfg, 1)?)
     } else {
         None
     };
     let classes = match a.classes.as_deref() {
-        None => pickcell::cell::dryrun::paper_classes(&cfg, localizer),
+        None => pickcell::sim::dryrun::paper_classes(&cfg, localizer),
         Some("all") => Vec::new(),
         Some(list) => list
             .split(',')
@@ -1165,8 +1165,8 @@ pub struct PickArgs {
 pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::arm::motion::PlanMode;
     use pickcell::cell::cycle::Cycle;
-    use pickcell::cell::dryrun::make_localizer;
     use pickcell::cell::eyes::VisionEyes;
+    use pickcell::cell::eyes::make_localizer;
     use pickcell::cell::state::Outcome;
     use pickcell::vision::calibration::TableMap;
 

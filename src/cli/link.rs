@@ -68,8 +68,8 @@ pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
         Some(addr) => {
             // the parts the config's localizer is made for, laid as the
             // dry run's operator lays them
-            let classes = pickcell::cell::dryrun::paper_classes(&cfg, cfg.localizer.kind);
-            let layout = pickcell::cell::dryrun::operator_layout(&cfg, 4, &classes, true);
+            let classes = pickcell::sim::dryrun::paper_classes(&cfg, cfg.localizer.kind);
+            let layout = pickcell::sim::dryrun::operator_layout(&cfg, 4, &classes, true);
             let camera = pickcell::sim::camera::SimCamera::for_cell(&cfg, 1)?;
             Some(pickcell::sim::stream::serve_camera(
                 addr,
@@ -77,7 +77,7 @@ pub fn sim_device(a: SimDeviceArgs, config: Option<&Path>) -> Result<ExitCode> {
                 camera,
                 handle.cell.clone(),
                 layout,
-                pickcell::cell::dryrun::operator_rng(a.seed),
+                pickcell::sim::dryrun::operator_rng(a.seed),
                 a.seed,
             )?)
         }

@@ -12,9 +12,10 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use pickcell::config::{CellConfig, LocalizerKind};
 use pickcell::sim::camera::Surface;
+use pickcell::sim::scenes::{GenerateOptions, generate_sim};
 use pickcell::vision::dataset::{
-    DATASET_FORMAT, Dataset, DatasetIndex, FrameEntry, FrameLabel, GenerateOptions,
-    dataset_classes, generate_sim, labelme_objects, scale_object, write_json,
+    DATASET_FORMAT, Dataset, DatasetIndex, FrameEntry, FrameLabel, dataset_classes,
+    labelme_objects, scale_object, write_json,
 };
 use pickcell::vision::eval::{Evaluator, Predicted, Truth};
 use pickcell::vision::refine::PoseRefiner;
@@ -614,7 +615,6 @@ fn save_output(loc: &mut UnetLocalizer, img: &image::RgbImage, path: &Path) -> R
     Ok(())
 }
 
-
 /// One picture the bench times: packed pixels, and the camera frame when the
 /// refinement is timed too.
 struct BenchPicture {
@@ -733,4 +733,3 @@ pub fn bench(a: BenchArgs, config: Option<&Path>) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
-

@@ -999,7 +999,6 @@ fn score_frame(
     (h, mm, fp)
 }
 
-
 pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
     use opencv::core::{Mat, Rect};
     let cfg = load_config(global)?;
@@ -1123,4 +1122,3 @@ pub fn bench_sift(a: BenchSiftArgs, global: Option<&Path>) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
-

@@ -5,6 +5,5 @@
 
 pub mod client;
 pub mod clock;
-pub mod driver;
 pub mod protocol;
 pub mod transport;

@@ -3,7 +3,7 @@
 //!
 //! It exists once, here, and both ends written in Rust use it: the host's
 //! [`crate::link::client::ArmLink`] and the simulated device
-//! ([`crate::sim::device`]). The firmware is the independent second
+//! (`sim::device`). The firmware is the independent second
 //! implementation; both are held to `tests/vectors/protocol.txt`.
 //!
 //! Pure: no I/O, no clock, and no byte sequence makes it panic. The order of

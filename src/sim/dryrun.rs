@@ -21,25 +21,25 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::cycle::{Cycle, CycleReport, CycleTimings};
-use super::drive::LinkDriver;
-use super::eyes::{CellLocalizer, LiveSimCamera, VisionEyes};
-use super::marker_cal::{MarkerProbe, marker_plan};
-use super::measure::{CalibrationPlan, JointProbe};
-use super::state::{CellState, Outcome};
 use crate::arm::estimate::TipSd;
 use crate::arm::grasp::check_fits;
 use crate::arm::motion::{MotorModel, PlanMode};
+use crate::cell::cycle::{Cycle, CycleReport, CycleTimings};
+use crate::cell::drive::LinkDriver;
+use crate::cell::eyes::{VisionEyes, make_localizer};
+use crate::cell::marker_cal::{MarkerProbe, marker_plan};
+use crate::cell::measure::{CalibrationPlan, JointProbe};
+use crate::cell::state::{CellState, Outcome};
 use crate::config::{CellConfig, LocalizerKind};
 use crate::link::client::ConnectError;
 use crate::link::clock::SystemClock;
 use crate::sim::arm::{FingerClose, SimCell};
 use crate::sim::camera::SimCamera;
 use crate::sim::device::{SimError, spawn_pty};
+use crate::sim::live::LiveSimCamera;
 use crate::sim::world::{ScatterOptions, World};
 use crate::vision::VisionError;
 use crate::vision::calibration::TableMap;
-use crate::vision::sift::{SiftLocalizer, SiftOptions, load_database};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DryRunError {
@@ -228,42 +228,9 @@ pub struct DryRunReport {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MotorCalibrationScore {
     pub probe: String,
-    pub calibration: super::measure::MotorCalibration,
+    pub calibration: crate::cell::measure::MotorCalibration,
     /// per motor, measured rate over true rate minus 1 (%), up and down
     pub rate_error_pct: [[f64; 2]; crate::arm::MOTORS],
-}
-
-
-/// Build the localizer the config names; a U-Net's refinement (when
-/// `localizer.unet_refine`) undistorts with `camera`, the one the table map uses.
-pub fn make_localizer(
-    cfg: &CellConfig,
-    kind: LocalizerKind,
-    camera: &crate::vision::calibration::CameraCalibration,
-) -> Result<CellLocalizer, DryRunError> {
-    match kind {
-        LocalizerKind::Sift => {
-            let opts = SiftOptions::from_config(cfg);
-            let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
-            let models = load_database(&cfg.localizer.sift_models, &names, &opts)?;
-            Ok(CellLocalizer::Sift(SiftLocalizer::new(models, opts)?))
-        }
-        LocalizerKind::Unet => make_unet(cfg, camera),
-    }
-}
-
-fn make_unet(
-    cfg: &CellConfig,
-    camera: &crate::vision::calibration::CameraCalibration,
-) -> Result<CellLocalizer, DryRunError> {
-    use crate::vision::refine::PoseRefiner;
-    use crate::vision::unet::{UnetLocalizer, UnetOptions};
-    let mut u = UnetLocalizer::new(&UnetOptions::from_config(&cfg.localizer))?;
-    if cfg.localizer.unet_refine {
-        let r = PoseRefiner::for_camera(cfg, camera.clone(), &u.refine_classes())?;
-        u.set_refiner(Some(r));
-    }
-    Ok(CellLocalizer::Other(Box::new(u)))
 }
 
 /// The twin's operator lays parts with their long axis within this angle of
@@ -381,7 +348,7 @@ pub fn dry_run(
             .clone()
             .unwrap_or_else(|| MotorModel::new(cfg.motors, cfg.limits));
         let arm = crate::arm::ArmModel::from_config(cfg);
-        let failed = |e: super::measure::MeasureError| {
+        let failed = |e: crate::cell::measure::MeasureError| {
             DryRunError::Setting(format!("motor calibration: {e}"))
         };
         let (mut probe, plan): (Box<dyn JointProbe>, CalibrationPlan) = if opts.calibrate_by_marker
@@ -404,7 +371,7 @@ pub fn dry_run(
             )
         };
         let mut index = 0;
-        let cal = super::measure::calibrate_motors(
+        let cal = crate::cell::measure::calibrate_motors(
             &mut driver,
             &mut probe,
             &arm,
@@ -826,4 +793,3 @@ mod tests {
         assert!(GraspError::nearest(&[], [0.0, 10.0, 0.0], [0.0, 0.0]).is_none());
     }
 }
-

@@ -6,6 +6,9 @@
 pub mod arm;
 pub mod camera;
 pub mod device;
+pub mod dryrun;
 pub mod firmware;
+pub mod live;
+pub mod scenes;
 pub mod stream;
 pub mod world;

@@ -8,6 +8,9 @@
 
 use serde::Serialize;
 
+use crate::domain::chroma;
+pub use crate::domain::chroma_distance;
+
 /// The scatter of a ball's seen centre about where the model puts it (px,
 /// sd): the blob's centroid (a sphere's image is centred a little off its
 /// centre's projection, and the arm can cut it), and the lens model above
@@ -69,26 +72,6 @@ pub struct MarkerSearch {
     pub search_px: f64,
     /// fewest pixels a blob must have to count
     pub min_area_px: usize,
-}
-
-/// Chromaticity (r, g, b over their sum).
-fn chroma(r: f64, g: f64, b: f64) -> Option<[f64; 3]> {
-    let s = r + g + b;
-    (s > 0.0).then(|| [r / s, g / s, b / s])
-}
-
-/// How far apart two colours (RGB) are in chromaticity: the sum over r, g,
-/// b of the difference of each over its colour's sum (0 = the same hue and
-/// saturation; black counts as far from everything).
-pub fn chroma_distance(a: [u8; 3], b: [u8; 3]) -> f64 {
-    let c = |x: [u8; 3]| {
-        let [r, g, b] = x.map(f64::from);
-        chroma(r, g, b)
-    };
-    match (c(a), c(b)) {
-        (Some(p), Some(q)) => (0..3).map(|k| (p[k] - q[k]).abs()).sum(),
-        _ => f64::INFINITY,
-    }
 }
 
 /// Whether a pixel has the marker's colour: the same chromaticity (so shade

@@ -284,6 +284,34 @@ pub fn angle_of_px(du: f64, dv: f64) -> f64 {
     wrap_deg((-dv).atan2(du).to_degrees())
 }
 
+/// The angle convention of labels: `atan2(-dv, du)` in degrees, in (-180, 180].
+pub fn label_angle_deg(center_px: [f64; 2], end_px: [f64; 2]) -> f64 {
+    let a = (center_px[1] - end_px[1])
+        .atan2(end_px[0] - center_px[0])
+        .to_degrees();
+    if a <= -180.0 { a + 360.0 } else { a }
+}
+
+/// Pick the end of a symmetric object's axis that labels use: for a class
+/// with symmetry 180 degrees (or less) the end whose angle is in (-90, 90];
+/// otherwise `end_px` itself. `end_px` and `other_end_px` are the two ends.
+pub fn canonical_end(symmetry_deg: f64, end_px: [f64; 2], other_end_px: [f64; 2]) -> [f64; 2] {
+    if symmetry_deg > 180.0 + 1e-9 {
+        return end_px;
+    }
+    // the two ends are opposite through the centre
+    let c = [
+        0.5 * (end_px[0] + other_end_px[0]),
+        0.5 * (end_px[1] + other_end_px[1]),
+    ];
+    let a = label_angle_deg(c, end_px);
+    if a > -90.0 && a <= 90.0 {
+        end_px
+    } else {
+        other_end_px
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

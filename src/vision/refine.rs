@@ -23,7 +23,7 @@
 //!    askew);
 //!    the angle is that of the centre-to-end chord, to the end whose angle is
 //!    in (-90, 90] for a symmetric class (the labels' rule,
-//!    [`crate::vision::dataset::canonical_end`]), so it means what a label
+//!    [`crate::vision::canonical_end`]), so it means what a label
 //!    means also where the lens bends the axis.
 //!
 //! A refinement is kept only when it converged, its correlation reaches
@@ -43,7 +43,7 @@ use opencv::core::{Point, Scalar, Size, TermCriteria};
 use opencv::{imgproc, video};
 
 use crate::vision::calibration::CameraCalibration;
-use crate::vision::dataset::canonical_end;
+use crate::vision::canonical_end;
 use crate::vision::sift::grey;
 use crate::vision::source::read_bgr;
 use crate::vision::{VisionError, angle_diff_deg, angle_of_px};

@@ -1,0 +1,284 @@
+//! Training scenes from the simulated camera: `pickcell dataset generate`.
+//! Random scenes of the cell's classes on the twin's table, rendered by the
+//! true camera and labelled from the true poses, written in the dataset
+//! format of [`crate::vision::dataset`]. It lives with the simulator, not in
+//! `vision`, because it puts the two together.
+
+use std::path::{Path, PathBuf};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::CellConfig;
+use crate::sim::camera::{SimCamera, Surface};
+use crate::sim::world::{ScatterOptions, World};
+use crate::vision::dataset::{
+    DATASET_FORMAT, DatasetError, DatasetIndex, FrameEntry, FrameLabel, LabelObject,
+    dataset_classes, io_err, scale_object, targets_dir_name, write_json,
+};
+use crate::vision::targets::{ChwImage, TargetCase, TargetObject, TargetSpec, render_target};
+use crate::vision::unet::{ChannelOrder, resample_to_chw};
+use crate::vision::{Frame, canonical_end, label_angle_deg};
+
+/// Options of [`generate_sim`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct GenerateOptions {
+    /// output folder (created)
+    pub out: PathBuf,
+    /// frames to make
+    pub count: usize,
+    /// seed of the scenes, lighting and noise
+    pub seed: u64,
+    /// the target case rendered into `targets-case<N>/` (the other one can be
+    /// rendered later with [`Dataset::render_targets`])
+    pub case: TargetCase,
+    /// stored image side (px)
+    pub size: u32,
+    /// target circle geometry (its case is replaced by `case`)
+    pub target: TargetSpec,
+    /// table surfaces, chosen at random per frame
+    pub surfaces: Vec<Surface>,
+    /// classes that may appear (indices into the config's classes)
+    pub classes: Vec<usize>,
+    /// at most this many objects a frame (at least 1)
+    pub max_objects: usize,
+    /// the true camera's seed (`TrueCamera::for_cell`)
+    pub camera_seed: u64,
+    /// draw the arm at its home pose (it may hide objects)
+    pub arm: bool,
+    /// also store the full-resolution camera frames in `frames/`
+    pub keep_frames: bool,
+}
+
+/// The `pickcell dataset generate` command line (without `--out`) that
+/// repeats `opts`, every option spelt out. `None` when the options have no
+/// command line: pictures from several folders, or pictures mixed with
+/// procedural surfaces, or a class index outside the config.
+pub fn generate_command(cfg: &CellConfig, opts: &GenerateOptions) -> Option<String> {
+    let pictures: Vec<&Path> = opts
+        .surfaces
+        .iter()
+        .filter_map(|s| match s {
+            Surface::Picture(p) => Some(p.as_path()),
+            _ => None,
+        })
+        .collect();
+    let surfaces = if pictures.is_empty() {
+        let names: Vec<String> = opts.surfaces.iter().map(Surface::name).collect();
+        format!("--surfaces {}", names.join(","))
+    } else {
+        let dir = pictures[0].parent()?;
+        if pictures.len() != opts.surfaces.len() || pictures.iter().any(|p| p.parent() != Some(dir))
+        {
+            return None;
+        }
+        format!("--backgrounds {}", dir.display())
+    };
+    let classes = opts
+        .classes
+        .iter()
+        .map(|&i| cfg.classes.get(i).map(|c| c.name.as_str()))
+        .collect::<Option<Vec<_>>>()?
+        .join(",");
+    let t = &opts.target;
+    let mut cmd = format!(
+        "pickcell dataset generate --count {} --seed {} --case {} --size {} {surfaces} \
+         --classes {classes} --max-objects {} --camera-seed {} --big-radius {} \
+         --small-radius {} --end-fraction {}",
+        opts.count,
+        opts.seed,
+        opts.case.number(),
+        opts.size,
+        opts.max_objects,
+        opts.camera_seed,
+        t.big_radius_px,
+        t.small_radius_px,
+        t.end_fraction,
+    );
+    if opts.arm {
+        cmd.push_str(" --arm");
+    }
+    if opts.keep_frames {
+        cmd.push_str(" --keep-frames");
+    }
+    Some(cmd)
+}
+
+/// Generate a dataset from the simulated camera: random scenes of up to
+/// `max_objects` objects on the given surfaces, each frame resampled to
+/// `size` x `size` by [`resample_to_chw`] (as the localizer does), with its
+/// label (true poses projected by the true camera) and its target image.
+/// `progress` is called after each frame with the number done.
+pub fn generate_sim(
+    cfg: &CellConfig,
+    opts: &GenerateOptions,
+    progress: &mut dyn FnMut(usize),
+) -> Result<DatasetIndex, DatasetError> {
+    let render_err = |reason: String| DatasetError::Render { reason };
+    if opts.surfaces.is_empty() || opts.classes.is_empty() || opts.size < 16 {
+        return Err(render_err(
+            "need at least one surface, one class and a size of 16 px or more".into(),
+        ));
+    }
+    let mut camera =
+        SimCamera::for_cell(cfg, opts.camera_seed).map_err(|e| render_err(e.to_string()))?;
+    camera.options.draw_arm = opts.arm;
+    let (fw, fh) = (camera.truth.width_px, camera.truth.height_px);
+    let size = opts.size as usize;
+    let spec = TargetSpec {
+        case: opts.case,
+        ..opts.target
+    };
+    let classes = dataset_classes(cfg);
+    let colours: Vec<[u8; 3]> = classes.iter().map(|c| c.colour).collect();
+    let mut subs = vec![
+        "images".to_string(),
+        "labels".into(),
+        targets_dir_name(opts.case),
+    ];
+    if opts.keep_frames {
+        subs.push("frames".into());
+    }
+    for sub in &subs {
+        let d = opts.out.join(sub);
+        std::fs::create_dir_all(&d).map_err(|e| io_err(&d, e))?;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let home = cfg.home;
+    let mut frames = Vec::with_capacity(opts.count);
+    let mut used_surfaces: Vec<String> = Vec::new();
+    for i in 0..opts.count {
+        let surface = opts.surfaces[rng.gen_range(0..opts.surfaces.len())].clone();
+        let name = surface.name();
+        if !used_surfaces.contains(&name) {
+            used_surfaces.push(name);
+        }
+        camera
+            .set_surface(surface)
+            .map_err(|e| render_err(e.to_string()))?;
+        let scatter = ScatterOptions {
+            count: rng.gen_range(1..=opts.max_objects.max(1)),
+            classes: opts.classes.clone(),
+            ..ScatterOptions::default()
+        };
+        let world = World::scatter(cfg, &scatter, &mut rng);
+        let frame_seed = opts.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
+        let mat = camera
+            .render(&world, opts.arm.then_some(&home), frame_seed)
+            .map_err(|e| render_err(e.to_string()))?;
+        let frame = Frame::new(mat, i as u64, 0.0, "sim").map_err(|e| render_err(e.to_string()))?;
+        let bgr = frame.bgr_bytes().map_err(|e| render_err(e.to_string()))?;
+        let frame_rel = if opts.keep_frames {
+            let rel = format!("frames/{i:06}.png");
+            let path = opts.out.join(&rel);
+            let rgb: Vec<u8> = bgr.chunks(3).flat_map(|p| [p[2], p[1], p[0]]).collect();
+            image::RgbImage::from_raw(fw, fh, rgb)
+                .ok_or_else(|| render_err("frame size mismatch".into()))?
+                .save(&path)
+                .map_err(|e| DatasetError::Image {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?;
+            Some(rel)
+        } else {
+            None
+        };
+        let chw = resample_to_chw(
+            &bgr,
+            fw as usize,
+            fh as usize,
+            ChannelOrder::Bgr,
+            size,
+            size,
+        )
+        .map_err(|e| render_err(e.to_string()))?;
+        let img = ChwImage {
+            width: size,
+            height: size,
+            data: chw,
+        };
+        let mut objects = Vec::new();
+        for o in &world.objects {
+            let Some(class) = cfg.classes.get(o.class) else {
+                continue;
+            };
+            let z = o.z_cm + class.height_cm;
+            let (s, c) = o.angle_rad.sin_cos();
+            let hl = class.length_cm / 2.0;
+            let p = |k: f64| {
+                camera
+                    .truth
+                    .project([o.x_cm + k * hl * c, o.y_cm + k * hl * s, z])
+            };
+            let (Some(cp), Some(ep), Some(op)) = (p(0.0), p(1.0), p(-1.0)) else {
+                continue;
+            };
+            let end = canonical_end(class.symmetry_rad.to_degrees(), ep, op);
+            let raw = LabelObject {
+                class: class.name.clone(),
+                center_px: cp,
+                end_px: end,
+                angle_deg: label_angle_deg(cp, end),
+            };
+            objects.push(scale_object(&raw, [fw, fh], [opts.size, opts.size]));
+        }
+        let stem = format!("{i:06}");
+        let label = FrameLabel {
+            image: format!("images/{stem}.png"),
+            width: opts.size,
+            height: opts.size,
+            objects,
+        };
+        let img_path = opts.out.join(&label.image);
+        img.to_rgb8()
+            .save(&img_path)
+            .map_err(|e| DatasetError::Image {
+                path: img_path.clone(),
+                reason: e.to_string(),
+            })?;
+        let objs: Vec<TargetObject> = label
+            .objects
+            .iter()
+            .filter_map(|o| {
+                Some(TargetObject {
+                    class: classes.iter().position(|c| c.name == o.class)?,
+                    center_px: o.center_px,
+                    end_px: o.end_px,
+                })
+            })
+            .collect();
+        let target = render_target(size, size, &spec, &colours, &objs);
+        let t_path = opts
+            .out
+            .join(targets_dir_name(opts.case))
+            .join(format!("{stem}.png"));
+        target
+            .to_rgb8()
+            .save(&t_path)
+            .map_err(|e| DatasetError::Image {
+                path: t_path.clone(),
+                reason: e.to_string(),
+            })?;
+        let label_rel = format!("labels/{stem}.json");
+        write_json(&opts.out.join(&label_rel), &label)?;
+        frames.push(FrameEntry {
+            image: label.image.clone(),
+            label: label_rel,
+            frame: frame_rel,
+        });
+        progress(i + 1);
+    }
+    let index = DatasetIndex {
+        format: DATASET_FORMAT.into(),
+        source: "sim".into(),
+        size: opts.size,
+        seed: Some(opts.seed),
+        backgrounds: used_surfaces,
+        classes,
+        target: spec,
+        frames,
+        command: generate_command(cfg, opts),
+    };
+    write_json(&opts.out.join("dataset.json"), &index)?;
+    Ok(index)
+}
