@@ -16,14 +16,18 @@ lint:
 	python3 scripts/check-layers.py
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --all-targets -- -D warnings
+	$(CARGO) clippy --no-default-features --all-targets -- -D warnings
 
 # AVR firmware: build (flash/RAM use printed), host C unit tests against
 # tests/vectors/protocol.txt, and the simavr harness the Rust tests drive.
 firmware-test:
 	$(MAKE) -C firmware all test sim
 
+# all tests with the simulator (the default), then the real-arm build
+# (no `sim` feature) and the tests that run without the twin
 rust-test:
 	$(CARGO) test --all-targets
+	$(CARGO) test --no-default-features --all-targets
 
 test: setup lint firmware-test rust-test
 	@echo "make test: all passed"

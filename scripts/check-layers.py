@@ -35,7 +35,7 @@ SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src")
 
 def strip(text):
     """Source without comments, string literals and test modules."""
-    m = re.search(r"#\[cfg\(test\)\]\s*mod\s+\w+\s*\{", text)
+    m = re.search(r"#\[cfg\([^\]]*\btest\b[^\]]*\)\]\s*mod\s+\w+\s*\{", text)
     if m:
         text = text[: m.start()]
     text = re.sub(r"//[^\n]*", "", text)

@@ -13,6 +13,7 @@ pub mod config;
 pub mod domain;
 pub mod link;
 pub mod plot;
+#[cfg(feature = "sim")]
 pub mod sim;
 pub mod stats;
 pub mod vision;

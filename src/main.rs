@@ -33,33 +33,51 @@ enum Command {
     Workspace(cli::arm::WorkspaceArgs),
     /// Plan the pick of an object at (X, Y) cm and its place: joints and MOVE commands
     Plan(cli::arm::PlanArgs),
+    #[cfg(feature = "sim")]
     /// Run the simulated device on a pseudo-terminal until Ctrl-C (prints the pty path)
-    SimDevice(cli::link::SimDeviceArgs),
-    /// Ask a device (simulated or real) who it is and what it is doing
+    SimDevice(cli::simdevice::SimDeviceArgs),
+    /// Ask a device who it is and what it is doing
     Status(cli::link::StatusArgs),
     /// Run one motor of a device for DEG degrees (gripper: cm) or --ms milliseconds (Ctrl-C: e-stop)
     Jog(cli::link::JogArgs),
     /// Clear a device's latched emergency stop or fault (RESET); the arm's pose is then unknown
     Reset(cli::link::ResetArgs),
+    #[cfg(feature = "sim")]
     /// The main job on the embedded default: the whole cell against its digital twin
-    DryRun(cli::cell::DryRunArgs),
+    DryRun(cli::dryrun::DryRunArgs),
     /// The pick cycle against a real device and camera (Ctrl-C: e-stop)
     Pick(cli::cell::PickArgs),
     /// The SIFT paper's repeatability test: from home to a target and back, N times
     Repeatability(cli::cell::RepeatabilityArgs),
+    #[cfg(feature = "sim")]
     /// Render pictures with the simulated camera (scenes, calibration boards)
     #[command(subcommand)]
-    SimCamera(cli::vision::SimCameraCmd),
+    SimCamera(cli::simcamera::SimCameraCmd),
     /// Calibrate the camera (chessboard views), the table (pixel -> table cm) or the motors
     #[command(subcommand)]
     Calibrate(cli::vision::CalibrateCmd),
-    /// Make SIFT model snapshots (from the simulated camera or a picture and a rectangle)
+    #[cfg_attr(
+        feature = "sim",
+        doc = "Make SIFT model snapshots (from the simulated camera or a picture and a rectangle)"
+    )]
+    #[cfg_attr(
+        not(feature = "sim"),
+        doc = "Make SIFT model snapshots (from a picture and a rectangle)"
+    )]
     SiftModel(cli::vision::SiftModelArgs),
     /// Locate objects in pictures with the SIFT localizer
     Locate(cli::vision::LocateArgs),
+    #[cfg(feature = "sim")]
     /// Time the SIFT localizer on 320x240 simulated frames (models cached); see scripts/bench-sift.sh
-    BenchSift(cli::vision::BenchSiftArgs),
-    /// U-Net datasets: generate from the simulated camera, render targets from labels
+    BenchSift(cli::simcamera::BenchSiftArgs),
+    #[cfg_attr(
+        feature = "sim",
+        doc = "U-Net datasets: generate from the simulated camera, render targets from labels"
+    )]
+    #[cfg_attr(
+        not(feature = "sim"),
+        doc = "U-Net datasets: render targets from labels"
+    )]
     #[command(subcommand)]
     Dataset(cli::unet::DatasetCmd),
     /// Evaluate a localizer on a labelled dataset (the U-Net paper's metrics)
@@ -114,18 +132,22 @@ fn main() -> ExitCode {
         Command::Fk(a) => cli::arm::fk(a, cli.config.as_deref()),
         Command::Workspace(a) => cli::arm::workspace(a, cli.config.as_deref()),
         Command::Plan(a) => cli::arm::plan(a, cli.config.as_deref()),
-        Command::SimDevice(a) => cli::link::sim_device(a, cli.config.as_deref()),
+        #[cfg(feature = "sim")]
+        Command::SimDevice(a) => cli::simdevice::sim_device(a, cli.config.as_deref()),
         Command::Status(a) => cli::link::status(a, cli.config.as_deref()),
         Command::Jog(a) => cli::link::jog(a, cli.config.as_deref()),
         Command::Reset(a) => cli::link::reset(a, cli.config.as_deref()),
-        Command::DryRun(a) => cli::cell::dry_run_cmd(a, cli.config.as_deref()),
+        #[cfg(feature = "sim")]
+        Command::DryRun(a) => cli::dryrun::dry_run_cmd(a, cli.config.as_deref()),
         Command::Pick(a) => cli::cell::pick_cmd(a, cli.config.as_deref()),
         Command::Repeatability(a) => cli::cell::repeatability_cmd(a, cli.config.as_deref()),
-        Command::SimCamera(c) => cli::vision::sim_camera(c, cli.config.as_deref()),
+        #[cfg(feature = "sim")]
+        Command::SimCamera(c) => cli::simcamera::sim_camera(c, cli.config.as_deref()),
         Command::Calibrate(c) => cli::vision::calibrate(c, cli.config.as_deref()),
         Command::SiftModel(a) => cli::vision::sift_model(a, cli.config.as_deref()),
         Command::Locate(a) => cli::vision::locate(a, cli.config.as_deref()),
-        Command::BenchSift(a) => cli::vision::bench_sift(a, cli.config.as_deref()),
+        #[cfg(feature = "sim")]
+        Command::BenchSift(a) => cli::simcamera::bench_sift(a, cli.config.as_deref()),
         Command::Dataset(c) => cli::unet::dataset_cmd(c, cli.config.as_deref()),
         Command::Eval(a) => cli::unet::eval(a, cli.config.as_deref()),
         Command::BenchUnet(a) => cli::unet::bench(a, cli.config.as_deref()),

@@ -2,6 +2,8 @@
 //! device on a real pty, the simulated camera, the shipped calibration,
 //! started from a directory that is not the checkout.
 
+#![cfg(feature = "sim")]
+
 use std::process::Command;
 
 #[test]

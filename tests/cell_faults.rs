@@ -16,6 +16,8 @@
 //! injects the scripted faults of a test (cable cut, port gone, device reset,
 //! e-stop on the device, host paused) at a chosen moment of a chosen move.
 
+#![cfg(feature = "sim")]
+
 use std::cell::RefCell;
 use std::rc::Rc;
 use std::sync::{Arc, Mutex};

@@ -3,6 +3,8 @@
 //! through the shipped calibration, even when dead reckoning is a few cm off:
 //! the ray through its seen centre passes through its true centre.
 
+#![cfg(feature = "sim")]
+
 use nalgebra::{Point3, Vector3};
 use pickcell::arm::ArmModel;
 use pickcell::arm::estimate::Ray;

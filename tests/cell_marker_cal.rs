@@ -3,6 +3,8 @@
 //! process on a virtual clock through the real ArmLink. `SIM POSE` is used
 //! only afterwards, to judge the result against the twin's truth.
 
+#![cfg(feature = "sim")]
+
 use std::sync::{Arc, Mutex};
 
 use pickcell::arm::ArmModel;

@@ -1,6 +1,8 @@
 //! The repeatability test and the motor calibration against the simulated
 //! device in process, on a virtual clock, through the real ArmLink.
 
+#![cfg(feature = "sim")]
+
 use std::sync::{Arc, Mutex};
 
 use pickcell::arm::ArmModel;

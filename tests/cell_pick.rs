@@ -4,6 +4,8 @@
 //! non-zero, and a device that dies mid-cycle ends the pick with a link
 //! fault naming the port.
 
+#![cfg(feature = "sim")]
+
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};

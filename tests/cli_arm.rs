@@ -117,6 +117,7 @@ fn plan_prints_a_full_pick_and_place() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("grasp angle infeasible"));
 }
 
+#[cfg(feature = "sim")]
 #[test]
 fn calibrate_motors_by_the_marker_against_the_twin() {
     let dir = std::env::temp_dir().join(format!("pickcell-cal-{}", std::process::id()));
@@ -176,10 +177,13 @@ fn calibrate_motors_by_the_marker_against_the_twin() {
 #[test]
 fn calibrate_motors_refuses_what_cannot_work_before_moving() {
     // the operator cannot type in joint angles
-    let out = pickcell(&["calibrate", "motors", "--sim", "--probe", "operator"]);
-    assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("--probe operator"), "{err}");
+    #[cfg(feature = "sim")]
+    {
+        let out = pickcell(&["calibrate", "motors", "--sim", "--probe", "operator"]);
+        assert_eq!(out.status.code(), Some(1));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--probe operator"), "{err}");
+    }
     // `calibrate motors` on a port that does not exist: exit 1, one line
     let on_no_port = |probe: &str| {
         let out = pickcell(&[
@@ -206,6 +210,9 @@ fn calibrate_motors_refuses_what_cannot_work_before_moving() {
     );
     assert!(!err.contains("no-such-port"), "the port came first: {err}");
     // no such port: one line naming it
-    let err = on_no_port("pose");
-    assert!(err.contains("/dev/null-no-such-port"), "{err}");
+    #[cfg(feature = "sim")]
+    {
+        let err = on_no_port("pose");
+        assert!(err.contains("/dev/null-no-such-port"), "{err}");
+    }
 }

@@ -94,7 +94,9 @@ fn pickcell_data_moves_the_embedded_defaults_files() {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_pickcell"))
         .env("PICKCELL_DATA", "/nonexistent/pickcell")
         .current_dir(std::env::temp_dir())
-        .args(["dry-run", "--cycles", "1"])
+        // `pick` reads the calibration before it opens the port (in a
+        // build with or without the simulator)
+        .args(["pick", "--port", "/nonexistent/tty", "--home-confirmed"])
         .output()
         .unwrap();
     assert!(!out.status.success());

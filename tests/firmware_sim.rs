@@ -9,6 +9,8 @@
 //! These tests fail, and say why, when the AVR toolchain or simavr is
 //! missing: run `scripts/setup.sh` (they are part of `make test`).
 
+#![cfg(feature = "sim")]
+
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

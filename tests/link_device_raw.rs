@@ -2,6 +2,8 @@
 //! (or the firmware's tests) would see it: exact lines for the handshake,
 //! refusals, events and their order.
 
+#![cfg(feature = "sim")]
+
 use pickcell::config::CellConfig;
 use pickcell::link::protocol::{self, Request};
 use pickcell::sim::device::{DeviceConfig, SimDevice, new_cell};

@@ -3,6 +3,8 @@
 //! (`serialport` on the pseudo-terminal, wall clock). Also the in-process
 //! variant, `sim::device::spawn_pty`, that the dry run uses.
 
+#![cfg(feature = "sim")]
+
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 

@@ -2,6 +2,8 @@
 //! virtual clock (no sleeping): delivery through a faulty link, watchdog,
 //! e-stop, BUSY, RANGE, STOP, reconnect, and a device reset mid-move.
 
+#![cfg(feature = "sim")]
+
 use std::sync::{Arc, Mutex};
 
 use pickcell::config::CellConfig;

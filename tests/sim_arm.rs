@@ -3,6 +3,8 @@
 //! with lag, backlash, sag and stalls, and it grasps, carries and releases
 //! objects only when the fingers really straddle them.
 
+#![cfg(feature = "sim")]
+
 use nalgebra::Point3;
 use pickcell::arm::{ArmModel, Joints};
 use pickcell::config::CellConfig;

@@ -3,6 +3,8 @@
 //! same true pose whether the device thread integrates it in 2 ms wall
 //! steps at speed 1 or in one wake-up at speed 200.
 
+#![cfg(feature = "sim")]
+
 use pickcell::config::CellConfig;
 use pickcell::link::protocol::{Request, encode_request};
 use pickcell::sim::device::{DeviceConfig, SimDevice, new_cell};

@@ -2,6 +2,8 @@
 //! --camera-stream`): a snapshot over HTTP shows the twin as it is at the
 //! request, and the twin's operator works between the cell's pictures.
 
+#![cfg(feature = "sim")]
+
 use pickcell::config::CellConfig;
 use pickcell::sim::camera::SimCamera;
 use pickcell::sim::device::new_cell;

@@ -3,6 +3,8 @@
 //! labelme points become a dataset with targets) and `dataset generate
 //! --backgrounds DIR` (simulated scenes on the user's table pictures).
 
+#![cfg(feature = "sim")]
+
 use std::path::Path;
 use std::process::Command;
 

@@ -4,6 +4,8 @@
 //! right angle), for both cases. This pins the geometry shared by the
 //! generator, the target renderer, the locator and the evaluation.
 
+#![cfg(feature = "sim")]
+
 use std::process::Command;
 
 use pickcell::config::CellConfig;

@@ -4,6 +4,8 @@
 //! fresh simulated frames, both on stored 288x288 dataset images and on full
 //! camera frames through the `Localizer` trait (resize there and back).
 
+#![cfg(feature = "sim")]
+
 use std::path::PathBuf;
 use std::process::Command;
 

@@ -8,6 +8,8 @@
 //! calibration (made from board pictures, not the simulator's true camera)
 //! and the shipped snapshots.
 
+#![cfg(feature = "sim")]
+
 use std::path::Path;
 
 use opencv::core::{Mat, MatTraitConst, Scalar};

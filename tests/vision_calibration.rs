@@ -2,6 +2,8 @@
 //! result OpenCV ships as `left_intrinsics.yml`) and on the simulated camera,
 //! whose true parameters are known.
 
+#![cfg(feature = "sim")]
+
 use std::path::{Path, PathBuf};
 
 use rand::{Rng, SeedableRng};

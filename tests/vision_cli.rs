@@ -1,6 +1,8 @@
 //! The vision commands through the real binary: JSON shapes, files written,
 //! and one clear error line with a non-zero exit.
 
+#![cfg(feature = "sim")]
+
 use std::process::Command;
 
 const DATA: &str = "/usr/share/doc/opencv-doc/examples/data";

@@ -1,6 +1,8 @@
 //! The SIFT localizer on real pictures nobody here made (OpenCV's sample data
 //! from Debian's `opencv-doc`) and on simulated scenes with known truth.
 
+#![cfg(feature = "sim")]
+
 use std::path::{Path, PathBuf};
 
 use opencv::core::{Mat, MatTraitConst, Scalar, Size};

@@ -1,6 +1,8 @@
 //! The simulated camera: deterministic, consistent with its own ground truth,
 //! the arm occludes what is under it; and the image-file frame source.
 
+#![cfg(feature = "sim")]
+
 use opencv::core::{MatTraitConst, MatTraitConstManual};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -1,15 +1,13 @@
-//! The cell's [`ArmDriver`] over the real link ([`ArmLink`]), and the
-//! simulator-only probes (over the same link) that read the twin's true pose with `SIM POSE`
-//! (used by the repeatability test and motor calibration in simulation;
-//! never on a real-hardware path).
+//! The cell's [`ArmDriver`] over the real link ([`ArmLink`]): the one
+//! adapter from the link to the cell. The simulator's probe that reads the
+//! twin's true pose over the same link (`SIM POSE`) is in `sim::probe`, so
+//! a build without the simulator has none.
 
 use std::cell::RefCell;
 use std::io::{Read, Write};
 use std::rc::Rc;
 
 use super::cycle::{ArmDriver, DriveError};
-use super::measure::{JointProbe, ProbeError, TipProbe};
-use crate::arm::Joints;
 use crate::arm::motion::MotorCommand;
 use crate::link::client::{ArmLink, LinkError};
 use crate::link::clock::Clock;
@@ -48,13 +46,6 @@ impl<T: Read + Write, C: Clock> LinkDriver<T, C> {
             link: Rc::new(RefCell::new(link)),
         }
     }
-
-    /// SIMULATOR ONLY: a probe reading the twin's true pose over the same link.
-    pub fn sim_probe(&self) -> SimPoseProbe<T, C> {
-        SimPoseProbe {
-            link: self.link.clone(),
-        }
-    }
 }
 
 impl<T: Read + Write, C: Clock> ArmDriver for LinkDriver<T, C> {
@@ -81,36 +72,7 @@ impl<T: Read + Write, C: Clock> ArmDriver for LinkDriver<T, C> {
     }
 }
 
-fn probe_err(e: LinkError) -> ProbeError {
-    ProbeError(format!("SIM POSE: {e}"))
-}
-
-/// SIMULATOR ONLY: the twin's true pose through `SIM POSE`. A real device
-/// answers `ERR 3 UNKNOWN`; no real-hardware path constructs this.
-pub struct SimPoseProbe<T: Read + Write, C: Clock> {
-    link: SharedLink<T, C>,
-}
-
-impl<T: Read + Write, C: Clock> TipProbe for SimPoseProbe<T, C> {
-    fn tip_cm(&mut self, _planned: &Joints) -> Result<[f64; 3], ProbeError> {
-        let p = self.link.borrow_mut().sim_pose().map_err(probe_err)?;
-        Ok(p.tip_um.map(|v| v as f64 / 10_000.0))
-    }
-}
-
-impl<T: Read + Write, C: Clock> JointProbe for SimPoseProbe<T, C> {
-    fn joint(&mut self, i: usize, _guess: &Joints) -> Result<f64, ProbeError> {
-        let p = self.link.borrow_mut().sim_pose().map_err(probe_err)?;
-        let d = p.joints_mdeg.map(|v| v as f64 / 1000.0);
-        let j = Joints::from_deg(d[0], d[1], d[2], d[3], p.gripper_um as f64 / 10_000.0);
-        j.to_array()
-            .get(i)
-            .copied()
-            .ok_or_else(|| ProbeError(format!("there is no motor {i}")))
-    }
-}
-
-#[cfg(test)]
+#[cfg(all(test, feature = "sim"))]
 mod tests {
     use super::*;
     use crate::config::CellConfig;

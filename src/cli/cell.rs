@@ -27,7 +27,12 @@ use pickcell::cell::measure::{
 };
 use pickcell::config::{CellConfig, MOTOR_NAMES, MotorModelConfig};
 use pickcell::link::clock::SystemClock;
-use pickcell::sim::device::{SimHandle, spawn_pty};
+#[cfg(feature = "sim")]
+use pickcell::sim::device::SimHandle;
+
+/// A build without the simulator has no twin: `Arm::sim` is always `None`.
+#[cfg(not(feature = "sim"))]
+pub enum SimHandle {}
 
 use super::load_config;
 use super::operator::{self, HomeConfirm};
@@ -37,18 +42,25 @@ pub type SerialDriver = LinkDriver<serialport::TTYPort, SystemClock>;
 /// Where the arm is: a real port, or a simulated device started here.
 #[derive(Args, Debug, Clone)]
 pub struct ArmTarget {
-    /// Serial port of a real (or separately started simulated) device
-    #[arg(long, value_name = "PATH", conflicts_with = "sim")]
+    /// Serial port of the device
+    #[cfg_attr(
+        feature = "sim",
+        arg(long, value_name = "PATH", conflicts_with = "sim")
+    )]
+    #[cfg_attr(not(feature = "sim"), arg(long, value_name = "PATH"))]
     pub port: Option<String>,
     /// Start the simulated device on a pty in this process
-    #[arg(long)]
+    #[cfg_attr(feature = "sim", arg(long))]
+    #[cfg_attr(not(feature = "sim"), arg(skip))]
     pub sim: bool,
     /// Seed of the simulated twin (with --sim)
-    #[arg(long, default_value_t = 1)]
+    #[cfg_attr(feature = "sim", arg(long, default_value_t = 1))]
+    #[cfg_attr(not(feature = "sim"), arg(skip = 1u64))]
     pub seed: u64,
     /// Simulated motion runs this many times faster than real time (with
     /// --sim; at most 100)
-    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true, value_parser = super::num::sim_speed)]
+    #[cfg_attr(feature = "sim", arg(long, default_value_t = 20.0, allow_hyphen_values = true, value_parser = super::num::sim_speed))]
+    #[cfg_attr(not(feature = "sim"), arg(skip = 20.0), allow(dead_code))]
     pub speed: f64,
     /// Motor model from `calibrate motors` (default: the config's nominal model)
     #[arg(long, value_name = "FILE")]
@@ -89,9 +101,8 @@ pub fn open_arm(cfg: &CellConfig, t: &ArmTarget, later_homes: bool) -> Result<Ar
         HomeConfirm::check(t.home_confirmed, later_homes)?
     };
     let (port, sim) = if t.sim {
-        // the speed was checked by its parser (cli::num::sim_speed)
-        let h = spawn_pty(cfg, t.seed, t.speed).context("starting the simulated device")?;
-        (h.path.display().to_string(), Some(h))
+        let h = start_twin(cfg, t)?;
+        (twin_port(&h), Some(h))
     } else {
         (
             t.port.clone().unwrap_or_else(|| cfg.serial.port.clone()),
@@ -108,14 +119,70 @@ pub fn open_arm(cfg: &CellConfig, t: &ArmTarget, later_homes: bool) -> Result<Ar
     })
 }
 
+/// Start the simulated device of `--sim` on a pty in this process.
+#[cfg(feature = "sim")]
+fn start_twin(cfg: &CellConfig, t: &ArmTarget) -> Result<SimHandle> {
+    // the speed was checked by its parser (cli::num::sim_speed)
+    pickcell::sim::device::spawn_pty(cfg, t.seed, t.speed).context("starting the simulated device")
+}
+
+#[cfg(not(feature = "sim"))]
+fn start_twin(_cfg: &CellConfig, _t: &ArmTarget) -> Result<SimHandle> {
+    bail!("--sim: this build has no simulator (built without the `sim` feature)")
+}
+
+#[cfg(feature = "sim")]
+fn twin_port(h: &SimHandle) -> String {
+    h.path.display().to_string()
+}
+
+#[cfg(not(feature = "sim"))]
+fn twin_port(h: &SimHandle) -> String {
+    match *h {}
+}
+
+/// The twin's operator puts the simulated arm at home by hand.
+#[cfg(feature = "sim")]
+fn twin_homes(h: &SimHandle, cfg: &CellConfig) {
+    let mut cell = h.cell.lock().unwrap_or_else(|p| p.into_inner());
+    cell.arm.set_joints(cfg.home);
+}
+
+#[cfg(not(feature = "sim"))]
+fn twin_homes(h: &SimHandle, _cfg: &CellConfig) {
+    match *h {}
+}
+
+/// The simulated camera looking at the twin.
+#[cfg(feature = "sim")]
+fn twin_camera(
+    cfg: &CellConfig,
+    h: &SimHandle,
+    seed: u64,
+) -> Result<Box<dyn pickcell::vision::FrameSource>> {
+    Ok(Box::new(pickcell::sim::live::LiveSimCamera::new(
+        pickcell::sim::camera::SimCamera::for_cell(cfg, 1)?,
+        h.cell.clone(),
+        seed,
+    )))
+}
+
+#[cfg(not(feature = "sim"))]
+fn twin_camera(
+    _cfg: &CellConfig,
+    h: &SimHandle,
+    _seed: u64,
+) -> Result<Box<dyn pickcell::vision::FrameSource>> {
+    match *h {}
+}
+
 /// The operator puts the arm at its home pose and confirms. In simulation
 /// the twin is put there by hand, as the real command asks a person to; on
 /// a real arm the operator is asked at the terminal (the first time not,
 /// with `--home-confirmed`).
 pub fn operator_homes(arm: &mut Arm, cfg: &CellConfig) -> Result<()> {
     if let Some(h) = &arm.sim {
-        let mut cell = h.cell.lock().unwrap_or_else(|p| p.into_inner());
-        cell.arm.set_joints(cfg.home);
+        twin_homes(h, cfg);
         return Ok(());
     }
     let first = std::mem::replace(&mut arm.confirm, HomeConfirm::Ask);
@@ -138,7 +205,7 @@ fn finish_driving(arm: &Arm, r: Result<ExitCode>) -> Result<ExitCode> {
 }
 
 /// `--localizer`, else the config's `localizer.kind`.
-fn localizer_kind(
+pub(crate) fn localizer_kind(
     cfg: &CellConfig,
     arg: Option<pickcell::config::LocalizerKind>,
 ) -> pickcell::config::LocalizerKind {
@@ -200,6 +267,7 @@ fn round3(v: f64) -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ProbeKind {
     /// SIMULATOR ONLY: the twin's true pose (`SIM POSE`)
+    #[cfg(feature = "sim")]
     Pose,
     /// the gripper marker seen by the calibrated camera (docs/marker.md)
     Marker,
@@ -207,22 +275,14 @@ pub enum ProbeKind {
     Operator,
 }
 
-/// How the dry run's motor calibration measures.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum DryRunProbe {
-    /// the gripper marker through the simulated camera, as on a real arm
-    Marker,
-    /// SIMULATOR ONLY: the twin's true pose
-    Pose,
-}
-
 /// `--probe`, else SIM POSE with `--sim` and the marker on a real port.
 fn probe_kind(t: &ArmTarget, arg: Option<ProbeKind>) -> ProbeKind {
-    arg.unwrap_or(if t.sim {
-        ProbeKind::Pose
-    } else {
-        ProbeKind::Marker
-    })
+    #[cfg(feature = "sim")]
+    if t.sim {
+        return arg.unwrap_or(ProbeKind::Pose);
+    }
+    let _ = t;
+    arg.unwrap_or(ProbeKind::Marker)
 }
 
 /// A probe of either kind.
@@ -277,11 +337,7 @@ fn setup_frames(
         Some(f) => f,
         None => {
             let h = arm.sim.as_ref().context("no camera for the marker")?;
-            Box::new(pickcell::sim::live::LiveSimCamera::new(
-                pickcell::sim::camera::SimCamera::for_cell(cfg, 1)?,
-                h.cell.clone(),
-                seed,
-            ))
+            twin_camera(cfg, h, seed)?
         }
     })
 }
@@ -345,6 +401,7 @@ fn make_probe(
     seed: u64,
 ) -> Result<Box<dyn ArmProbe>> {
     Ok(match (kind, marker) {
+        #[cfg(feature = "sim")]
         (ProbeKind::Pose, _) => {
             operator::refuse_sim_probe_on_real(&arm.driver.link.borrow(), "--probe pose")?;
             Box::new(arm.driver.sim_probe())
@@ -408,12 +465,23 @@ pub struct RepeatabilityArgs {
     pub iterations: usize,
     #[command(flatten)]
     pub arm: ArmTarget,
-    /// How the tip is measured (default: pose with --sim, marker on a port)
+    #[cfg_attr(
+        feature = "sim",
+        doc = "How the tip is measured (default: pose with --sim, marker on a port)"
+    )]
+    #[cfg_attr(
+        not(feature = "sim"),
+        doc = "How the tip is measured (default: marker)"
+    )]
     #[arg(long, value_enum)]
     pub probe: Option<ProbeKind>,
     /// Camera for the marker: an index, a /dev/video* path, a network
     /// camera's snapshot URL (http://HOST:PORT/frame.jpg) or pictures
-    /// (default: camera.source of the config; with --sim the simulated camera)
+    #[cfg_attr(
+        feature = "sim",
+        doc = "(default: camera.source of the config; with --sim the simulated camera)"
+    )]
+    #[cfg_attr(not(feature = "sim"), doc = "(default: camera.source of the config)")]
     #[arg(long, value_name = "N|PATH|URL")]
     pub camera: Option<String>,
     /// Write report.json and repeatability.png here
@@ -590,15 +658,23 @@ fn run_repeatability(
 pub struct CalibrateMotorsArgs {
     #[command(flatten)]
     pub arm: ArmTarget,
-    /// How the joints are measured (default: pose with --sim, marker on a
-    /// port). With the marker the gripper is measured by the finger ball
+    #[cfg_attr(
+        feature = "sim",
+        doc = "How the joints are measured (default: pose with --sim, marker on a port)."
+    )]
+    #[cfg_attr(not(feature = "sim"), doc = "How the joints are measured.")]
+    /// With the marker the gripper is measured by the finger ball
     /// ([marker] finger_colour); without one it keeps its timing from the
     /// config
     #[arg(long, value_enum)]
     pub probe: Option<ProbeKind>,
     /// Camera for the marker: an index, a /dev/video* path, a network
     /// camera's snapshot URL (http://HOST:PORT/frame.jpg) or pictures
-    /// (default: camera.source of the config; with --sim the simulated camera)
+    #[cfg_attr(
+        feature = "sim",
+        doc = "(default: camera.source of the config; with --sim the simulated camera)"
+    )]
+    #[cfg_attr(not(feature = "sim"), doc = "(default: camera.source of the config)")]
     #[arg(long, value_name = "N|PATH|URL")]
     pub camera: Option<String>,
     /// Where to write the measured motor model
@@ -805,329 +881,6 @@ fn run_calibrate_motors(
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-#[derive(Args, Debug)]
-pub struct DryRunArgs {
-    /// Pick cycles to run
-    #[arg(long, default_value_t = 3, allow_hyphen_values = true, value_parser = super::num::positive_count)]
-    pub cycles: usize,
-    /// Seed of the twin (true arm parameters) and of the scattered objects
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Localizer (default: localizer.kind of the config)
-    #[arg(long, value_enum)]
-    pub localizer: Option<pickcell::config::LocalizerKind>,
-    /// Simulated motion runs this many times faster than real time (the
-    /// watchdog and protocol timeouts stay in wall time); reported times are
-    /// arm time. At most 100 (docs/faults.md, "Simulation speed")
-    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true, value_parser = super::num::sim_speed)]
-    pub speed: f64,
-    /// Move one motor at a time (the baseline for cycle times)
-    #[arg(long)]
-    pub sequential: bool,
-    /// Re-run the camera and table calibration against the simulated camera
-    /// instead of using the shipped calibration files
-    #[arg(long)]
-    pub recalibrate: bool,
-    /// Objects scattered on the table at a time
-    #[arg(long, default_value_t = 4, allow_hyphen_values = true, value_parser = super::num::positive_count)]
-    pub objects: usize,
-    /// Classes to scatter, comma-separated, or `all` (default: the objects of
-    /// the localizer's paper: SIFT's textured boxes, the U-Net's four parts)
-    #[arg(long, value_name = "A,B,..")]
-    pub classes: Option<String>,
-    /// Motor model from `calibrate motors` (default: the config's nominal one)
-    #[arg(long, value_name = "FILE")]
-    pub motors: Option<PathBuf>,
-    /// Calibrate the twin's motors first (as `calibrate motors --sim --probe
-    /// marker` would: through the simulated camera) and use that model
-    #[arg(long)]
-    pub calibrate_motors: bool,
-    /// How --calibrate-motors measures the joints
-    #[arg(
-        long,
-        value_enum,
-        default_value = "marker",
-        value_name = "PROBE",
-        requires = "calibrate_motors"
-    )]
-    pub motor_probe: DryRunProbe,
-    /// Have the operator put the arm back at home by hand before every cycle,
-    /// for comparison: each time is counted as an intervention (by default,
-    /// as `pick` runs, the arm is put at home once, at the start)
-    #[arg(long)]
-    pub operator_rehome: bool,
-    /// Have the operator lay parts at any angle within 15 deg of radial, not
-    /// only at angles the gripper can take (wide boxes are then often left alone)
-    #[arg(long)]
-    pub any_layout: bool,
-    /// Write report.json, cycles.csv, timings.png and table.png here
-    #[arg(long, value_name = "DIR", default_value = "report")]
-    pub report: PathBuf,
-    /// Print the summary as JSON on stdout
-    #[arg(long)]
-    pub json: bool,
-}
-
-/// The whole cell against its digital twin.
-pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
-    use pickcell::arm::motion::PlanMode;
-    use pickcell::sim::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
-    let cfg = load_config(config)?;
-    // the report folder before the run, so that no run's results are lost
-    super::check_writable_dir(&a.report, "--report")?;
-    let localizer = localizer_kind(&cfg, a.localizer);
-    let motors = match &a.motors {
-        Some(p) => Some(motor_model(&cfg, Some(p))?),
-        None => None,
-    };
-    let map = if a.recalibrate {
-        if !a.json {
-            eprintln!("calibrating the simulated camera and table ...");
-        }
-        Some(pickcell::sim::dryrun::recalibrate(&cfg, 1)?)
-    } else {
-        None
-    };
-    let classes = match a.classes.as_deref() {
-        None => pickcell::sim::dryrun::paper_classes(&cfg, localizer),
-        Some("all") => Vec::new(),
-        Some(list) => list
-            .split(',')
-            .map(|n| {
-                cfg.classes
-                    .iter()
-                    .position(|c| c.name == n.trim())
-                    .with_context(|| {
-                        format!(
-                            "--classes: no class `{}` in {}",
-                            n.trim(),
-                            cfg.source.display()
-                        )
-                    })
-            })
-            .collect::<Result<Vec<_>>>()?,
-    };
-    let opts = DryRunOptions {
-        classes,
-        cycles: a.cycles,
-        seed: a.seed,
-        camera_seed: 1,
-        localizer,
-        speed: a.speed,
-        mode: if a.sequential {
-            PlanMode::Sequential
-        } else {
-            PlanMode::Concurrent
-        },
-        objects: a.objects,
-        motors,
-        map,
-        operator_rehome: a.operator_rehome,
-        fit_layout: !a.any_layout,
-        calibrate_motors: a.calibrate_motors,
-        calibrate_by_marker: a.motor_probe == DryRunProbe::Marker,
-    };
-    let quiet = a.json;
-    let bars = DryRunBars::new(quiet, a.calibrate_motors, a.cycles);
-    let mut ok = 0;
-    let rep = dry_run(&cfg, &opts, |p| match p {
-        DryRunProgress::Calibrating { index, what } => bars.calibrating(index, what),
-        DryRunProgress::Cycle { cycle, row } => {
-            if row.outcome == pickcell::cell::state::Outcome::Success {
-                ok += 1;
-            }
-            bars.cycle(cycle, row.outcome.as_str(), ok);
-        }
-    });
-    bars.finish();
-    let rep = rep?;
-    let files = write_report(&cfg, &rep, &a.report)?;
-    if a.json {
-        println!(
-            "{}",
-            json!({
-                "cycles": rep.cycles,
-                "successes": rep.successes,
-                "success_rate": rep.success_rate,
-                "interventions": rep.interventions,
-                "operator_rehome": rep.operator_rehome,
-                "grasp_error": rep.grasp_error,
-                "marker_nis_per_dof": rep.marker_nis_per_dof,
-                "median_cycle_s": rep.median_cycle_s,
-                "median_locate_ms": rep.median_locate_ms,
-                "failures": rep.failures,
-                "motor_calibration": rep.motor_calibration,
-            })
-        );
-        return Ok(ExitCode::SUCCESS);
-    }
-    if let Some(m) = &rep.motor_calibration {
-        let errs: Vec<String> = (0..MOTOR_NAMES.len())
-            .filter_map(|i| {
-                let e = m.rate_error_pct.get(i)?;
-                let kept = !m.calibration.fits.get(i)?.measured;
-                Some(format!(
-                    "{} {:+.1}/{:+.1}{}",
-                    MOTOR_NAMES[i],
-                    e[0],
-                    e[1],
-                    if kept { " (nominal kept)" } else { "" }
-                ))
-            })
-            .collect();
-        println!(
-            "motors calibrated by {}{}; rates against the twin's truth (up/down %): {}",
-            m.probe,
-            m.calibration
-                .refinement
-                .map(|r| format!(" (RMS {:.2} px over {} sightings)", r.rms_px, r.sightings))
-                .unwrap_or_default(),
-            errs.join(", ")
-        );
-    }
-    println!(
-        "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8} {:>8} {:>8} {:>8}",
-        "cycle",
-        "outcome",
-        "object",
-        "target cm",
-        "locate err",
-        "recog ms",
-        "pick s",
-        "place s",
-        "cycle s"
-    );
-    for r in &rep.rows {
-        let t = &r.timings;
-        println!(
-            "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8.0} {:>8.1} {:>8.1} {:>8.1}",
-            r.cycle,
-            r.outcome.as_str(),
-            r.class.clone().unwrap_or_else(|| "-".into()),
-            r.target_cm
-                .map(|c| format!("({:.1}, {:.1})", c[0], c[1]))
-                .unwrap_or_else(|| "-".into()),
-            r.error_cm
-                .map(|e| format!("{e:.2} cm"))
-                .unwrap_or_else(|| "-".into()),
-            t.recognition_ms,
-            t.picking_ms / 1000.0,
-            t.placing_ms / 1000.0,
-            t.complete_ms / 1000.0
-        );
-        if r.outcome != pickcell::cell::state::Outcome::Success
-            && let Some(m) = &r.message
-        {
-            println!("{:>5} why: {m}", "");
-        }
-        if let Some(i) = &r.intervention {
-            println!("{:>5} before it the operator {i}", "");
-        }
-    }
-    println!(
-        "locate err: how far the aim was from where the part truly lay, in the table plane (the localization and calibration error, not the placement's)"
-    );
-    println!(
-        "{} of {} cycles succeeded ({:.0} %), {} intervention{} ({}); median cycle {:.1} s (arm time, {} moves), median recognition {:.0} ms ({})",
-        rep.successes,
-        rep.cycles,
-        rep.success_rate * 100.0,
-        rep.interventions,
-        if rep.interventions == 1 { "" } else { "s" },
-        if rep.operator_rehome {
-            "the operator re-homed the arm before every cycle"
-        } else {
-            "unattended: the arm was put at home once"
-        },
-        rep.median_cycle_s,
-        rep.mode,
-        rep.median_locate_ms,
-        rep.localizer
-    );
-    for (why, n) in &rep.failures {
-        println!("  {why}: {n}");
-    }
-    if let Some(g) = &rep.grasp_error {
-        println!(
-            "grasp error as the fingers closed (the twin's truth against the planned point, {} closes): mean |across| {:.2} cm, |along| {:.2} cm, |height| {:.2} cm",
-            g.cycles, g.mean_abs_across_cm, g.mean_abs_along_cm, g.mean_abs_height_cm
-        );
-        if let Some([a, l, h]) = g.within_2sd {
-            println!(
-                "  the true tip within twice the estimator's sd of its estimate: across {:.0} %, along {:.0} %, height {:.0} % (honest: about 95 %)",
-                a * 100.0,
-                l * 100.0,
-                h * 100.0
-            );
-        }
-    }
-    if let Some(n) = rep.marker_nis_per_dof {
-        println!("  marker looks: mean NIS per degree of freedom {n:.2} (honest: about 1)");
-    }
-    let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
-    println!("wrote {}", names.join(", "));
-    Ok(ExitCode::SUCCESS)
-}
-
-/// The dry run's progress on the terminal: the motor calibration (when
-/// asked for), then the cycles. Hidden with --json and when stderr is not
-/// a terminal.
-struct DryRunBars {
-    calibration: indicatif::ProgressBar,
-    cycles: indicatif::ProgressBar,
-}
-
-impl DryRunBars {
-    fn new(quiet: bool, calibrate: bool, cycles: usize) -> DryRunBars {
-        use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-        let bar = |len: usize, template: &str| {
-            let b = ProgressBar::with_draw_target(Some(len as u64), ProgressDrawTarget::stderr());
-            if let Ok(style) = ProgressStyle::with_template(template) {
-                b.set_style(style.progress_chars("=> "));
-            }
-            if quiet {
-                b.set_draw_target(ProgressDrawTarget::hidden());
-            }
-            b
-        };
-        let calibration = bar(
-            pickcell::arm::MOTORS,
-            "calibrating motors [{bar:20}] {pos}/{len} {msg} ({elapsed})",
-        );
-        if calibrate {
-            calibration.set_message("starting the twin");
-            calibration.enable_steady_tick(std::time::Duration::from_millis(200));
-        } else {
-            calibration.finish_and_clear();
-        }
-        DryRunBars {
-            calibration,
-            cycles: bar(cycles, "cycle {pos}/{len} [{bar:30}] {msg} ({elapsed})"),
-        }
-    }
-
-    fn calibrating(&self, index: usize, what: &str) {
-        self.calibration.set_position(index as u64);
-        self.calibration.set_message(what.to_string());
-    }
-
-    fn cycle(&self, k: usize, outcome: &str, successes: usize) {
-        if !self.calibration.is_finished() {
-            self.calibration.finish();
-        }
-        self.cycles.set_position(k as u64);
-        self.cycles
-            .set_message(format!("{outcome}, successes {successes}/{k}"));
-    }
-
-    fn finish(&self) {
-        if !self.calibration.is_finished() {
-            self.calibration.finish();
-        }
-        self.cycles.finish();
-    }
 }
 
 #[derive(Args, Debug)]

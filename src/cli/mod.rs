@@ -3,16 +3,23 @@
 
 pub mod arm;
 pub mod cell;
+#[cfg(feature = "sim")]
+pub mod dryrun;
+#[cfg(feature = "sim")]
 pub mod firmware;
 pub mod link;
 pub mod num;
 pub mod operator;
+#[cfg(feature = "sim")]
+pub mod simcamera;
+#[cfg(feature = "sim")]
+pub mod simdevice;
 pub mod unet;
 pub mod vision;
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use pickcell::config::CellConfig;
 
 /// Load the cell config named by `--config`, or the embedded default.
@@ -23,6 +30,7 @@ pub fn load_config(path: Option<&Path>) -> Result<CellConfig> {
     })
 }
 
+#[cfg(feature = "sim")]
 /// The fastest the simulated device may run motion against wall time. The
 /// twin's physics and the cycle's arm time do not depend on the speed (equal
 /// results from 1 to 10^6, docs/faults.md "Simulation speed"), but no run is
@@ -31,13 +39,14 @@ pub fn load_config(path: Option<&Path>) -> Result<CellConfig> {
 /// 2 ms x speed later in motion time: 0.2 s at 100.
 pub const MAX_SIM_SPEED: f64 = 100.0;
 
+#[cfg(feature = "sim")]
 /// Refuse a simulation speed (`flag`) that is not a number in (0, MAX_SIM_SPEED].
 pub fn check_sim_speed(speed: f64, flag: &str) -> Result<()> {
     if !(speed.is_finite() && speed > 0.0) {
-        bail!("{flag} must be a positive number, got {speed}");
+        anyhow::bail!("{flag} must be a positive number, got {speed}");
     }
     if speed > MAX_SIM_SPEED {
-        bail!(
+        anyhow::bail!(
             "{flag} {speed} is more than the simulation allows (at most {MAX_SIM_SPEED}): above it a STOP lands too late in motion time, and no run is faster"
         );
     }

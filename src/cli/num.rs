@@ -34,6 +34,7 @@ pub fn positive(s: &str) -> Result<f64, String> {
     }
 }
 
+#[cfg(feature = "sim")]
 /// A finite number of 0 or more (a noise level, a blur).
 pub fn non_negative(s: &str) -> Result<f64, String> {
     let v = number(s)?;
@@ -81,6 +82,7 @@ pub fn side_px(s: &str) -> Result<u32, String> {
     Ok(v as u32)
 }
 
+#[cfg(feature = "sim")]
 /// A seed: a whole number of 0 or more.
 pub fn seed(s: &str) -> Result<u64, String> {
     let v = whole(s, "a seed")?;
@@ -106,6 +108,7 @@ pub fn min_inliers(s: &str) -> Result<usize, String> {
     Ok(v)
 }
 
+#[cfg(feature = "sim")]
 /// A simulation speed: a number in (0, [`super::MAX_SIM_SPEED`]].
 pub fn sim_speed(s: &str) -> Result<f64, String> {
     let v: f64 = s

@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result, bail};
 
 use pickcell::config::CellConfig;
-use pickcell::link::client::{ArmLink, DeviceInfo, LATCHED_FAULT, SerialLink, connect_tty};
+use pickcell::link::client::{ArmLink, LATCHED_FAULT, SerialLink, connect_tty};
 use pickcell::link::clock::Clock;
 use pickcell::link::transport::open_serial;
 
@@ -140,12 +140,14 @@ pub fn open_guarded(cfg: &CellConfig, port: &str) -> Result<Guarded> {
 
 /// Whether HELLO came from pickcell's simulated device, the only one that
 /// answers the `SIM` verbs.
-pub fn is_simulator(info: &DeviceInfo) -> bool {
+#[cfg(feature = "sim")]
+pub fn is_simulator(info: &pickcell::link::client::DeviceInfo) -> bool {
     info.fw_version == pickcell::sim::device::SIM_FW_VERSION
 }
 
 /// Refuse a simulator-only probe (`SIM POSE`) on a real device, before the
 /// first MOVE.
+#[cfg(feature = "sim")]
 pub fn refuse_sim_probe_on_real<T: std::io::Read + Write, C: Clock>(
     link: &ArmLink<T, C>,
     what: &str,

@@ -11,7 +11,9 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use pickcell::config::{CellConfig, LocalizerKind};
+#[cfg(feature = "sim")]
 use pickcell::sim::camera::Surface;
+#[cfg(feature = "sim")]
 use pickcell::sim::scenes::{GenerateOptions, generate_sim};
 use pickcell::vision::dataset::{
     DATASET_FORMAT, Dataset, DatasetIndex, FrameEntry, FrameLabel, dataset_classes,
@@ -30,11 +32,13 @@ use super::num;
 #[derive(Subcommand, Debug)]
 pub enum DatasetCmd {
     /// Generate a U-Net dataset from the simulated camera (images, labels, targets)
+    #[cfg(feature = "sim")]
     Generate(GenerateArgs),
     /// Render target images from labels; optionally import labelme point annotations first
     Targets(TargetsArgs),
 }
 
+#[cfg(feature = "sim")]
 #[derive(Args, Debug)]
 pub struct GenerateArgs {
     /// output folder
@@ -157,6 +161,7 @@ fn parse_case(n: u32) -> Result<TargetCase> {
     TargetCase::from_number(n).with_context(|| format!("--case {n}: must be 1 or 2"))
 }
 
+#[cfg(feature = "sim")]
 fn class_indices(cfg: &CellConfig, names: &[String]) -> Result<Vec<usize>> {
     if names.is_empty() {
         return Ok((0..cfg.classes.len().min(4)).collect());
@@ -182,6 +187,7 @@ fn class_indices(cfg: &CellConfig, names: &[String]) -> Result<Vec<usize>> {
         .collect()
 }
 
+#[cfg(feature = "sim")]
 fn pictures_in(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir).with_context(|| format!("--backgrounds {}", dir.display()))? {
@@ -217,11 +223,13 @@ fn progress(n: usize, what: &str) -> ProgressBar {
 pub fn dataset_cmd(cmd: DatasetCmd, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = super::load_config(config)?;
     match cmd {
+        #[cfg(feature = "sim")]
         DatasetCmd::Generate(a) => generate(a, &cfg),
         DatasetCmd::Targets(a) => targets(a, &cfg),
     }
 }
 
+#[cfg(feature = "sim")]
 fn generate(a: GenerateArgs, cfg: &CellConfig) -> Result<ExitCode> {
     let surfaces = if let Some(dir) = &a.backgrounds {
         pictures_in(dir)?

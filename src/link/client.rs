@@ -16,8 +16,10 @@ use tracing::{debug, warn};
 use super::clock::Clock;
 use super::protocol::{
     self, DeviceLine, DoneReason, ErrorCode, Event, HelloInfo, LineReader, MOTORS, OkBody,
-    PROTOCOL_VERSION, Reply, Request, RxItem, SimCountInfo, SimPoseInfo, SimVerb, StatusInfo, Verb,
+    PROTOCOL_VERSION, Reply, Request, RxItem, StatusInfo, Verb,
 };
+#[cfg(feature = "sim")]
+use super::protocol::{SimCountInfo, SimPoseInfo, SimVerb};
 use crate::config::SerialConfig;
 
 /// Link timing and retry settings.
@@ -792,7 +794,9 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
     }
 
     /// SIMULATOR ONLY (`SIM POSE`): the twin's true pose. A real device
-    /// answers `ERR 3 UNKNOWN`; no real-hardware code path calls this.
+    /// answers `ERR 3 UNKNOWN`; no real-hardware code path calls this, and a
+    /// build without the `sim` feature has no such method.
+    #[cfg(feature = "sim")]
     pub fn sim_pose(&mut self) -> Result<SimPoseInfo, LinkError> {
         match self.request(&Request::Sim(SimVerb::Pose))? {
             OkBody::SimPose(p) => Ok(p),
@@ -801,6 +805,7 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
     }
 
     /// SIMULATOR ONLY (`SIM COUNT`): moves executed, retransmissions, NAKs.
+    #[cfg(feature = "sim")]
     pub fn sim_count(&mut self) -> Result<SimCountInfo, LinkError> {
         match self.request(&Request::Sim(SimVerb::Count))? {
             OkBody::SimCount(c) => Ok(c),

@@ -9,6 +9,7 @@ pub mod device;
 pub mod dryrun;
 pub mod firmware;
 pub mod live;
+pub mod probe;
 pub mod scenes;
 pub mod stream;
 pub mod world;

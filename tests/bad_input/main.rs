@@ -12,6 +12,8 @@
 //! The cases live in one file per area (`cell.rs`, `vision.rs`, `arm.rs`,
 //! `link.rs`); this file holds the runner.
 
+#![cfg(feature = "sim")]
+
 mod arm;
 mod cell;
 mod link;

@@ -1,0 +1,346 @@
+//! `dry-run`: the main job on the embedded default, the whole cell against
+//! its digital twin (with the `sim` feature only).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use serde_json::json;
+
+use pickcell::config::MOTOR_NAMES;
+
+use super::cell::*;
+use super::load_config;
+
+/// How the dry run's motor calibration measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DryRunProbe {
+    /// the gripper marker through the simulated camera, as on a real arm
+    Marker,
+    /// SIMULATOR ONLY: the twin's true pose
+    Pose,
+}
+
+#[derive(Args, Debug)]
+pub struct DryRunArgs {
+    /// Pick cycles to run
+    #[arg(long, default_value_t = 3, allow_hyphen_values = true, value_parser = super::num::positive_count)]
+    pub cycles: usize,
+    /// Seed of the twin (true arm parameters) and of the scattered objects
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Localizer (default: localizer.kind of the config)
+    #[arg(long, value_enum)]
+    pub localizer: Option<pickcell::config::LocalizerKind>,
+    /// Simulated motion runs this many times faster than real time (the
+    /// watchdog and protocol timeouts stay in wall time); reported times are
+    /// arm time. At most 100 (docs/faults.md, "Simulation speed")
+    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true, value_parser = super::num::sim_speed)]
+    pub speed: f64,
+    /// Move one motor at a time (the baseline for cycle times)
+    #[arg(long)]
+    pub sequential: bool,
+    /// Re-run the camera and table calibration against the simulated camera
+    /// instead of using the shipped calibration files
+    #[arg(long)]
+    pub recalibrate: bool,
+    /// Objects scattered on the table at a time
+    #[arg(long, default_value_t = 4, allow_hyphen_values = true, value_parser = super::num::positive_count)]
+    pub objects: usize,
+    /// Classes to scatter, comma-separated, or `all` (default: the objects of
+    /// the localizer's paper: SIFT's textured boxes, the U-Net's four parts)
+    #[arg(long, value_name = "A,B,..")]
+    pub classes: Option<String>,
+    /// Motor model from `calibrate motors` (default: the config's nominal one)
+    #[arg(long, value_name = "FILE")]
+    pub motors: Option<PathBuf>,
+    /// Calibrate the twin's motors first (as `calibrate motors --sim --probe
+    /// marker` would: through the simulated camera) and use that model
+    #[arg(long)]
+    pub calibrate_motors: bool,
+    /// How --calibrate-motors measures the joints
+    #[arg(
+        long,
+        value_enum,
+        default_value = "marker",
+        value_name = "PROBE",
+        requires = "calibrate_motors"
+    )]
+    pub motor_probe: DryRunProbe,
+    /// Have the operator put the arm back at home by hand before every cycle,
+    /// for comparison: each time is counted as an intervention (by default,
+    /// as `pick` runs, the arm is put at home once, at the start)
+    #[arg(long)]
+    pub operator_rehome: bool,
+    /// Have the operator lay parts at any angle within 15 deg of radial, not
+    /// only at angles the gripper can take (wide boxes are then often left alone)
+    #[arg(long)]
+    pub any_layout: bool,
+    /// Write report.json, cycles.csv, timings.png and table.png here
+    #[arg(long, value_name = "DIR", default_value = "report")]
+    pub report: PathBuf,
+    /// Print the summary as JSON on stdout
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The whole cell against its digital twin.
+pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
+    use pickcell::arm::motion::PlanMode;
+    use pickcell::sim::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
+    let cfg = load_config(config)?;
+    // the report folder before the run, so that no run's results are lost
+    super::check_writable_dir(&a.report, "--report")?;
+    let localizer = localizer_kind(&cfg, a.localizer);
+    let motors = match &a.motors {
+        Some(p) => Some(motor_model(&cfg, Some(p))?),
+        None => None,
+    };
+    let map = if a.recalibrate {
+        if !a.json {
+            eprintln!("calibrating the simulated camera and table ...");
+        }
+        Some(pickcell::sim::dryrun::recalibrate(&cfg, 1)?)
+    } else {
+        None
+    };
+    let classes = match a.classes.as_deref() {
+        None => pickcell::sim::dryrun::paper_classes(&cfg, localizer),
+        Some("all") => Vec::new(),
+        Some(list) => list
+            .split(',')
+            .map(|n| {
+                cfg.classes
+                    .iter()
+                    .position(|c| c.name == n.trim())
+                    .with_context(|| {
+                        format!(
+                            "--classes: no class `{}` in {}",
+                            n.trim(),
+                            cfg.source.display()
+                        )
+                    })
+            })
+            .collect::<Result<Vec<_>>>()?,
+    };
+    let opts = DryRunOptions {
+        classes,
+        cycles: a.cycles,
+        seed: a.seed,
+        camera_seed: 1,
+        localizer,
+        speed: a.speed,
+        mode: if a.sequential {
+            PlanMode::Sequential
+        } else {
+            PlanMode::Concurrent
+        },
+        objects: a.objects,
+        motors,
+        map,
+        operator_rehome: a.operator_rehome,
+        fit_layout: !a.any_layout,
+        calibrate_motors: a.calibrate_motors,
+        calibrate_by_marker: a.motor_probe == DryRunProbe::Marker,
+    };
+    let quiet = a.json;
+    let bars = DryRunBars::new(quiet, a.calibrate_motors, a.cycles);
+    let mut ok = 0;
+    let rep = dry_run(&cfg, &opts, |p| match p {
+        DryRunProgress::Calibrating { index, what } => bars.calibrating(index, what),
+        DryRunProgress::Cycle { cycle, row } => {
+            if row.outcome == pickcell::cell::state::Outcome::Success {
+                ok += 1;
+            }
+            bars.cycle(cycle, row.outcome.as_str(), ok);
+        }
+    });
+    bars.finish();
+    let rep = rep?;
+    let files = write_report(&cfg, &rep, &a.report)?;
+    if a.json {
+        println!(
+            "{}",
+            json!({
+                "cycles": rep.cycles,
+                "successes": rep.successes,
+                "success_rate": rep.success_rate,
+                "interventions": rep.interventions,
+                "operator_rehome": rep.operator_rehome,
+                "grasp_error": rep.grasp_error,
+                "marker_nis_per_dof": rep.marker_nis_per_dof,
+                "median_cycle_s": rep.median_cycle_s,
+                "median_locate_ms": rep.median_locate_ms,
+                "failures": rep.failures,
+                "motor_calibration": rep.motor_calibration,
+            })
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    if let Some(m) = &rep.motor_calibration {
+        let errs: Vec<String> = (0..MOTOR_NAMES.len())
+            .filter_map(|i| {
+                let e = m.rate_error_pct.get(i)?;
+                let kept = !m.calibration.fits.get(i)?.measured;
+                Some(format!(
+                    "{} {:+.1}/{:+.1}{}",
+                    MOTOR_NAMES[i],
+                    e[0],
+                    e[1],
+                    if kept { " (nominal kept)" } else { "" }
+                ))
+            })
+            .collect();
+        println!(
+            "motors calibrated by {}{}; rates against the twin's truth (up/down %): {}",
+            m.probe,
+            m.calibration
+                .refinement
+                .map(|r| format!(" (RMS {:.2} px over {} sightings)", r.rms_px, r.sightings))
+                .unwrap_or_default(),
+            errs.join(", ")
+        );
+    }
+    println!(
+        "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8} {:>8} {:>8} {:>8}",
+        "cycle",
+        "outcome",
+        "object",
+        "target cm",
+        "locate err",
+        "recog ms",
+        "pick s",
+        "place s",
+        "cycle s"
+    );
+    for r in &rep.rows {
+        let t = &r.timings;
+        println!(
+            "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8.0} {:>8.1} {:>8.1} {:>8.1}",
+            r.cycle,
+            r.outcome.as_str(),
+            r.class.clone().unwrap_or_else(|| "-".into()),
+            r.target_cm
+                .map(|c| format!("({:.1}, {:.1})", c[0], c[1]))
+                .unwrap_or_else(|| "-".into()),
+            r.error_cm
+                .map(|e| format!("{e:.2} cm"))
+                .unwrap_or_else(|| "-".into()),
+            t.recognition_ms,
+            t.picking_ms / 1000.0,
+            t.placing_ms / 1000.0,
+            t.complete_ms / 1000.0
+        );
+        if r.outcome != pickcell::cell::state::Outcome::Success
+            && let Some(m) = &r.message
+        {
+            println!("{:>5} why: {m}", "");
+        }
+        if let Some(i) = &r.intervention {
+            println!("{:>5} before it the operator {i}", "");
+        }
+    }
+    println!(
+        "locate err: how far the aim was from where the part truly lay, in the table plane (the localization and calibration error, not the placement's)"
+    );
+    println!(
+        "{} of {} cycles succeeded ({:.0} %), {} intervention{} ({}); median cycle {:.1} s (arm time, {} moves), median recognition {:.0} ms ({})",
+        rep.successes,
+        rep.cycles,
+        rep.success_rate * 100.0,
+        rep.interventions,
+        if rep.interventions == 1 { "" } else { "s" },
+        if rep.operator_rehome {
+            "the operator re-homed the arm before every cycle"
+        } else {
+            "unattended: the arm was put at home once"
+        },
+        rep.median_cycle_s,
+        rep.mode,
+        rep.median_locate_ms,
+        rep.localizer
+    );
+    for (why, n) in &rep.failures {
+        println!("  {why}: {n}");
+    }
+    if let Some(g) = &rep.grasp_error {
+        println!(
+            "grasp error as the fingers closed (the twin's truth against the planned point, {} closes): mean |across| {:.2} cm, |along| {:.2} cm, |height| {:.2} cm",
+            g.cycles, g.mean_abs_across_cm, g.mean_abs_along_cm, g.mean_abs_height_cm
+        );
+        if let Some([a, l, h]) = g.within_2sd {
+            println!(
+                "  the true tip within twice the estimator's sd of its estimate: across {:.0} %, along {:.0} %, height {:.0} % (honest: about 95 %)",
+                a * 100.0,
+                l * 100.0,
+                h * 100.0
+            );
+        }
+    }
+    if let Some(n) = rep.marker_nis_per_dof {
+        println!("  marker looks: mean NIS per degree of freedom {n:.2} (honest: about 1)");
+    }
+    let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
+    println!("wrote {}", names.join(", "));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The dry run's progress on the terminal: the motor calibration (when
+/// asked for), then the cycles. Hidden with --json and when stderr is not
+/// a terminal.
+struct DryRunBars {
+    calibration: indicatif::ProgressBar,
+    cycles: indicatif::ProgressBar,
+}
+
+impl DryRunBars {
+    fn new(quiet: bool, calibrate: bool, cycles: usize) -> DryRunBars {
+        use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+        let bar = |len: usize, template: &str| {
+            let b = ProgressBar::with_draw_target(Some(len as u64), ProgressDrawTarget::stderr());
+            if let Ok(style) = ProgressStyle::with_template(template) {
+                b.set_style(style.progress_chars("=> "));
+            }
+            if quiet {
+                b.set_draw_target(ProgressDrawTarget::hidden());
+            }
+            b
+        };
+        let calibration = bar(
+            pickcell::arm::MOTORS,
+            "calibrating motors [{bar:20}] {pos}/{len} {msg} ({elapsed})",
+        );
+        if calibrate {
+            calibration.set_message("starting the twin");
+            calibration.enable_steady_tick(std::time::Duration::from_millis(200));
+        } else {
+            calibration.finish_and_clear();
+        }
+        DryRunBars {
+            calibration,
+            cycles: bar(cycles, "cycle {pos}/{len} [{bar:30}] {msg} ({elapsed})"),
+        }
+    }
+
+    fn calibrating(&self, index: usize, what: &str) {
+        self.calibration.set_position(index as u64);
+        self.calibration.set_message(what.to_string());
+    }
+
+    fn cycle(&self, k: usize, outcome: &str, successes: usize) {
+        if !self.calibration.is_finished() {
+            self.calibration.finish();
+        }
+        self.cycles.set_position(k as u64);
+        self.cycles
+            .set_message(format!("{outcome}, successes {successes}/{k}"));
+    }
+
+    fn finish(&self) {
+        if !self.calibration.is_finished() {
+            self.calibration.finish();
+        }
+        self.cycles.finish();
+    }
+}
