@@ -18,6 +18,8 @@
 
 #![cfg(feature = "sim")]
 
+mod common;
+
 use std::cell::RefCell;
 use std::rc::Rc;
 use std::sync::{Arc, Mutex};
@@ -36,7 +38,7 @@ use pickcell::link::clock::{Clock, VirtualClock};
 use pickcell::link::protocol::{self, DeviceState, LineReader, Request, RxItem};
 use pickcell::link::transport::{FaultConfig, FaultyTransport};
 use pickcell::sim::arm::SimCell;
-use pickcell::sim::device::{DeviceConfig, SimDevice, SimPort, new_cell};
+use pickcell::sim::device::{SimDevice, SimPort};
 use pickcell::sim::world::{ScatterOptions, World};
 
 /// The port name the link reports in its errors.
@@ -303,12 +305,7 @@ impl Rig {
     fn new(seed: u64, faults: FaultConfig, opts: LinkOptions, trigger: Option<Trigger>) -> Rig {
         let cfg = cfg();
         let clock = VirtualClock::new();
-        let cell = new_cell(&cfg, seed);
-        let dev = Arc::new(Mutex::new(SimDevice::new(
-            cell.clone(),
-            DeviceConfig::from_cell(&cfg, 1.0),
-            clock.now_ms(),
-        )));
+        let (cell, dev) = common::twin(&cfg, &clock, seed, 1.0);
         let tap = Rc::new(RefCell::new(TapLog::default()));
         let port = Tap {
             inner: FaultyTransport::new(

@@ -9,39 +9,23 @@ use std::sync::{Arc, Mutex};
 
 use pickcell::arm::ArmModel;
 use pickcell::arm::motion::MotorModel;
-use pickcell::cell::drive::LinkDriver;
 use pickcell::cell::marker_cal::{MarkerProbe, marker_plan};
 use pickcell::cell::measure::{
     MeasureError, MotorCalibration, RepeatSpec, calibrate_motors, repeatability,
 };
 use pickcell::config::CellConfig;
-use pickcell::link::client::{ArmLink, LinkOptions};
-use pickcell::link::clock::{Clock, VirtualClock};
 use pickcell::link::protocol::DeviceState;
 use pickcell::sim::arm::SimCell;
 use pickcell::sim::camera::SimCamera;
-use pickcell::sim::device::{DeviceConfig, SimDevice, SimPort, new_cell};
+use pickcell::sim::device::SimDevice;
 use pickcell::sim::live::LiveSimCamera;
 use pickcell::vision::calibration::TableMap;
 
-type Driver = LinkDriver<SimPort<VirtualClock>, VirtualClock>;
+mod common;
+use common::{Driver, driven_twin};
 
 fn setup(cfg: &CellConfig, seed: u64) -> (Arc<Mutex<SimCell>>, Arc<Mutex<SimDevice>>, Driver) {
-    let clock = VirtualClock::new();
-    let cell = new_cell(cfg, seed);
-    let dev = Arc::new(Mutex::new(SimDevice::new(
-        cell.clone(),
-        DeviceConfig::from_cell(cfg, 1.0),
-        clock.now_ms(),
-    )));
-    let mut link = ArmLink::new(
-        SimPort::new(dev.clone(), clock.clone()),
-        clock,
-        "sim",
-        LinkOptions::default(),
-    );
-    link.hello().unwrap();
-    (cell, dev, LinkDriver::new(link))
+    driven_twin(cfg, seed)
 }
 
 fn shipped_map(cfg: &CellConfig) -> TableMap {

@@ -7,15 +7,13 @@ use std::sync::{Arc, Mutex};
 
 use pickcell::arm::ArmModel;
 use pickcell::arm::motion::MotorModel;
-use pickcell::cell::drive::LinkDriver;
 use pickcell::cell::measure::{CalibrationPlan, RepeatSpec, calibrate_motors, repeatability};
 use pickcell::config::CellConfig;
-use pickcell::link::client::{ArmLink, LinkOptions};
-use pickcell::link::clock::{Clock, VirtualClock};
 use pickcell::sim::arm::SimCell;
-use pickcell::sim::device::{DeviceConfig, SimDevice, SimPort, new_cell};
+use pickcell::sim::device::SimDevice;
 
-type Driver = LinkDriver<SimPort<VirtualClock>, VirtualClock>;
+mod common;
+use common::{Driver, driven_twin};
 
 fn setup(seed: u64) -> (CellConfig, Arc<Mutex<SimDevice>>, Driver) {
     let (cfg, _cell, dev, drv) = rig(seed);
@@ -32,21 +30,8 @@ fn rig(
     Driver,
 ) {
     let cfg = CellConfig::default_cell().unwrap();
-    let clock = VirtualClock::new();
-    let cell = new_cell(&cfg, seed);
-    let dev = Arc::new(Mutex::new(SimDevice::new(
-        cell.clone(),
-        DeviceConfig::from_cell(&cfg, 1.0),
-        clock.now_ms(),
-    )));
-    let mut link = ArmLink::new(
-        SimPort::new(dev.clone(), clock.clone()),
-        clock,
-        "sim",
-        LinkOptions::default(),
-    );
-    link.hello().unwrap();
-    (cfg, cell, dev, LinkDriver::new(link))
+    let (cell, dev, drv) = driven_twin(&cfg, seed);
+    (cfg, cell, dev, drv)
 }
 
 const SPEC: RepeatSpec = RepeatSpec {

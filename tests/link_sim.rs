@@ -11,7 +11,7 @@ use pickcell::link::client::{ArmLink, LinkError, LinkOptions};
 use pickcell::link::clock::{Clock, VirtualClock};
 use pickcell::link::protocol::{self, DeviceState, DoneReason, ErrorCode, Event, Request};
 use pickcell::link::transport::{FaultConfig, FaultyTransport};
-use pickcell::sim::device::{DeviceConfig, SimDevice, SimPort, new_cell};
+use pickcell::sim::device::{SimDevice, SimPort};
 
 use rand::{Rng, SeedableRng};
 
@@ -19,25 +19,16 @@ fn cfg() -> CellConfig {
     CellConfig::default_cell().expect("default config")
 }
 
+mod common;
+
 fn device(clock: &VirtualClock, seed: u64, speed: f64) -> Arc<Mutex<SimDevice>> {
-    let c = cfg();
-    let cell = new_cell(&c, seed);
-    Arc::new(Mutex::new(SimDevice::new(
-        cell,
-        DeviceConfig::from_cell(&c, speed),
-        clock.now_ms(),
-    )))
+    common::twin(&cfg(), clock, seed, speed).1
 }
 
-type Link = ArmLink<SimPort<VirtualClock>, VirtualClock>;
+type Link = common::SimLink;
 
 fn link(dev: &Arc<Mutex<SimDevice>>, clock: &VirtualClock) -> Link {
-    ArmLink::new(
-        SimPort::new(dev.clone(), clock.clone()),
-        clock.clone(),
-        "sim",
-        LinkOptions::default(),
-    )
+    common::link(dev, clock)
 }
 
 #[test]
