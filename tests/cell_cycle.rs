@@ -125,7 +125,7 @@ fn a_good_cycle_picks_places_and_comes_home() {
     let r = cy.run_cycle();
     assert_eq!(r.outcome, Outcome::Success, "{:?}", r.message);
     assert_eq!(r.target.as_ref().map(|t| t.class), Some(0));
-    assert_eq!(cy.state, CellState::Ready);
+    assert_eq!(cy.state(), CellState::Ready);
     assert!(r.moves >= 9, "{}", r.moves);
     assert_eq!(log.borrow().moves.len(), r.moves);
     // dead reckoning is back at home
@@ -234,7 +234,7 @@ fn device_reset_and_estop_end_the_cycle_with_their_outcome() {
         assert_eq!(log.borrow().moves.len(), 2);
         assert!(log.borrow().offs >= 1);
         if outcome == Outcome::EStop {
-            assert_eq!(cy.state, CellState::EStopped);
+            assert_eq!(cy.state(), CellState::EStopped);
             assert!(log.borrow().estops >= 1);
         }
     }
@@ -267,7 +267,7 @@ fn pick_not_confirmed_retries_once_then_gives_up() {
     let r = cy.run_cycle();
     assert_eq!(r.outcome, Outcome::PickNotConfirmed);
     assert_eq!(r.attempts, 2);
-    assert_eq!(cy.state, CellState::Ready);
+    assert_eq!(cy.state(), CellState::Ready);
     // while another part can be picked, the failed one waits
     let r2 = cy.run_cycle();
     let t2 = r2.target.clone().expect("a target");
@@ -520,7 +520,7 @@ fn a_camera_lost_at_the_marker_look_homes_and_ends_the_cycle() {
     // one look only: the descent to the part did not run blind
     assert_eq!(cy.eyes.asked.len(), 1);
     // it went home: the pose is still known, the cell is ready again
-    assert_eq!(cy.state, pickcell::cell::state::CellState::Ready);
+    assert_eq!(cy.state(), pickcell::cell::state::CellState::Ready);
     assert_eq!(log.borrow().estops, 0);
     let moves = log.borrow().moves.clone();
     assert!(!moves.is_empty());

@@ -399,7 +399,7 @@ impl Rig {
             }
         }
         drop(link);
-        if self.cycle.state == CellState::EStopped {
+        if self.cycle.state() == CellState::EStopped {
             self.cycle.estop_cleared();
         }
         self.tidy(last);
@@ -516,7 +516,7 @@ fn run_cycles(rig: &mut Rig, cycles: usize, label: &str) -> Run {
     let mut exhausted = 0;
     for k in 0..cycles {
         if let Some(&last) = outcomes.last() {
-            if rig.cycle.state == CellState::Ready {
+            if rig.cycle.state() == CellState::Ready {
                 rig.tidy(last);
             } else {
                 rig.recover(last);
@@ -528,7 +528,7 @@ fn run_cycles(rig: &mut Rig, cycles: usize, label: &str) -> Run {
         let drive = rig.drive.borrow();
         assert_eq!(drive.moves.len() - moves_before, r.moves, "cycle {k}");
         if non_fault(r.outcome) {
-            assert_eq!(rig.cycle.state, CellState::Ready, "cycle {k}");
+            assert_eq!(rig.cycle.state(), CellState::Ready, "cycle {k}");
             assert!(drive.moves[moves_before..].iter().all(|(_, r)| r.is_ok()));
             continue;
         }
@@ -541,7 +541,7 @@ fn run_cycles(rig: &mut Rig, cycles: usize, label: &str) -> Run {
             "cycle {k}: {msg}"
         );
         assert_eq!(
-            rig.cycle.state,
+            rig.cycle.state(),
             CellState::Faulted {
                 outcome: Outcome::LinkFault
             }
@@ -703,7 +703,7 @@ fn noisy_link_with_the_shipped_retries_faults_only_when_they_run_out() {
 /// Checks common to every fault that ends a cycle mid-move.
 fn assert_stopped_for_good(rig: &mut Rig, r: &CycleReport, outcome: Outcome, state: CellState) {
     assert_eq!(r.outcome, outcome, "{}", describe(r));
-    assert_eq!(rig.cycle.state, state);
+    assert_eq!(rig.cycle.state(), state);
     assert!(rig.cycle.pose().is_none(), "the pose must be forgotten");
     let (_, moves_then) = rig.tap.borrow().injected.expect("the fault was injected");
     // the move in flight was the last one the driver was asked for
@@ -781,7 +781,7 @@ fn fault_mid_move(seed: u64, inject: Inject, outcome: Outcome, state: CellState)
 /// cell runs a cycle again.
 fn recovers(rig: &mut Rig, last: Outcome) {
     rig.recover(last);
-    assert_eq!(rig.cycle.state, CellState::Ready);
+    assert_eq!(rig.cycle.state(), CellState::Ready);
     let r = rig.cycle.run_cycle();
     assert!(non_fault(r.outcome), "{}", describe(&r));
     assert!(r.moves > 0);
@@ -809,7 +809,7 @@ fn a_cut_cable_mid_move_is_a_link_fault_and_the_device_watchdog_stops_the_motors
     let r = again.cycle.run_cycle();
     assert_eq!(r.outcome, Outcome::LinkFault);
     assert_eq!(r.message.as_deref(), Some(&msg[..]));
-    assert_eq!(again.cycle.state, LINK_FAULTED);
+    assert_eq!(again.cycle.state(), LINK_FAULTED);
     assert_eq!(
         again.drive.borrow().moves.len(),
         rig.drive.borrow().moves.len()
@@ -911,7 +911,7 @@ fn a_device_reset_between_moves_runs_no_move_on_the_rebooted_device() {
     assert_eq!(rig.cycle.eyes.looks, 2, "{}", describe(&r));
     assert_eq!(r.outcome, Outcome::DeviceReset, "{}", describe(&r));
     assert_eq!(
-        rig.cycle.state,
+        rig.cycle.state(),
         CellState::Faulted {
             outcome: Outcome::DeviceReset
         }
@@ -978,7 +978,7 @@ fn a_noisy_link_that_makes_an_estop_byte_stops_the_cell_safely() {
     let mut outcomes = Vec::new();
     for k in 0..12 {
         if let Some(&last) = outcomes.last() {
-            if rig.cycle.state == CellState::Ready {
+            if rig.cycle.state() == CellState::Ready {
                 rig.tidy(last);
             } else {
                 rig.recover(last);
@@ -991,7 +991,7 @@ fn a_noisy_link_that_makes_an_estop_byte_stops_the_cell_safely() {
             continue;
         }
         assert_eq!(r.outcome, Outcome::EStop, "cycle {k}: {}", describe(&r));
-        assert_eq!(rig.cycle.state, CellState::EStopped);
+        assert_eq!(rig.cycle.state(), CellState::EStopped);
         assert_eq!(lock_dev(&rig.dev).state(), DeviceState::Estop);
         // the device took it during the cycle's last MOVE, or refused that
         // MOVE as latched: nothing was sent after it

@@ -93,7 +93,8 @@ pub struct CycleReport {
 
 /// The executor: owns the state machine's state and the pose estimate.
 pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
-    pub state: CellState,
+    /// only the state machine changes it ([`Cycle::state`] reads it)
+    state: CellState,
     pub eyes: E,
     pub driver: D,
     pub clock: S,
@@ -205,6 +206,11 @@ fn blank_report() -> CycleReport {
 }
 
 impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
+    /// The state machine's state: only events fed to it change it.
+    pub fn state(&self) -> CellState {
+        self.state
+    }
+
     fn now(&self) -> f64 {
         self.clock.now_ms() as f64
     }

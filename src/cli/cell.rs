@@ -975,24 +975,24 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
         if stopped.load(Ordering::SeqCst) {
             eprintln!(
                 "pickcell: stopped by Ctrl-C in cycle {k} (state {:?}): e-stop sent, motors off; the arm's pose is unknown: `pickcell reset --port {port}` and re-home before the next run",
-                cycle.state
+                cycle.state()
             );
             return Ok(ExitCode::from(130));
         }
         if r.outcome == Outcome::EStop {
             eprintln!(
                 "pickcell: the device took an emergency stop in cycle {k} (its own e-stop, not this program; state {:?}): motors off; the arm's pose is unknown: check the arm, `pickcell reset --port {port}` and re-home before the next run",
-                cycle.state
+                cycle.state()
             );
             return Ok(ExitCode::from(1));
         }
         if r.outcome != Outcome::Success {
             failed = true;
         }
-        if !matches!(cycle.state, pickcell::cell::state::CellState::Ready) {
+        if !matches!(cycle.state(), pickcell::cell::state::CellState::Ready) {
             eprintln!(
                 "pickcell: cycle {k} ended in state {:?}: motors off; re-home the arm before the next run",
-                cycle.state
+                cycle.state()
             );
             return Ok(ExitCode::from(1));
         }

@@ -436,14 +436,14 @@ pub fn dry_run(
             c.world.clone()
         };
         let mut intervention = None;
-        if opts.operator_rehome && k > 0 && cycle.state == CellState::Ready {
+        if opts.operator_rehome && k > 0 && cycle.state() == CellState::Ready {
             // the operator puts the arm at home by hand and confirms it
             lock(&handle.cell).arm.set_joints(cfg.home);
             cycle.confirm_home();
             intervention = Some("re-homed the arm by hand".to_string());
         }
-        if !matches!(cycle.state, CellState::Ready) {
-            let after = match cycle.state {
+        if !matches!(cycle.state(), CellState::Ready) {
+            let after = match cycle.state() {
                 CellState::Faulted { outcome } => outcome.as_str().to_string(),
                 CellState::EStopped => "an e-stop".to_string(),
                 s => format!("{s:?}"),
@@ -467,7 +467,7 @@ pub fn dry_run(
             if let Err(e) = reset {
                 tracing::warn!("dry run: RESET after a fault: {e}");
             }
-            if cycle.state == CellState::EStopped {
+            if cycle.state() == CellState::EStopped {
                 cycle.estop_cleared();
             }
             cycle.confirm_home();
