@@ -432,7 +432,12 @@ impl CellConfig {
 
     /// Look a class up by name.
     pub fn class(&self, name: &str) -> Option<&ObjectClass> {
-        self.classes.iter().find(|c| c.name == name)
+        self.class_index(name).map(|i| &self.classes[i])
+    }
+
+    /// The index of the class called `name` in [`CellConfig::classes`].
+    pub fn class_index(&self, name: &str) -> Option<usize> {
+        self.classes.iter().position(|c| c.name == name)
     }
 }
 

@@ -47,7 +47,7 @@ impl CellLocalizer {
 /// the pixel's ray is cut at the class's height; the long axis is mapped by
 /// a second point along it.
 pub fn sighting_of(cfg: &CellConfig, map: &TableMap, d: &Detection) -> Option<Sighting> {
-    let class = cfg.classes.iter().position(|c| c.name == d.class)?;
+    let class = cfg.class_index(&d.class)?;
     let z = cfg.classes[class].height_cm;
     let c = map.px_to_table_at(d.center_px, z)?;
     // image angle: CCW on screen from +u, i.e. direction (cos a, -sin a)

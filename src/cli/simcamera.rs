@@ -162,7 +162,7 @@ pub fn sim_camera(c: SimCameraCmd, global: Option<&Path>) -> Result<ExitCode> {
             let camera = cam.build(&cfg, seed)?;
             let mut idx = Vec::new();
             for name in &classes {
-                match cfg.classes.iter().position(|c| &c.name == name) {
+                match cfg.class_index(name) {
                     Some(i) => idx.push(i),
                     None => bail!("--class `{name}`: not a class of {}", cfg.source.display()),
                 }

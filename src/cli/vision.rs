@@ -366,7 +366,7 @@ fn render_snapshots(
 ) -> Result<ExitCode> {
     let scene_cam = pickcell::sim::camera::TrueCamera::for_cell(cfg, a.cam.camera_seed);
     for name in classes {
-        let Some(ci) = cfg.classes.iter().position(|c| &c.name == name) else {
+        let Some(ci) = cfg.class_index(name) else {
             bail!("--class `{name}`: not a class of {}", cfg.source.display());
         };
         let snap = super::simcamera::render_snapshot(cfg, &scene_cam, ci, &a.cam)?;

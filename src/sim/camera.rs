@@ -124,27 +124,20 @@ impl TrueCamera {
         )
     }
 
-    /// Distort normalized coordinates.
+    /// Distort normalized coordinates ([`crate::vision::calibration::distort`]).
     pub fn distort(&self, x: f64, y: f64) -> (f64, f64) {
-        let [k1, k2, p1, p2, k3] = self.dist;
-        let r2 = x * x + y * y;
-        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-        (
-            x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
-            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
-        )
+        let [xd, yd] = crate::vision::calibration::distort(self.dist, x, y);
+        (xd, yd)
     }
 
-    /// Undistort a pixel into normalized coordinates (fixed-point iteration).
+    /// Undistort a pixel into normalized coordinates
+    /// ([`crate::vision::calibration::undistort`]).
     pub fn undistort_px(&self, u: f64, v: f64) -> (f64, f64) {
-        let xd = (u - self.cx) / self.fx;
-        let yd = (v - self.cy) / self.fy;
-        let (mut x, mut y) = (xd, yd);
-        for _ in 0..20 {
-            let (dx, dy) = self.distort(x, y);
-            x += xd - dx;
-            y += yd - dy;
-        }
+        let [x, y] = crate::vision::calibration::undistort(
+            self.dist,
+            (u - self.cx) / self.fx,
+            (v - self.cy) / self.fy,
+        );
         (x, y)
     }
 
@@ -1400,6 +1393,12 @@ pub struct SimFrames {
     index: u64,
 }
 
+/// The noise seed of frame `frame` of a source seeded `seed`: every frame
+/// source of the simulated camera draws its noise from this.
+pub fn frame_seed(seed: u64, frame: u64) -> u64 {
+    seed.wrapping_mul(1_000_003).wrapping_add(frame)
+}
+
 impl SimFrames {
     pub fn new(camera: SimCamera, world: World, arm: Option<Joints>, seed: u64) -> SimFrames {
         SimFrames {
@@ -1421,11 +1420,9 @@ impl FrameSource for SimFrames {
         }
         let i = self.index;
         self.index += 1;
-        let m = self.camera.render(
-            &self.world,
-            self.arm.as_ref(),
-            self.seed.wrapping_mul(1_000_003).wrapping_add(i),
-        )?;
+        let m = self
+            .camera
+            .render(&self.world, self.arm.as_ref(), frame_seed(self.seed, i))?;
         Frame::new(m, i, i as f64 * self.frame_interval_ms, "sim").map(Some)
     }
 }

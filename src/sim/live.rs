@@ -41,7 +41,7 @@ impl FrameSource for LiveSimCamera {
         let m = self.camera.render(
             &world,
             Some(&arm),
-            self.seed.wrapping_mul(1_000_003).wrapping_add(i),
+            crate::sim::camera::frame_seed(self.seed, i),
         )?;
         Frame::new(m, i, self.t0.elapsed().as_secs_f64() * 1000.0, "sim").map(Some)
     }

@@ -162,7 +162,7 @@ pub fn generate_sim(
             ..ScatterOptions::default()
         };
         let world = World::scatter(cfg, &scatter, &mut rng);
-        let frame_seed = opts.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
+        let frame_seed = crate::sim::camera::frame_seed(opts.seed, i as u64);
         let mat = camera
             .render(&world, opts.arm.then_some(&home), frame_seed)
             .map_err(|e| render_err(e.to_string()))?;

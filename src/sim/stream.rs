@@ -97,7 +97,7 @@ impl Scene {
             .render(
                 &world,
                 Some(&arm),
-                self.seed.wrapping_mul(1_000_003).wrapping_add(i),
+                crate::sim::camera::frame_seed(self.seed, i),
             )
             .ok()?;
         let mut buf = Vector::<u8>::new();

@@ -396,30 +396,16 @@ impl CameraCalibration {
 
     /// Distort normalized coordinates (OpenCV's model, first five coefficients).
     pub fn distort_normalized(&self, x: f64, y: f64) -> [f64; 2] {
-        let [k1, k2, p1, p2, k3] = self.coeffs();
-        let r2 = x * x + y * y;
-        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-        [
-            x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
-            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
-        ]
+        distort(self.coeffs(), x, y)
     }
 
     /// A (distorted) pixel -> normalized undistorted coordinates.
     pub fn undistort_normalized(&self, u: f64, v: f64) -> [f64; 2] {
-        let xd = (u - self.cx) / self.fx;
-        let yd = (v - self.cy) / self.fy;
-        let (mut x, mut y) = (xd, yd);
-        for _ in 0..50 {
-            let [dx, dy] = self.distort_normalized(x, y);
-            let (ex, ey) = (xd - dx, yd - dy);
-            x += ex;
-            y += ey;
-            if ex.abs() < 1e-12 && ey.abs() < 1e-12 {
-                break;
-            }
-        }
-        [x, y]
+        undistort(
+            self.coeffs(),
+            (u - self.cx) / self.fx,
+            (v - self.cy) / self.fy,
+        )
     }
 
     /// A (distorted) pixel -> the undistorted pixel of an ideal pinhole camera
@@ -821,4 +807,34 @@ impl TableMap {
         let p = self.centre + d * t;
         Some([p.x, p.y])
     }
+}
+
+/// OpenCV's lens model on normalized coordinates, with the coefficients
+/// `[k1, k2, p1, p2, k3]`: the one distortion of pickcell, used by the
+/// calibration and by the simulated camera alike.
+pub fn distort(dist: [f64; 5], x: f64, y: f64) -> [f64; 2] {
+    let [k1, k2, p1, p2, k3] = dist;
+    let r2 = x * x + y * y;
+    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+    [
+        x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+        y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
+    ]
+}
+
+/// The inverse of [`distort`]: distorted normalized coordinates back to
+/// undistorted ones, by fixed-point iteration until the step is below
+/// 1e-12 (at most 50 steps).
+pub fn undistort(dist: [f64; 5], xd: f64, yd: f64) -> [f64; 2] {
+    let (mut x, mut y) = (xd, yd);
+    for _ in 0..50 {
+        let [dx, dy] = distort(dist, x, y);
+        let (ex, ey) = (xd - dx, yd - dy);
+        x += ex;
+        y += ey;
+        if ex.abs() < 1e-12 && ey.abs() < 1e-12 {
+            break;
+        }
+    }
+    [x, y]
 }
