@@ -13,15 +13,15 @@ use pickcell::cell::cycle::{
 };
 use pickcell::cell::state::{CellState, Outcome, SkipReason};
 use pickcell::config::CellConfig;
+use pickcell::link::client::LinkError;
 use pickcell::link::clock::{Clock, VirtualClock};
+use pickcell::vision::VisionError;
 
 struct ScriptEyes(VecDeque<Result<Look, EyesError>>);
 
 impl Eyes for ScriptEyes {
     fn look(&mut self) -> Result<Look, EyesError> {
-        self.0
-            .pop_front()
-            .unwrap_or_else(|| Err(EyesError::Camera("script ran out".into())))
+        self.0.pop_front().unwrap_or(Err(EyesError::NoFrame))
     }
 }
 
@@ -40,11 +40,15 @@ struct RecDriver {
 impl ArmDriver for RecDriver {
     fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError> {
         let mut l = self.log.borrow_mut();
-        if let Some((n, e)) = &self.fail_at
-            && l.moves.len() == *n
+        if self
+            .fail_at
+            .as_ref()
+            .is_some_and(|(n, _)| l.moves.len() == *n)
         {
             l.moves.push(*cmd);
-            return Err(e.clone());
+            if let Some((_, e)) = self.fail_at.take() {
+                return Err(e);
+            }
         }
         l.moves.push(*cmd);
         Ok(*cmd)
@@ -199,7 +203,12 @@ fn a_link_fault_stops_everything_and_needs_home() {
         vec![look(vec![a.clone()]), look(vec![a.clone()])],
         Some((
             2,
-            DriveError::LinkFault("retries exhausted on /dev/ttyUSB0".into()),
+            DriveError::LinkFault(LinkError::LinkFault {
+                port: "/dev/ttyUSB0".into(),
+                verb: "MOVE",
+                retries: 5,
+                last_nak: None,
+            }),
         )),
     );
     cy.confirm_home();
@@ -371,7 +380,10 @@ impl Eyes for MarkerEyes {
     ) -> Result<MarkerLook, EyesError> {
         self.asked.push(expect_cm);
         if self.camera_lost {
-            return Err(EyesError::Camera("/dev/video0: no frame".into()));
+            return Err(EyesError::Camera(VisionError::Camera {
+                device: "/dev/video0".into(),
+                reason: "no frame".into(),
+            }));
         }
         let Some(d) = self.offset else {
             return Ok(MarkerLook::default());

@@ -230,10 +230,38 @@ impl<T: std::io::Write> std::io::Write for Tap<T> {
 // ---------------------------------------------------------------- driver
 
 /// What the driver was asked to do and what came of it.
+/// What a logged move did: what ran, or the kind and message of its error.
+type Ran = Result<MotorCommand, (Kind, String)>;
+
+/// Which [`DriveError`] a logged move ended in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    LinkFault,
+    DeviceReset,
+    Watchdog,
+    EStop,
+    Refused,
+    Stopped,
+}
+
+impl Kind {
+    fn of(e: &DriveError) -> Kind {
+        match e {
+            DriveError::LinkFault(_) => Kind::LinkFault,
+            DriveError::DeviceReset { .. } => Kind::DeviceReset,
+            DriveError::Watchdog { .. } => Kind::Watchdog,
+            DriveError::EStop { .. } => Kind::EStop,
+            DriveError::Refused(_) => Kind::Refused,
+            DriveError::Stopped => Kind::Stopped,
+        }
+    }
+}
+
 #[derive(Default)]
 struct DriveLog {
-    /// each run_move: the command and whether it ran to its end
-    moves: Vec<(MotorCommand, Result<MotorCommand, DriveError>)>,
+    /// each run_move: the command and whether it ran to its end (what ran,
+    /// or the error's kind and message)
+    moves: Vec<(MotorCommand, Ran)>,
     motors_off: usize,
     estops: usize,
 }
@@ -274,7 +302,11 @@ impl ArmDriver for Watched {
             }
         }
         let r = self.inner.run_move(cmd);
-        self.log.borrow_mut().moves.push((*cmd, r.clone()));
+        let logged = r
+            .as_ref()
+            .map(|ran| *ran)
+            .map_err(|e| (Kind::of(e), e.to_string()));
+        self.log.borrow_mut().moves.push((*cmd, logged));
         r
     }
     fn motors_off(&mut self) -> Result<(), DriveError> {
@@ -866,7 +898,7 @@ fn a_host_that_stops_talking_mid_move_gets_the_watchdog_outcome() {
     let drive = rig.drive.borrow();
     let (cmd, ran) = drive.moves.last().unwrap();
     assert!(
-        matches!(ran, Err(DriveError::Watchdog { port }) if port == PORT),
+        matches!(ran, Err((Kind::Watchdog, text)) if text.starts_with(PORT)),
         "{ran:?}"
     );
     assert!(cmd.iter().map(|m| m.abs()).max().unwrap() >= 800);
@@ -997,10 +1029,7 @@ fn a_noisy_link_that_makes_an_estop_byte_stops_the_cell_safely() {
         // MOVE as latched: nothing was sent after it
         let drive = rig.drive.borrow();
         let (_, last) = drive.moves.last().expect("a move");
-        assert!(
-            matches!(last, Err(DriveError::EStop { .. })),
-            "cycle {k}: {last:?}"
-        );
+        assert!(matches!(last, Err((Kind::EStop, _))), "cycle {k}: {last:?}");
         let sent = rig.sent_seqs().len();
         assert_eq!(sent - sent_before, r.moves, "cycle {k}");
     }

@@ -379,8 +379,10 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     Err(e) => {
                         self.report.message = Some(e.to_string());
                         self.pending.push(match e {
-                            EyesError::Camera(_) => Event::CaptureFailed,
-                            EyesError::Localizer(_) => Event::LocalizerFailed,
+                            EyesError::Camera(_) | EyesError::NoFrame => Event::CaptureFailed,
+                            EyesError::Localizer(_) | EyesError::MarkersOnly => {
+                                Event::LocalizerFailed
+                            }
                         });
                     }
                 }
@@ -907,7 +909,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         let expect = self.model.marker_table(&est.joints(), mk.offset_cm);
         let outcome = match servo::correct_by_markers(&mut self.eyes, &self.model, &mk, est) {
             Ok(o) => o,
-            Err(e @ EyesError::Camera(_)) => {
+            Err(e) if e.is_camera() => {
                 self.report.message = Some(format!("gripper marker: {e}"));
                 return Err(Event::CaptureFailed);
             }

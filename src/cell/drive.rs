@@ -26,8 +26,8 @@ impl From<LinkError> for DriveError {
             }
             e @ (LinkError::DeviceError { .. }
             | LinkError::Range { .. }
-            | LinkError::Fault { .. }) => DriveError::Refused(e.to_string()),
-            e => DriveError::LinkFault(e.to_string()),
+            | LinkError::Fault { .. }) => DriveError::Refused(e),
+            e => DriveError::LinkFault(e),
         }
     }
 }

@@ -102,7 +102,7 @@ impl<F: FrameSource> Eyes for VisionEyes<F> {
         let (dets, descriptors_ms, matching_ms) = self
             .localizer
             .locate_timed(&frame)
-            .map_err(|e| EyesError::Localizer(e.to_string()))?;
+            .map_err(EyesError::Localizer)?;
         let sightings = dets
             .iter()
             .filter_map(|d| sighting_of(&self.cfg, &self.map, d))
@@ -146,9 +146,7 @@ impl<F: FrameSource> MarkerCamera<F> {
 
 impl<F: FrameSource> Eyes for MarkerCamera<F> {
     fn look(&mut self) -> Result<Look, EyesError> {
-        Err(EyesError::Localizer(
-            "this camera looks only for the arm's markers".into(),
-        ))
+        Err(EyesError::MarkersOnly)
     }
 
     fn find_markers(
@@ -281,9 +279,7 @@ pub fn marker_blob(
     // the ball's expected size in the picture; a third of it must show
     let r_px = map.camera.fx * mk.radius_cm / map.distance_cm(expect_cm).max(1.0);
     let min_area = (std::f64::consts::PI * r_px * r_px / 3.0).max(4.0) as usize;
-    let bytes = frame
-        .bgr_bytes()
-        .map_err(|e| EyesError::Camera(e.to_string()))?;
+    let bytes = frame.bgr_bytes().map_err(EyesError::Camera)?;
     let search = MarkerSearch {
         colour: mk.colour,
         near_px: near,
@@ -321,10 +317,8 @@ pub fn marker_blob_anywhere(
 pub fn next_frame<F: FrameSource + ?Sized>(source: &mut F) -> Result<Frame, EyesError> {
     match source.next_frame() {
         Ok(Some(f)) => Ok(f),
-        Ok(None) => Err(EyesError::Camera(
-            "the frame source has no more frames".into(),
-        )),
-        Err(e) => Err(EyesError::Camera(e.to_string())),
+        Ok(None) => Err(EyesError::NoFrame),
+        Err(e) => Err(EyesError::Camera(e)),
     }
 }
 

@@ -156,7 +156,7 @@ impl<T: JointProbe + ?Sized> JointProbe for Box<T> {
 #[error("measuring the arm: {0}")]
 pub struct ProbeError(pub String);
 
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum MeasureError {
     #[error("target ({x_cm:.1}, {y_cm:.1}, {z_cm:.1}) cm: {source}")]
     Target {

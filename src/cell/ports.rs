@@ -8,6 +8,8 @@ use serde::Serialize;
 
 use crate::arm::estimate::Ray;
 use crate::arm::motion::MotorCommand;
+use crate::link::client::LinkError;
+use crate::vision::VisionError;
 
 /// An object seen on the table, already mapped to table cm.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -64,27 +66,47 @@ pub trait Eyes {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+/// Why a look gave nothing to go on. The vision errors are kept as they are
+/// (not as text), so a caller can tell a camera that is gone from a
+/// picture the localizer could not use.
+#[derive(Debug, thiserror::Error)]
 pub enum EyesError {
+    /// The camera gave no picture, or one that cannot be read.
     #[error("camera: {0}")]
-    Camera(String),
+    Camera(VisionError),
+    /// The frame source has run out (pictures from files, a closed stream).
+    #[error("camera: the frame source has no more frames")]
+    NoFrame,
+    /// The localizer failed on the picture.
     #[error("localizer: {0}")]
-    Localizer(String),
+    Localizer(VisionError),
+    /// These eyes look for the arm's markers only, not for parts.
+    #[error("localizer: this camera looks only for the arm's markers")]
+    MarkersOnly,
+}
+
+impl EyesError {
+    /// Whether the camera, not the localizer, failed.
+    pub fn is_camera(&self) -> bool {
+        matches!(self, EyesError::Camera(_) | EyesError::NoFrame)
+    }
 }
 
 /// Why a MOVE did not run to completion.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum DriveError {
+    /// The link failed (retries exhausted, the port gone): the link's own error.
     #[error("link fault: {0}")]
-    LinkFault(String),
+    LinkFault(LinkError),
     #[error("{port}: the device reset (BOOT): the arm's position is no longer known")]
     DeviceReset { port: String },
     #[error("{port}: the device's watchdog stopped the move")]
     Watchdog { port: String },
     #[error("{port}: emergency stop")]
     EStop { port: String },
+    /// The device answered the MOVE with an error, a range or a fault.
     #[error("the device refused the move: {0}")]
-    Refused(String),
+    Refused(LinkError),
     #[error("the move was stopped before it ended")]
     Stopped,
 }

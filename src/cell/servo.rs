@@ -129,7 +129,7 @@ pub fn pose_distance(model: &ArmModel, finger_cm: f64, at: &Joints, target: &Joi
 }
 
 /// Why a move driven from the estimate did not run.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum DriveEstimatedError {
     #[error(transparent)]
     Path(#[from] path::PathError),
