@@ -11,7 +11,7 @@ use pickcell::arm::ArmModel;
 use pickcell::arm::motion::MotorModel;
 use pickcell::cell::marker_cal::{MarkerProbe, marker_plan};
 use pickcell::cell::measure::{
-    MeasureError, MotorCalibration, RepeatSpec, calibrate_motors, repeatability,
+    MeasureError, MotorCalibration, ProbeError, RepeatSpec, calibrate_motors, repeatability,
 };
 use pickcell::config::CellConfig;
 use pickcell::link::protocol::DeviceState;
@@ -183,7 +183,13 @@ fn an_unseen_marker_stops_the_calibration_with_one_clear_error() {
     let err = run.cal.unwrap_err();
     let msg = err.to_string();
     eprintln!("{msg}");
-    assert!(matches!(err, MeasureError::Probe(_)), "{err:?}");
+    assert!(
+        matches!(
+            err,
+            MeasureError::Probe(ProbeError::NotSeen { key: "colour", .. })
+        ),
+        "{err:?}"
+    );
     assert!(msg.contains("marker is not in the picture"), "{msg}");
     // it stopped at the first look: one picture, and the motors are off
     assert_eq!(run.looks, 1);

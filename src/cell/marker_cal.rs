@@ -188,7 +188,7 @@ impl<F: FrameSource> MarkerProbe<F> {
         expect_cm: [f64; 3],
         search_px: f64,
     ) -> Result<[f64; 2], ProbeError> {
-        let err = |e: super::cycle::EyesError| ProbeError(e.to_string());
+        let err = ProbeError::Eyes;
         let frame = next_frame(&mut self.source).map_err(err)?;
         self.looks += 1;
         let mk = MarkerConfig { search_px, ..ball };
@@ -202,10 +202,12 @@ impl<F: FrameSource> MarkerProbe<F> {
         } else {
             ("finger marker", "finger_colour")
         };
-        Err(ProbeError(format!(
-            "the {what} is not in the picture (looked first within {search_px:.0} px of where the model puts it, table ({:.1}, {:.1}, {:.1}) cm): check [marker] {key} and that the camera sees the gripper",
-            expect_cm[0], expect_cm[1], expect_cm[2]
-        )))
+        Err(ProbeError::NotSeen {
+            what,
+            key,
+            search_px,
+            expect_cm,
+        })
     }
 
     /// The value of joint `i` that puts the ball closest to `seen`, the
@@ -461,10 +463,9 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
 
     fn joint(&mut self, i: usize, guess: &Joints) -> Result<f64, ProbeError> {
         if !self.measures(i) {
-            return Err(ProbeError(format!(
-                "the gripper marker cannot measure the {} (no [marker] finger_colour)",
-                MOTOR_NAMES.get(i).copied().unwrap_or("motor")
-            )));
+            return Err(ProbeError::NoFingerMarker {
+                joint: MOTOR_NAMES.get(i).copied().unwrap_or("motor"),
+            });
         }
         // The other joints' errors shift the ball by about the same pixels
         // all through one joint's pulses: the first sighting at a pose
@@ -492,10 +493,9 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
             _ => self.fit_joint(i, guess, corrected),
         };
         let Some((t, residual)) = fit else {
-            return Err(ProbeError(format!(
-                "no {} value puts the marker in front of the camera",
-                MOTOR_NAMES[i]
-            )));
+            return Err(ProbeError::OutOfView {
+                joint: MOTOR_NAMES[i],
+            });
         };
         // degrees for a rotary joint, cm for the gripper
         let shown = |v: f64| if i < 4 { v.to_degrees() } else { v };
@@ -514,10 +514,12 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
             MAX_ANCHOR_PX
         };
         if residual > limit {
-            return Err(ProbeError(format!(
-                "the marker seen at ({:.1}, {:.1}) px is {residual:.1} px from anywhere the {} can put it (at most {limit}): the other joints are far from where dead reckoning puts them, or the blob is not the marker",
-                seen[0], seen[1], MOTOR_NAMES[i]
-            )));
+            return Err(ProbeError::FarFromModel {
+                joint: MOTOR_NAMES[i],
+                seen_px: seen,
+                residual_px: residual,
+                limit_px: limit,
+            });
         }
         if anchored.is_none() {
             let mut a = guess.to_array();
@@ -539,12 +541,13 @@ impl<F: FrameSource> TipProbe for MarkerProbe<F> {
         let m = self.arm.marker_table(planned, self.marker.offset_cm);
         let tip = self.arm.tip_table(planned);
         let seen = self.seen_px(self.marker, m, self.marker.search_px)?;
-        let [x, y] = self.map.px_to_table_at(seen, m[2]).ok_or_else(|| {
-            ProbeError(format!(
-                "the marker's pixel ({:.1}, {:.1}) does not meet the plane {:.1} cm above the table",
-                seen[0], seen[1], m[2]
-            ))
-        })?;
+        let [x, y] = self
+            .map
+            .px_to_table_at(seen, m[2])
+            .ok_or_else(|| ProbeError::OffPlane {
+                seen_px: seen,
+                height_cm: m[2],
+            })?;
         Ok([x + tip.x - m[0], y + tip.y - m[1], tip.z])
     }
 }

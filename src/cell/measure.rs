@@ -11,7 +11,7 @@
 use nalgebra::Point3;
 use serde::Serialize;
 
-use super::cycle::{ArmDriver, DriveError, Eyes};
+use super::cycle::{ArmDriver, DriveError, Eyes, EyesError};
 use super::servo::{
     DriveEstimatedError, MarkerOutcome, correct_by_markers, drive_estimated, pose_distance,
 };
@@ -21,6 +21,7 @@ use crate::arm::motion::{
 };
 use crate::arm::{ArmModel, IkError, Joints, MOTORS};
 use crate::config::{CellConfig, MotorModelConfig, MotorRate};
+use crate::link::client::LinkError;
 
 /// Measures where the gripper tip is (table frame, cm).
 pub trait TipProbe {
@@ -152,9 +153,71 @@ impl<T: JointProbe + ?Sized> JointProbe for Box<T> {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("measuring the arm: {0}")]
-pub struct ProbeError(pub String);
+/// Why a probe could not measure the arm, each with what to check.
+#[derive(Debug, thiserror::Error)]
+pub enum ProbeError {
+    /// The camera gave no usable picture.
+    #[error("measuring the arm: {0}")]
+    Eyes(EyesError),
+    /// The closed loop's look at the markers failed.
+    #[error("measuring the arm: the camera's correction: {0}")]
+    Correction(EyesError),
+    /// The ball is not in the picture.
+    #[error(
+        "measuring the arm: the {what} is not in the picture (looked first within {search_px:.0} px of where the model puts it, table ({:.1}, {:.1}, {:.1}) cm): check [marker] {key} and that the camera sees the gripper",
+        expect_cm[0], expect_cm[1], expect_cm[2]
+    )]
+    NotSeen {
+        /// "gripper marker" or "finger marker"
+        what: &'static str,
+        /// the `[marker]` key of its colour
+        key: &'static str,
+        search_px: f64,
+        expect_cm: [f64; 3],
+    },
+    /// The gripper's opening needs the finger marker.
+    #[error(
+        "measuring the arm: the gripper marker cannot measure the {joint} (no [marker] finger_colour)"
+    )]
+    NoFingerMarker { joint: &'static str },
+    /// No value of the joint puts the marker in the camera's view.
+    #[error("measuring the arm: no {joint} value puts the marker in front of the camera")]
+    OutOfView { joint: &'static str },
+    /// The ball is too far from anywhere the joint can put it.
+    #[error(
+        "measuring the arm: the marker seen at ({:.1}, {:.1}) px is {residual_px:.1} px from anywhere the {joint} can put it (at most {limit_px}): the other joints are far from where dead reckoning puts them, or the blob is not the marker",
+        seen_px[0], seen_px[1]
+    )]
+    FarFromModel {
+        joint: &'static str,
+        seen_px: [f64; 2],
+        residual_px: f64,
+        limit_px: f64,
+    },
+    /// The marker's ray misses the plane it must be in.
+    #[error(
+        "measuring the arm: the marker's pixel ({:.1}, {:.1}) does not meet the plane {height_cm:.1} cm above the table",
+        seen_px[0], seen_px[1]
+    )]
+    OffPlane { seen_px: [f64; 2], height_cm: f64 },
+    /// SIMULATOR ONLY: the twin's `SIM POSE` failed.
+    #[error("measuring the arm: SIM POSE: {0}")]
+    SimPose(LinkError),
+    /// A motor index that is not on the arm.
+    #[error("measuring the arm: there is no motor {0}")]
+    NoMotor(usize),
+    /// This probe measures tip positions, not joint angles.
+    #[error(
+        "measuring the arm: {probe} measures tip positions, not joint angles: use --probe marker"
+    )]
+    NoJointAngles { probe: &'static str },
+    /// The operator's answer is not a position.
+    #[error("measuring the arm: `{answer}` is not `x,y` in cm")]
+    BadAnswer { answer: String },
+    /// The terminal could not be read or written.
+    #[error("measuring the arm: the terminal: {0}")]
+    Terminal(std::io::Error),
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum MeasureError {
@@ -325,7 +388,7 @@ pub fn repeatability_closed_loop<D: ArmDriver, P: TipProbe, E: Eyes + ?Sized>(
         if let Some(r) = &reference {
             drive(driver, &mut est, r)?;
             let outcome = correct_by_markers(eyes, &model, &cfg.marker, &mut est)
-                .map_err(|e| ProbeError(format!("the camera's correction: {e}")))?;
+                .map_err(ProbeError::Correction)?;
             tracing::debug!(
                 move_ = i + 1,
                 ?outcome,
@@ -335,7 +398,7 @@ pub fn repeatability_closed_loop<D: ArmDriver, P: TipProbe, E: Eyes + ?Sized>(
         drive(driver, &mut est, &target)?;
         for step in 0..=steps {
             let outcome = correct_by_markers(eyes, &model, &cfg.marker, &mut est)
-                .map_err(|e| ProbeError(format!("the camera's correction: {e}")))?;
+                .map_err(ProbeError::Correction)?;
             if !matches!(outcome, MarkerOutcome::Corrected { .. }) {
                 tracing::warn!(move_ = i + 1, step, ?outcome, "this move runs open loop");
                 break;

@@ -420,9 +420,9 @@ struct OperatorProbe;
 
 impl JointProbe for OperatorProbe {
     fn joint(&mut self, _i: usize, _guess: &Joints) -> Result<f64, ProbeError> {
-        Err(ProbeError(
-            "the operator types in tip positions, not joint angles: use --probe marker".into(),
-        ))
+        Err(ProbeError::NoJointAngles {
+            probe: "the operator",
+        })
     }
     fn measures(&self, _i: usize) -> bool {
         false
@@ -432,21 +432,23 @@ impl JointProbe for OperatorProbe {
 impl TipProbe for OperatorProbe {
     fn tip_cm(&mut self, _planned: &Joints) -> Result<[f64; 3], ProbeError> {
         print!("measured tip position x,y (table cm): ");
-        std::io::stdout()
-            .flush()
-            .map_err(|e| ProbeError(e.to_string()))?;
+        std::io::stdout().flush().map_err(ProbeError::Terminal)?;
         let mut line = String::new();
         std::io::stdin()
             .lock()
             .read_line(&mut line)
-            .map_err(|e| ProbeError(e.to_string()))?;
+            .map_err(ProbeError::Terminal)?;
         let v: Vec<f64> = line
             .split(',')
             .map(|s| s.trim().parse::<f64>())
             .collect::<Result<_, _>>()
-            .map_err(|_| ProbeError(format!("`{}` is not `x,y` in cm", line.trim())))?;
+            .map_err(|_| ProbeError::BadAnswer {
+                answer: line.trim().to_string(),
+            })?;
         if v.len() != 2 {
-            return Err(ProbeError(format!("`{}` is not `x,y` in cm", line.trim())));
+            return Err(ProbeError::BadAnswer {
+                answer: line.trim().to_string(),
+            });
         }
         Ok([v[0], v[1], 0.0])
     }

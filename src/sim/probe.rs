@@ -22,7 +22,7 @@ impl<T: Read + Write, C: Clock> LinkDriver<T, C> {
 }
 
 fn probe_err(e: LinkError) -> ProbeError {
-    ProbeError(format!("SIM POSE: {e}"))
+    ProbeError::SimPose(e)
 }
 
 /// SIMULATOR ONLY: the twin's true pose through `SIM POSE`. A real device
@@ -43,9 +43,6 @@ impl<T: Read + Write, C: Clock> JointProbe for SimPoseProbe<T, C> {
         let p = self.link.borrow_mut().sim_pose().map_err(probe_err)?;
         let d = p.joints_mdeg.map(|v| v as f64 / 1000.0);
         let j = Joints::from_deg(d[0], d[1], d[2], d[3], p.gripper_um as f64 / 10_000.0);
-        j.to_array()
-            .get(i)
-            .copied()
-            .ok_or_else(|| ProbeError(format!("there is no motor {i}")))
+        j.to_array().get(i).copied().ok_or(ProbeError::NoMotor(i))
     }
 }
