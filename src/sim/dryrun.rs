@@ -728,26 +728,17 @@ pub fn write_report(
 pub fn recalibrate(cfg: &CellConfig, camera_seed: u64) -> Result<TableMap, DryRunError> {
     use crate::sim::camera::BoardPose;
     use crate::vision::calibration::{
-        BoardOnTable, BoardSpec, calibrate_camera, calibrate_table_board,
+        BoardOnTable, BoardSpec, calibrate_camera_views, calibrate_table_board,
     };
-    use opencv::core::Vector;
-    use opencv::imgcodecs::imwrite;
     let camera = SimCamera::for_cell(cfg, camera_seed)?;
-    let dir = std::env::temp_dir().join(format!("pickcell-cal-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)
-        .map_err(|e| DryRunError::Setting(format!("{}: {e}", dir.display())))?;
     let spec = BoardSpec::parse("9x6", 25.0)?;
     let poses = camera.calibration_poses(9, 6, 2.5, 15, 1);
-    let mut files = Vec::new();
+    let mut views = Vec::with_capacity(poses.len());
     for (i, p) in poses.iter().enumerate() {
         let m = camera.render_board(p, 1 + i as u64)?;
-        let f = dir.join(format!("board{:02}.png", i + 1));
-        imwrite(&f.to_string_lossy(), &m, &Vector::new()).map_err(VisionError::cv("imwrite"))?;
-        files.push(f);
+        views.push((format!("simulated board {}", i + 1), m));
     }
-    let cam = calibrate_camera(&files, &spec, false);
-    let _ = std::fs::remove_dir_all(&dir);
-    let cam = cam?;
+    let cam = calibrate_camera_views(&views, &spec, false)?;
     let table_spec = BoardSpec::parse("9x6", 20.0)?;
     let pose = BoardPose::flat(9, 6, 2.0, 7.0, 15.0);
     let m = camera.render_board(&pose, 1)?;

@@ -178,32 +178,42 @@ pub fn calibrate_camera(
     board: &BoardSpec,
     fix_aspect: bool,
 ) -> Result<CameraCalibration, VisionError> {
+    let mut views = Vec::with_capacity(images.len());
+    for path in images {
+        views.push((path.display().to_string(), read_bgr(path)?));
+    }
+    calibrate_camera_views(&views, board, fix_aspect)
+}
+
+/// [`calibrate_camera`] on pictures already in memory (BGR), each with the
+/// name its errors and its per-view figure give it: a simulated camera's
+/// boards need no files.
+pub fn calibrate_camera_views(
+    views: &[(String, Mat)],
+    board: &BoardSpec,
+    fix_aspect: bool,
+) -> Result<CameraCalibration, VisionError> {
     let cv = VisionError::cv;
     let mut obj: Vector<Vector<Point3f>> = Vector::new();
     let mut img: Vector<Vector<Point2f>> = Vector::new();
     let mut used = Vec::new();
     let mut rejected = Vec::new();
     let mut size: Option<Size> = None;
-    for path in images {
-        let m = read_bgr(path)?;
+    for (name, m) in views {
         let s = m.size().map_err(cv("size"))?;
         if let Some(prev) = size
             && prev != s
         {
             return Err(VisionError::Image {
-                path: path.clone(),
+                path: PathBuf::from(name),
                 reason: format!(
                     "is {}x{}, but {} is {}x{} (calibrate one camera resolution at a time)",
-                    s.width,
-                    s.height,
-                    images[0].display(),
-                    prev.width,
-                    prev.height
+                    s.width, s.height, views[0].0, prev.width, prev.height
                 ),
             });
         }
         size = Some(s);
-        match find_corners(&m, board)? {
+        match find_corners(m, board)? {
             Some(c) => {
                 img.push(
                     c.iter()
@@ -211,11 +221,11 @@ pub fn calibrate_camera(
                         .collect(),
                 );
                 obj.push(board.object_points());
-                used.push(path.display().to_string());
+                used.push(name.clone());
             }
             None => {
-                tracing::info!(image = %path.display(), "no chessboard found, skipped");
-                rejected.push(path.display().to_string());
+                tracing::info!(image = %name, "no chessboard found, skipped");
+                rejected.push(name.clone());
             }
         }
     }
@@ -231,7 +241,7 @@ pub fn calibrate_camera(
                 board.cols,
                 board.rows,
                 used.len(),
-                images.len()
+                views.len()
             ),
         });
     }
