@@ -29,7 +29,6 @@ LAYERS = [
     ["cell"],
     ["sim"],
 ]
-# sim-only parts of the library (the cargo feature `sim`)
 SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src")
 
 

@@ -392,11 +392,7 @@ impl CellConfig {
             reason: e.to_string(),
         })?;
         let mut cfg = Self::from_toml_str(&text, path)?;
-        let folder = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        cfg.resolve_paths(&folder);
+        cfg.resolve_paths(&paths_folder(Some(path)));
         Ok(cfg)
     }
 
@@ -405,7 +401,7 @@ impl CellConfig {
     /// calibration, models and libraries are.
     pub fn default_cell() -> Result<Self, ConfigError> {
         let mut cfg = Self::from_toml_str(DEFAULT_CELL_TOML, Path::new(DEFAULT_CELL_NAME))?;
-        cfg.resolve_paths(&data_root().join("config"));
+        cfg.resolve_paths(&paths_folder(None));
         Ok(cfg)
     }
 
@@ -438,6 +434,19 @@ impl CellConfig {
     /// The index of the class called `name` in [`CellConfig::classes`].
     pub fn class_index(&self, name: &str) -> Option<usize> {
         self.classes.iter().position(|c| c.name == name)
+    }
+}
+
+/// The folder a cell file's relative paths are taken from: the file's own
+/// folder, or for the embedded default (`None`) `config/` under the data
+/// root ([`data_root`]).
+pub fn paths_folder(file: Option<&Path>) -> PathBuf {
+    match file {
+        None => data_root().join("config"),
+        Some(path) => match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        },
     }
 }
 

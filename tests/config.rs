@@ -281,3 +281,25 @@ fn place_spot_out_of_the_arms_reach_is_refused() {
     // the shipped spot is reachable for every class
     assert!(load(DEFAULT_CELL_TOML).is_ok());
 }
+
+#[test]
+fn config_check_names_the_files_as_they_will_be_opened() {
+    // from another directory, the embedded default's files are the shipped ones
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .current_dir(std::env::temp_dir())
+        .env_remove("PICKCELL_DATA")
+        .args(["config", "check"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let cam = Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/camera.toml");
+    assert!(
+        text.contains(&format!("camera {},", cam.display())),
+        "{text}"
+    );
+}

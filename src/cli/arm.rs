@@ -47,7 +47,10 @@ pub fn config_cmd(c: ConfigCmd, global: Option<&Path>) -> Result<ExitCode> {
     };
     let checked = text.and_then(|t| {
         let raw = config::parse_raw(&t, &name)?;
-        config::validate(raw.clone(), &name).map(|cfg| (raw, cfg))
+        let mut cfg = config::validate(raw.clone(), &name)?;
+        // the files as `pick` and `dry-run` will open them
+        cfg.resolve_paths(&config::paths_folder(path));
+        Ok((raw, cfg))
     });
     match checked {
         Ok((raw, cfg)) => {
@@ -63,6 +66,14 @@ pub fn config_cmd(c: ConfigCmd, global: Option<&Path>) -> Result<ExitCode> {
             } else {
                 println!("{}: valid", name.display());
                 print_summary(&cfg);
+                println!(
+                    "files: camera {}, table {}, SIFT models {}, U-Net {}, ONNX Runtime {}",
+                    cfg.camera.calibration.display(),
+                    cfg.camera.table_calibration.display(),
+                    cfg.localizer.sift_models.display(),
+                    cfg.localizer.unet_model.display(),
+                    cfg.localizer.onnxruntime.display()
+                );
                 println!("\neffective config:\n{}", toml::to_string_pretty(&raw)?);
             }
             Ok(ExitCode::SUCCESS)

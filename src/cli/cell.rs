@@ -418,6 +418,12 @@ fn make_probe(
 /// The operator measures the tip with a ruler and types it in.
 struct OperatorProbe;
 
+fn bad_answer(line: &str) -> ProbeError {
+    ProbeError::BadAnswer {
+        answer: line.trim().to_string(),
+    }
+}
+
 impl JointProbe for OperatorProbe {
     fn joint(&mut self, _i: usize, _guess: &Joints) -> Result<f64, ProbeError> {
         Err(ProbeError::NoJointAngles {
@@ -442,13 +448,9 @@ impl TipProbe for OperatorProbe {
             .split(',')
             .map(|s| s.trim().parse::<f64>())
             .collect::<Result<_, _>>()
-            .map_err(|_| ProbeError::BadAnswer {
-                answer: line.trim().to_string(),
-            })?;
+            .map_err(|_| bad_answer(&line))?;
         if v.len() != 2 {
-            return Err(ProbeError::BadAnswer {
-                answer: line.trim().to_string(),
-            });
+            return Err(bad_answer(&line));
         }
         Ok([v[0], v[1], 0.0])
     }

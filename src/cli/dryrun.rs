@@ -10,7 +10,7 @@ use serde_json::json;
 
 use pickcell::config::MOTOR_NAMES;
 
-use super::cell::*;
+use super::cell::{localizer_kind, motor_model};
 use super::load_config;
 
 /// How the dry run's motor calibration measures.

@@ -20,7 +20,7 @@ use super::num;
 use pickcell::sim::camera::{BoardPose, RenderOptions, SimCamera, Surface, TrueCamera};
 use pickcell::sim::world::{ScatterOptions, World};
 
-use super::vision::*;
+use super::vision::{SNAP_H, SNAP_W, build_sift, parse_board, parse_pair};
 
 /// Options that pick the simulated camera.
 #[derive(Args, Debug, Clone)]

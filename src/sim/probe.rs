@@ -9,7 +9,6 @@ use std::io::{Read, Write};
 use crate::arm::Joints;
 use crate::cell::drive::{LinkDriver, SharedLink};
 use crate::cell::measure::{JointProbe, ProbeError, TipProbe};
-use crate::link::client::LinkError;
 use crate::link::clock::Clock;
 
 impl<T: Read + Write, C: Clock> LinkDriver<T, C> {
@@ -21,10 +20,6 @@ impl<T: Read + Write, C: Clock> LinkDriver<T, C> {
     }
 }
 
-fn probe_err(e: LinkError) -> ProbeError {
-    ProbeError::SimPose(e)
-}
-
 /// SIMULATOR ONLY: the twin's true pose through `SIM POSE`. A real device
 /// answers `ERR 3 UNKNOWN`; no real-hardware path constructs this.
 pub struct SimPoseProbe<T: Read + Write, C: Clock> {
@@ -33,14 +28,22 @@ pub struct SimPoseProbe<T: Read + Write, C: Clock> {
 
 impl<T: Read + Write, C: Clock> TipProbe for SimPoseProbe<T, C> {
     fn tip_cm(&mut self, _planned: &Joints) -> Result<[f64; 3], ProbeError> {
-        let p = self.link.borrow_mut().sim_pose().map_err(probe_err)?;
+        let p = self
+            .link
+            .borrow_mut()
+            .sim_pose()
+            .map_err(ProbeError::SimPose)?;
         Ok(p.tip_um.map(|v| v as f64 / 10_000.0))
     }
 }
 
 impl<T: Read + Write, C: Clock> JointProbe for SimPoseProbe<T, C> {
     fn joint(&mut self, i: usize, _guess: &Joints) -> Result<f64, ProbeError> {
-        let p = self.link.borrow_mut().sim_pose().map_err(probe_err)?;
+        let p = self
+            .link
+            .borrow_mut()
+            .sim_pose()
+            .map_err(ProbeError::SimPose)?;
         let d = p.joints_mdeg.map(|v| v as f64 / 1000.0);
         let j = Joints::from_deg(d[0], d[1], d[2], d[3], p.gripper_um as f64 / 10_000.0);
         j.to_array().get(i).copied().ok_or(ProbeError::NoMotor(i))
