@@ -27,6 +27,7 @@ firmware-test:
 # (no `sim` feature) and the tests that run without the twin
 rust-test:
 	$(CARGO) test --all-targets
+	$(CARGO) test --doc cell::gate
 	$(CARGO) test --no-default-features --all-targets
 
 test: setup lint firmware-test rust-test

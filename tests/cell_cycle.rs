@@ -11,6 +11,7 @@ use pickcell::arm::motion::MotorCommand;
 use pickcell::cell::cycle::{
     ArmDriver, Cycle, DriveError, Eyes, EyesError, Look, MarkerLook, Sighting,
 };
+use pickcell::cell::gate::GateToken;
 use pickcell::cell::state::{CellState, Outcome, SkipReason};
 use pickcell::config::CellConfig;
 use pickcell::link::client::LinkError;
@@ -38,7 +39,7 @@ struct RecDriver {
 }
 
 impl ArmDriver for RecDriver {
-    fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError> {
+    fn run_move(&mut self, cmd: &MotorCommand, _: GateToken) -> Result<MotorCommand, DriveError> {
         let mut l = self.log.borrow_mut();
         if self
             .fail_at
@@ -425,7 +426,7 @@ fn marker_cycle_with(
     cy.confirm_home();
     let r = cy.run_cycle();
     assert_eq!(r.outcome, Outcome::Success, "{:?}", r.message);
-    let n = cy.eyes.asked.len();
+    let n = cy.eyes().asked.len();
     (r, n)
 }
 
@@ -530,7 +531,7 @@ fn a_camera_lost_at_the_marker_look_homes_and_ends_the_cycle() {
         "{msg}"
     );
     // one look only: the descent to the part did not run blind
-    assert_eq!(cy.eyes.asked.len(), 1);
+    assert_eq!(cy.eyes().asked.len(), 1);
     // it went home: the pose is still known, the cell is ready again
     assert_eq!(cy.state(), pickcell::cell::state::CellState::Ready);
     assert_eq!(log.borrow().estops, 0);

@@ -30,7 +30,8 @@ use rand_chacha::ChaCha8Rng;
 use pickcell::arm::motion::MotorCommand;
 use pickcell::cell::cycle::Sighting;
 use pickcell::cell::cycle::{ArmDriver, Cycle, CycleReport, DriveError, Eyes, EyesError, Look};
-use pickcell::cell::drive::LinkDriver;
+use pickcell::cell::drive::{LinkDriver, SharedLink};
+use pickcell::cell::gate::GateToken;
 use pickcell::cell::state::{CellState, Outcome};
 use pickcell::config::CellConfig;
 use pickcell::link::client::{ArmLink, LinkOptions};
@@ -290,7 +291,11 @@ struct Watched {
 }
 
 impl ArmDriver for Watched {
-    fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError> {
+    fn run_move(
+        &mut self,
+        cmd: &MotorCommand,
+        pass: GateToken,
+    ) -> Result<MotorCommand, DriveError> {
         if let Some(t) = self.trigger {
             let longest = cmd.iter().map(|m| m.abs()).max().unwrap_or(0);
             if longest >= t.min_ms {
@@ -301,7 +306,7 @@ impl ArmDriver for Watched {
                 self.long_moves += 1;
             }
         }
-        let r = self.inner.run_move(cmd);
+        let r = self.inner.run_move(cmd, pass);
         let logged = r
             .as_ref()
             .map(|ran| *ran)
@@ -328,6 +333,8 @@ struct Rig {
     dev: Arc<Mutex<SimDevice>>,
     cell: Arc<Mutex<SimCell>>,
     cycle: Cycle<TrueEyes, Watched, VirtualClock>,
+    /// the operator's own handle on the link (the cycle's driver is its own)
+    link: SharedLink<Tap<FaultyTransport<SimPort<VirtualClock>>>, VirtualClock>,
     tap: Rc<RefCell<TapLog>>,
     drive: Rc<RefCell<DriveLog>>,
     rng: ChaCha8Rng,
@@ -358,8 +365,10 @@ impl Rig {
             assert!(tries < 5, "no session after {tries} HELLOs: {e}");
         }
         let drive = Rc::new(RefCell::new(DriveLog::default()));
+        let inner = LinkDriver::new(link);
+        let link = inner.link.clone();
         let driver = Watched {
-            inner: LinkDriver::new(link),
+            inner,
             log: drive.clone(),
             tap: tap.clone(),
             clock: clock.clone(),
@@ -379,6 +388,7 @@ impl Rig {
             dev,
             cell,
             cycle,
+            link,
             tap,
             drive,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xFA17),
@@ -424,7 +434,7 @@ impl Rig {
     /// the device and greets it again, puts the arm at home and confirms.
     fn recover(&mut self, last: Outcome) {
         self.clock.advance(2_000);
-        let mut link = self.cycle.driver.inner.link.borrow_mut();
+        let mut link = self.link.borrow_mut();
         for _ in 0..5 {
             if link.hello().is_ok() && link.reset().is_ok() {
                 break;
@@ -438,18 +448,11 @@ impl Rig {
     }
 
     fn link_stats(&self) -> pickcell::link::client::LinkStats {
-        self.cycle.driver.inner.link.borrow().stats()
+        self.link.borrow().stats()
     }
 
     fn fault_stats(&self) -> pickcell::link::transport::FaultStats {
-        self.cycle
-            .driver
-            .inner
-            .link
-            .borrow()
-            .transport()
-            .inner
-            .stats()
+        self.link.borrow().transport().inner.stats()
     }
 
     /// The MOVEs the host sent, retransmissions left out, as seqs.
@@ -938,9 +941,9 @@ fn every_fault_message_names_the_port() {
 fn a_device_reset_between_moves_runs_no_move_on_the_rebooted_device() {
     let mut rig = Rig::new(25, FaultConfig::default(), LinkOptions::default(), None);
     // look 2 is the pick's confirmation, between the pick and the next motion
-    rig.cycle.eyes.reboot_at_look = Some((2, rig.dev.clone()));
+    rig.cycle.eyes_mut().reboot_at_look = Some((2, rig.dev.clone()));
     let r = rig.cycle.run_cycle();
-    assert_eq!(rig.cycle.eyes.looks, 2, "{}", describe(&r));
+    assert_eq!(rig.cycle.eyes().looks, 2, "{}", describe(&r));
     assert_eq!(r.outcome, Outcome::DeviceReset, "{}", describe(&r));
     assert_eq!(
         rig.cycle.state(),

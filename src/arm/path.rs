@@ -15,7 +15,7 @@
 //! shoulder and elbow put the fingers on the table beside the part before
 //! the wrist runs, and the wrist then stalls there.
 
-use super::motion::{JointState, JointTracker, MotionError, MotorModel, PlanMode};
+use super::motion::{JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode};
 use super::{ArmModel, Joints, MOTORS};
 
 /// Halvings of one move at most (so at most `2^MAX_SPLITS` legs).
@@ -48,8 +48,13 @@ pub enum PathError {
 /// Never deeper into the table than a grasp may press
 /// ([`super::kinematics::MAX_PRESS_CM`]) plus the margin, whatever the ends say.
 pub fn clearance_cm(z_from: f64, z_to: f64) -> f64 {
-    (z_from.min(z_to).min(TRANSIT_CM) - MARGIN_CM).max(-super::kinematics::MAX_PRESS_CM - MARGIN_CM)
+    (z_from.min(z_to).min(TRANSIT_CM) - MARGIN_CM).max(FLOOR_CM)
 }
+
+/// The lowest any move may take the tip (cm above the table): as deep as a
+/// grasp may press ([`super::kinematics::MAX_PRESS_CM`]) and the margin.
+/// The motion gate refuses any MOVE whose tip path goes below it.
+pub const FLOOR_CM: f64 = -super::kinematics::MAX_PRESS_CM - MARGIN_CM;
 
 /// The tip's path (table frame, cm) from `from` to `to` as the motor model
 /// runs it, sampled [`SAMPLES`] times per MOVE, and the state it ends in.
@@ -65,18 +70,36 @@ fn tip_path(
     let mut path = vec![arm.tip_table(&from.joints)];
     let mut cur = *from;
     for m in &plan.moves {
-        let longest = m.iter().map(|v| v.unsigned_abs()).max().unwrap_or(0);
-        for k in 1..=SAMPLES {
+        path.extend(
+            move_samples(&tracker, &cur, m)
+                .iter()
+                .map(|s| arm.tip_table(&s.joints)),
+        );
+        cur = tracker.apply(&cur, m);
+    }
+    Ok((path, plan.expected))
+}
+
+/// The states one MOVE passes through as `tracker` runs it from `from`,
+/// [`SAMPLES`] of them evenly over its longest motor's time (the last is
+/// where it ends): every motor runs from the start of the MOVE and stops
+/// when its own time is up.
+pub fn move_samples(
+    tracker: &JointTracker,
+    from: &JointState,
+    m: &MotorCommand,
+) -> Vec<JointState> {
+    let longest = m.iter().map(|v| v.unsigned_abs()).max().unwrap_or(0);
+    (1..=SAMPLES)
+        .map(|k| {
             let t = (longest as f64 * k as f64 / SAMPLES as f64).round() as u32;
             let mut part = [0i32; MOTORS];
             for i in 0..MOTORS {
                 part[i] = m[i].signum() * m[i].unsigned_abs().min(t) as i32;
             }
-            path.push(arm.tip_table(&tracker.apply(&cur, &part).joints));
-        }
-        cur = tracker.apply(&cur, m);
-    }
-    Ok((path, plan.expected))
+            tracker.apply(from, &part)
+        })
+        .collect()
 }
 
 /// The lowest tip height (cm, table frame) on the way from `from` to `to`
@@ -301,6 +324,7 @@ mod tests {
         assert!((clearance_cm(0.0, 6.0) + MARGIN_CM).abs() < 1e-12);
         let floor = -crate::arm::kinematics::MAX_PRESS_CM - MARGIN_CM;
         assert!((clearance_cm(-3.0, 6.0) - floor).abs() < 1e-12);
+        assert_eq!(FLOOR_CM, floor);
     }
 
     #[test]

@@ -13,6 +13,7 @@
 
 use serde::Serialize;
 
+use super::gate::{GateError, MotionGate};
 pub use super::ports::{ArmDriver, DriveError, Eyes, EyesError, Look, MarkerLook, Sighting};
 use super::servo::{self, MarkerOutcome};
 use super::state::{Action, CellState, Event, Motion, Outcome, SkipReason, step};
@@ -95,9 +96,15 @@ pub struct CycleReport {
 pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     /// only the state machine changes it ([`Cycle::state`] reads it)
     state: CellState,
-    pub eyes: E,
-    pub driver: D,
+    /// the camera side; the executor's own (a test reads its fakes through
+    /// [`Cycle::eyes`])
+    eyes: E,
+    /// reached only through the motion gate; a caller that must talk to the
+    /// device between cycles (reset it after a fault) keeps its own handle
+    driver: D,
     pub clock: S,
+    /// every MOVE passes it ([`crate::cell::gate`])
+    gate: MotionGate,
     planner: GraspPlanner,
     model: ArmModel,
     /// the motor model as calibrated; plans use it scaled by the estimate's
@@ -211,6 +218,16 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         self.state
     }
 
+    /// The eyes the cycle looks with.
+    pub fn eyes(&self) -> &E {
+        &self.eyes
+    }
+
+    /// The eyes, to change what they will see (tests' fakes).
+    pub fn eyes_mut(&mut self) -> &mut E {
+        &mut self.eyes
+    }
+
     fn now(&self) -> f64 {
         self.clock.now_ms() as f64
     }
@@ -222,6 +239,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             eyes,
             driver,
             clock,
+            gate: MotionGate::from_config(cfg),
             planner: GraspPlanner::from_config(cfg),
             model: ArmModel::from_config(cfg),
             calibrated: motors,
@@ -774,10 +792,14 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 return Err(Event::MotionRefused);
             }
         };
+        let motors = self.motors();
         for cmd in &plan.moves {
             self.report.moves += 1;
             let t = self.now();
-            let result = self.driver.run_move(cmd);
+            let belief = self.pose();
+            let result = self
+                .gate
+                .run(&mut self.driver, belief.as_ref(), &motors, cmd);
             self.count_move_time(self.now() - t, result.as_ref().ok());
             match result {
                 Ok(ran) => {
@@ -794,12 +816,13 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 Err(e) => {
                     self.report.message = Some(e.to_string());
                     return Err(match e {
-                        DriveError::LinkFault(_) | DriveError::Refused(_) | DriveError::Stopped => {
-                            Event::LinkFault
-                        }
-                        DriveError::DeviceReset { .. } => Event::DeviceReset,
-                        DriveError::Watchdog { .. } => Event::Watchdog,
-                        DriveError::EStop { .. } => Event::EStop,
+                        GateError::Refused(_) => Event::MotionRefused,
+                        GateError::Drive(
+                            DriveError::LinkFault(_) | DriveError::Refused(_) | DriveError::Stopped,
+                        ) => Event::LinkFault,
+                        GateError::Drive(DriveError::DeviceReset { .. }) => Event::DeviceReset,
+                        GateError::Drive(DriveError::Watchdog { .. }) => Event::Watchdog,
+                        GateError::Drive(DriveError::EStop { .. }) => Event::EStop,
                     });
                 }
             }

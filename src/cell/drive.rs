@@ -7,7 +7,8 @@ use std::cell::RefCell;
 use std::io::{Read, Write};
 use std::rc::Rc;
 
-use super::cycle::{ArmDriver, DriveError};
+use super::gate::token::GateToken;
+use super::ports::{ArmDriver, DriveError};
 use crate::arm::motion::MotorCommand;
 use crate::link::client::{ArmLink, LinkError};
 use crate::link::clock::Clock;
@@ -49,7 +50,7 @@ impl<T: Read + Write, C: Clock> LinkDriver<T, C> {
 }
 
 impl<T: Read + Write, C: Clock> ArmDriver for LinkDriver<T, C> {
-    fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError> {
+    fn run_move(&mut self, cmd: &MotorCommand, _: GateToken) -> Result<MotorCommand, DriveError> {
         let mut link = self.link.borrow_mut();
         let out = link.move_and_wait(*cmd).map_err(DriveError::from)?;
         let port = || link.port_name().to_string();
@@ -75,6 +76,8 @@ impl<T: Read + Write, C: Clock> ArmDriver for LinkDriver<T, C> {
 #[cfg(all(test, feature = "sim"))]
 mod tests {
     use super::*;
+    use crate::arm::motion::{JointState, MotorModel};
+    use crate::cell::gate::{GateError, MotionGate};
     use crate::config::CellConfig;
     use crate::link::client::LinkOptions;
     use crate::link::clock::VirtualClock;
@@ -99,20 +102,22 @@ mod tests {
         l.hello().unwrap();
         let mut driver = LinkDriver::new(l);
         let d: &mut dyn ArmDriver = &mut driver;
-        assert_eq!(
-            d.run_move(&[100, 0, 0, -50, 0]).unwrap(),
-            [100, 0, 0, -50, 0]
-        );
+        // every MOVE goes through the gate, from the pose the arm is put in
+        let gate = MotionGate::from_config(&c);
+        let motors = MotorModel::new(c.motors, c.limits);
+        let home = JointState::at(c.home);
+        let run = |d: &mut dyn ArmDriver, cmd| gate.run(d, Some(&home), &motors, cmd);
+        assert_eq!(run(d, &[-100, 0, 0, -50, 0]).unwrap(), [-100, 0, 0, -50, 0]);
         d.estop().unwrap();
         assert!(matches!(
-            d.run_move(&[10, 0, 0, 0, 0]),
-            Err(DriveError::EStop { .. })
+            run(d, &[-10, 0, 0, 0, 0]),
+            Err(GateError::Drive(DriveError::EStop { .. }))
         ));
         d.motors_off().unwrap();
         dev.lock().unwrap().reboot(clock.now_ms());
         assert!(matches!(
-            d.run_move(&[10, 0, 0, 0, 0]),
-            Err(DriveError::DeviceReset { .. })
+            run(d, &[-10, 0, 0, 0, 0]),
+            Err(GateError::Drive(DriveError::DeviceReset { .. }))
         ));
     }
 }

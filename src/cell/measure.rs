@@ -11,7 +11,8 @@
 use nalgebra::Point3;
 use serde::Serialize;
 
-use super::cycle::{ArmDriver, DriveError, Eyes, EyesError};
+use super::gate::{GateError, MotionGate};
+use super::ports::{ArmDriver, Eyes, EyesError};
 use super::servo::{
     DriveEstimatedError, MarkerOutcome, correct_by_markers, drive_estimated, pose_distance,
 };
@@ -231,8 +232,9 @@ pub enum MeasureError {
     },
     #[error(transparent)]
     Motion(#[from] MotionError),
+    /// The motion gate refused a MOVE, or the MOVE it sent failed.
     #[error(transparent)]
-    Drive(#[from] DriveError),
+    Gate(#[from] GateError),
     #[error(transparent)]
     Probe(#[from] ProbeError),
     #[error("{joint}: calibration pulse moved {moved_deg:.2} deg, too little to measure")]
@@ -269,11 +271,12 @@ pub fn drive_to<D: ArmDriver>(
     mode: PlanMode,
 ) -> Result<Vec<MotorCommand>, MeasureError> {
     let tracker = JointTracker::new(motors.clone());
+    let gate = MotionGate::new(arm.clone(), motors.cfg.max_move_ms);
     let mut ran_all = Vec::new();
     for leg in crate::arm::path::legs(arm, motors, state, target, mode)? {
         let plan = motors.plan(state, &leg, mode)?;
         for cmd in &plan.moves {
-            let ran = driver.run_move(cmd)?;
+            let ran = gate.run(driver, Some(state), motors, cmd)?;
             *state = tracker.apply(state, &ran);
             ran_all.push(ran);
         }
@@ -373,7 +376,7 @@ pub fn repeatability_closed_loop<D: ArmDriver, P: TipProbe, E: Eyes + ?Sized>(
         drive_estimated(driver, &model, motors, est, to, mode).map_err(|e| match e {
             DriveEstimatedError::Path(e) => MeasureError::Path(e),
             DriveEstimatedError::Motion(e) => MeasureError::Motion(e),
-            DriveEstimatedError::Drive(e) => MeasureError::Drive(e),
+            DriveEstimatedError::Gate(e) => MeasureError::Gate(e),
         })
     };
     let ClosedLoop {
@@ -604,6 +607,7 @@ pub(crate) fn tracking_model(
 /// Runs pulses on one motor and measures the joint after each.
 struct Pulser<'a, D, P> {
     driver: &'a mut D,
+    gate: MotionGate,
     probe: &'a mut P,
     /// dead reckoning with the nominal model (backlash ignored): only the
     /// probe's guess between sightings
@@ -631,7 +635,10 @@ impl<D: ArmDriver, P: JointProbe> Pulser<'_, D, P> {
     }
 
     fn run(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, MeasureError> {
-        let ran = self.driver.run_move(cmd)?;
+        let belief = JointState::at(self.est);
+        let ran = self
+            .gate
+            .run(self.driver, Some(&belief), &self.nominal.model, cmd)?;
         self.log.push(CalEvent::Ran(ran));
         Ok(ran)
     }
@@ -690,6 +697,7 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
     let mut pulsed = fits;
     let mut p = Pulser {
         driver,
+        gate: MotionGate::new(arm.clone(), nominal_model.cfg.max_move_ms),
         probe,
         nominal: JointTracker::new(nominal_model.clone()),
         est: *home,

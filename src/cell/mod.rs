@@ -4,6 +4,7 @@
 pub mod cycle;
 pub mod drive;
 pub mod eyes;
+pub mod gate;
 pub mod marker_cal;
 pub mod measure;
 pub mod ports;

@@ -6,6 +6,7 @@
 
 use serde::Serialize;
 
+use super::gate::token::GateToken;
 use crate::arm::estimate::Ray;
 use crate::arm::motion::MotorCommand;
 use crate::link::client::LinkError;
@@ -114,8 +115,11 @@ pub enum DriveError {
 /// One MOVE at a time on the device.
 pub trait ArmDriver {
     /// Run one MOVE and wait for its DONE; returns the ms each motor actually
-    /// ran. Any stop other than a normal end is an error.
-    fn run_move(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, DriveError>;
+    /// ran. Any stop other than a normal end is an error. Only the motion
+    /// gate ([`crate::cell::gate::MotionGate`]) can issue the pass, so every
+    /// MOVE of the cell has been checked there.
+    fn run_move(&mut self, cmd: &MotorCommand, pass: GateToken)
+    -> Result<MotorCommand, DriveError>;
     /// All motors off now (best effort).
     fn motors_off(&mut self) -> Result<(), DriveError>;
     /// Send the emergency-stop byte (best effort).

@@ -3,7 +3,8 @@
 //! pose estimate ([`crate::arm::estimate`]), and moves are driven from the
 //! estimate and predicted into it.
 
-use super::ports::{ArmDriver, DriveError, Eyes, EyesError};
+use super::gate::{GateError, MotionGate};
+use super::ports::{ArmDriver, Eyes, EyesError};
 use crate::arm::estimate::{BallRay, EstimateError, PoseEstimate, Prior, UpdateResult};
 use crate::arm::motion::{MotionError, MotorCommand, MotorModel, PlanMode};
 use crate::arm::{ArmModel, Joints, path};
@@ -136,7 +137,7 @@ pub enum DriveEstimatedError {
     #[error(transparent)]
     Motion(#[from] MotionError),
     #[error(transparent)]
-    Drive(#[from] DriveError),
+    Gate(#[from] GateError),
 }
 
 /// Drive from the estimate to `target` in legs that keep the fingertips
@@ -154,12 +155,13 @@ pub fn drive_estimated<D: ArmDriver + ?Sized>(
     let motors = est.motors(calibrated);
     let raise = motors.limits.rotary_rad[1].max;
     let legs = path::legs_lifting_first(model, &motors, &est.state, target, mode, raise)?;
+    let gate = MotionGate::new(model.clone(), motors.cfg.max_move_ms);
     let mut ran_all = Vec::new();
     for leg in legs {
         let motors = est.motors(calibrated);
         let plan = motors.plan(&est.state, &leg, mode)?;
         for cmd in &plan.moves {
-            let ran = driver.run_move(cmd)?;
+            let ran = gate.run(driver, Some(&est.state), &motors, cmd)?;
             est.predict_on_table(calibrated, &ran, model);
             ran_all.push(ran);
         }

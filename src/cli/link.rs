@@ -10,6 +10,9 @@ use std::sync::atomic::Ordering;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
+use pickcell::arm::MOTORS;
+use pickcell::cell::drive::LinkDriver;
+use pickcell::cell::gate::MotionGate;
 use pickcell::config::{CellConfig, MOTOR_NAMES};
 use pickcell::link::client::connect_serial;
 use pickcell::link::protocol::DeviceState;
@@ -104,13 +107,15 @@ pub fn jog(a: JogArgs, config: Option<&Path>) -> Result<ExitCode> {
         "motors.max_move_ms of the config",
     )?;
     let port = a.port.clone().unwrap_or_else(|| cfg.serial.port.clone());
-    let operator::Guarded { mut link, stopped } = operator::open_guarded(&cfg, &port)?;
+    let operator::Guarded { link, stopped } = operator::open_guarded(&cfg, &port)?;
     let max_ms = link.info().map(|i| i.max_ms).unwrap_or(0);
     check_jog_ms(ms, max_ms, "the device's max_ms")?;
-    let mut cmd = [0i32; 5];
+    let mut cmd = [0i32; MOTORS];
     cmd[motor] = ms;
     println!("MOVE {cmd:?} on {}", link.port_name());
-    let result = link.move_and_wait(cmd);
+    // the one MOVE without a confirmed pose, and it too goes through the gate
+    let mut driver = LinkDriver::new(link);
+    let result = MotionGate::from_config(&cfg).jog(&mut driver, &cmd);
     // Ctrl-C during the move: the e-stop ended it, whatever DONE said
     if stopped.load(Ordering::SeqCst) {
         eprintln!(
@@ -118,18 +123,8 @@ pub fn jog(a: JogArgs, config: Option<&Path>) -> Result<ExitCode> {
         );
         return Ok(ExitCode::from(130));
     }
-    let out = result?;
-    println!(
-        "DONE {}: {} ran {} ms{}",
-        out.why.name(),
-        a.joint,
-        out.actual_ms[motor],
-        if out.inferred {
-            " (DONE lost; inferred from STATUS)"
-        } else {
-            ""
-        }
-    );
+    let ran = result?;
+    println!("DONE OK: {} ran {} ms", a.joint, ran[motor]);
     Ok(ExitCode::SUCCESS)
 }
 

@@ -341,6 +341,9 @@ pub fn dry_run(
         map,
     );
     let mut driver = LinkDriver::new(link);
+    // the dry run's own handle on the link: its operator resets the device
+    // after a fault; every MOVE goes through the cycle's gate
+    let device = driver.link.clone();
     let mut motors = opts.motors.clone();
     let mut calibration = None;
     if opts.calibrate_motors {
@@ -455,7 +458,7 @@ pub fn dry_run(
             // home by hand and confirms it, as on a real cell.
             lock(&handle.cell).arm.set_joints(cfg.home);
             let reset = {
-                let mut link = cycle.driver.link.borrow_mut();
+                let mut link = device.borrow_mut();
                 // a device that rebooted has no session: greet it again first
                 if link.info().is_none()
                     && let Err(e) = link.hello()
