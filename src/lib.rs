@@ -15,5 +15,6 @@ pub mod link;
 pub mod plot;
 #[cfg(feature = "sim")]
 pub mod sim;
+pub mod solve;
 pub mod stats;
 pub mod vision;

@@ -9,7 +9,8 @@ use std::sync::{Arc, Mutex};
 
 use pickcell::arm::ArmModel;
 use pickcell::arm::motion::MotorModel;
-use pickcell::cell::marker_cal::{MarkerProbe, marker_plan};
+use pickcell::cell::marker_cal::MarkerProbe;
+use pickcell::cell::marker_plan::marker_plan;
 use pickcell::cell::measure::{
     MeasureError, MotorCalibration, ProbeError, RepeatSpec, calibrate_motors, repeatability,
 };

@@ -391,3 +391,90 @@ pub fn wrap_pi(a: f64) -> f64 {
     }
     a
 }
+
+/// Closest distance between segments `p0-p1` and `q0-q1`.
+pub fn segment_distance(
+    p0: Vector3<f64>,
+    p1: Vector3<f64>,
+    q0: Vector3<f64>,
+    q1: Vector3<f64>,
+) -> f64 {
+    let d1 = p1 - p0;
+    let d2 = q1 - q0;
+    let r = p0 - q0;
+    let (a, e, f) = (d1.dot(&d1), d2.dot(&d2), d2.dot(&r));
+    let eps = 1e-12;
+    let (s, t) = if a <= eps && e <= eps {
+        (0.0, 0.0)
+    } else if a <= eps {
+        (0.0, (f / e).clamp(0.0, 1.0))
+    } else {
+        let c = d1.dot(&r);
+        if e <= eps {
+            ((-c / a).clamp(0.0, 1.0), 0.0)
+        } else {
+            let b = d1.dot(&d2);
+            let denom = a * e - b * b;
+            let mut s = if denom > eps {
+                ((b * f - c * e) / denom).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let mut t = (b * s + f) / e;
+            if t < 0.0 {
+                t = 0.0;
+                s = (-c / a).clamp(0.0, 1.0);
+            } else if t > 1.0 {
+                t = 1.0;
+                s = ((b - c) / a).clamp(0.0, 1.0);
+            }
+            (s, t)
+        }
+    };
+    ((p0 + d1 * s) - (q0 + d2 * t)).norm()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn v(x: f64, y: f64, z: f64) -> Vector3<f64> {
+        Vector3::new(x, y, z)
+    }
+
+    #[test]
+    fn segment_distance_cases() {
+        // crossing at right angles, 2 apart
+        let d = segment_distance(
+            v(-1.0, 0.0, 0.0),
+            v(1.0, 0.0, 0.0),
+            v(0.0, -1.0, 2.0),
+            v(0.0, 1.0, 2.0),
+        );
+        assert!((d - 2.0).abs() < 1e-12, "{d}");
+        // parallel, offset along their length: end to end
+        let d = segment_distance(
+            v(0.0, 0.0, 0.0),
+            v(1.0, 0.0, 0.0),
+            v(3.0, 1.0, 0.0),
+            v(4.0, 1.0, 0.0),
+        );
+        assert!((d - 5f64.sqrt()).abs() < 1e-12, "{d}");
+        // a point and a segment
+        let d = segment_distance(
+            v(0.5, 3.0, 0.0),
+            v(0.5, 3.0, 0.0),
+            v(0.0, 0.0, 0.0),
+            v(1.0, 0.0, 0.0),
+        );
+        assert!((d - 3.0).abs() < 1e-12, "{d}");
+        // touching
+        let d = segment_distance(
+            v(0.0, 0.0, 0.0),
+            v(2.0, 2.0, 0.0),
+            v(2.0, 0.0, 0.0),
+            v(0.0, 2.0, 0.0),
+        );
+        assert!(d < 1e-12, "{d}");
+    }
+}

@@ -6,6 +6,7 @@ pub mod drive;
 pub mod eyes;
 pub mod gate;
 pub mod marker_cal;
+pub mod marker_plan;
 pub mod measure;
 pub mod ports;
 pub mod servo;

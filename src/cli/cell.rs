@@ -12,7 +12,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use pickcell::arm::ArmModel;
@@ -20,12 +19,14 @@ use pickcell::arm::Joints;
 use pickcell::arm::motion::MotorModel;
 use pickcell::cell::drive::LinkDriver;
 use pickcell::cell::eyes::MarkerCamera;
-use pickcell::cell::marker_cal::{MarkerProbe, marker_plan};
+use pickcell::cell::marker_cal::MarkerProbe;
+use pickcell::cell::marker_plan::marker_plan;
 use pickcell::cell::measure::{
     CalibrationPlan, ClosedLoop, JointProbe, MotorCalibration, ProbeError, RepeatSpec, TipProbe,
     calibrate_motors, repeatability, repeatability_closed_loop,
 };
-use pickcell::config::{CellConfig, MOTOR_NAMES, MotorModelConfig};
+use pickcell::config::motors::MotorsFile;
+use pickcell::config::{CellConfig, MOTOR_NAMES};
 use pickcell::link::clock::SystemClock;
 #[cfg(feature = "sim")]
 use pickcell::sim::device::SimHandle;
@@ -212,55 +213,9 @@ pub(crate) fn localizer_kind(
     arg.unwrap_or(cfg.localizer.kind)
 }
 
-/// The `[motors]` keys of a cell file, as `calibrate motors` writes them.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MotorsFile {
-    pub motors: pickcell::config::raw::Motors,
-}
-
-/// The motor model to use: the calibration file, or the config's nominal one.
+/// The motor model: the config's nominal one or `--motors FILE`.
 pub fn motor_model(cfg: &CellConfig, file: Option<&Path>) -> Result<MotorModel> {
-    let Some(p) = file else {
-        return Ok(MotorModel::new(cfg.motors, cfg.limits));
-    };
-    let text =
-        std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?;
-    let m: MotorsFile = toml::from_str(&text)
-        .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message().replace('\n', "; ")))?;
-    // Validate through the cell config: the same checks and units.
-    let mut raw = pickcell::config::parse_raw(pickcell::config::DEFAULT_CELL_TOML, p)?;
-    raw.motors = m.motors;
-    let checked = pickcell::config::validate(raw, p)?;
-    Ok(MotorModel::new(checked.motors, cfg.limits))
-}
-
-fn to_raw_motors(m: &MotorModelConfig) -> pickcell::config::raw::Motors {
-    use pickcell::config::raw::{GripperMotor, JointMotor, Motors};
-    let j = |i: usize| JointMotor {
-        up_deg_s: round3(m.rates[i].up_per_s.to_degrees()),
-        down_deg_s: round3(m.rates[i].down_per_s.to_degrees()),
-        backlash_deg: round3(m.rates[i].backlash.to_degrees()),
-        lag_ms: Some(m.rates[i].lag_ms.round()),
-    };
-    Motors {
-        start_lag_ms: m.start_lag_ms.round(),
-        max_move_ms: m.max_move_ms,
-        split_long_moves: m.split_long_moves,
-        base: j(0),
-        shoulder: j(1),
-        elbow: j(2),
-        wrist: j(3),
-        gripper: GripperMotor {
-            open_cm_s: round3(m.rates[4].up_per_s),
-            close_cm_s: round3(m.rates[4].down_per_s),
-            lag_ms: Some(m.rates[4].lag_ms.round()),
-        },
-    }
-}
-
-fn round3(v: f64) -> f64 {
-    (v * 1000.0).round() / 1000.0
+    Ok(pickcell::config::motors::load_motor_model(cfg, file)?)
 }
 
 /// How the arm's pose is measured.
@@ -798,20 +753,14 @@ fn run_calibrate_motors(
         },
     )?;
     let measured = cal.apply(&nominal.cfg);
-    let file = MotorsFile {
-        motors: to_raw_motors(&measured),
-    };
-    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create", dir.display()))?;
-    }
-    let text = format!(
-        "# Motor model measured by `pickcell calibrate motors` on {}.\n# Use it with --motors {}.\n{}",
-        arm.port,
-        a.out.display(),
-        toml::to_string_pretty(&file)?
-    );
-    std::fs::write(&a.out, text).with_context(|| format!("{}: cannot write", a.out.display()))?;
+    MotorsFile::from_model(&measured).write(
+        &a.out,
+        &format!(
+            "Motor model measured by `pickcell calibrate motors` on {}.\nUse it with --motors {}.",
+            arm.port,
+            a.out.display()
+        ),
+    )?;
     let calibrated = MotorModel::new(measured, cfg.limits);
     let after = if a.check {
         operator_homes(arm, cfg)?;
@@ -902,25 +851,47 @@ pub struct PickArgs {
     /// Pick cycles to run
     #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = super::num::positive_count)]
     pub cycles: usize,
+    #[command(flatten)]
+    pub run: CycleArgs,
+    /// The arm stands at its home pose: do not ask
+    #[arg(long)]
+    pub home_confirmed: bool,
+}
+
+/// What `pick` and `dry-run` share: how the cycle sees and how it drives.
+#[derive(Args, Debug)]
+pub struct CycleArgs {
     /// Localizer (default: localizer.kind of the config)
     #[arg(long, value_enum)]
     pub localizer: Option<pickcell::config::LocalizerKind>,
     /// Motor model from `calibrate motors` (default: the config's nominal one)
     #[arg(long, value_name = "FILE")]
     pub motors: Option<PathBuf>,
-    /// The arm stands at its home pose: do not ask
-    #[arg(long)]
-    pub home_confirmed: bool,
-    /// Move one motor at a time
+    /// Move one motor at a time (the baseline for cycle times)
     #[arg(long)]
     pub sequential: bool,
+}
+
+impl CycleArgs {
+    /// The localizer: `--localizer`, else the config's.
+    pub fn localizer(&self, cfg: &CellConfig) -> pickcell::config::LocalizerKind {
+        localizer_kind(cfg, self.localizer)
+    }
+
+    /// Concurrent motors, or one at a time with `--sequential`.
+    pub fn mode(&self) -> pickcell::arm::motion::PlanMode {
+        if self.sequential {
+            pickcell::arm::motion::PlanMode::Sequential
+        } else {
+            pickcell::arm::motion::PlanMode::Concurrent
+        }
+    }
 }
 
 /// The pick cycle against a real device. Ctrl-C sends the e-stop byte at
 /// once (from the signal handler, on its own handle of the port), leaves the
 /// motors off, reports where the cycle stopped and exits non-zero.
 pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
-    use pickcell::arm::motion::PlanMode;
     use pickcell::cell::cycle::Cycle;
     use pickcell::cell::eyes::VisionEyes;
     use pickcell::cell::eyes::make_localizer;
@@ -931,8 +902,8 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     // Everything that can fail without moving anything comes first: whether
     // the operator can confirm the home pose, the files, the camera.
     let confirm = HomeConfirm::check(a.home_confirmed, false)?;
-    let motors = motor_model(&cfg, a.motors.as_deref())?;
-    let kind = localizer_kind(&cfg, a.localizer);
+    let motors = motor_model(&cfg, a.run.motors.as_deref())?;
+    let kind = a.run.localizer(&cfg);
     let map = TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?;
     let localizer = make_localizer(&cfg, kind, &map.camera)?;
     let source = open_frames(&cfg, a.camera.as_deref())?;
@@ -942,11 +913,7 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     let eyes = VisionEyes::new(&cfg, source, localizer, map);
     let mut cycle = Cycle::new(&cfg, eyes, LinkDriver::new(link), SystemClock::new());
     cycle.set_motor_model(motors);
-    cycle.mode = if a.sequential {
-        PlanMode::Sequential
-    } else {
-        PlanMode::Concurrent
-    };
+    cycle.mode = a.run.mode();
     confirm.first()?;
     if stopped.load(Ordering::SeqCst) {
         bail!("{port}: stopped by Ctrl-C before any motion (e-stop sent)");

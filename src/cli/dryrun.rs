@@ -10,7 +10,7 @@ use serde_json::json;
 
 use pickcell::config::MOTOR_NAMES;
 
-use super::cell::{localizer_kind, motor_model};
+use super::cell::motor_model;
 use super::load_config;
 
 /// How the dry run's motor calibration measures.
@@ -30,17 +30,13 @@ pub struct DryRunArgs {
     /// Seed of the twin (true arm parameters) and of the scattered objects
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Localizer (default: localizer.kind of the config)
-    #[arg(long, value_enum)]
-    pub localizer: Option<pickcell::config::LocalizerKind>,
+    #[command(flatten)]
+    pub run: super::cell::CycleArgs,
     /// Simulated motion runs this many times faster than real time (the
     /// watchdog and protocol timeouts stay in wall time); reported times are
     /// arm time. At most 100 (docs/faults.md, "Simulation speed")
     #[arg(long, default_value_t = 10.0, allow_hyphen_values = true, value_parser = super::num::sim_speed)]
     pub speed: f64,
-    /// Move one motor at a time (the baseline for cycle times)
-    #[arg(long)]
-    pub sequential: bool,
     /// Re-run the camera and table calibration against the simulated camera
     /// instead of using the shipped calibration files
     #[arg(long)]
@@ -52,9 +48,6 @@ pub struct DryRunArgs {
     /// the localizer's paper: SIFT's textured boxes, the U-Net's four parts)
     #[arg(long, value_name = "A,B,..")]
     pub classes: Option<String>,
-    /// Motor model from `calibrate motors` (default: the config's nominal one)
-    #[arg(long, value_name = "FILE")]
-    pub motors: Option<PathBuf>,
     /// Calibrate the twin's motors first (as `calibrate motors --sim --probe
     /// marker` would: through the simulated camera) and use that model
     #[arg(long)]
@@ -87,13 +80,12 @@ pub struct DryRunArgs {
 
 /// The whole cell against its digital twin.
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
-    use pickcell::arm::motion::PlanMode;
     use pickcell::sim::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
     let cfg = load_config(config)?;
     // the report folder before the run, so that no run's results are lost
     super::check_writable_dir(&a.report, "--report")?;
-    let localizer = localizer_kind(&cfg, a.localizer);
-    let motors = match &a.motors {
+    let localizer = a.run.localizer(&cfg);
+    let motors = match &a.run.motors {
         Some(p) => Some(motor_model(&cfg, Some(p))?),
         None => None,
     };
@@ -131,11 +123,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         camera_seed: 1,
         localizer,
         speed: a.speed,
-        mode: if a.sequential {
-            PlanMode::Sequential
-        } else {
-            PlanMode::Concurrent
-        },
+        mode: a.run.mode(),
         objects: a.objects,
         motors,
         map,
