@@ -13,6 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use pickcell::config::CellConfig;
 use pickcell::sim::camera::{RenderOptions, SimCamera, Surface, TrueCamera};
 use pickcell::sim::world::{ScatterOptions, World};
+use pickcell::vision::eval::{SIFT_MATCH_RADIUS_PX, match_in_order};
 use pickcell::vision::sift::{SiftLocalizer, SiftModel, SiftOptions, apply_h, load_database};
 use pickcell::vision::source::read_bgr;
 use pickcell::vision::{Frame, Localizer, VisionError, angle_diff_deg};
@@ -278,27 +279,27 @@ fn run_scenes(
             })
             .collect();
         st.truth += truth.len();
-        let mut used = vec![false; truth.len()];
-        for d in &dets {
-            let best = truth
-                .iter()
-                .enumerate()
-                .filter(|(i, t)| !used[*i] && t.0 == d.class)
-                .map(|(i, t)| (i, (t.1[0] - d.center_px[0]).hypot(t.1[1] - d.center_px[1])))
-                .min_by(|a, b| a.1.total_cmp(&b.1));
-            match best {
-                Some((i, e)) if e < 15.0 => {
-                    used[i] = true;
-                    st.matched += 1;
-                    st.h_err.push(e);
-                    let m = d.center_minmax_px.unwrap();
-                    st.mm_err
-                        .push((truth[i].1[0] - m[0]).hypot(truth[i].1[1] - m[1]));
-                    st.angle_err
-                        .push(angle_diff_deg(d.angle_deg, truth[i].2, 180.0));
-                }
-                _ => st.false_pos += 1,
-            }
+        let found: Vec<(&str, [f64; 2])> = dets
+            .iter()
+            .map(|d| (d.class.as_str(), d.center_px))
+            .collect();
+        let objects: Vec<(&str, [f64; 2])> = truth.iter().map(|t| (t.0.as_str(), t.1)).collect();
+        for (d, m) in dets
+            .iter()
+            .zip(match_in_order(&found, &objects, SIFT_MATCH_RADIUS_PX))
+        {
+            let Some(i) = m else {
+                st.false_pos += 1;
+                continue;
+            };
+            st.matched += 1;
+            st.h_err
+                .push((truth[i].1[0] - d.center_px[0]).hypot(truth[i].1[1] - d.center_px[1]));
+            let m = d.center_minmax_px.unwrap();
+            st.mm_err
+                .push((truth[i].1[0] - m[0]).hypot(truth[i].1[1] - m[1]));
+            st.angle_err
+                .push(angle_diff_deg(d.angle_deg, truth[i].2, 180.0));
         }
     }
     st

@@ -8,6 +8,7 @@ pub mod gate;
 pub mod marker_cal;
 pub mod marker_plan;
 pub mod measure;
+pub mod operator_probe;
 pub mod ports;
 pub mod servo;
 pub mod state;

@@ -4,7 +4,6 @@
 //! device on a pseudo-terminal in this process (`--sim`), so the real serial
 //! code path runs either way.
 
-use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -22,9 +21,10 @@ use pickcell::cell::eyes::MarkerCamera;
 use pickcell::cell::marker_cal::MarkerProbe;
 use pickcell::cell::marker_plan::marker_plan;
 use pickcell::cell::measure::{
-    CalibrationPlan, ClosedLoop, JointProbe, MotorCalibration, ProbeError, RepeatSpec, TipProbe,
+    CalibrationPlan, ClosedLoop, JointProbe, MotorCalibration, RepeatSpec, TipProbe,
     calibrate_motors, repeatability, repeatability_closed_loop,
 };
+use pickcell::cell::operator_probe::OperatorProbe;
 use pickcell::config::motors::MotorsFile;
 use pickcell::config::{CellConfig, MOTOR_NAMES};
 use pickcell::link::clock::SystemClock;
@@ -297,46 +297,17 @@ fn setup_frames(
     })
 }
 
-/// A camera by `--camera` (index, /dev/video* path, or pictures), else the
-/// config's `[camera]`; the simulated camera cannot look at a device in
-/// another process.
+/// A camera by `--camera` ([`pickcell::vision::source::open_camera_spec`]),
+/// else the config's `[camera]`; the simulated camera cannot look at a
+/// device in another process.
 pub fn open_frames(
     cfg: &CellConfig,
     camera: Option<&str>,
 ) -> Result<Box<dyn pickcell::vision::FrameSource>> {
     use pickcell::config::CameraSource;
-    use pickcell::vision::source::{
-        Camera, CameraDevice, HttpSnapshot, ImageFiles, open_configured_camera,
-    };
+    use pickcell::vision::source::{open_camera_spec, open_configured_camera};
     Ok(match camera {
-        Some(s) if !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) => {
-            Box::new(Camera::open(
-                CameraDevice::Index(s.parse()?),
-                cfg.camera.width_px,
-                cfg.camera.height_px,
-            )?)
-        }
-        Some(s) if s.starts_with("/dev/") => Box::new(Camera::open(
-            CameraDevice::Path(PathBuf::from(s)),
-            cfg.camera.width_px,
-            cfg.camera.height_px,
-        )?),
-        Some(s)
-            if s.starts_with("http://")
-                && [".jpg", ".jpeg", ".png"].iter().any(|e| s.ends_with(e)) =>
-        {
-            // one picture now: a camera that is not there is found before
-            // the device is opened
-            let mut cam = HttpSnapshot::new(s)?;
-            pickcell::vision::FrameSource::next_frame(&mut cam)?;
-            Box::new(cam)
-        }
-        Some(s) if s.contains("://") => Box::new(Camera::open(
-            CameraDevice::Path(PathBuf::from(s)),
-            cfg.camera.width_px,
-            cfg.camera.height_px,
-        )?),
-        Some(s) => Box::new(ImageFiles::open(s)?),
+        Some(s) => open_camera_spec(s, cfg.camera.width_px, cfg.camera.height_px)?,
         None => match cfg.camera.source {
             CameraSource::Sim => bail!(
                 "{}: camera.source is `sim`, which cannot look at a device in another process: give a real camera (--camera N) or pictures (the simulated cell runs with `dry-run` or `--sim`)",
@@ -361,54 +332,13 @@ fn make_probe(
             operator::refuse_sim_probe_on_real(&arm.driver.link.borrow(), "--probe pose")?;
             Box::new(arm.driver.sim_probe())
         }
-        (ProbeKind::Operator, _) => Box::new(OperatorProbe),
+        (ProbeKind::Operator, _) => Box::new(OperatorProbe::terminal()),
         (ProbeKind::Marker, Some(m)) => {
             let frames = setup_frames(cfg, arm, m.frames, seed)?;
             Box::new(MarkerProbe::new(cfg, frames, m.map))
         }
         (ProbeKind::Marker, None) => bail!("the marker probe needs its camera set up"),
     })
-}
-
-/// The operator measures the tip with a ruler and types it in.
-struct OperatorProbe;
-
-fn bad_answer(line: &str) -> ProbeError {
-    ProbeError::BadAnswer {
-        answer: line.trim().to_string(),
-    }
-}
-
-impl JointProbe for OperatorProbe {
-    fn joint(&mut self, _i: usize, _guess: &Joints) -> Result<f64, ProbeError> {
-        Err(ProbeError::NoJointAngles {
-            probe: "the operator",
-        })
-    }
-    fn measures(&self, _i: usize) -> bool {
-        false
-    }
-}
-
-impl TipProbe for OperatorProbe {
-    fn tip_cm(&mut self, _planned: &Joints) -> Result<[f64; 3], ProbeError> {
-        print!("measured tip position x,y (table cm): ");
-        std::io::stdout().flush().map_err(ProbeError::Terminal)?;
-        let mut line = String::new();
-        std::io::stdin()
-            .lock()
-            .read_line(&mut line)
-            .map_err(ProbeError::Terminal)?;
-        let v: Vec<f64> = line
-            .split(',')
-            .map(|s| s.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| bad_answer(&line))?;
-        if v.len() != 2 {
-            return Err(bad_answer(&line));
-        }
-        Ok([v[0], v[1], 0.0])
-    }
 }
 
 #[derive(Args, Debug)]

@@ -20,7 +20,8 @@ use super::num;
 use pickcell::sim::camera::{BoardPose, RenderOptions, SimCamera, Surface, TrueCamera};
 use pickcell::sim::world::{ScatterOptions, World};
 
-use super::vision::{SNAP_H, SNAP_W, build_sift, parse_board, parse_pair};
+use super::vision::{build_sift, parse_board, parse_pair};
+use pickcell::vision::eval::{SIFT_MATCH_RADIUS_PX, match_in_order};
 
 /// Options that pick the simulated camera.
 #[derive(Args, Debug, Clone)]
@@ -276,54 +277,6 @@ pub fn sim_camera(c: SimCameraCmd, global: Option<&Path>) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The SIFT paper's snapshot: the object alone on black, seen straight from
-/// above by an ideal camera with the scene camera's scale, centred, long axis along +u.
-pub fn render_snapshot(
-    cfg: &CellConfig,
-    scene: &TrueCamera,
-    class: usize,
-    opts: &SimCameraOpts,
-) -> Result<opencv::core::Mat> {
-    let c = &cfg.classes[class];
-    let ws = &cfg.workspace;
-    let (x0, y0) = (
-        (ws.x_cm.min + ws.x_cm.max) / 2.0,
-        (ws.y_cm.min + ws.y_cm.max) / 2.0,
-    );
-    let height = scene.position_cm[2] - c.height_cm;
-    let snap = TrueCamera {
-        width_px: SNAP_W,
-        height_px: SNAP_H,
-        fx: scene.fx,
-        fy: scene.fy,
-        cx: (SNAP_W as f64 - 1.0) / 2.0,
-        cy: (SNAP_H as f64 - 1.0) / 2.0,
-        dist: [0.0; 5],
-        position_cm: [x0, y0, c.height_cm + height],
-        rotation: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
-    };
-    let options = RenderOptions {
-        black_background: true,
-        lighting_change: false,
-        shadows: false,
-        draw_arm: false,
-        noise_sigma: opts.noise.min(1.0),
-        ..RenderOptions::default()
-    };
-    let cam = SimCamera::new(cfg, snap, options)?;
-    let world = World {
-        objects: vec![pickcell::sim::world::WorldObject {
-            class,
-            x_cm: x0,
-            y_cm: y0,
-            z_cm: 0.0,
-            angle_rad: 0.0,
-            held: false,
-        }],
-    };
-    Ok(cam.render(&world, None, 7)?)
-}
-
 #[derive(Args, Debug)]
 pub struct BenchSiftArgs {
     /// Frames to time (320x240 each)
@@ -366,24 +319,22 @@ fn score_frame(
     dets: &[pickcell::vision::Detection],
     truth: &[Truth],
 ) -> (Vec<f64>, Vec<f64>, usize) {
-    let mut used = vec![false; truth.len()];
     let (mut h, mut mm, mut fp) = (Vec::new(), Vec::new(), 0);
-    for d in dets {
-        let best = truth
-            .iter()
-            .enumerate()
-            .filter(|(i, t)| !used[*i] && t.0 == d.class)
-            .map(|(i, t)| (i, (t.1[0] - d.center_px[0]).hypot(t.1[1] - d.center_px[1])))
-            .min_by(|a, b| a.1.total_cmp(&b.1));
-        match best {
-            Some((i, e)) if e < 15.0 => {
-                used[i] = true;
-                h.push(e);
-                if let Some(m) = d.center_minmax_px {
-                    mm.push((truth[i].1[0] - m[0]).hypot(truth[i].1[1] - m[1]));
-                }
-            }
-            _ => fp += 1,
+    let found: Vec<(&str, [f64; 2])> = dets
+        .iter()
+        .map(|d| (d.class.as_str(), d.center_px))
+        .collect();
+    let objects: Vec<(&str, [f64; 2])> = truth.iter().map(|t| (t.0.as_str(), t.1)).collect();
+    let matched = match_in_order(&found, &objects, SIFT_MATCH_RADIUS_PX);
+    for (d, m) in dets.iter().zip(matched) {
+        let Some(i) = m else {
+            fp += 1;
+            continue;
+        };
+        let t = truth[i].1;
+        h.push((t[0] - d.center_px[0]).hypot(t[1] - d.center_px[1]));
+        if let Some(c) = d.center_minmax_px {
+            mm.push((t[0] - c[0]).hypot(t[1] - c[1]));
         }
     }
     (h, mm, fp)

@@ -268,10 +268,10 @@ pub struct SiftModelArgs {
 }
 
 #[cfg(feature = "sim")]
-/// Snapshot size of the SIFT paper (px).
-pub(crate) const SNAP_W: u32 = 320;
+pub(crate) use pickcell::sim::scenes::SNAP_H;
 #[cfg(feature = "sim")]
-pub(crate) const SNAP_H: u32 = 240;
+/// Snapshot size of the SIFT paper (px).
+pub(crate) use pickcell::sim::scenes::SNAP_W;
 
 pub fn sift_model(a: SiftModelArgs, global: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(global)?;
@@ -369,7 +369,7 @@ fn render_snapshots(
         let Some(ci) = cfg.class_index(name) else {
             bail!("--class `{name}`: not a class of {}", cfg.source.display());
         };
-        let snap = super::simcamera::render_snapshot(cfg, &scene_cam, ci, &a.cam)?;
+        let snap = pickcell::sim::scenes::render_snapshot(cfg, &scene_cam, ci, a.cam.noise)?;
         let p = out_dir.join(format!("{name}.png"));
         write_image(&p, &snap)?;
         // an exact top view, long axis along +u: no axis file

@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::CellConfig;
-use crate::sim::camera::{SimCamera, Surface};
+use crate::sim::camera::{RenderOptions, SimCamera, Surface, TrueCamera};
 use crate::sim::world::{ScatterOptions, World};
 use crate::vision::dataset::{
     DATASET_FORMAT, DatasetError, DatasetIndex, FrameEntry, FrameLabel, LabelObject,
@@ -18,7 +18,7 @@ use crate::vision::dataset::{
 };
 use crate::vision::targets::{ChwImage, TargetCase, TargetObject, TargetSpec, render_target};
 use crate::vision::unet::{ChannelOrder, resample_to_chw};
-use crate::vision::{Frame, canonical_end, label_angle_deg};
+use crate::vision::{Frame, VisionError, canonical_end, label_angle_deg};
 
 /// Options of [`generate_sim`].
 #[derive(Debug, Clone, PartialEq)]
@@ -281,4 +281,101 @@ pub fn generate_sim(
     };
     write_json(&opts.out.join("dataset.json"), &index)?;
     Ok(index)
+}
+/// Snapshot size of the SIFT paper (px).
+pub const SNAP_W: u32 = 320;
+pub const SNAP_H: u32 = 240;
+
+/// The SIFT paper's snapshot: the object alone on black, seen straight from
+/// above by an ideal camera with the scene camera's scale, centred, long axis along +u.
+pub fn render_snapshot(
+    cfg: &CellConfig,
+    scene: &TrueCamera,
+    class: usize,
+    noise_sigma: f64,
+) -> Result<opencv::core::Mat, VisionError> {
+    let c = &cfg.classes[class];
+    let ws = &cfg.workspace;
+    let (x0, y0) = (
+        (ws.x_cm.min + ws.x_cm.max) / 2.0,
+        (ws.y_cm.min + ws.y_cm.max) / 2.0,
+    );
+    let height = scene.position_cm[2] - c.height_cm;
+    let snap = TrueCamera {
+        width_px: SNAP_W,
+        height_px: SNAP_H,
+        fx: scene.fx,
+        fy: scene.fy,
+        cx: (SNAP_W as f64 - 1.0) / 2.0,
+        cy: (SNAP_H as f64 - 1.0) / 2.0,
+        dist: [0.0; 5],
+        position_cm: [x0, y0, c.height_cm + height],
+        rotation: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+    };
+    let options = RenderOptions {
+        black_background: true,
+        lighting_change: false,
+        shadows: false,
+        draw_arm: false,
+        noise_sigma: noise_sigma.min(1.0),
+        ..RenderOptions::default()
+    };
+    let cam = SimCamera::new(cfg, snap, options)?;
+    let world = World {
+        objects: vec![crate::sim::world::WorldObject {
+            class,
+            x_cm: x0,
+            y_cm: y0,
+            z_cm: 0.0,
+            angle_rad: 0.0,
+            held: false,
+        }],
+    };
+    cam.render(&world, None, 7)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opencv::core::{MatTraitConst, Vec3b};
+
+    #[test]
+    fn a_snapshot_is_the_part_alone_on_black_centred_long_axis_along_u() {
+        let cfg = CellConfig::default_cell().unwrap();
+        let scene = TrueCamera::for_cell(&cfg, 1);
+        let class = (0..cfg.classes.len())
+            .max_by(|&a, &b| {
+                let r = |i: usize| cfg.classes[i].length_cm / cfg.classes[i].width_cm;
+                r(a).total_cmp(&r(b))
+            })
+            .unwrap();
+        let m = render_snapshot(&cfg, &scene, class, 0.0).unwrap();
+        assert_eq!((m.cols(), m.rows()), (SNAP_W as i32, SNAP_H as i32));
+        // the lit pixels' extent: centred, wider along u than along v
+        let (mut u0, mut u1, mut v0, mut v1) = (i32::MAX, i32::MIN, i32::MAX, i32::MIN);
+        for v in 0..m.rows() {
+            for u in 0..m.cols() {
+                let p = m.at_2d::<Vec3b>(v, u).unwrap();
+                if p.0.iter().any(|&c| c > 40) {
+                    (u0, u1, v0, v1) = (u0.min(u), u1.max(u), v0.min(v), v1.max(v));
+                }
+            }
+        }
+        assert!(u1 > u0 && v1 > v0, "nothing drawn");
+        assert!(
+            u0 > 0 && v0 > 0 && u1 < m.cols() - 1 && v1 < m.rows() - 1,
+            "the part is cut"
+        );
+        let (cu, cv) = (f64::from(u0 + u1) / 2.0, f64::from(v0 + v1) / 2.0);
+        assert!(
+            (cu - 159.5).abs() < 3.0 && (cv - 119.5).abs() < 3.0,
+            "centre ({cu}, {cv})"
+        );
+        assert!(
+            u1 - u0 > v1 - v0,
+            "long axis along u: {}x{}",
+            u1 - u0,
+            v1 - v0
+        );
+    }
 }

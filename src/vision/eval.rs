@@ -208,9 +208,66 @@ impl Evaluator {
     }
 }
 
+/// The SIFT benchmarks' matching radius (px): a detection farther than
+/// this from every object of its class is a false positive.
+pub const SIFT_MATCH_RADIUS_PX: f64 = 15.0;
+
+/// The SIFT benchmarks' matching (`bench-sift` and the SIFT tests): each
+/// detection, in the order given, takes the nearest object of its class
+/// not yet taken, if that lies within `radius_px`. Per detection, the index
+/// of its object (`None`: a false positive). Items are (class, centre px).
+pub fn match_in_order(
+    dets: &[(&str, [f64; 2])],
+    truth: &[(&str, [f64; 2])],
+    radius_px: f64,
+) -> Vec<Option<usize>> {
+    let mut used = vec![false; truth.len()];
+    dets.iter()
+        .map(|(class, c)| {
+            let best = truth
+                .iter()
+                .enumerate()
+                .filter(|(i, t)| !used[*i] && t.0 == *class)
+                .map(|(i, t)| (i, (t.1[0] - c[0]).hypot(t.1[1] - c[1])))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            match best {
+                Some((i, e)) if e < radius_px => {
+                    used[i] = true;
+                    Some(i)
+                }
+                _ => None,
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn in_order_matching_takes_the_nearest_free_object_of_the_class() {
+        let truth = [
+            ("a", [10.0, 10.0]),
+            ("a", [30.0, 10.0]),
+            ("b", [10.0, 12.0]),
+        ];
+        let dets = [
+            ("a", [12.0, 10.0]), // nearest a: 0
+            ("a", [11.0, 10.0]), // 0 is taken: 1, 19 px away, is too far
+            ("b", [10.0, 10.0]), // its own class only
+            ("c", [10.0, 10.0]), // no such class
+            ("a", [29.0, 10.0]), // 1
+        ];
+        assert_eq!(
+            match_in_order(&dets, &truth, SIFT_MATCH_RADIUS_PX),
+            vec![Some(0), None, Some(2), None, Some(1)]
+        );
+        assert_eq!(
+            match_in_order(&dets[1..2], &truth[1..2], 20.0),
+            vec![Some(0)]
+        );
+    }
 
     fn t(class: &str, u: f64, v: f64, a: f64) -> Truth {
         Truth {

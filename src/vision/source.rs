@@ -264,6 +264,42 @@ pub fn open_configured_camera(cfg: &crate::config::CameraConfig) -> Result<Camer
     Camera::open(device, cfg.width_px, cfg.height_px)
 }
 
+/// A camera as an operator names it on the command line (`--camera`): a
+/// device index (`0` is `/dev/video0`), a `/dev/video*` path, a network
+/// camera's snapshot URL (`http://HOST:PORT/frame.jpg`: one request per
+/// picture, and one taken now, so that a camera that is not there is found
+/// before anything moves), another URL (a video stream), or pictures (a
+/// file, glob or folder). Frames of `width` x `height` are asked of a device.
+pub fn open_camera_spec(
+    spec: &str,
+    width: u32,
+    height: u32,
+) -> Result<Box<dyn FrameSource>, VisionError> {
+    let snapshot =
+        spec.starts_with("http://") && [".jpg", ".jpeg", ".png"].iter().any(|e| spec.ends_with(e));
+    Ok(
+        if !spec.is_empty() && spec.bytes().all(|b| b.is_ascii_digit()) {
+            let index = spec.parse().map_err(|_| VisionError::Camera {
+                device: spec.to_string(),
+                reason: "not a device index".into(),
+            })?;
+            Box::new(Camera::open(CameraDevice::Index(index), width, height)?)
+        } else if snapshot {
+            let mut cam = HttpSnapshot::new(spec)?;
+            cam.next_frame()?;
+            Box::new(cam)
+        } else if spec.starts_with("/dev/") || spec.contains("://") {
+            Box::new(Camera::open(
+                CameraDevice::Path(PathBuf::from(spec)),
+                width,
+                height,
+            )?)
+        } else {
+            Box::new(ImageFiles::open(spec)?)
+        },
+    )
+}
+
 /// A network camera's snapshot URL (`http://HOST:PORT/PATH`, for example
 /// `http://127.0.0.1:8090/frame.jpg`): each frame is one HTTP request, so
 /// every picture shows the scene at the moment it is asked for (a video
@@ -375,5 +411,36 @@ impl FrameSource for HttpSnapshot {
             self.url.clone(),
         )
         .map(Some)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_camera_spec_opens_pictures_and_refuses_what_is_not_there() {
+        let dir = std::env::temp_dir().join(format!("pickcell-spec-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let pic = dir.join("table.png");
+        let m = Mat::new_rows_cols_with_default(
+            24,
+            32,
+            opencv::core::CV_8UC3,
+            opencv::core::Scalar::all(90.0),
+        )
+        .unwrap();
+        write_image(&pic, &m).unwrap();
+        // a picture file: its frame comes back, then the source runs out
+        let mut src = open_camera_spec(&pic.to_string_lossy(), 640, 480).unwrap();
+        let f = src.next_frame().unwrap().expect("one frame");
+        assert_eq!((f.width_px(), f.height_px()), (32, 24));
+        assert!(src.next_frame().unwrap().is_none());
+        // a folder of pictures works the same way
+        assert!(open_camera_spec(&dir.to_string_lossy(), 640, 480).is_ok());
+        // no such pictures, and a snapshot camera nobody serves: errors now
+        assert!(open_camera_spec(&dir.join("none-*.png").to_string_lossy(), 640, 480).is_err());
+        assert!(open_camera_spec("http://127.0.0.1:1/frame.jpg", 640, 480).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
