@@ -2,9 +2,11 @@
 //! random and mutated lines never decode to a request unless their CRC is
 //! valid, and no byte sequence makes either side's decoder panic.
 
+#[cfg(feature = "sim")]
+use pickcell::link::protocol::SimVerb;
 use pickcell::link::protocol::{
     self, DeviceLine, DeviceState, DoneReason, ErrorCode, Event, LineReader, OkBody, Reply,
-    Request, RequestError, RxItem, SimVerb, StatusInfo, Verb, crc16,
+    Request, RequestError, RxItem, StatusInfo, Verb, crc16,
 };
 use proptest::prelude::*;
 
@@ -12,17 +14,23 @@ const MAX_MS: u32 = 10_000;
 
 fn arb_request() -> impl Strategy<Value = Request> {
     let ms = -(MAX_MS as i32)..=(MAX_MS as i32);
-    prop_oneof![
-        Just(Request::Hello),
-        Just(Request::Ping),
-        prop::array::uniform5(ms).prop_map(Request::Move),
-        Just(Request::Stop),
-        Just(Request::Status),
-        any::<bool>().prop_map(Request::Led),
-        Just(Request::Reset),
-        Just(Request::Sim(SimVerb::Pose)),
-        Just(Request::Sim(SimVerb::Count)),
-    ]
+    #[allow(unused_mut)]
+    let mut each: Vec<BoxedStrategy<Request>> = vec![
+        Just(Request::Hello).boxed(),
+        Just(Request::Ping).boxed(),
+        prop::array::uniform5(ms).prop_map(Request::Move).boxed(),
+        Just(Request::Stop).boxed(),
+        Just(Request::Status).boxed(),
+        any::<bool>().prop_map(Request::Led).boxed(),
+        Just(Request::Reset).boxed(),
+    ];
+    // the simulator's verbs exist only in a build with it
+    #[cfg(feature = "sim")]
+    each.extend([
+        Just(Request::Sim(SimVerb::Pose)).boxed(),
+        Just(Request::Sim(SimVerb::Count)).boxed(),
+    ]);
+    prop::strategy::Union::new(each)
 }
 
 fn arb_code() -> impl Strategy<Value = ErrorCode> {
@@ -160,7 +168,7 @@ proptest! {
                 prop_assert!(crc_valid(&l));
             }
         }
-        for verb in [Verb::Hello, Verb::Status, Verb::SimPose, Verb::SimCount, Verb::Ping] {
+        for &verb in Verb::ALL {
             let _ = protocol::decode_response(&bytes, verb);
         }
     }
@@ -186,7 +194,7 @@ proptest! {
 fn a_million_mutations_never_decode_without_a_valid_crc() {
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2024);
-    let bases: Vec<Vec<u8>> = [
+    let requests = [
         Request::Hello,
         Request::Ping,
         Request::Move([1200, -800, 0, 300, 0]),
@@ -194,12 +202,17 @@ fn a_million_mutations_never_decode_without_a_valid_crc() {
         Request::Status,
         Request::Led(true),
         Request::Reset,
+        // the simulator's verb where the build has it, another LED otherwise
+        #[cfg(feature = "sim")]
         Request::Sim(SimVerb::Pose),
-    ]
-    .iter()
-    .enumerate()
-    .map(|(i, r)| strip(protocol::encode_request(i as u8, r)))
-    .collect();
+        #[cfg(not(feature = "sim"))]
+        Request::Led(false),
+    ];
+    let bases: Vec<Vec<u8>> = requests
+        .iter()
+        .enumerate()
+        .map(|(i, r)| strip(protocol::encode_request(i as u8, r)))
+        .collect();
     let n = 1_000_000;
     let mut decoded_forged = 0;
     let mut naks = 0;

@@ -149,12 +149,62 @@ fn host_side(raw: &[u8], verb: Option<Verb>) -> Vec<(String, Option<Vec<u8>>)> {
         .collect()
 }
 
+/// The verb token of a one-line request vector (`SIM` in `@8 SIM POSE*0E0A`).
+fn request_verb(raw: &[u8]) -> Option<String> {
+    let text = String::from_utf8_lossy(raw);
+    let line = text.trim_end_matches('\n');
+    if line.contains('\n') {
+        return None;
+    }
+    let body = line.split('*').next()?;
+    body.split(' ').nth(1).map(str::to_string)
+}
+
+/// What a vector expects of this build. A build without the simulator has
+/// no `SIM` verbs and answers them as the firmware does (the vector file's
+/// header): `ERR <seq> 3 UNKNOWN` where the file expects a `SIM` request to
+/// decode or to be refused after its seq (NAKs come first and stay); the
+/// `rsp:SIM_*` vectors have no verb to check against (`None`).
+fn expected(v: &Vector) -> Option<Vec<String>> {
+    if cfg!(feature = "sim") || v.kind == "dev" {
+        return Some(v.expect.clone());
+    }
+    if v.kind.starts_with("rsp:SIM_") {
+        return None;
+    }
+    if v.kind.starts_with("rsp:") || request_verb(&v.raw).as_deref() != Some("SIM") {
+        assert!(
+            v.kind != "req" || !String::from_utf8_lossy(&v.raw).contains(" SIM"),
+            "line {}: a SIM request in a vector of several lines",
+            v.lineno
+        );
+        return Some(v.expect.clone());
+    }
+    Some(
+        v.expect
+            .iter()
+            .map(|e| {
+                let w: Vec<&str> = e.split(' ').collect();
+                match w[..] {
+                    ["REQ", seq, ..] | ["ERR", seq, ..] => format!("ERR {seq} 3 UNKNOWN"),
+                    _ => e.clone(),
+                }
+            })
+            .collect(),
+    )
+}
+
 #[test]
 fn every_vector_decodes_as_written() {
     let all = vectors();
     assert!(all.len() > 150, "only {} vectors", all.len());
     let mut failures = Vec::new();
+    let mut skipped = 0;
     for v in &all {
+        let Some(expect) = expected(v) else {
+            skipped += 1;
+            continue;
+        };
         let got: Vec<String> = match v.kind.as_str() {
             "req" => device_side(&v.raw),
             "dev" => host_side(&v.raw, None).into_iter().map(|x| x.0).collect(),
@@ -168,18 +218,32 @@ fn every_vector_decodes_as_written() {
             }
             k => panic!("line {}: unknown kind {k}", v.lineno),
         };
-        if got != v.expect {
+        if got != expect {
             failures.push(format!(
                 "line {}: {} {:?}: expected {:?}, got {:?}",
                 v.lineno,
                 v.kind,
                 protocol::escape(&v.raw),
-                v.expect,
+                expect,
                 got
             ));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
+    // only the simulator's typed responses are left out, and only without it
+    let sim_responses = all
+        .iter()
+        .filter(|v| v.kind.starts_with("rsp:SIM_"))
+        .count();
+    assert!(sim_responses > 0);
+    assert_eq!(
+        skipped,
+        if cfg!(feature = "sim") {
+            0
+        } else {
+            sim_responses
+        }
+    );
 }
 
 /// Device-side lines with one item that decodes to something: encoding that

@@ -108,7 +108,10 @@ impl fmt::Display for ErrorCode {
 }
 
 /// Simulator-only verbs (`SIM ...`). The firmware answers them `ERR 3 UNKNOWN`;
-/// no code path used with real hardware sends them.
+/// no code path used with real hardware sends them, and a build without the
+/// simulator (no `sim` feature) has none: it decodes `SIM` as the firmware
+/// does, an unknown verb.
+#[cfg(feature = "sim")]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum SimVerb {
     /// `SIM POSE`: true joints and tip position of the twin
@@ -128,6 +131,7 @@ pub enum Request {
     Status,
     Led(bool),
     Reset,
+    #[cfg(feature = "sim")]
     Sim(SimVerb),
 }
 
@@ -141,7 +145,9 @@ pub enum Verb {
     Status,
     Led,
     Reset,
+    #[cfg(feature = "sim")]
     SimPose,
+    #[cfg(feature = "sim")]
     SimCount,
 }
 
@@ -156,25 +162,30 @@ impl Verb {
             Verb::Status => "STATUS",
             Verb::Led => "LED",
             Verb::Reset => "RESET",
+            #[cfg(feature = "sim")]
             Verb::SimPose => "SIM_POSE",
+            #[cfg(feature = "sim")]
             Verb::SimCount => "SIM_COUNT",
         }
     }
 
+    /// Every verb of this build (the `SIM` ones only with the simulator).
+    pub const ALL: &'static [Verb] = &[
+        Verb::Hello,
+        Verb::Ping,
+        Verb::Move,
+        Verb::Stop,
+        Verb::Status,
+        Verb::Led,
+        Verb::Reset,
+        #[cfg(feature = "sim")]
+        Verb::SimPose,
+        #[cfg(feature = "sim")]
+        Verb::SimCount,
+    ];
+
     pub fn from_name(s: &str) -> Option<Verb> {
-        [
-            Verb::Hello,
-            Verb::Ping,
-            Verb::Move,
-            Verb::Stop,
-            Verb::Status,
-            Verb::Led,
-            Verb::Reset,
-            Verb::SimPose,
-            Verb::SimCount,
-        ]
-        .into_iter()
-        .find(|v| v.name() == s)
+        Verb::ALL.iter().copied().find(|v| v.name() == s)
     }
 }
 
@@ -188,7 +199,9 @@ impl Request {
             Request::Status => Verb::Status,
             Request::Led(_) => Verb::Led,
             Request::Reset => Verb::Reset,
+            #[cfg(feature = "sim")]
             Request::Sim(SimVerb::Pose) => Verb::SimPose,
+            #[cfg(feature = "sim")]
             Request::Sim(SimVerb::Count) => Verb::SimCount,
         }
     }
@@ -203,7 +216,9 @@ impl Request {
             Request::Status => "STATUS".into(),
             Request::Led(on) => format!("LED {}", u8::from(*on)),
             Request::Reset => "RESET".into(),
+            #[cfg(feature = "sim")]
             Request::Sim(SimVerb::Pose) => "SIM POSE".into(),
+            #[cfg(feature = "sim")]
             Request::Sim(SimVerb::Count) => "SIM COUNT".into(),
         }
     }
@@ -359,6 +374,7 @@ pub struct StatusInfo {
 }
 
 /// `SIM POSE`'s response (simulator only): the twin's true state.
+#[cfg(feature = "sim")]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct SimPoseInfo {
     /// base, shoulder, elbow, wrist (millidegrees)
@@ -369,6 +385,7 @@ pub struct SimPoseInfo {
     pub tip_um: [i64; 3],
 }
 
+#[cfg(feature = "sim")]
 impl SimPoseInfo {
     /// The true joints (rad; gripper opening cm).
     pub fn joints(&self) -> crate::arm::Joints {
@@ -389,6 +406,7 @@ impl SimPoseInfo {
 }
 
 /// `SIM COUNT`'s response (simulator only).
+#[cfg(feature = "sim")]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct SimCountInfo {
     /// MOVE requests executed (not counting retransmissions)
@@ -406,7 +424,9 @@ pub enum OkBody {
     Empty,
     Hello(HelloInfo),
     Status(StatusInfo),
+    #[cfg(feature = "sim")]
     SimPose(SimPoseInfo),
+    #[cfg(feature = "sim")]
     SimCount(SimCountInfo),
 }
 
@@ -426,6 +446,7 @@ impl OkBody {
             OkBody::Status(s) => std::iter::once(s.state.name().to_string())
                 .chain(s.remaining_ms.iter().map(|v| v.to_string()))
                 .collect(),
+            #[cfg(feature = "sim")]
             OkBody::SimPose(p) => p
                 .joints_mdeg
                 .iter()
@@ -433,6 +454,7 @@ impl OkBody {
                 .chain(p.tip_um.iter())
                 .map(|v| v.to_string())
                 .collect(),
+            #[cfg(feature = "sim")]
             OkBody::SimCount(c) => vec![
                 c.moves.to_string(),
                 c.retransmissions.to_string(),
@@ -482,6 +504,7 @@ impl OkBody {
                     remaining_ms: i32_fields(&f[1..])?,
                 }))
             }
+            #[cfg(feature = "sim")]
             Verb::SimPose => {
                 if f.len() != 8 {
                     return Err(ErrorCode::Syntax);
@@ -496,6 +519,7 @@ impl OkBody {
                     tip_um: [v[5], v[6], v[7]],
                 }))
             }
+            #[cfg(feature = "sim")]
             Verb::SimCount => {
                 if f.len() != 3 {
                     return Err(ErrorCode::Syntax);
@@ -731,6 +755,32 @@ fn split_seq(body: &[u8]) -> Result<(u8, &[u8]), ErrorCode> {
     Ok((parse_seq(tok)?, after))
 }
 
+/// A request's verb and the bytes of its arguments (`None`: none given).
+type VerbArgs<'a> = (Verb, Option<&'a [u8]>);
+
+/// The verb of `SIM <sub> [args]`, the simulator's requests, and the
+/// arguments after it; `None` when `verb` is not `SIM`.
+#[cfg(feature = "sim")]
+fn sim_verb<'a>(verb: &[u8], args: Option<&'a [u8]>) -> Option<Result<VerbArgs<'a>, ErrorCode>> {
+    if verb != b"SIM" {
+        return None;
+    }
+    let mut p = args.unwrap_or(&[]).splitn(2, |&b| b == b' ');
+    let kind = match p.next().unwrap_or(&[]) {
+        b"POSE" => Verb::SimPose,
+        b"COUNT" => Verb::SimCount,
+        _ => return Some(Err(ErrorCode::Unknown)),
+    };
+    Some(Ok((kind, p.next())))
+}
+
+/// Without the simulator there are no `SIM` requests: `SIM` is an unknown
+/// verb, as on the firmware.
+#[cfg(not(feature = "sim"))]
+fn sim_verb<'a>(_verb: &[u8], _args: Option<&'a [u8]>) -> Option<Result<VerbArgs<'a>, ErrorCode>> {
+    None
+}
+
 /// Decode one request line body (as produced by [`LineReader`]: `\r`
 /// removed, no `\n`). `max_ms` is the device's longest on-time for `MOVE`.
 pub fn decode_request(line: &[u8], max_ms: u32) -> Result<(u8, Request), RequestError> {
@@ -747,27 +797,21 @@ pub fn decode_request(line: &[u8], max_ms: u32) -> Result<(u8, Request), Request
     if verb.is_empty() {
         return Err(err(ErrorCode::Syntax));
     }
-    let (verb_kind, args_raw) = if verb == b"SIM" {
-        let mut p = args_raw.unwrap_or(&[]).splitn(2, |&b| b == b' ');
-        let sub = p.next().unwrap_or(&[]);
-        let kind = match sub {
-            b"POSE" => Verb::SimPose,
-            b"COUNT" => Verb::SimCount,
-            _ => return Err(err(ErrorCode::Unknown)),
-        };
-        (kind, p.next())
-    } else {
-        let kind = match verb {
-            b"HELLO" => Verb::Hello,
-            b"PING" => Verb::Ping,
-            b"MOVE" => Verb::Move,
-            b"STOP" => Verb::Stop,
-            b"STATUS" => Verb::Status,
-            b"LED" => Verb::Led,
-            b"RESET" => Verb::Reset,
-            _ => return Err(err(ErrorCode::Unknown)),
-        };
-        (kind, args_raw)
+    let (verb_kind, args_raw) = match sim_verb(verb, args_raw) {
+        Some(r) => r.map_err(err)?,
+        None => {
+            let kind = match verb {
+                b"HELLO" => Verb::Hello,
+                b"PING" => Verb::Ping,
+                b"MOVE" => Verb::Move,
+                b"STOP" => Verb::Stop,
+                b"STATUS" => Verb::Status,
+                b"LED" => Verb::Led,
+                b"RESET" => Verb::Reset,
+                _ => return Err(err(ErrorCode::Unknown)),
+            };
+            (kind, args_raw)
+        }
     };
     // `Some(b"")` means a trailing space: a syntax error.
     let args = match args_raw {
@@ -788,7 +832,9 @@ pub fn decode_request(line: &[u8], max_ms: u32) -> Result<(u8, Request), Request
         Verb::Stop => no_args(Request::Stop),
         Verb::Status => no_args(Request::Status),
         Verb::Reset => no_args(Request::Reset),
+        #[cfg(feature = "sim")]
         Verb::SimPose => no_args(Request::Sim(SimVerb::Pose)),
+        #[cfg(feature = "sim")]
         Verb::SimCount => no_args(Request::Sim(SimVerb::Count)),
         Verb::Led => {
             if args.len() != 1 {
