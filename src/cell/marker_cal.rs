@@ -556,13 +556,7 @@ fn unpack(theta: &[f64], joints: &[usize], fits: &mut [MotorFit; MOTORS]) {
 mod tests {
     use super::*;
     use crate::cell::marker_plan::marker_plan;
-
-    fn shipped() -> (CellConfig, TableMap) {
-        let cfg = CellConfig::default_cell().unwrap();
-        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-        let map = TableMap::from_config(&cfg, root).unwrap();
-        (cfg, map)
-    }
+    use crate::cell::marker_plan::tests::shipped;
 
     struct NoFrames;
 

@@ -305,10 +305,12 @@ fn sweep_score(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn shipped() -> (CellConfig, TableMap) {
+    /// The shipped cell and its calibration (the marker probe's tests use
+    /// it too).
+    pub(crate) fn shipped() -> (CellConfig, TableMap) {
         let cfg = CellConfig::default_cell().unwrap();
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let map = TableMap::from_config(&cfg, root).unwrap();
