@@ -59,6 +59,7 @@ fn generated_targets_decode_back_to_the_labels() {
         camera_seed: 1,
         arm: false,
         keep_frames: false,
+        distractors: 0,
     };
     let mut calls = 0;
     let index = generate_sim(&cfg, &opts, &mut |_| calls += 1).expect("generate");

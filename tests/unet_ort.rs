@@ -43,6 +43,7 @@ fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize, keep_frames: boo
         camera_seed: 1,
         arm: false,
         keep_frames,
+        distractors: 0,
     };
     generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
     Dataset::open(dir).expect("open")

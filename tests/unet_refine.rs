@@ -79,6 +79,7 @@ fn scenes(seed: u64, count: usize) -> (tempfile::TempDir, Vec<Truth>) {
         camera_seed: 1,
         arm: false,
         keep_frames: true,
+        distractors: 0,
     };
     generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
     let ds = Dataset::open(dir.path()).expect("open");

@@ -70,6 +70,15 @@ pub struct DryRunArgs {
     /// only at angles the gripper can take (wide boxes are then often left alone)
     #[arg(long)]
     pub any_layout: bool,
+    /// The table's surface: plastic-plate (the default), anti-slip-grey,
+    /// anti-slip-green, wooden-slats, old-desk, carpet, a picture file, or a
+    /// folder of pictures (one chosen by the seed)
+    #[arg(long, value_name = "NAME|PICTURE")]
+    pub surface: Option<String>,
+    /// Things that are not parts (coins, paper, tape, screws, cables) lying
+    /// on the table, laid once at the start
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true, value_parser = super::num::count)]
+    pub distractors: usize,
     /// Write report.json, cycles.csv, timings.png and table.png here
     #[arg(long, value_name = "DIR", default_value = "report")]
     pub report: PathBuf,
@@ -131,6 +140,13 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         fit_layout: !a.any_layout,
         calibrate_motors: a.calibrate_motors,
         calibrate_by_marker: a.motor_probe == DryRunProbe::Marker,
+        surface: a
+            .surface
+            .as_deref()
+            .map(|s| pickcell::sim::camera::Surface::parse(s, a.seed))
+            .transpose()
+            .context("--surface")?,
+        distractors: a.distractors,
     };
     let quiet = a.json;
     let bars = DryRunBars::new(quiet, a.calibrate_motors, a.cycles);
@@ -161,6 +177,8 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
                 "median_cycle_s": rep.median_cycle_s,
                 "median_locate_ms": rep.median_locate_ms,
                 "failures": rep.failures,
+                "surface": rep.surface,
+                "distractors": rep.distractors,
                 "motor_calibration": rep.motor_calibration,
             })
         );
@@ -248,6 +266,14 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         rep.mode,
         rep.median_locate_ms,
         rep.localizer
+    );
+    println!(
+        "  table: {}{}",
+        rep.surface,
+        match rep.distractors {
+            0 => String::new(),
+            n => format!(", with {n} things on it that are not parts"),
+        }
     );
     for (why, n) in &rep.failures {
         println!("  {why}: {n}");

@@ -13,11 +13,13 @@ use serde_json::json;
 
 use opencv::core::MatTraitConst;
 use pickcell::config::CellConfig;
-use pickcell::vision::source::{expand_images, write_image};
+use pickcell::vision::source::write_image;
 
 use super::load_config;
 use super::num;
-use pickcell::sim::camera::{BoardPose, RenderOptions, SimCamera, Surface, TrueCamera};
+use pickcell::sim::camera::{
+    BoardPose, RenderOptions, SimCamera, Surface, TrueCamera, scatter_clutter,
+};
 use pickcell::sim::world::{ScatterOptions, World};
 
 use super::vision::{build_sift, parse_board, parse_pair};
@@ -42,32 +44,20 @@ pub struct SimCameraOpts {
     /// Keep the lighting constant between frames
     #[arg(long)]
     pub steady_light: bool,
+    /// Things that are not parts (coins, paper, tape, screws, cables) on the table
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = num::count)]
+    pub distractors: usize,
 }
 
 impl SimCameraOpts {
     pub fn build(&self, cfg: &CellConfig, seed: u64) -> Result<SimCamera> {
-        let surface = match Surface::from_name(&self.surface) {
-            Some(s) => s,
-            None => {
-                let mut p = PathBuf::from(&self.surface);
-                if p.is_dir() {
-                    let files = expand_images(&self.surface)?;
-                    p = files[(seed as usize) % files.len()].clone();
-                }
-                if !p.is_file() {
-                    bail!(
-                        "--surface `{}`: not a surface name (plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet) nor a picture file",
-                        self.surface
-                    );
-                }
-                Surface::Picture(p)
-            }
-        };
+        let surface = Surface::parse(&self.surface, seed)?;
         let opts = RenderOptions {
             surface,
             lighting_change: !self.steady_light,
             noise_sigma: self.noise,
             blur_sigma_px: self.blur,
+            clutter: scatter_clutter(cfg, self.distractors, seed),
             ..RenderOptions::default()
         };
         Ok(SimCamera::new(

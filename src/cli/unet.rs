@@ -77,6 +77,9 @@ pub struct GenerateArgs {
     /// also keep the full-resolution camera frames (frames/*.png; for `eval --localizer sift`)
     #[arg(long)]
     keep_frames: bool,
+    /// at most this many things that are not parts (coins, paper, tape, screws, cables) a frame
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = num::count)]
+    distractors: usize,
     /// big circle radius (px of the stored image)
     #[arg(long, default_value_t = 6.0, allow_negative_numbers = true, value_parser = num::positive)]
     big_radius: f64,
@@ -269,6 +272,7 @@ fn generate(a: GenerateArgs, cfg: &CellConfig) -> Result<ExitCode> {
         camera_seed: a.camera_seed,
         arm: a.arm,
         keep_frames: a.keep_frames,
+        distractors: a.distractors,
     };
     let bar = progress(a.count, "dataset generate");
     let index = generate_sim(cfg, &opts, &mut |n| bar.set_position(n as u64))?;

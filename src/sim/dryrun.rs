@@ -35,7 +35,7 @@ use crate::config::{CellConfig, LocalizerKind};
 use crate::link::client::ConnectError;
 use crate::link::clock::SystemClock;
 use crate::sim::arm::{FingerClose, SimCell};
-use crate::sim::camera::SimCamera;
+use crate::sim::camera::{SimCamera, Surface, scatter_clutter};
 use crate::sim::device::{SimError, spawn_pty};
 use crate::sim::live::LiveSimCamera;
 use crate::sim::world::{ScatterOptions, World};
@@ -88,6 +88,23 @@ pub struct DryRunOptions {
     /// gripper can take it ([`fit_spread_rad`]); false: any part within
     /// [`RADIAL_SPREAD_DEG`], so wide boxes are often left alone
     pub fit_layout: bool,
+    /// the table's surface (None: the simulated camera's default, the
+    /// plastic plate)
+    pub surface: Option<Surface>,
+    /// things on the table that are not parts (coins, paper, tape, screws,
+    /// cables), laid once at the start as on a real bench
+    pub distractors: usize,
+}
+
+/// The simulated camera of the dry run's cell: its true camera, the table's
+/// surface and the clutter on it.
+fn cell_camera(cfg: &CellConfig, opts: &DryRunOptions) -> Result<SimCamera, DryRunError> {
+    let mut camera = SimCamera::for_cell(cfg, opts.camera_seed)?;
+    if let Some(s) = &opts.surface {
+        camera.set_surface(s.clone())?;
+    }
+    camera.options.clutter = scatter_clutter(cfg, opts.distractors, opts.seed);
+    Ok(camera)
 }
 
 /// The classes of the localizer's source paper: the SIFT paper's textured
@@ -219,6 +236,10 @@ pub struct DryRunReport {
     pub mode: String,
     pub speed: f64,
     pub seed: u64,
+    /// the table's surface (a name, or a picture's path)
+    pub surface: String,
+    /// things on the table that are not parts
+    pub distractors: usize,
     /// the motor calibration run first (`--calibrate-motors`), if any
     pub motor_calibration: Option<MotorCalibrationScore>,
     pub rows: Vec<CycleRow>,
@@ -334,7 +355,7 @@ pub fn dry_run(
         Some(m) => m.clone(),
         None => TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?,
     };
-    let camera = SimCamera::for_cell(cfg, opts.camera_seed)?;
+    let camera = cell_camera(cfg, opts)?;
     let eyes = VisionEyes::new(
         cfg,
         LiveSimCamera::new(camera, handle.cell.clone(), opts.seed),
@@ -359,7 +380,7 @@ pub fn dry_run(
         {
             // a second view of the same camera, with its own sensor noise
             let frames = LiveSimCamera::new(
-                SimCamera::for_cell(cfg, opts.camera_seed)?,
+                cell_camera(cfg, opts)?,
                 handle.cell.clone(),
                 opts.seed ^ 0x3A7C,
             );
@@ -620,6 +641,11 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
         },
         speed: opts.speed,
         seed: opts.seed,
+        surface: opts
+            .surface
+            .as_ref()
+            .map_or_else(|| Surface::PlasticPlate.name(), Surface::name),
+        distractors: opts.distractors,
         motor_calibration: None,
         rows,
     }

@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::CellConfig;
-use crate::sim::camera::{RenderOptions, SimCamera, Surface, TrueCamera};
+use crate::sim::camera::{RenderOptions, SimCamera, Surface, TrueCamera, scatter_clutter};
 use crate::sim::world::{ScatterOptions, World};
 use crate::vision::dataset::{
     DATASET_FORMAT, DatasetError, DatasetIndex, FrameEntry, FrameLabel, LabelObject,
@@ -48,6 +48,9 @@ pub struct GenerateOptions {
     pub arm: bool,
     /// also store the full-resolution camera frames in `frames/`
     pub keep_frames: bool,
+    /// at most this many things that are not parts (coins, paper, tape,
+    /// screws, cables) on the table, a number drawn per frame
+    pub distractors: usize,
 }
 
 /// The `pickcell dataset generate` command line (without `--out`) that
@@ -100,6 +103,9 @@ pub fn generate_command(cfg: &CellConfig, opts: &GenerateOptions) -> Option<Stri
     }
     if opts.keep_frames {
         cmd.push_str(" --keep-frames");
+    }
+    if opts.distractors > 0 {
+        cmd.push_str(&format!(" --distractors {}", opts.distractors));
     }
     Some(cmd)
 }
@@ -163,6 +169,10 @@ pub fn generate_sim(
         };
         let world = World::scatter(cfg, &scatter, &mut rng);
         let frame_seed = crate::sim::camera::frame_seed(opts.seed, i as u64);
+        if opts.distractors > 0 {
+            let n = rng.gen_range(0..=opts.distractors);
+            camera.options.clutter = scatter_clutter(cfg, n, frame_seed);
+        }
         let mat = camera
             .render(&world, opts.arm.then_some(&home), frame_seed)
             .map_err(|e| render_err(e.to_string()))?;

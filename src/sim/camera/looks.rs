@@ -51,6 +51,29 @@ impl Surface {
         })
     }
 
+    /// A surface as an operator names it (`--surface`): a procedural
+    /// surface's name, a picture file, or a folder of pictures (the one
+    /// `seed` picks). The error names what was given.
+    pub fn parse(spec: &str, seed: u64) -> Result<Surface, VisionError> {
+        if let Some(s) = Surface::from_name(spec) {
+            return Ok(s);
+        }
+        let mut p = PathBuf::from(spec);
+        if p.is_dir() {
+            let files = crate::vision::source::expand_images(spec)?;
+            p = files[(seed as usize) % files.len()].clone();
+        }
+        if !p.is_file() {
+            return Err(VisionError::Setting {
+                key: "surface".into(),
+                reason: format!(
+                    "`{spec}` is not a surface name (plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet), a picture file nor a folder of pictures"
+                ),
+            });
+        }
+        Ok(Surface::Picture(p))
+    }
+
     /// Name used on the command line and in reports.
     pub fn name(&self) -> String {
         match self {

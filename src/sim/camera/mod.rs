@@ -19,10 +19,12 @@
 //! poses), [`looks`] the table surfaces and the parts' textures, [`frames`]
 //! the camera as a frame source; this file is the renderer.
 
+pub mod clutter;
 mod frames;
 mod looks;
 mod model;
 
+pub use clutter::{Clutter, ClutterKind, scatter_clutter};
 pub use frames::{SimFrames, frame_seed};
 pub use looks::Surface;
 pub use model::{BoardPose, TrueCamera};
@@ -58,6 +60,9 @@ pub struct RenderOptions {
     pub draw_arm: bool,
     /// black background instead of the table (the SIFT paper's model snapshots)
     pub black_background: bool,
+    /// flat things on the table that are not parts ([`clutter`]), drawn
+    /// over the surface, the later over the earlier
+    pub clutter: Vec<Clutter>,
 }
 
 impl Default for RenderOptions {
@@ -70,6 +75,7 @@ impl Default for RenderOptions {
             blur_sigma_px: 0.0,
             draw_arm: true,
             black_background: false,
+            clutter: Vec::new(),
         }
     }
 }
@@ -289,8 +295,19 @@ impl SimCamera {
             .collect()
     }
 
-    /// Colour of the table surface at a table point (RGB 0..1, unlit).
+    /// Colour of the table at a table point (RGB 0..1, unlit): the clutter
+    /// on it, else its surface.
     fn surface_at(&self, x: f64, y: f64) -> [f32; 3] {
+        self.options
+            .clutter
+            .iter()
+            .rev()
+            .find_map(|c| c.colour_at(x, y))
+            .unwrap_or_else(|| self.bare_surface_at(x, y))
+    }
+
+    /// Colour of the table surface itself at a table point.
+    fn bare_surface_at(&self, x: f64, y: f64) -> [f32; 3] {
         match &self.options.surface {
             Surface::PlasticPlate => {
                 let n = value_noise(x * 0.4, y * 0.4, 1) * 0.05
