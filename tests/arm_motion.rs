@@ -221,3 +221,38 @@ fn no_change_plans_no_move() {
     assert!(p.moves.is_empty());
     assert_eq!(p.duration_ms(), 0);
 }
+
+#[test]
+fn the_least_time_is_the_slowest_motor_and_never_more_than_the_plan() {
+    let (cfg, m) = model();
+    let home = cfg.home;
+    // shoulder up 10 deg (1150 ms with its lag) and the gripper 1.5 cm
+    // (1150 ms) at once: 1150, not 2300
+    let t = Joints {
+        shoulder_rad: home.shoulder_rad + deg(10.0),
+        gripper_cm: home.gripper_cm + 1.5,
+        ..home
+    };
+    assert!((m.least_time_ms(&home, &t) - 1150.0).abs() < 1e-6);
+    // base 24 deg at 12 deg/s dominates: 2150
+    let t2 = Joints {
+        base_rad: home.base_rad - deg(24.0),
+        ..t
+    };
+    assert!((m.least_time_ms(&home, &t2) - 2150.0).abs() < 1e-6);
+    assert_eq!(m.least_time_ms(&home, &home), 0.0);
+    // a path: the legs' sum; back, the shoulder (650 ms down) waits for the
+    // gripper (1150 ms closing)
+    let out_and_back = m.least_path_ms(&[home, t, home]);
+    assert!((out_and_back - 2300.0).abs() < 1e-6, "{out_and_back}");
+    // never more than the plan's longest motor, move by move
+    let plan = m
+        .plan(&JointState::at(home), &t2, PlanMode::Concurrent)
+        .unwrap();
+    let planned: i32 = plan
+        .moves
+        .iter()
+        .map(|mv| mv.iter().map(|v| v.abs()).max().unwrap())
+        .sum();
+    assert!(m.least_time_ms(&home, &t2) <= f64::from(planned) + 1.0);
+}

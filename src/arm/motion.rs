@@ -247,6 +247,34 @@ impl MotorModel {
     }
 }
 
+impl MotorModel {
+    /// The least time (ms) the motors could take from `from` to `to`, all
+    /// running at once: for each motor that must move, its start lag and its
+    /// travel at its rate; the slowest motor's. Backlash, splits at
+    /// `max_move_ms` and the paths that keep the tip off the table are left
+    /// out, so a real move takes at least this long.
+    pub fn least_time_ms(&self, from: &Joints, to: &Joints) -> f64 {
+        let (a, b) = (from.to_array(), to.to_array());
+        (0..MOTORS)
+            .filter(|&i| (b[i] - a[i]).abs() >= DEADBAND[i])
+            .map(|i| {
+                let delta = b[i] - a[i];
+                let rate = self.rate(i, if delta > 0.0 { 1 } else { -1 });
+                self.cfg.rates[i].lag_ms + delta.abs() / rate * 1000.0
+            })
+            .fold(0.0, f64::max)
+    }
+
+    /// The least time (ms) of a path through `waypoints` in order
+    /// ([`MotorModel::least_time_ms`] of each leg, summed).
+    pub fn least_path_ms(&self, waypoints: &[Joints]) -> f64 {
+        waypoints
+            .windows(2)
+            .map(|w| self.least_time_ms(&w[0], &w[1]))
+            .sum()
+    }
+}
+
 /// Dead reckoning from the ms the device reports each motor actually ran.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JointTracker {

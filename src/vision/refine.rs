@@ -48,6 +48,20 @@ use crate::vision::sift::grey;
 use crate::vision::source::read_bgr;
 use crate::vision::{VisionError, angle_diff_deg, angle_of_px};
 
+/// A refinement that moves the network's centre farther than this (frame
+/// px) is not the same fit: the network's pose stands, so a part that is
+/// hidden or does not look like its snapshot is no worse than without the
+/// refinement. Issue 18 asks for 1 px and 2 deg; with today's network
+/// (0.6 deg mean, up to 3 deg off on the held-out carpet) those bounds turn
+/// away more good refinements than bad ones: the carpet's refined angle
+/// goes from 0.046 to 0.081 deg, photographed tables' from 0.43 to 1.00 deg
+/// (docs/surfaces.md). They wait for a network good to 0.3 deg.
+pub const MAX_SHIFT_PX: f64 = 4.0;
+
+/// ... or that turns the network's angle farther than this (deg, modulo the
+/// class's symmetry).
+pub const MAX_TURN_DEG: f64 = 5.0;
+
 /// Settings of the refinement.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RefineOptions {
@@ -75,8 +89,8 @@ impl Default for RefineOptions {
             iterations: 30,
             eps: 1e-3,
             min_correlation: 0.8,
-            max_shift_px: 4.0,
-            max_turn_deg: 5.0,
+            max_shift_px: MAX_SHIFT_PX,
+            max_turn_deg: MAX_TURN_DEG,
         }
     }
 }
