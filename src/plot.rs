@@ -267,6 +267,9 @@ pub struct TimingBar {
     pub placing_s: f64,
     /// the rest of the cycle (confirmations, homing)
     pub other_s: f64,
+    /// the least arm time the cycle's pick and place could take, drawn as a
+    /// black line across the bar (None: not drawn)
+    pub lower_bound_s: Option<f64>,
 }
 
 /// Least drawn height of the recognition segment (px): recognition takes
@@ -350,6 +353,17 @@ pub fn draw_cycle_timings(
                 })
                 .collect();
             chart.draw_series(rects).map_err(&e)?;
+        }
+        // the least arm time of each cycle: a black line across its bar
+        for (i, b) in bars.iter().enumerate() {
+            if let Some(lb) = b.lower_bound_s {
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(i as f64 + 0.05, lb), (i as f64 + 0.95, lb)],
+                        BLACK.stroke_width(3),
+                    )))
+                    .map_err(&e)?;
+            }
         }
         // failed cycles: a red cross just above the bar
         let crosses: Vec<_> = bars
@@ -436,6 +450,20 @@ pub fn draw_cycle_timings(
         ))
         .map_err(&e)?;
         y += 40;
+        if bars.iter().any(|b| b.lower_bound_s.is_some()) {
+            side.draw(&PathElement::new(
+                vec![(6, y + 7), (24, y + 7)],
+                BLACK.stroke_width(3),
+            ))
+            .map_err(&e)?;
+            side.draw(&Text::new(
+                "least arm time (lower bound)",
+                (30, y),
+                ("sans-serif", 13).into_font(),
+            ))
+            .map_err(&e)?;
+            y += 22;
+        }
         side.draw(&Cross::new((15, y + 7), 6, RED.stroke_width(3)))
             .map_err(&e)?;
         side.draw(&Text::new(
@@ -620,8 +648,32 @@ mod tests {
                 picking_s: 9.0 + (i % 3) as f64,
                 placing_s: 7.5,
                 other_s: if i == 4 { 0.0 } else { 2.0 },
+                lower_bound_s: None,
             })
             .collect()
+    }
+
+    /// The lower bound is a black line across each bar that has one, and
+    /// the legend names it.
+    #[test]
+    fn timing_chart_draws_each_cycles_lower_bound() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/plot-test");
+        std::fs::create_dir_all(&dir).expect("folder");
+        let plain = bars(6);
+        let mut bounded = plain.clone();
+        for b in bounded.iter_mut().step_by(2) {
+            b.lower_bound_s = Some(8.0);
+        }
+        let (p0, p1) = (dir.join("timings-plain.png"), dir.join("timings-bound.png"));
+        draw_timing_bars(&plain, "plain", &p0).expect("draws");
+        draw_timing_bars(&bounded, "bound", &p1).expect("draws");
+        let (a, b) = (
+            image::open(&p0).expect("a PNG").to_rgb8(),
+            image::open(&p1).expect("a PNG").to_rgb8(),
+        );
+        // three lines of about 0.9 of a bar (31 px) by 3 px, and the legend's key
+        let more = count(&b, BLACK) as i64 - count(&a, BLACK) as i64;
+        assert!(more > 3 * 25 * 3, "black pixels added: {more}");
     }
 
     fn count(img: &image::RgbImage, col: RGBColor) -> usize {

@@ -140,6 +140,19 @@ fn a_good_cycle_picks_places_and_comes_home() {
         assert!((home[i] - pose[i]).abs() < 1e-3, "motor {i}");
     }
     assert!(r.timings.picking_ms > 0.0 && r.timings.complete_ms >= r.timings.pick_and_place_ms);
+    // the least arm time of the pick and place: seconds of it, and no more
+    // than the moves it took (each leg planned with the same model runs at
+    // least its slowest motor's lag and travel)
+    let bound = r
+        .timings
+        .lower_bound_ms
+        .expect("a planned cycle has a bound");
+    assert!(bound > 1000.0, "{bound}");
+    assert!(
+        bound <= r.timings.motion_arm_ms,
+        "{bound} ms over {} ms of moves",
+        r.timings.motion_arm_ms
+    );
 }
 
 #[test]
@@ -194,6 +207,7 @@ fn no_object_ends_without_motion() {
     let r = cy.run_cycle();
     assert_eq!(r.outcome, Outcome::NoObject);
     assert!(log.borrow().moves.is_empty());
+    assert_eq!(r.timings.lower_bound_ms, None, "nothing planned, no bound");
 }
 
 #[test]

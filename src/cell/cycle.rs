@@ -51,6 +51,13 @@ pub struct CycleTimings {
     /// the same MOVEs in arm time: the longest motor's reported run time,
     /// plus the wall time around it (link, heartbeat)
     pub motion_arm_ms: f64,
+    /// the least arm time the pick and place could take (ms): from where
+    /// the cycle found the arm through the pick's and the place's poses to
+    /// the lift off the place, every leg with all motors at once at the
+    /// calibrated rates and their start lags ([`MotorModel::least_path_ms`]);
+    /// the trip home is not counted, the next part need not wait for it.
+    /// `None` when nothing was planned.
+    pub lower_bound_ms: Option<f64>,
 }
 
 /// The result of one cycle.
@@ -595,6 +602,19 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     .map(|l| self.count_near_place(l, s.class))
                     .unwrap_or(0);
                 self.report.grasp_point_cm = Some(pick.grip_point_cm);
+                self.report.timings.lower_bound_ms = self.pose().map(|from| {
+                    self.motors().least_path_ms(&[
+                        from.joints,
+                        pick.approach,
+                        pick.at,
+                        pick.actuated,
+                        pick.lift,
+                        place.approach,
+                        place.at,
+                        place.actuated,
+                        place.lift,
+                    ])
+                });
                 self.pick = Some(pick);
                 self.place = Some(place);
                 self.pending.push(Event::Planned);

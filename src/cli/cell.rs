@@ -863,11 +863,18 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
             })
             .unwrap_or_default();
         println!(
-            "cycle {k}/{}: {}{target}, {} moves, {:.1} s{}",
+            "cycle {k}/{}: {}{target}, {} moves, {:.1} s{}{}",
             a.cycles,
             r.outcome.as_str(),
             r.moves,
             r.timings.complete_ms / 1000.0,
+            r.timings
+                .lower_bound_ms
+                .map(|b| format!(
+                    " (the least the pick and place could take: {:.1} s)",
+                    b / 1000.0
+                ))
+                .unwrap_or_default(),
             r.message
                 .as_ref()
                 .map(|m| format!(": {m}"))

@@ -176,6 +176,8 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
                 "marker_nis_per_dof": rep.marker_nis_per_dof,
                 "median_cycle_s": rep.median_cycle_s,
                 "median_locate_ms": rep.median_locate_ms,
+                "median_lower_bound_s": rep.median_lower_bound_s,
+                "median_ratio": rep.median_ratio,
                 "failures": rep.failures,
                 "surface": rep.surface,
                 "distractors": rep.distractors,
@@ -209,7 +211,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         );
     }
     println!(
-        "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8} {:>8} {:>8} {:>8}",
+        "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6}",
         "cycle",
         "outcome",
         "object",
@@ -218,12 +220,14 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         "recog ms",
         "pick s",
         "place s",
-        "cycle s"
+        "cycle s",
+        "least s",
+        "ratio"
     );
     for r in &rep.rows {
         let t = &r.timings;
         println!(
-            "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8.0} {:>8.1} {:>8.1} {:>8.1}",
+            "{:>5} {:<20} {:<12} {:>14} {:>11} {:>8.0} {:>8.1} {:>8.1} {:>8.1} {:>8} {:>6}",
             r.cycle,
             r.outcome.as_str(),
             r.class.clone().unwrap_or_else(|| "-".into()),
@@ -236,7 +240,12 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
             t.recognition_ms,
             t.picking_ms / 1000.0,
             t.placing_ms / 1000.0,
-            t.complete_ms / 1000.0
+            t.complete_ms / 1000.0,
+            t.lower_bound_ms
+                .map_or("-".into(), |b| format!("{:.1}", b / 1000.0)),
+            t.lower_bound_ms
+                .filter(|b| *b > 0.0)
+                .map_or("-".into(), |b| format!("{:.2}", t.complete_ms / b)),
         );
         if r.outcome != pickcell::cell::state::Outcome::Success
             && let Some(m) = &r.message
@@ -267,6 +276,11 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         rep.median_locate_ms,
         rep.localizer
     );
+    if let (Some(b), Some(k)) = (rep.median_lower_bound_s, rep.median_ratio) {
+        println!(
+            "  the least arm time the pick and place could take (every leg with all motors at once, no trip home): median {b:.1} s; actual over it, median {k:.2}"
+        );
+    }
     println!(
         "  table: {}{}",
         rep.surface,

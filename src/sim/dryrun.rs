@@ -222,6 +222,11 @@ pub struct DryRunReport {
     pub median_cycle_s: f64,
     /// median object recognition (capture + locate + map), ms
     pub median_locate_ms: f64,
+    /// median over the cycles of the least arm time their pick and place
+    /// could take ([`CycleTimings::lower_bound_ms`]), s
+    pub median_lower_bound_s: Option<f64>,
+    /// median over the cycles of the complete cycle over that bound
+    pub median_ratio: Option<f64>,
     pub failures: BTreeMap<String, usize>,
     /// cycles before which the operator touched the arm or the device
     pub interventions: usize,
@@ -620,6 +625,22 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
         },
         median_cycle_s: crate::stats::median(&cyc).unwrap_or(0.0),
         median_locate_ms: crate::stats::median(&loc).unwrap_or(0.0),
+        median_lower_bound_s: crate::stats::median(
+            &rows
+                .iter()
+                .filter_map(|r| r.timings.lower_bound_ms)
+                .map(|b| b / 1000.0)
+                .collect::<Vec<_>>(),
+        ),
+        median_ratio: crate::stats::median(
+            &rows
+                .iter()
+                .filter_map(|r| {
+                    let b = r.timings.lower_bound_ms.filter(|b| *b > 0.0)?;
+                    Some(r.timings.complete_ms / b)
+                })
+                .collect::<Vec<_>>(),
+        ),
         failures,
         interventions: rows.iter().filter(|r| r.intervention.is_some()).count(),
         grasp_error: summarize_grasp(&rows),
@@ -665,13 +686,13 @@ pub fn write_report(
     std::fs::write(&json, text).map_err(|e| io(&json, e))?;
     let csv = dir.join("cycles.csv");
     let mut s = String::from(
-        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message,intervention,grasp_across_cm,grasp_along_cm,grasp_height_cm,grasp_pitch_deg,grasp_sd_across_cm,grasp_sd_along_cm,grasp_sd_height_cm\n",
+        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message,intervention,grasp_across_cm,grasp_along_cm,grasp_height_cm,grasp_pitch_deg,grasp_sd_across_cm,grasp_sd_along_cm,grasp_sd_height_cm,lower_bound_ms,ratio\n",
     );
     let f = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_default();
     for r in &rep.rows {
         let t = &r.timings;
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\",\"{}\",{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\",\"{}\",{},{},{},{},{},{},{},{},{}\n",
             r.cycle,
             r.outcome.as_str(),
             r.class.clone().unwrap_or_default(),
@@ -698,6 +719,10 @@ pub fn write_report(
             f(r.grasp_sd.map(|g| g.across_cm)),
             f(r.grasp_sd.map(|g| g.along_cm)),
             f(r.grasp_sd.map(|g| g.height_cm)),
+            t.lower_bound_ms.map(|b| format!("{b:.0}")).unwrap_or_default(),
+            f(t.lower_bound_ms
+                .filter(|b| *b > 0.0)
+                .map(|b| t.complete_ms / b)),
         ));
     }
     std::fs::write(&csv, s).map_err(|e| io(&csv, e))?;
@@ -715,6 +740,7 @@ pub fn write_report(
                 picking_s: pick,
                 placing_s: place,
                 other_s: (t.complete_ms / 1000.0 - rec - pick - place).max(0.0),
+                lower_bound_s: t.lower_bound_ms.map(|b| b / 1000.0),
             }
         })
         .collect();
