@@ -198,6 +198,20 @@ pub const HOVER_CM: f64 = 0.7;
 /// Looks in a row that must miss a failed object before it may be picked again.
 pub const FAILED_MISSES: u8 = 3;
 
+/// The poses of a pick and its place, in the order the arm takes them.
+fn pick_and_place(pick: &GraspPlan, place: &GraspPlan) -> [Joints; 8] {
+    [
+        pick.approach,
+        pick.at,
+        pick.actuated,
+        pick.lift,
+        place.approach,
+        place.at,
+        place.actuated,
+        place.lift,
+    ]
+}
+
 fn blank_report() -> CycleReport {
     CycleReport {
         outcome: Outcome::Fault,
@@ -603,17 +617,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     .unwrap_or(0);
                 self.report.grasp_point_cm = Some(pick.grip_point_cm);
                 self.report.timings.lower_bound_ms = self.pose().map(|from| {
-                    self.motors().least_path_ms(&[
-                        from.joints,
-                        pick.approach,
-                        pick.at,
-                        pick.actuated,
-                        pick.lift,
-                        place.approach,
-                        place.at,
-                        place.actuated,
-                        place.lift,
-                    ])
+                    let mut path = vec![from.joints];
+                    path.extend(pick_and_place(&pick, &place));
+                    self.motors().least_path_ms(&path)
                 });
                 self.pick = Some(pick);
                 self.place = Some(place);
@@ -641,17 +647,8 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         let Some(mut cur) = self.pose() else {
             return Ok(());
         };
-        let points = [
-            pick.approach,
-            pick.at,
-            pick.actuated,
-            pick.lift,
-            place.approach,
-            place.at,
-            place.actuated,
-            place.lift,
-            self.cfg.home,
-        ];
+        let mut points = pick_and_place(pick, place).to_vec();
+        points.push(self.cfg.home);
         for target in &points {
             let motors = self.motors();
             for leg in path::legs(&self.model, &motors, &cur, target, self.mode)? {

@@ -11,7 +11,7 @@
 use nalgebra::Point3;
 use serde::Serialize;
 
-use super::gate::{GateError, MotionGate};
+use super::gate::{Belief, GateError, LegError, MotionGate};
 use super::ports::{ArmDriver, Eyes, EyesError};
 use super::servo::{
     DriveEstimatedError, MarkerOutcome, correct_by_markers, drive_estimated, pose_distance,
@@ -245,6 +245,15 @@ pub enum MeasureError {
     NoPose(String),
 }
 
+impl From<LegError> for MeasureError {
+    fn from(e: LegError) -> Self {
+        match e {
+            LegError::Motion(e) => MeasureError::Motion(e),
+            LegError::Gate(e) => MeasureError::Gate(e),
+        }
+    }
+}
+
 /// Result of the repeatability test.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Repeatability {
@@ -270,18 +279,32 @@ pub fn drive_to<D: ArmDriver>(
     target: &Joints,
     mode: PlanMode,
 ) -> Result<Vec<MotorCommand>, MeasureError> {
-    let tracker = JointTracker::new(motors.clone());
+    let legs = crate::arm::path::legs(arm, motors, state, target, mode)?;
     let gate = MotionGate::new(arm.clone(), motors.cfg.max_move_ms);
-    let mut ran_all = Vec::new();
-    for leg in crate::arm::path::legs(arm, motors, state, target, mode)? {
-        let plan = motors.plan(state, &leg, mode)?;
-        for cmd in &plan.moves {
-            let ran = gate.run(driver, Some(state), motors, cmd)?;
-            *state = tracker.apply(state, &ran);
-            ran_all.push(ran);
-        }
+    let mut belief = DeadReckoning {
+        state,
+        tracker: JointTracker::new(motors.clone()),
+    };
+    Ok(gate.drive_legs(driver, &mut belief, &legs, mode)?)
+}
+
+/// Dead reckoning as the gate's belief: each MOVE the device ran advances
+/// the joints by the motor model.
+struct DeadReckoning<'a> {
+    state: &'a mut JointState,
+    tracker: JointTracker,
+}
+
+impl Belief for DeadReckoning<'_> {
+    fn state(&self) -> &JointState {
+        self.state
     }
-    Ok(ran_all)
+    fn motors(&self) -> MotorModel {
+        self.tracker.model.clone()
+    }
+    fn ran(&mut self, ran: &MotorCommand) {
+        *self.state = self.tracker.apply(self.state, ran);
+    }
 }
 
 /// What the repeatability test does.
@@ -375,8 +398,7 @@ pub fn repeatability_closed_loop<D: ArmDriver, P: TipProbe, E: Eyes + ?Sized>(
     let drive = |driver: &mut D, est: &mut PoseEstimate, to: &Joints| {
         drive_estimated(driver, &model, motors, est, to, mode).map_err(|e| match e {
             DriveEstimatedError::Path(e) => MeasureError::Path(e),
-            DriveEstimatedError::Motion(e) => MeasureError::Motion(e),
-            DriveEstimatedError::Gate(e) => MeasureError::Gate(e),
+            DriveEstimatedError::Leg(e) => e.into(),
         })
     };
     let ClosedLoop {

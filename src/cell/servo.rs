@@ -3,10 +3,10 @@
 //! pose estimate ([`crate::arm::estimate`]), and moves are driven from the
 //! estimate and predicted into it.
 
-use super::gate::{GateError, MotionGate};
+use super::gate::{Belief, LegError, MotionGate};
 use super::ports::{ArmDriver, Eyes, EyesError};
 use crate::arm::estimate::{BallRay, EstimateError, PoseEstimate, Prior, UpdateResult};
-use crate::arm::motion::{MotionError, MotorCommand, MotorModel, PlanMode};
+use crate::arm::motion::{JointState, MotorCommand, MotorModel, PlanMode};
 use crate::arm::{ArmModel, Joints, path};
 use crate::config::MarkerConfig;
 
@@ -135,9 +135,27 @@ pub enum DriveEstimatedError {
     #[error(transparent)]
     Path(#[from] path::PathError),
     #[error(transparent)]
-    Motion(#[from] MotionError),
-    #[error(transparent)]
-    Gate(#[from] GateError),
+    Leg(#[from] LegError),
+}
+
+/// The pose estimate as the gate's belief: each MOVE the device ran is a
+/// prediction (the tip stalls where it meets the table).
+struct Estimated<'a> {
+    est: &'a mut PoseEstimate,
+    calibrated: &'a MotorModel,
+    model: &'a ArmModel,
+}
+
+impl Belief for Estimated<'_> {
+    fn state(&self) -> &JointState {
+        &self.est.state
+    }
+    fn motors(&self) -> MotorModel {
+        self.est.motors(self.calibrated)
+    }
+    fn ran(&mut self, ran: &MotorCommand) {
+        self.est.predict_on_table(self.calibrated, ran, self.model);
+    }
 }
 
 /// Drive from the estimate to `target` in legs that keep the fingertips
@@ -156,15 +174,10 @@ pub fn drive_estimated<D: ArmDriver + ?Sized>(
     let raise = motors.limits.rotary_rad[1].max;
     let legs = path::legs_lifting_first(model, &motors, &est.state, target, mode, raise)?;
     let gate = MotionGate::new(model.clone(), motors.cfg.max_move_ms);
-    let mut ran_all = Vec::new();
-    for leg in legs {
-        let motors = est.motors(calibrated);
-        let plan = motors.plan(&est.state, &leg, mode)?;
-        for cmd in &plan.moves {
-            let ran = gate.run(driver, Some(&est.state), &motors, cmd)?;
-            est.predict_on_table(calibrated, &ran, model);
-            ran_all.push(ran);
-        }
-    }
-    Ok(ran_all)
+    let mut belief = Estimated {
+        est,
+        calibrated,
+        model,
+    };
+    Ok(gate.drive_legs(driver, &mut belief, &legs, mode)?)
 }

@@ -91,6 +91,12 @@ pub struct DryRunArgs {
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::sim::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
     let cfg = load_config(config)?;
+    // the table before anything is made
+    let surface = a
+        .surface
+        .as_deref()
+        .map(|s| super::simcamera::surface_arg(s, a.seed))
+        .transpose()?;
     // the report folder before the run, so that no run's results are lost
     super::check_writable_dir(&a.report, "--report")?;
     let localizer = a.run.localizer(&cfg);
@@ -140,12 +146,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         fit_layout: !a.any_layout,
         calibrate_motors: a.calibrate_motors,
         calibrate_by_marker: a.motor_probe == DryRunProbe::Marker,
-        surface: a
-            .surface
-            .as_deref()
-            .map(|s| pickcell::sim::camera::Surface::parse(s, a.seed))
-            .transpose()
-            .context("--surface")?,
+        surface,
         distractors: a.distractors,
     };
     let quiet = a.json;

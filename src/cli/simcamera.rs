@@ -51,7 +51,7 @@ pub struct SimCameraOpts {
 
 impl SimCameraOpts {
     pub fn build(&self, cfg: &CellConfig, seed: u64) -> Result<SimCamera> {
-        let surface = Surface::parse(&self.surface, seed)?;
+        let surface = surface_arg(&self.surface, seed)?;
         let opts = RenderOptions {
             surface,
             lighting_change: !self.steady_light,
@@ -66,6 +66,17 @@ impl SimCameraOpts {
             opts,
         )?)
     }
+}
+
+/// `--surface SPEC` ([`Surface::parse`]), its error one line that names
+/// the flag and what was given.
+pub fn surface_arg(spec: &str, seed: u64) -> Result<Surface> {
+    Surface::parse(spec, seed).map_err(|e| match e {
+        pickcell::vision::VisionError::Setting { reason, .. } => {
+            anyhow::anyhow!("--surface {reason}")
+        }
+        e => anyhow::anyhow!("--surface `{spec}`: {e}"),
+    })
 }
 
 #[derive(Subcommand, Debug)]

@@ -217,6 +217,19 @@ pub fn cases() -> Vec<Case> {
             "a count cannot be negative, got -1",
         ),
         Case::new(
+            "dry-run on an unknown surface",
+            &["dry-run", "--surface", "marble", "--report", "{tmp}/r"],
+            1,
+            "--surface `marble`: not a surface name",
+        )
+        .untouched(&["r"]),
+        Case::new(
+            "dry-run with negative distractors",
+            &["dry-run", "--distractors", "-2"],
+            2,
+            "a count cannot be negative, got -2",
+        ),
+        Case::new(
             "dry-run with zero cycles",
             &["dry-run", "--cycles", "0"],
             2,

@@ -29,9 +29,11 @@ pub use token::GateToken;
 use nalgebra::Point3;
 
 use super::ports::{ArmDriver, DriveError};
-use crate::arm::motion::{JointState, JointTracker, MotorCommand, MotorModel};
+use crate::arm::motion::{
+    JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
+};
 use crate::arm::path::{FLOOR_CM, move_samples};
-use crate::arm::{ArmModel, MOTORS};
+use crate::arm::{ArmModel, Joints, MOTORS};
 use crate::config::{CellConfig, MOTOR_NAMES};
 use crate::domain::{JointLimits, Range};
 
@@ -77,6 +79,29 @@ pub enum GateError {
     /// It was sent and did not run to its end (motors-off sent after).
     #[error(transparent)]
     Drive(DriveError),
+}
+
+/// What a caller believes of the arm's pose while the gate drives it: dead
+/// reckoning, or the pose estimate. The gate plans each leg from it and
+/// hands it every MOVE the device ran.
+pub trait Belief {
+    /// The believed pose.
+    fn state(&self) -> &JointState;
+    /// The motor model plans and predictions use now.
+    fn motors(&self) -> MotorModel;
+    /// The device ran `ran` (ms per motor): advance the belief.
+    fn ran(&mut self, ran: &MotorCommand);
+}
+
+/// Why a drive through legs stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum LegError {
+    /// A leg could not be planned (a limit, a move too long to split).
+    #[error(transparent)]
+    Motion(#[from] MotionError),
+    /// The gate refused a MOVE, or one it sent failed.
+    #[error(transparent)]
+    Gate(#[from] GateError),
 }
 
 /// The checks every MOVE passes, built from the cell's config.
@@ -128,6 +153,29 @@ impl MotionGate {
             Ok(()) => send(driver, cmd),
             Err(r) => Err(refuse(driver, r)),
         }
+    }
+
+    /// Drive to each of `legs` in turn: each planned from the belief with
+    /// its motor model, every MOVE through [`MotionGate::run`], the belief
+    /// advanced by what the device ran. The MOVEs run, in order.
+    pub fn drive_legs<D: ArmDriver + ?Sized, B: Belief + ?Sized>(
+        &self,
+        driver: &mut D,
+        belief: &mut B,
+        legs: &[Joints],
+        mode: PlanMode,
+    ) -> Result<Vec<MotorCommand>, LegError> {
+        let mut ran_all = Vec::new();
+        for leg in legs {
+            let motors = belief.motors();
+            let plan = motors.plan(belief.state(), leg, mode)?;
+            for cmd in &plan.moves {
+                let ran = self.run(driver, Some(belief.state()), &motors, cmd)?;
+                belief.ran(&ran);
+                ran_all.push(ran);
+            }
+        }
+        Ok(ran_all)
     }
 
     /// The one MOVE without a confirmed pose: an operator's jog of one
@@ -276,7 +324,6 @@ fn motors_off<D: ArmDriver + ?Sized>(driver: &mut D) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arm::Joints;
 
     /// Records every MOVE that reaches it and every motors-off.
     #[derive(Default)]
@@ -439,6 +486,63 @@ mod tests {
             matches!(r, Refusal::KeepOut { .. })
         });
         assert!(r.to_string().contains(&zone.name), "{r}");
+    }
+
+    /// Dead reckoning for the test: the model's tracker.
+    struct Reckoned(JointState, JointTracker);
+
+    impl Belief for Reckoned {
+        fn state(&self) -> &JointState {
+            &self.0
+        }
+        fn motors(&self) -> MotorModel {
+            self.1.model.clone()
+        }
+        fn ran(&mut self, ran: &MotorCommand) {
+            self.0 = self.1.apply(&self.0, ran);
+        }
+    }
+
+    #[test]
+    fn legs_are_driven_through_the_gate_and_advance_the_belief() {
+        let (cfg, gate, motors) = setup();
+        let from = over_table(&cfg);
+        let mut a = from.joints.to_array();
+        a[0] += 0.2;
+        let mid = Joints::from_array(a);
+        a[4] += 1.0;
+        let end = Joints::from_array(a);
+        let mut b = Reckoned(from, JointTracker::new(motors.clone()));
+        let mut d = Recorder::default();
+        let ran = gate
+            .drive_legs(&mut d, &mut b, &[mid, end], PlanMode::Concurrent)
+            .unwrap();
+        assert_eq!(
+            ran, d.moves,
+            "every MOVE reached the driver and was returned"
+        );
+        assert!(ran.len() >= 2);
+        let got = b.0.joints.to_array();
+        for i in 0..MOTORS {
+            assert!(
+                (got[i] - a[i]).abs() < 0.01,
+                "motor {i}: {} vs {}",
+                got[i],
+                a[i]
+            );
+        }
+        // a leg past a limit is a planning error: nothing is sent
+        let mut far = a;
+        far[3] = cfg.limits.rotary_rad[3].max + 0.5;
+        let mut d = Recorder::default();
+        let e = gate.drive_legs(
+            &mut d,
+            &mut b,
+            &[Joints::from_array(far)],
+            PlanMode::Concurrent,
+        );
+        assert!(matches!(e, Err(LegError::Motion(_))), "{e:?}");
+        assert!(d.moves.is_empty());
     }
 
     #[test]

@@ -67,7 +67,7 @@ impl Surface {
             return Err(VisionError::Setting {
                 key: "surface".into(),
                 reason: format!(
-                    "`{spec}` is not a surface name (plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet), a picture file nor a folder of pictures"
+                    "`{spec}`: not a surface name (plastic-plate, anti-slip-grey, anti-slip-green, wooden-slats, old-desk, carpet), a picture file nor a folder of pictures"
                 ),
             });
         }
