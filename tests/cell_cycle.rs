@@ -103,10 +103,17 @@ fn make(
     looks: Vec<Result<Look, EyesError>>,
     fail_at: Option<(usize, DriveError)>,
 ) -> (Cycle<ScriptEyes, RecDriver, Tick>, Rc<RefCell<Log>>) {
-    let c = cfg();
+    make_with(&cfg(), looks, fail_at)
+}
+
+fn make_with(
+    c: &CellConfig,
+    looks: Vec<Result<Look, EyesError>>,
+    fail_at: Option<(usize, DriveError)>,
+) -> (Cycle<ScriptEyes, RecDriver, Tick>, Rc<RefCell<Log>>) {
     let log = Rc::new(RefCell::new(Log::default()));
     let cy = Cycle::new(
-        &c,
+        c,
         ScriptEyes(looks.into()),
         RecDriver {
             log: log.clone(),
@@ -602,4 +609,30 @@ fn arm_time_does_not_scale_the_hosts_work_with_the_speed_factor() {
             slow.picking_ms
         );
     }
+}
+
+/// `quickest` takes the part the motors reach soonest from home, `nearest`
+/// the one nearest the base: from home (base at 90 deg, pointing toward
+/// -x), the approach over a part at (7, 8) is 4.8 s of motor time away
+/// (the base turns 56 deg), over one at (16, 8), 2.4 cm nearer the base,
+/// 8 s (95 deg).
+#[test]
+fn the_quickest_policy_picks_by_motor_time_from_where_the_arm_is() {
+    let mut c = cfg();
+    let near_base = sighting(&c, 0, 16.0, 8.0, 0.0);
+    let near_in_time = sighting(&c, 0, 7.0, 8.0, 0.0);
+    let chosen = |c: &CellConfig| {
+        let (mut cy, _) = make_with(
+            c,
+            vec![look(vec![near_base.clone(), near_in_time.clone()])],
+            None,
+        );
+        cy.confirm_home();
+        let r = cy.run_cycle();
+        let t = r.target.expect("a part was chosen");
+        (t.x_cm, t.y_cm)
+    };
+    assert_eq!(chosen(&c), (16.0, 8.0), "nearest to the base");
+    c.cycle.policy = pickcell::config::PickPolicy::Quickest;
+    assert_eq!(chosen(&c), (7.0, 8.0), "soonest in motor time");
 }

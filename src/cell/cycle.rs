@@ -566,8 +566,32 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 v.sort_by(|a, b| a.class.cmp(&b.class).then(d(a).total_cmp(&d(b))))
             }
             PickPolicy::Order => {}
+            PickPolicy::Quickest => {
+                let t: Vec<f64> = v.iter().map(|s| self.time_to_approach(s)).collect();
+                let mut order: Vec<usize> = (0..v.len()).collect();
+                order.sort_by(|&a, &b| t[a].total_cmp(&t[b]).then(d(&v[a]).total_cmp(&d(&v[b]))));
+                v = order.into_iter().map(|i| v[i].clone()).collect();
+            }
         }
         v
+    }
+
+    /// The least motor time (ms) from the believed pose to the approach
+    /// over `s` ([`MotorModel::least_time_ms`]); infinite when there is no
+    /// pose or no pick plan (such a part is tried last and left alone).
+    fn time_to_approach(&self, s: &Sighting) -> f64 {
+        let (Some(from), Some(class)) = (self.pose(), self.cfg.classes.get(s.class)) else {
+            return f64::INFINITY;
+        };
+        let pose = ObjectPose {
+            x_cm: s.x_cm,
+            y_cm: s.y_cm,
+            angle_rad: s.angle_rad,
+        };
+        match self.planner.plan_pick(class, &pose) {
+            Ok(plan) => self.motors().least_time_ms(&from.joints, &plan.approach),
+            Err(_) => f64::INFINITY,
+        }
     }
 
     fn count_near_place(&self, look: &Look, class: usize) -> usize {

@@ -261,6 +261,10 @@ pub enum PickPolicy {
     Class,
     /// in the order the localizer reported them
     Order,
+    /// nearest in motor time: the part whose approach the motors reach
+    /// soonest from where the arm is (all motors at once, their rates and
+    /// lags)
+    Quickest,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -298,10 +298,11 @@ fn cycle(c: &Check, raw: &raw::Cell) -> Result<CycleConfig, ConfigError> {
             "nearest" => PickPolicy::Nearest,
             "class" => PickPolicy::Class,
             "order" => PickPolicy::Order,
+            "quickest" => PickPolicy::Quickest,
             other => {
                 return Err(c.err(
                     "cell.policy",
-                    format!("must be `nearest`, `class` or `order`, got `{other}`"),
+                    format!("must be `nearest`, `class`, `order` or `quickest`, got `{other}`"),
                 ));
             }
         },
