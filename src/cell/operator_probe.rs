@@ -1,28 +1,39 @@
 //! The operator as the measuring instrument: the repeatability test's tip
-//! measured with a ruler and typed in (`--probe operator`). Reads from any
-//! `BufRead` and prompts on any `Write`, so that a test can answer it.
+//! measured with a ruler and typed in (`--probe operator`). Reads its
+//! answers a line at a time from any source and prompts on any `Write`, so
+//! that a test can answer it.
 
-use std::io::{BufRead, Write};
+use std::io::Write;
 
 use super::measure::{JointProbe, ProbeError, TipProbe};
 use crate::arm::Joints;
 
-/// Asks for each tip position on `prompt` and reads the answer from `input`.
-pub struct OperatorProbe<R: BufRead, W: Write> {
-    input: R,
+/// Asks for each tip position on `prompt` and reads the answer with
+/// `read_line` (which appends one line to the string and returns its
+/// length in bytes, 0 at the end of input).
+pub struct OperatorProbe<R: FnMut(&mut String) -> std::io::Result<usize>, W: Write> {
+    read_line: R,
     prompt: W,
 }
 
-impl<R: BufRead, W: Write> OperatorProbe<R, W> {
-    pub fn new(input: R, prompt: W) -> Self {
-        OperatorProbe { input, prompt }
+impl<R: FnMut(&mut String) -> std::io::Result<usize>, W: Write> OperatorProbe<R, W> {
+    pub fn new(read_line: R, prompt: W) -> Self {
+        OperatorProbe { read_line, prompt }
     }
 }
 
-impl OperatorProbe<std::io::StdinLock<'static>, std::io::Stdout> {
+/// One line of the terminal. Standard input is locked for that line only:
+/// the home pose is confirmed on the same terminal between the answers.
+fn terminal_line(line: &mut String) -> std::io::Result<usize> {
+    std::io::stdin().read_line(line)
+}
+
+type LineReader = fn(&mut String) -> std::io::Result<usize>;
+
+impl OperatorProbe<LineReader, std::io::Stdout> {
     /// The operator at this terminal.
     pub fn terminal() -> Self {
-        OperatorProbe::new(std::io::stdin().lock(), std::io::stdout())
+        OperatorProbe::new(terminal_line, std::io::stdout())
     }
 }
 
@@ -42,7 +53,7 @@ pub fn parse_tip_answer(line: &str) -> Result<[f64; 3], ProbeError> {
     }
 }
 
-impl<R: BufRead, W: Write> JointProbe for OperatorProbe<R, W> {
+impl<R: FnMut(&mut String) -> std::io::Result<usize>, W: Write> JointProbe for OperatorProbe<R, W> {
     fn joint(&mut self, _i: usize, _guess: &Joints) -> Result<f64, ProbeError> {
         Err(ProbeError::NoJointAngles {
             probe: "the operator",
@@ -53,15 +64,13 @@ impl<R: BufRead, W: Write> JointProbe for OperatorProbe<R, W> {
     }
 }
 
-impl<R: BufRead, W: Write> TipProbe for OperatorProbe<R, W> {
+impl<R: FnMut(&mut String) -> std::io::Result<usize>, W: Write> TipProbe for OperatorProbe<R, W> {
     fn tip_cm(&mut self, _planned: &Joints) -> Result<[f64; 3], ProbeError> {
         write!(self.prompt, "measured tip position x,y (table cm): ")
             .and_then(|_| self.prompt.flush())
             .map_err(ProbeError::Terminal)?;
         let mut line = String::new();
-        self.input
-            .read_line(&mut line)
-            .map_err(ProbeError::Terminal)?;
+        (self.read_line)(&mut line).map_err(ProbeError::Terminal)?;
         parse_tip_answer(&line)
     }
 }
@@ -72,9 +81,10 @@ mod tests {
 
     #[test]
     fn the_operators_answers_become_tips_or_name_what_was_typed() {
-        let input = std::io::Cursor::new("13.2, 9.8\n13,x\n1,2,3\n");
+        use std::io::BufRead;
+        let mut input = std::io::Cursor::new("13.2, 9.8\n13,x\n1,2,3\n");
         let mut prompt = Vec::new();
-        let mut p = OperatorProbe::new(input, &mut prompt);
+        let mut p = OperatorProbe::new(|l: &mut String| input.read_line(l), &mut prompt);
         let home = Joints::default();
         assert_eq!(p.tip_cm(&home).unwrap(), [13.2, 9.8, 0.0]);
         for typed in ["13,x", "1,2,3"] {

@@ -48,23 +48,23 @@ impl MotorsFile {
     }
 
     /// The file's text: `header` (each line a comment), then the TOML.
-    pub fn to_text(&self, header: &str) -> String {
+    pub fn to_text(&self, header: &str) -> Result<String, toml::ser::Error> {
         let mut text: String = header.lines().map(|l| format!("# {l}\n")).collect();
-        // the raw tables are plain numbers and booleans: they always serialize
-        text.push_str(&toml::to_string_pretty(self).unwrap_or_default());
-        text
+        text.push_str(&toml::to_string_pretty(self)?);
+        Ok(text)
     }
 
     /// Write the file to `path` (its folder made if needed).
     pub fn write(&self, path: &Path, header: &str) -> Result<(), ConfigError> {
-        let failed = |e: std::io::Error| ConfigError::Write {
+        let failed = |reason: String| ConfigError::Write {
             file: path.to_path_buf(),
-            reason: e.to_string(),
+            reason,
         };
+        let text = self.to_text(header).map_err(|e| failed(e.to_string()))?;
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(failed)?;
+            std::fs::create_dir_all(dir).map_err(|e| failed(e.to_string()))?;
         }
-        std::fs::write(path, self.to_text(header)).map_err(failed)
+        std::fs::write(path, text).map_err(|e| failed(e.to_string()))
     }
 }
 
@@ -136,7 +136,7 @@ mod tests {
         let path = dir.join("motors.toml");
         let mut file = MotorsFile::from_model(&cfg.motors);
         file.motors.elbow.up_deg_s = -3.0;
-        std::fs::write(&path, file.to_text("")).unwrap();
+        std::fs::write(&path, file.to_text("").unwrap()).unwrap();
         let e = load_motor_model(&cfg, Some(&path)).unwrap_err().to_string();
         assert!(
             e.contains("motors.toml") && e.contains("motors.elbow.up_deg_s"),

@@ -35,7 +35,7 @@ use crate::config::{CellConfig, LocalizerKind};
 use crate::link::client::ConnectError;
 use crate::link::clock::SystemClock;
 use crate::sim::arm::{FingerClose, SimCell};
-use crate::sim::camera::{SimCamera, Surface, scatter_clutter};
+use crate::sim::camera::{RenderOptions, SimCamera, Surface, scatter_clutter};
 use crate::sim::device::{SimError, spawn_pty};
 use crate::sim::live::LiveSimCamera;
 use crate::sim::world::{ScatterOptions, World};
@@ -665,7 +665,7 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
         surface: opts
             .surface
             .as_ref()
-            .map_or_else(|| Surface::PlasticPlate.name(), Surface::name),
+            .map_or_else(|| RenderOptions::default().surface.name(), Surface::name),
         distractors: opts.distractors,
         motor_calibration: None,
         rows,

@@ -48,9 +48,16 @@ impl Clutter {
     /// Its colour at a table point, if it covers it.
     pub fn colour_at(&self, x: f64, y: f64) -> Option<[f32; 3]> {
         let (dx, dy) = (x - self.x_cm, y - self.y_cm);
+        // the renderer asks this of every table pixel: most are far away,
+        // told by a circle round the piece (a screw's head reaches 2 widths
+        // past its end) before any trigonometry
+        let [hl, hw] = self.half_cm;
+        let reach = hl + 2.0 * hw;
+        if dx * dx + dy * dy > reach * reach {
+            return None;
+        }
         let (s, c) = self.angle_rad.sin_cos();
         let (u, v) = (dx * c + dy * s, -dx * s + dy * c);
-        let [hl, hw] = self.half_cm;
         let shade = |k: f32| self.colour.map(|ch| (ch * k).min(1.0));
         match self.kind {
             ClutterKind::Coin => {
