@@ -636,3 +636,137 @@ fn the_quickest_policy_picks_by_motor_time_from_where_the_arm_is() {
     c.cycle.policy = pickcell::config::PickPolicy::Quickest;
     assert_eq!(chosen(&c), (7.0, 8.0), "soonest in motor time");
 }
+
+/// Scripted eyes with a calibrated camera: the cycle can cast the arm's
+/// silhouette and looks with the arm over the table.
+struct CameraEyes(ScriptEyes, [f64; 3]);
+
+impl Eyes for CameraEyes {
+    fn look(&mut self) -> Result<Look, EyesError> {
+        self.0.look()
+    }
+    fn camera_centre_cm(&self) -> Option<[f64; 3]> {
+        Some(self.1)
+    }
+}
+
+fn joints_close(a: &pickcell::arm::Joints, b: &pickcell::arm::Joints) -> bool {
+    let (a, b) = (a.to_array(), b.to_array());
+    (0..5).all(|i| (a[i] - b[i]).abs() < 1e-3)
+}
+
+#[test]
+fn after_a_place_the_arm_goes_straight_to_the_next_part_and_home_only_at_the_end() {
+    let c = cfg();
+    let map = pickcell::vision::calibration::TableMap::from_config(&c, std::path::Path::new("/"))
+        .expect("the shipped calibration");
+    let a = sighting(&c, 0, 13.0, 10.0, 5.0);
+    let b = sighting(&c, 0, 20.0, 12.0, 0.0);
+    let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
+    // under the gripper at b's approach the camera sees a part only in
+    // part, and off: such a sighting must be left out
+    let glimpse = sighting(&c, 0, 20.6, 12.4, 10.0);
+    let looks = vec![
+        // cycle 1: from home, both parts
+        look(vec![a.clone(), b.clone()]),
+        // the pick confirmed from above the place spot: a is gone
+        look(vec![b.clone()]),
+        // the place confirmed from b's approach: b hidden under the arm
+        look(vec![placed.clone()]),
+        // cycle 2, at b's approach: a glimpse of b under the gripper
+        look(vec![glimpse]),
+        look(vec![]),
+        look(vec![placed.clone()]),
+    ];
+    let log = Rc::new(RefCell::new(Log::default()));
+    let mut cy = Cycle::new(
+        &c,
+        CameraEyes(ScriptEyes(looks.into()), map.camera_centre_cm()),
+        RecDriver {
+            log: log.clone(),
+            fail_at: None,
+        },
+        Tick(VirtualClock::new()),
+    );
+    cy.confirm_home();
+    let r1 = cy.run_cycle();
+    assert_eq!(r1.outcome, Outcome::Success, "{:?}", r1.message);
+    assert_eq!(
+        r1.target.as_ref().map(|t| (t.x_cm, t.y_cm)),
+        Some((13.0, 10.0))
+    );
+    // the place went on to b's approach, not home
+    let planner = pickcell::arm::grasp::GraspPlanner::from_config(&c);
+    let b_plan = planner
+        .plan_pick(
+            &c.classes[0],
+            &pickcell::arm::grasp::ObjectPose {
+                x_cm: b.x_cm,
+                y_cm: b.y_cm,
+                angle_rad: b.angle_rad,
+            },
+        )
+        .expect("b can be picked");
+    let after1 = cy.pose().expect("pose known").joints;
+    assert!(!joints_close(&after1, &c.home), "the arm went home");
+    assert!(
+        joints_close(&after1, &b_plan.approach),
+        "{after1:?} is not b's approach {:?}",
+        b_plan.approach
+    );
+    let r2 = cy.run_cycle();
+    assert_eq!(r2.outcome, Outcome::Success, "{:?}", r2.message);
+    // b as the first look saw it, not the glimpse under the gripper
+    assert_eq!(
+        r2.target.as_ref().map(|t| (t.x_cm, t.y_cm)),
+        Some((20.0, 12.0))
+    );
+    // nothing else known: the last place went home
+    assert!(joints_close(&cy.pose().unwrap().joints, &c.home));
+    assert!(cy.park().is_empty());
+    assert_eq!(cy.state(), CellState::Ready);
+}
+
+#[test]
+fn eyes_without_a_camera_model_look_only_from_home() {
+    let c = cfg();
+    let a = sighting(&c, 0, 13.0, 10.0, 5.0);
+    let b = sighting(&c, 0, 20.0, 12.0, 0.0);
+    let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
+    let (mut cy, _) = make(
+        vec![look(vec![a, b.clone()]), look(vec![b]), look(vec![placed])],
+        None,
+    );
+    cy.confirm_home();
+    assert_eq!(cy.run_cycle().outcome, Outcome::Success);
+    assert!(joints_close(&cy.pose().unwrap().joints, &c.home));
+}
+
+#[test]
+fn the_session_ends_at_home() {
+    let c = cfg();
+    let map = pickcell::vision::calibration::TableMap::from_config(&c, std::path::Path::new("/"))
+        .expect("the shipped calibration");
+    let a = sighting(&c, 0, 13.0, 10.0, 5.0);
+    let b = sighting(&c, 0, 20.0, 12.0, 0.0);
+    let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
+    let looks = vec![look(vec![a, b.clone()]), look(vec![b]), look(vec![placed])];
+    let log = Rc::new(RefCell::new(Log::default()));
+    let mut cy = Cycle::new(
+        &c,
+        CameraEyes(ScriptEyes(looks.into()), map.camera_centre_cm()),
+        RecDriver {
+            log: log.clone(),
+            fail_at: None,
+        },
+        Tick(VirtualClock::new()),
+    );
+    cy.confirm_home();
+    assert_eq!(cy.run_cycle().outcome, Outcome::Success);
+    assert!(!joints_close(&cy.pose().unwrap().joints, &c.home));
+    let moves = log.borrow().moves.len();
+    assert!(cy.park().is_empty());
+    assert!(log.borrow().moves.len() > moves, "park sent no move");
+    assert!(joints_close(&cy.pose().unwrap().joints, &c.home));
+    assert_eq!(cy.state(), CellState::Ready);
+}

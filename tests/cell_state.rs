@@ -42,6 +42,9 @@ fn all_states() -> Vec<CellState> {
             then: AfterHome::Retry(attempt),
         });
     }
+    v.push(Homing {
+        then: AfterHome::Park,
+    });
     for o in all_outcomes() {
         v.push(Homing {
             then: AfterHome::End(o),
@@ -56,6 +59,7 @@ fn all_events() -> Vec<Event> {
     vec![
         HomeConfirmed,
         StartCycle,
+        Park,
         FrameCaptured,
         CaptureFailed,
         Located { count: 0 },
@@ -232,12 +236,68 @@ fn unreachable_object_is_left_alone_and_the_next_one_tried() {
             reason: SkipReason::GraspInfeasible,
         },
         NoCandidate,
+        MotionDone,
     ]);
     assert_eq!(s, CellState::Ready);
     assert!(a.contains(&Action::SkipChosen {
         reason: SkipReason::OutOfReach
     }));
     assert_eq!(a.last(), Some(&Action::EndCycle(Outcome::NothingPickable)));
+}
+
+#[test]
+fn a_cycle_that_finds_nothing_goes_home_before_it_reports() {
+    use Event::*;
+    // the last place may have left the arm over the table, at the approach
+    // of a part that is gone
+    for (events, outcome) in [
+        (vec![FrameCaptured, Located { count: 0 }], Outcome::NoObject),
+        (vec![CaptureFailed], Outcome::CameraFailed),
+        (
+            vec![FrameCaptured, LocalizerFailed],
+            Outcome::LocalizerFailed,
+        ),
+        (
+            vec![FrameCaptured, Located { count: 1 }, NoCandidate],
+            Outcome::NothingPickable,
+        ),
+    ] {
+        let mut all = vec![HomeConfirmed, StartCycle];
+        all.extend(events);
+        let (s, a) = run(&all);
+        assert_eq!(
+            s,
+            CellState::Homing {
+                then: AfterHome::End(outcome)
+            }
+        );
+        assert_eq!(a.last(), Some(&Action::Execute(Motion::Home)));
+        assert!(!a.iter().any(|x| matches!(x, Action::EndCycle(_))));
+        let (s, a) = step(s, MotionDone);
+        assert_eq!((s, a), (CellState::Ready, vec![Action::EndCycle(outcome)]));
+    }
+}
+
+#[test]
+fn the_session_ends_at_home_with_no_cycle_reported() {
+    use Event::*;
+    let (s, a) = run(&[HomeConfirmed, Park]);
+    assert_eq!(
+        s,
+        CellState::Homing {
+            then: AfterHome::Park
+        }
+    );
+    assert_eq!(a.last(), Some(&Action::Execute(Motion::Home)));
+    assert_eq!(step(s, MotionDone), (CellState::Ready, vec![]));
+    // no way home: motors off, the cell faults, and still no cycle report
+    let (n, a) = step(s, MotionRefused);
+    assert!(matches!(n, CellState::Faulted { .. }));
+    assert_eq!(a, vec![Action::MotorsOff]);
+    // nothing parks but a ready cell
+    let (n, a) = run(&[Park]);
+    assert!(matches!(n, CellState::Faulted { .. }));
+    assert!(!a.iter().any(|x| matches!(x, Action::Execute(_))));
 }
 
 #[test]

@@ -3,7 +3,14 @@
 //!
 //!   capture -> locate -> table cm -> choose -> grasp feasibility -> IK for
 //!   approach, grasp, lift, place -> motor plan -> execute -> confirm the pick
-//!   by vision -> place -> confirm the place by vision -> (home)
+//!   by vision -> place -> on to the next part's approach (home when there is
+//!   none) -> confirm the place by vision
+//!
+//! The arm goes home only where a session starts and ends, after a failure
+//! and when there is nothing to take. Every look at the table leaves out what
+//! the arm, where the estimate has it, may hide ([`super::arm_view`]), and
+//! keeps the parts an earlier look saw where the arm hides the table now
+//! (the part under the gripper at the next approach among them).
 //!
 //! The parts are behind two small traits so the same executor runs against
 //! the real camera and device, the simulated ones, or test fakes:
@@ -13,6 +20,7 @@
 
 use serde::Serialize;
 
+use super::arm_view::ArmSilhouette;
 use super::gate::{GateError, MotionGate};
 pub use super::ports::{ArmDriver, DriveError, Eyes, EyesError, Look, MarkerLook, Sighting};
 use super::servo::{self, MarkerOutcome};
@@ -39,7 +47,8 @@ pub struct CycleTimings {
     pub recognition_ms: f64,
     /// the pick motion (approach, grasp, lift, carry)
     pub picking_ms: f64,
-    /// the place motion (descend, release, lift, home)
+    /// the place motion (descend, release, lift, and on to the next part's
+    /// approach, or home)
     pub placing_ms: f64,
     /// picking + placing
     pub pick_and_place_ms: f64,
@@ -53,9 +62,10 @@ pub struct CycleTimings {
     pub motion_arm_ms: f64,
     /// the least arm time the pick and place could take (ms): from where
     /// the cycle found the arm through the pick's and the place's poses to
-    /// the lift off the place, every leg with all motors at once at the
+    /// the lift off the place, and on to the next part's approach where the
+    /// cycle went straight there, every leg with all motors at once at the
     /// calibrated rates and their start lags ([`MotorModel::least_path_ms`]);
-    /// the trip home is not counted, the next part need not wait for it.
+    /// a trip home is not counted, the next part need not wait for it.
     /// `None` when nothing was planned.
     pub lower_bound_ms: Option<f64>,
 }
@@ -137,6 +147,17 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     place_count_before: usize,
     /// objects whose pick failed in an earlier cycle
     failed: Vec<FailedPart>,
+    /// the parts on the table as the looks so far have them: the last
+    /// look's, an earlier one's where the arm hid the table from it, and
+    /// one the last look missed in clear view ([`Remembered`])
+    memory: Vec<Remembered>,
+    /// where the place ends: the approach over the part the next cycle
+    /// will take (`None`: home)
+    exit: Option<Joints>,
+    /// the part the place went on to: the next cycle takes it first
+    next_part: Option<Sighting>,
+    /// the arm's silhouette at the last look at the table
+    last_silhouette: Option<ArmSilhouette>,
     report: CycleReport,
     /// events queued by actions
     pending: Vec<Event>,
@@ -183,6 +204,21 @@ struct FailedPart {
     fails: u8,
 }
 
+/// A part in the table's memory.
+#[derive(Debug, Clone)]
+struct Remembered {
+    seen: Sighting,
+    /// looks in a row that had it in clear view and did not see it (a
+    /// localizer misses a part now and then); dropped at
+    /// [`MEMORY_MISSES`], and picked only while the last look saw it or
+    /// the arm hid it
+    misses: u8,
+}
+
+/// Looks in a row that must miss a part in clear view before the table's
+/// memory forgets it.
+pub const MEMORY_MISSES: u8 = 2;
+
 /// Cycles whose pick of a part may fail before it is left alone for good
 /// (each cycle tries it twice).
 pub const FAILED_CYCLES: u8 = 2;
@@ -194,6 +230,21 @@ pub const FAILED_CYCLES: u8 = 2;
 /// whose joints do not run in proportion, arcs and stops up to a
 /// centimetre or two short of the part.
 pub const HOVER_CM: f64 = 0.7;
+
+/// The place goes on to the next part's approach only when the arm there
+/// stays this much clear (cm) of the part put down at the place spot: it
+/// lands a little off the spot, and the estimate at the confirmation
+/// differs a little from the plan.
+pub const EXIT_CLEAR_CM: f64 = 1.0;
+
+/// Where the arm at the next part's approach would hide the place spot, the
+/// place goes on to that approach turned away from the place spot by up to
+/// [`EXIT_TURNS`] steps of this (deg) at the base, before it gives up and
+/// goes home.
+pub const EXIT_TURN_DEG: f64 = 10.0;
+
+/// Steps of [`EXIT_TURN_DEG`] tried.
+pub const EXIT_TURNS: u32 = 4;
 
 /// Looks in a row that must miss a failed object before it may be picked again.
 pub const FAILED_MISSES: u8 = 3;
@@ -276,6 +327,10 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             place: None,
             place_count_before: 0,
             failed: Vec::new(),
+            memory: Vec::new(),
+            exit: None,
+            next_part: None,
+            last_silhouette: None,
             report: blank_report(),
             pending: Vec::new(),
         }
@@ -311,6 +366,16 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         self.feed(Event::HomeConfirmed)
     }
 
+    /// The session is over: the arm goes home (from `Ready`; elsewhere the
+    /// machine answers as it does to any event). A report comes back only
+    /// when the way home failed.
+    pub fn park(&mut self) -> Vec<CycleReport> {
+        if self.state != CellState::Ready {
+            return Vec::new();
+        }
+        self.feed(Event::Park)
+    }
+
     /// The operator cleared an e-stop (after RESET on the device).
     pub fn estop_cleared(&mut self) -> Vec<CycleReport> {
         self.feed(Event::EStopCleared)
@@ -328,6 +393,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         self.skipped.clear();
         self.chosen = None;
         self.grasp_aim = None;
+        self.exit = None;
         let t0 = self.now();
         let reports = self.feed(Event::StartCycle);
         let mut r = reports.into_iter().last().unwrap_or_else(|| {
@@ -393,8 +459,16 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             }
             Action::CaptureFrame => {
                 let t = self.now();
-                match self.eyes.look() {
-                    Ok(look) => {
+                match self.look_table() {
+                    Ok((mut look, _)) => {
+                        // what may be picked: what this look saw, and what
+                        // the arm hides from it
+                        look.sightings = self
+                            .memory
+                            .iter()
+                            .filter(|m| m.misses == 0 || self.was_hidden(&m.seen))
+                            .map(|m| m.seen.clone())
+                            .collect();
                         if self.report.attempts == 1 {
                             self.report.timings.recognition_ms = self.now() - t;
                             self.report.timings.descriptors_ms = look.descriptors_ms;
@@ -445,6 +519,8 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                     candidates = ?c.iter().map(|f| (f.class, f.x_cm, f.y_cm)).collect::<Vec<_>>(),
                     "choosing"
                 );
+                // the arm waited over this one; a second choice is free
+                self.next_part = None;
                 match c.into_iter().next() {
                     Some(s) => {
                         self.chosen = Some(s);
@@ -522,12 +598,25 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
 
     /// Sightings that may be picked: not in the place zone, not left alone
     /// this cycle, ordered by the configured policy.
+    /// The part the last place went on to comes first: the arm waits over
+    /// it.
     fn candidates(&self) -> Vec<Sighting> {
         let Some(look) = &self.look else {
             return Vec::new();
         };
-        let open: Vec<&Sighting> = look
-            .sightings
+        let mut v = self.in_order(&look.sightings);
+        if let Some(n) = &self.next_part
+            && let Some(i) = v.iter().position(|s| near_part(s, n))
+        {
+            let first = v.remove(i);
+            v.insert(0, first);
+        }
+        v
+    }
+
+    /// Of `sightings`, those that may be picked, ordered by the policy.
+    fn in_order(&self, sightings: &[Sighting]) -> Vec<Sighting> {
+        let open: Vec<&Sighting> = sightings
             .iter()
             .filter(|s| self.outside_place_zone(s))
             .filter(|s| {
@@ -592,6 +681,165 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             Ok(plan) => self.motors().least_time_ms(&from.joints, &plan.approach),
             Err(_) => f64::INFINITY,
         }
+    }
+
+    /// The arm's silhouette on the table at `j` ([`ArmSilhouette`]); `None`
+    /// where the eyes have no camera model or the arm cannot be cast.
+    fn silhouette(&self, j: &Joints) -> Option<ArmSilhouette> {
+        ArmSilhouette::new(&self.model, j, self.eyes.camera_centre_cm()?)
+    }
+
+    /// The radius of a part's footprint (cm): half its diagonal.
+    fn part_radius(&self, s: &Sighting) -> f64 {
+        self.cfg
+            .classes
+            .get(s.class)
+            .map_or(0.0, |c| c.length_cm.hypot(c.width_cm) / 2.0)
+    }
+
+    /// Whether the arm, where the estimate has it, may hide the part seen
+    /// as `s`. Where the cell cannot tell (no camera model: eyes that look
+    /// only from home) nothing is hidden.
+    fn hidden(&self, sil: Option<&ArmSilhouette>, s: &Sighting) -> bool {
+        sil.is_some_and(|sil| sil.covers([s.x_cm, s.y_cm], self.part_radius(s)))
+    }
+
+    /// One look at the table with the arm where it stands. Sightings the
+    /// arm may cover are left out of it (a part partly hidden is located
+    /// off); the table's memory takes the look's sightings, and keeps an
+    /// earlier look's where the arm hides the table now or where this look
+    /// missed it in clear view for fewer than [`MEMORY_MISSES`] looks.
+    /// Returns the look (what this picture showed, clear of the arm) and
+    /// the silhouette.
+    fn look_table(&mut self) -> Result<(Look, Option<ArmSilhouette>), EyesError> {
+        let mut look = self.eyes.look()?;
+        let sil = self.pose().and_then(|p| self.silhouette(&p.joints));
+        let seen = look.sightings.len();
+        look.sightings.retain(|s| !self.hidden(sil.as_ref(), s));
+        let mut memory: Vec<Remembered> = look
+            .sightings
+            .iter()
+            .map(|s| Remembered {
+                seen: s.clone(),
+                misses: 0,
+            })
+            .collect();
+        let mut kept = Vec::new();
+        for m in &self.memory {
+            if look.sightings.iter().any(|s| near_part(s, &m.seen)) {
+                continue;
+            }
+            if self.hidden(sil.as_ref(), &m.seen) {
+                kept.push((m.seen.x_cm, m.seen.y_cm));
+                memory.push(m.clone());
+            } else if m.misses + 1 < MEMORY_MISSES {
+                memory.push(Remembered {
+                    seen: m.seen.clone(),
+                    misses: m.misses + 1,
+                });
+            }
+        }
+        if seen > look.sightings.len() || !kept.is_empty() {
+            tracing::debug!(
+                left_out = seen - look.sightings.len(),
+                ?kept,
+                "the arm hides part of the table: its sightings left out, earlier ones kept"
+            );
+        }
+        self.memory = memory;
+        self.last_silhouette = sil.clone();
+        Ok((look, sil))
+    }
+
+    /// Whether the last look's silhouette covered the part seen as `s`.
+    fn was_hidden(&self, s: &Sighting) -> bool {
+        self.hidden(self.last_silhouette.as_ref(), s)
+    }
+
+    /// Where the place goes on to: the approach over the part the next
+    /// cycle will take (the first of the table's memory by the policy,
+    /// this cycle's part left out), when its plan and the way there are
+    /// clear and the arm there leaves the place spot in view for the
+    /// place's confirmation; `None` (home) otherwise.
+    fn choose_exit(&self) -> Option<(Sighting, Joints)> {
+        let q = self.place?;
+        let chosen = self.chosen.as_ref()?;
+        let others: Vec<Sighting> = self
+            .memory
+            .iter()
+            .filter(|m| !near_part(&m.seen, chosen))
+            .map(|m| m.seen.clone())
+            .collect();
+        let next = self.in_order(&others).into_iter().next()?;
+        let home = |why: &str| {
+            tracing::debug!(
+                x = next.x_cm,
+                y = next.y_cm,
+                "after the place: home, not the next part: {why}"
+            );
+            None
+        };
+        let Some(class) = self.cfg.classes.get(next.class) else {
+            return home("no such class");
+        };
+        let pose = ObjectPose {
+            x_cm: next.x_cm,
+            y_cm: next.y_cm,
+            angle_rad: next.angle_rad,
+        };
+        let plan = match self.planner.plan_pick(class, &pose) {
+            Ok(p) => p,
+            Err(e) => return home(&e.to_string()),
+        };
+        let from = JointState {
+            joints: q.lift,
+            ..self.pose()?
+        };
+        // the approach itself, else turned away from the place spot until
+        // the arm there leaves it in view
+        let away = if plan.approach.base_rad >= q.lift.base_rad {
+            1.0
+        } else {
+            -1.0
+        };
+        let base = self.cfg.limits.rotary_rad[0];
+        let mut why = String::new();
+        for k in 0..=EXIT_TURNS {
+            let turn = away * f64::from(k) * EXIT_TURN_DEG.to_radians();
+            let at = Joints {
+                base_rad: plan.approach.base_rad + turn,
+                ..plan.approach
+            };
+            if at.base_rad < base.min || at.base_rad > base.max {
+                why = "no turn within the base's limits leaves the place spot in view".into();
+                break;
+            }
+            let Some(sil) = self.silhouette(&at) else {
+                why = "the arm there cannot be cast".into();
+                continue;
+            };
+            // the part just placed, at the place spot, must be in clear view
+            if sil.covers(self.cfg.place_cm, self.part_radius(chosen) + EXIT_CLEAR_CM) {
+                why = "the arm there would hide the place spot".into();
+                continue;
+            }
+            let limit = self.cfg.limits.rotary_rad[1].max;
+            if let Err(e) =
+                path::legs_lifting_first(&self.model, &self.motors(), &from, &at, self.mode, limit)
+            {
+                why = e.to_string();
+                continue;
+            }
+            tracing::debug!(
+                class = next.class,
+                x = next.x_cm,
+                y = next.y_cm,
+                turn_deg = turn.to_degrees(),
+                "after the place: straight on to the next part"
+            );
+            return Some((next, at));
+        }
+        home(&why)
     }
 
     fn count_near_place(&self, look: &Look, class: usize) -> usize {
@@ -697,7 +945,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             }
             Motion::Place => {
                 let q = self.place?;
-                vec![q.at, q.actuated, q.lift, home]
+                vec![q.at, q.actuated, q.lift, self.exit.unwrap_or(home)]
             }
             Motion::Home => vec![home],
         })
@@ -725,6 +973,17 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
     /// pick stops at its approach to correct it with the gripper marker,
     /// then runs the rest of the (corrected) plan.
     fn execute(&mut self, m: Motion) -> Result<(), Event> {
+        if m == Motion::Place {
+            let exit = self.choose_exit();
+            self.exit = exit.as_ref().map(|(_, j)| *j);
+            self.next_part = exit.map(|(s, _)| s);
+            if let (Some(exit), Some(q), Some(lb)) =
+                (self.exit, self.place, self.report.timings.lower_bound_ms)
+            {
+                let leg = self.motors().least_time_ms(&q.lift, &exit);
+                self.report.timings.lower_bound_ms = Some(lb + leg);
+            }
+        }
         let Some(points) = self.waypoints(m) else {
             self.report.message = Some(format!("{m:?}: nothing planned"));
             return Err(Event::MotionRefused);
@@ -1039,13 +1298,22 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             self.pending.push(Event::PickNotConfirmed);
             return;
         };
-        match self.eyes.look() {
-            Ok(look) => {
+        match self.look_table() {
+            Ok((look, sil)) => {
                 let still_there = look.sightings.iter().any(|o| {
                     o.class == s.class
                         && (o.x_cm - s.x_cm).hypot(o.y_cm - s.y_cm)
                             <= self.cfg.cycle.pick_confirm_cm
                 });
+                if !still_there {
+                    // the part is in the gripper: the table no longer has it
+                    self.memory.retain(|m| !near_part(&m.seen, &s));
+                    if self.hidden(sil.as_ref(), &s) {
+                        tracing::info!(
+                            "the arm hides the pick spot from the camera: the place's confirmation tells whether the part came"
+                        );
+                    }
+                }
                 self.pending.push(if still_there {
                     self.report.message = Some(format!(
                         "pick not confirmed: object still seen at ({:.1}, {:.1}) cm",
@@ -1068,15 +1336,26 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             self.pending.push(Event::PlaceNotConfirmed);
             return;
         };
-        match self.eyes.look() {
-            Ok(look) => {
+        match self.look_table() {
+            Ok((look, sil)) => {
                 let n = self.count_near_place(&look, s.class);
+                let [px, py] = self.cfg.place_cm;
+                let spot = Sighting {
+                    x_cm: px,
+                    y_cm: py,
+                    ..s
+                };
                 self.pending.push(if n > self.place_count_before {
                     self.report.message = None;
                     Event::PlaceConfirmed
                 } else {
+                    let why = if self.hidden(sil.as_ref(), &spot) {
+                        " (the arm may hide it)"
+                    } else {
+                        ""
+                    };
                     self.report.message = Some(format!(
-                        "place not confirmed: no new object seen within {:.1} cm of the place spot",
+                        "place not confirmed: no new object seen within {:.1} cm of the place spot{why}",
                         self.cfg.cycle.place_confirm_cm
                     ));
                     Event::PlaceNotConfirmed

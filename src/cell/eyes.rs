@@ -124,6 +124,10 @@ impl<F: FrameSource> Eyes for VisionEyes<F> {
         let frame = next_frame(&mut self.source)?;
         markers_in(&frame, &self.map, &self.cfg.marker, gripper_cm, finger_cm)
     }
+
+    fn camera_centre_cm(&self) -> Option<[f64; 3]> {
+        Some(self.map.camera_centre_cm())
+    }
 }
 
 /// A camera that only looks at the arm's markers (the closed-loop

@@ -1,6 +1,7 @@
 //! The cell: the state machine that orchestrates a pick cycle (`state`, pure)
 //! and the parts that carry it out.
 
+pub mod arm_view;
 pub mod cycle;
 pub mod drive;
 pub mod eyes;

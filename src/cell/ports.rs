@@ -65,6 +65,14 @@ pub trait Eyes {
         let _ = (gripper_cm, finger_cm);
         Ok(MarkerLook::default())
     }
+    /// The camera's optical centre in the table frame (cm), from which the
+    /// cell casts the arm's silhouette to leave out what the arm may hide
+    /// ([`crate::cell::arm_view`]). Eyes with no calibrated camera keep
+    /// this default (`None`), and the cell then looks for parts only with
+    /// the arm at home, out of the picture.
+    fn camera_centre_cm(&self) -> Option<[f64; 3]> {
+        None
+    }
 }
 
 /// Why a look gave nothing to go on. The vision errors are kept as they are

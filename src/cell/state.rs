@@ -22,8 +22,9 @@ pub enum Motion {
     /// approach, descend, close, lift, and carry to above the place spot
     /// (so the pick spot is in clear view for the confirmation)
     Pick,
-    /// descend at the place spot, open, lift, and go home (so the place spot
-    /// is in clear view for the confirmation)
+    /// descend at the place spot, open, lift, and go on to the approach over
+    /// the part the next cycle will take, or home when there is none (the
+    /// place spot in clear view for the confirmation either way)
     Place,
     /// back to the home pose
     Home,
@@ -36,6 +37,8 @@ pub enum AfterHome {
     End(Outcome),
     /// look again and pick again (attempt number)
     Retry(u8),
+    /// the session ends with the arm at home: no cycle to report
+    Park,
 }
 
 /// Where a cycle ended, for the report.
@@ -122,6 +125,8 @@ pub enum Event {
     HomeConfirmed,
     /// start one pick cycle
     StartCycle,
+    /// the session is over: take the arm home
+    Park,
     FrameCaptured,
     CaptureFailed,
     /// the localizer found this many detections in the workspace
@@ -250,6 +255,13 @@ pub fn step(state: CellState, event: Event) -> (CellState, Vec<Action>) {
         // Establishing the pose.
         (S::WaitHome | S::Faulted { .. }, E::HomeConfirmed) => (S::Ready, vec![A::SetPoseHome]),
         (S::Ready, E::HomeConfirmed) => (S::Ready, vec![A::SetPoseHome]),
+        (S::Ready, E::Park) => home_then(AfterHome::Park),
+        (
+            S::Homing {
+                then: AfterHome::Park,
+            },
+            E::MotionDone,
+        ) => (S::Ready, vec![]),
 
         // A cycle.
         (S::Ready, E::StartCycle) => (
@@ -330,12 +342,18 @@ pub fn step(state: CellState, event: Event) -> (CellState, Vec<Action>) {
         // pose is still known, nothing moved, but the arm cannot get home by
         // itself; the cycle ends `path_refused` (not a fault of the cell),
         // motors off, and an operator must bring the arm home.
-        (S::Homing { .. }, E::MotionRefused) => (
-            S::Faulted {
-                outcome: Outcome::PathRefused,
-            },
-            vec![A::MotorsOff, A::EndCycle(Outcome::PathRefused)],
-        ),
+        (S::Homing { .. }, E::MotionRefused) => {
+            let mut a = vec![A::MotorsOff];
+            if in_cycle(&state) {
+                a.push(A::EndCycle(Outcome::PathRefused));
+            }
+            (
+                S::Faulted {
+                    outcome: Outcome::PathRefused,
+                },
+                a,
+            )
+        }
         // The camera failed while the pick looked at the gripper marker: the
         // pose is still dead reckoned, so home open loop and end the cycle
         // (it cannot be confirmed without a picture).
@@ -363,11 +381,18 @@ pub fn step(state: CellState, event: Event) -> (CellState, Vec<Action>) {
     }
 }
 
-/// True while a cycle is running (its outcome has not been reported).
+/// True while a cycle is running (its outcome has not been reported). The
+/// trip home at a session's end is no cycle.
 pub fn in_cycle(s: &CellState) -> bool {
     !matches!(
         s,
-        CellState::WaitHome | CellState::Ready | CellState::EStopped | CellState::Faulted { .. }
+        CellState::WaitHome
+            | CellState::Ready
+            | CellState::EStopped
+            | CellState::Faulted { .. }
+            | CellState::Homing {
+                then: AfterHome::Park
+            }
     )
 }
 
@@ -378,7 +403,9 @@ fn home_then(then: AfterHome) -> (CellState, Vec<Action>) {
     )
 }
 
-/// A failure before any motion: the arm is at home, the cycle ends at once.
+/// A cycle that ends before any motion of its own: home first (the arm may
+/// stand over the table, where the last place left it for this cycle's
+/// part), then the report. Nothing moves when it is at home already.
 fn end_at_home(outcome: Outcome) -> (CellState, Vec<Action>) {
-    (CellState::Ready, vec![Action::EndCycle(outcome)])
+    home_then(AfterHome::End(outcome))
 }

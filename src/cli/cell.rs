@@ -905,6 +905,15 @@ pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     }
+    // the session ends with the arm at home, where the next one starts
+    if let Some(r) = cycle.park().last() {
+        eprintln!(
+            "pickcell: the way home after the last cycle failed ({}): {}; motors off; bring the arm home by hand",
+            r.outcome.as_str(),
+            r.message.as_deref().unwrap_or("no message")
+        );
+        return Ok(ExitCode::from(1));
+    }
     Ok(if failed {
         ExitCode::from(3)
     } else {

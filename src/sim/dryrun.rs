@@ -534,6 +534,14 @@ pub fn dry_run(
         // the operator empties the bin at the place spot
         lock(&handle.cell).world.empty_place_spot(cfg);
     }
+    // the session ends with the arm at home
+    if let Some(r) = cycle.park().last() {
+        tracing::warn!(
+            "dry run: the way home after the last cycle failed ({}): {}",
+            r.outcome.as_str(),
+            r.message.as_deref().unwrap_or("no message")
+        );
+    }
     drop(cycle);
     handle.stop();
     let mut report = summarize(opts, rows);
