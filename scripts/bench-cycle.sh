@@ -2,7 +2,9 @@
 # Median cycle time (arm time) with concurrent moves against one motor at a
 # time (--sequential), same twin, same objects, same seed, one after the
 # other, each with the motors measured by the gripper marker first
-# (--calibrate-motors); prints both and the ratio (issue target: at most 0.6).
+# (--calibrate-motors); prints both, their ratio (issue 19's target: at most
+# 0.5) and each run's least arm time per cycle (median lower bound) and
+# actual over it (issue 19's target: at most 1.25).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CYCLES=${CYCLES:-20}
@@ -20,5 +22,9 @@ def moving(d):
 mc, ms = moving("concurrent"), moving("sequential")
 print(f"concurrent: median cycle {c['median_cycle_s']:.1f} s (all), {statistics.median(mc):.1f} s over {len(mc)} cycles that moved; success {c['successes']}/{c['cycles']}")
 print(f"sequential: median cycle {s['median_cycle_s']:.1f} s (all), {statistics.median(ms):.1f} s over {len(ms)} cycles that moved; success {s['successes']}/{s['cycles']}")
+for name, d in (("concurrent", c), ("sequential", s)):
+    lb, r = d.get("median_lower_bound_s"), d.get("median_ratio")
+    if lb is not None and r is not None:
+        print(f"{name}: least arm time per cycle, median {lb:.1f} s; actual over it, median {r:.2f}")
 print(f"ratio concurrent/sequential (cycles that moved): {statistics.median(mc) / statistics.median(ms):.2f}")
 PY

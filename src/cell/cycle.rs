@@ -891,7 +891,15 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 self.report.timings.lower_bound_ms = self.pose().map(|from| {
                     let mut path = vec![from.joints];
                     path.extend(pick_and_place(&pick, &place));
-                    self.motors().least_path_ms(&path)
+                    let m = self.motors();
+                    tracing::debug!(
+                        legs_s = ?path
+                            .windows(2)
+                            .map(|w| (m.least_time_ms(&w[0], &w[1]) / 100.0).round() / 10.0)
+                            .collect::<Vec<_>>(),
+                        "the least time of each leg: to the approach, down, close, lift, to the place, down, open, lift"
+                    );
+                    m.least_path_ms(&path)
                 });
                 self.pick = Some(pick);
                 self.place = Some(place);

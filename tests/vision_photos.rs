@@ -1,0 +1,113 @@
+//! SIFT on photographed tables (issue 18 items 5 and 6): scenes made at test
+//! time on the photographs of Debian's `opencv-doc` (never trained on, kept
+//! for judging), with the SIFT paper's boxes, judged by `pickcell eval`.
+//! The floors are the issue's: recall at least 95 %, no false detection.
+//! (The U-Net's floors on the same photographs, precision 99.5 % and recall
+//! 99 %, are not met by the shipped model: docs/surfaces.md.)
+
+#![cfg(feature = "sim")]
+
+use std::path::Path;
+use std::process::Command;
+
+const DATA: &str = "/usr/share/doc/opencv-doc/examples/data";
+
+/// docs/surfaces.md's two sets of judging photographs.
+const EVERYDAY: [&str; 6] = [
+    "home.jpg",
+    "building.jpg",
+    "messi5.jpg",
+    "aero1.jpg",
+    "leuvenA.jpg",
+    "rubberwhale1.png",
+];
+const BUSY: [&str; 6] = [
+    "fruits.jpg",
+    "graf1.png",
+    "starry_night.jpg",
+    "baboon.jpg",
+    "smarties.png",
+    "stuff.jpg",
+];
+
+fn pickcell() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_pickcell"))
+}
+
+fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("run pickcell");
+    assert!(
+        out.status.success(),
+        "{cmd:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8")
+}
+
+/// Scenes on `photos` (with `distractors` things that are not parts), and
+/// SIFT's figures on them.
+fn sift_on(dir: &Path, photos: &[&str], seed: u64, distractors: u32) -> serde_json::Value {
+    let bg = dir.join("photos");
+    std::fs::create_dir_all(&bg).unwrap();
+    for p in photos {
+        std::fs::copy(Path::new(DATA).join(p), bg.join(p)).expect("opencv-doc's photographs");
+    }
+    let ds = dir.join("ds");
+    run(pickcell().args([
+        "dataset",
+        "generate",
+        "--out",
+        ds.to_str().unwrap(),
+        "--backgrounds",
+        bg.to_str().unwrap(),
+        "--seed",
+        &seed.to_string(),
+        "--count",
+        "12",
+        "--case",
+        "2",
+        "--keep-frames",
+        "--classes",
+        "battery,matchbox,card-reader",
+        "--max-objects",
+        "3",
+        "--distractors",
+        &distractors.to_string(),
+    ]));
+    let json = run(pickcell().args([
+        "eval",
+        "--dataset",
+        ds.to_str().unwrap(),
+        "--localizer",
+        "sift",
+        "--json",
+    ]));
+    serde_json::from_str(&json).expect("eval --json")
+}
+
+fn check(name: &str, e: &serde_json::Value) {
+    let n = |k: &str| {
+        e[k].as_f64()
+            .unwrap_or_else(|| panic!("{name}: no {k} in {e}"))
+    };
+    assert!(n("objects") >= 20.0, "{name}: {} objects", n("objects"));
+    assert!(n("recall") >= 0.95, "{name}: recall {}", n("recall"));
+    assert_eq!(
+        n("detections"),
+        n("correct"),
+        "{name}: {} false detections",
+        n("detections") - n("correct")
+    );
+}
+
+#[test]
+fn sift_finds_the_papers_boxes_on_everyday_photographs() {
+    let dir = tempfile::tempdir().unwrap();
+    check("everyday", &sift_on(dir.path(), &EVERYDAY, 31, 0));
+}
+
+#[test]
+fn sift_finds_the_papers_boxes_on_busy_photographs_among_clutter() {
+    let dir = tempfile::tempdir().unwrap();
+    check("busy + 8 distractors", &sift_on(dir.path(), &BUSY, 32, 8));
+}
