@@ -470,6 +470,7 @@ fn the_marker_where_expected_changes_nothing() {
     assert!(r.servo_cm.iter().all(|&d| d < tol), "{:?}", r.servo_cm);
     assert!((r.rate_factor - 1.0).abs() < 0.01, "{}", r.rate_factor);
     assert_eq!(r.moves, open.moves, "no correction moves");
+    assert_eq!(r.corrections, [0, 0]);
 }
 
 #[test]
@@ -485,6 +486,8 @@ fn a_marker_seen_off_target_corrects_the_estimate_until_the_tip_is_on() {
         r.servo_cm
     );
     assert!(r.moves > open.moves, "{} vs {}", r.moves, open.moves);
+    // the correction was made above the part, and counted there
+    assert!(r.corrections[0] >= 1, "{:?}", r.corrections);
 }
 
 #[test]

@@ -88,6 +88,9 @@ pub struct CycleReport {
     pub servo_cm: Vec<f64>,
     /// approaches at which the marker was not seen (ran open loop)
     pub marker_missed: u32,
+    /// corrective moves the markers asked for: above the part, and down
+    /// at it before the fingers close (every attempt of the cycle)
+    pub corrections: [u32; 2],
     /// the motors' rate factor the cell used (1 = as calibrated)
     pub rate_factor: f64,
     /// where the last attempt meant the fingertips to close (table frame,
@@ -274,6 +277,7 @@ fn blank_report() -> CycleReport {
         message: None,
         servo_cm: Vec::new(),
         marker_missed: 0,
+        corrections: [0, 0],
         rate_factor: 1.0,
         grasp_point_cm: None,
         grasp_sd: None,
@@ -1211,6 +1215,11 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             if dist <= mk.servo_tolerance_cm || step == mk.servo_steps {
                 return Ok(());
             }
+            let k = match stage {
+                ServoStage::Approach => 0,
+                ServoStage::Grasp => 1,
+            };
+            self.report.corrections[k] += 1;
             if stage == ServoStage::Grasp {
                 let across = across_cm(&class, p.deviation_rad);
                 let clearance = (p.at.gripper_cm - across) / 2.0 * 0.8;

@@ -175,6 +175,7 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
                 "operator_rehome": rep.operator_rehome,
                 "grasp_error": rep.grasp_error,
                 "marker_nis_per_dof": rep.marker_nis_per_dof,
+                "corrections": rep.corrections,
                 "median_cycle_s": rep.median_cycle_s,
                 "median_locate_ms": rep.median_locate_ms,
                 "median_lower_bound_s": rep.median_lower_bound_s,
@@ -309,6 +310,15 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     }
     if let Some(n) = rep.marker_nis_per_dof {
         println!("  marker looks: mean NIS per degree of freedom {n:.2} (honest: about 1)");
+    }
+    if let Some(c) = rep.corrections {
+        println!(
+            "  corrective moves by the markers, mean a cycle: {:.2} above the part ({:.0} % none, {:.0} % at most one), {:.2} down at it",
+            c.approach_mean,
+            c.approach_none * 100.0,
+            c.approach_at_most_one * 100.0,
+            c.grasp_mean
+        );
     }
     let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
     println!("wrote {}", names.join(", "));

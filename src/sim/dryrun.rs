@@ -152,6 +152,9 @@ pub struct CycleRow {
     pub estimate_error: Option<GraspError>,
     /// the NIS per degree of freedom of each marker look the estimate took
     pub marker_nis: Vec<f64>,
+    /// corrective moves above the part and down at it
+    /// ([`CycleReport::corrections`])
+    pub corrections: [u32; 2],
 }
 
 /// Where the true fingertips were as the fingers began to close, less the
@@ -235,6 +238,10 @@ pub struct DryRunReport {
     /// mean NIS per degree of freedom over every marker look the estimate
     /// took (about 1 for an honest filter; above it, overconfident)
     pub marker_nis_per_dof: Option<f64>,
+    /// mean corrective moves a cycle that reached its grasp took above the
+    /// part and down at it, and the share of those cycles whose first
+    /// approach needed none above the part
+    pub corrections: Option<CorrectionSummary>,
     /// whether the operator put the arm back at home before every cycle
     pub operator_rehome: bool,
     pub localizer: String,
@@ -576,7 +583,44 @@ fn score(cfg: &CellConfig, k: usize, r: &CycleReport, before: &World) -> CycleRo
         grasp_sd: r.grasp_sd,
         estimate_error: None,
         marker_nis: r.marker_nis.clone(),
+        corrections: r.corrections,
     }
+}
+
+/// The marker's corrective moves over the cycles that reached their grasp.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CorrectionSummary {
+    /// cycles counted (those that reached their grasp)
+    pub cycles: usize,
+    /// mean corrective moves above the part
+    pub approach_mean: f64,
+    /// mean corrective moves down at the part
+    pub grasp_mean: f64,
+    /// share of those cycles whose approach above the part needed none
+    pub approach_none: f64,
+    /// share whose approach needed at most one
+    pub approach_at_most_one: f64,
+}
+
+fn summarize_corrections(rows: &[CycleRow]) -> Option<CorrectionSummary> {
+    let c: Vec<[u32; 2]> = rows
+        .iter()
+        .filter(|r| r.grasp_error.is_some())
+        .map(|r| r.corrections)
+        .collect();
+    if c.is_empty() {
+        return None;
+    }
+    let n = c.len() as f64;
+    let mean = |k: usize| c.iter().map(|v| f64::from(v[k])).sum::<f64>() / n;
+    let share = |most: u32| c.iter().filter(|v| v[0] <= most).count() as f64 / n;
+    Some(CorrectionSummary {
+        cycles: c.len(),
+        approach_mean: mean(0),
+        grasp_mean: mean(1),
+        approach_none: share(0),
+        approach_at_most_one: share(1),
+    })
 }
 
 fn summarize_grasp(rows: &[CycleRow]) -> Option<GraspErrorSummary> {
@@ -659,6 +703,7 @@ fn summarize(opts: &DryRunOptions, rows: Vec<CycleRow>) -> DryRunReport {
                 .collect();
             (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
         },
+        corrections: summarize_corrections(&rows),
         operator_rehome: opts.operator_rehome,
         localizer: match opts.localizer {
             LocalizerKind::Sift => "sift".into(),
@@ -694,13 +739,13 @@ pub fn write_report(
     std::fs::write(&json, text).map_err(|e| io(&json, e))?;
     let csv = dir.join("cycles.csv");
     let mut s = String::from(
-        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message,intervention,grasp_across_cm,grasp_along_cm,grasp_height_cm,grasp_pitch_deg,grasp_sd_across_cm,grasp_sd_along_cm,grasp_sd_height_cm,lower_bound_ms,ratio\n",
+        "cycle,outcome,class,target_x_cm,target_y_cm,true_x_cm,true_y_cm,error_cm,attempts,moves,descriptors_ms,matching_ms,recognition_ms,picking_ms,placing_ms,pick_and_place_ms,complete_ms,message,intervention,grasp_across_cm,grasp_along_cm,grasp_height_cm,grasp_pitch_deg,grasp_sd_across_cm,grasp_sd_along_cm,grasp_sd_height_cm,lower_bound_ms,ratio,corrections_approach,corrections_grasp\n",
     );
     let f = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_default();
     for r in &rep.rows {
         let t = &r.timings;
         s.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\",\"{}\",{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{:.1},{:.1},{:.1},{:.0},{:.0},{:.0},{:.0},\"{}\",\"{}\",{},{},{},{},{},{},{},{},{},{},{}\n",
             r.cycle,
             r.outcome.as_str(),
             r.class.clone().unwrap_or_default(),
@@ -731,6 +776,8 @@ pub fn write_report(
             f(t.lower_bound_ms
                 .filter(|b| *b > 0.0)
                 .map(|b| t.complete_ms / b)),
+            r.corrections[0],
+            r.corrections[1],
         ));
     }
     std::fs::write(&csv, s).map_err(|e| io(&csv, e))?;
