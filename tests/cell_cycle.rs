@@ -773,3 +773,35 @@ fn the_session_ends_at_home() {
     assert!(joints_close(&cy.pose().unwrap().joints, &c.home));
     assert_eq!(cy.state(), CellState::Ready);
 }
+
+#[test]
+fn with_base_same_side_the_base_goes_past_an_approach_it_would_reach_clockwise() {
+    let run = |side_deg: f64| {
+        let mut c = cfg();
+        c.cycle.base_same_side_deg = side_deg;
+        // from home (base 90 deg) to a part in front of the arm the base
+        // turns clockwise
+        let a = sighting(&c, 0, 15.0, 10.0, 0.0);
+        let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
+        let (mut cy, log) = make_with(
+            &c,
+            vec![look(vec![a]), look(vec![]), look(vec![placed])],
+            None,
+        );
+        cy.confirm_home();
+        let r = cy.run_cycle();
+        assert_eq!(r.outcome, Outcome::Success, "{:?}", r.message);
+        let base: Vec<i32> = log.borrow().moves.iter().map(|m| m[0]).collect();
+        (r, base)
+    };
+    let (off, base_off) = run(0.0);
+    let (on, base_on) = run(4.0);
+    assert!(on.moves > off.moves, "{} vs {}", on.moves, off.moves);
+    // off: the base turns clockwise (-) to the part and arrives so; on: it
+    // turns out clockwise and comes back counter-clockwise (+) after
+    let first_turn = |b: &[i32]| *b.iter().find(|&&ms| ms != 0).expect("the base turned");
+    assert!(first_turn(&base_off) < 0);
+    let first_ccw = base_on.iter().position(|&ms| ms > 0).expect("a turn back");
+    let first_cw = base_on.iter().position(|&ms| ms < 0).expect("the turn out");
+    assert!(first_cw < first_ccw, "{base_on:?}");
+}

@@ -303,3 +303,21 @@ fn config_check_names_the_files_as_they_will_be_opened() {
         "{text}"
     );
 }
+
+#[test]
+fn the_base_same_side_turn_is_optional_and_bounded() {
+    let shipped = CellConfig::default_cell().unwrap();
+    assert_eq!(shipped.cycle.base_same_side_deg, 0.0);
+    let line = "base_same_side_deg = 0.0";
+    // left out of a cell file: off
+    let text = edit(line, "");
+    assert!(!text.contains("base_same_side_deg"));
+    assert_eq!(load(&text).unwrap().cycle.base_same_side_deg, 0.0);
+    let on = edit(line, "base_same_side_deg = 4.0");
+    assert_eq!(load(&on).unwrap().cycle.base_same_side_deg, 4.0);
+    expect_key(
+        &edit(line, "base_same_side_deg = 45.0"),
+        "cell.base_same_side_deg",
+        "",
+    );
+}

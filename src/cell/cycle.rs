@@ -1001,7 +1001,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             return Err(Event::MotionRefused);
         };
         if m == Motion::Pick && self.cfg.marker.servo_steps > 0 {
-            self.move_to(&points[0])?;
+            self.approach_to(&points[0])?;
             self.report.servo_cm.clear();
             self.servo(ServoStage::Approach)?;
             if let Some(p) = self.pick {
@@ -1021,15 +1021,65 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 self.report.grasp_estimate_cm = Some([t.x, t.y, t.z]);
             }
             let rest = self.waypoints(m).unwrap_or_default();
-            for target in rest.iter().skip(2) {
-                self.move_to(target)?;
+            let last = rest.len().saturating_sub(1);
+            for (i, target) in rest.iter().enumerate().skip(2) {
+                if i == last {
+                    // the carry, to the approach over the place spot
+                    self.approach_to(target)?;
+                } else {
+                    self.move_to(target)?;
+                }
             }
             return Ok(());
         }
-        for target in &points {
-            self.move_to(target)?;
+        let last = points.len().saturating_sub(1);
+        for (i, target) in points.iter().enumerate() {
+            // the approaches: over the part and over the place spot (the
+            // pick's first and last), and the next part's (the place's
+            // last, where it goes straight on)
+            let approach = match m {
+                Motion::Pick => i == 0 || i == last,
+                Motion::Place => i == last && self.exit.is_some(),
+                Motion::Home => false,
+            };
+            if approach {
+                self.approach_to(target)?;
+            } else {
+                self.move_to(target)?;
+            }
         }
         Ok(())
+    }
+
+    /// To an approach pose with the base arriving counter-clockwise
+    /// (`cell.base_same_side_deg`): where it would arrive turning the other
+    /// way, or last turned that way and hardly turns now, it goes that far
+    /// past the pose first. Only the base: the other joints carry the
+    /// arm's weight, which takes up their play on one side anyway, and a
+    /// shoulder or elbow past its pose would lower the fingers towards the
+    /// parts.
+    fn approach_to(&mut self, target: &Joints) -> Result<(), Event> {
+        let side = self.cfg.cycle.base_same_side_deg.to_radians();
+        if side > 0.0
+            && let Some(pose) = self.pose()
+        {
+            let delta = target.base_rad - pose.joints.base_rad;
+            let arrives_cw = if delta.abs() > 1e-3 {
+                delta < 0.0
+            } else {
+                pose.last_dir[0] < 0
+            };
+            let past = Joints {
+                base_rad: target.base_rad - side,
+                ..*target
+            };
+            let base = self.cfg.limits.rotary_rad[0];
+            if arrives_cw && past.base_rad >= base.min {
+                tracing::trace!("the base goes past the approach to arrive counter-clockwise");
+                self.move_to(&past)?;
+            }
+        }
+        self.move_to(target)
     }
 
     /// Plan and run the moves from the estimated pose to `target`, in

@@ -185,6 +185,8 @@ pub mod raw {
         pub place_zone_cm: f64,
         pub pick_confirm_cm: f64,
         pub place_confirm_cm: f64,
+        #[serde(default)]
+        pub base_same_side_deg: f64,
     }
 
     #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -273,6 +275,11 @@ pub struct CycleConfig {
     pub place_zone_cm: f64,
     pub pick_confirm_cm: f64,
     pub place_confirm_cm: f64,
+    /// the base comes to each approach (over the part, over the place
+    /// spot) turning counter-clockwise: where it would arrive turning the
+    /// other way it first goes this far past and comes back (deg; 0: off),
+    /// so the gear play is taken up on the same side every time
+    pub base_same_side_deg: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]

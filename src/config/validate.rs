@@ -309,6 +309,12 @@ fn cycle(c: &Check, raw: &raw::Cell) -> Result<CycleConfig, ConfigError> {
         place_zone_cm: c.within("cell.place_zone_cm", cy.place_zone_cm, 0.0, 30.0)?,
         pick_confirm_cm: c.within("cell.pick_confirm_cm", cy.pick_confirm_cm, 0.1, 10.0)?,
         place_confirm_cm: c.within("cell.place_confirm_cm", cy.place_confirm_cm, 0.1, 10.0)?,
+        base_same_side_deg: c.within(
+            "cell.base_same_side_deg",
+            cy.base_same_side_deg,
+            0.0,
+            20.0,
+        )?,
     };
     Ok(cycle)
 }
