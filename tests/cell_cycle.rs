@@ -653,6 +653,26 @@ impl Eyes for CameraEyes {
     }
 }
 
+/// A cell whose scripted eyes have the shipped calibration's camera.
+fn camera_cell(
+    c: &CellConfig,
+    looks: Vec<Result<Look, EyesError>>,
+) -> (Cycle<CameraEyes, RecDriver, Tick>, Rc<RefCell<Log>>) {
+    let map = pickcell::vision::calibration::TableMap::from_config(c, std::path::Path::new("/"))
+        .expect("the shipped calibration");
+    let log = Rc::new(RefCell::new(Log::default()));
+    let cy = Cycle::new(
+        c,
+        CameraEyes(ScriptEyes(looks.into()), map.camera_centre_cm()),
+        RecDriver {
+            log: log.clone(),
+            fail_at: None,
+        },
+        Tick(VirtualClock::new()),
+    );
+    (cy, log)
+}
+
 fn joints_close(a: &pickcell::arm::Joints, b: &pickcell::arm::Joints) -> bool {
     let (a, b) = (a.to_array(), b.to_array());
     (0..5).all(|i| (a[i] - b[i]).abs() < 1e-3)
@@ -661,8 +681,6 @@ fn joints_close(a: &pickcell::arm::Joints, b: &pickcell::arm::Joints) -> bool {
 #[test]
 fn after_a_place_the_arm_goes_straight_to_the_next_part_and_home_only_at_the_end() {
     let c = cfg();
-    let map = pickcell::vision::calibration::TableMap::from_config(&c, std::path::Path::new("/"))
-        .expect("the shipped calibration");
     let a = sighting(&c, 0, 13.0, 10.0, 5.0);
     let b = sighting(&c, 0, 20.0, 12.0, 0.0);
     let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
@@ -681,16 +699,7 @@ fn after_a_place_the_arm_goes_straight_to_the_next_part_and_home_only_at_the_end
         look(vec![]),
         look(vec![placed.clone()]),
     ];
-    let log = Rc::new(RefCell::new(Log::default()));
-    let mut cy = Cycle::new(
-        &c,
-        CameraEyes(ScriptEyes(looks.into()), map.camera_centre_cm()),
-        RecDriver {
-            log: log.clone(),
-            fail_at: None,
-        },
-        Tick(VirtualClock::new()),
-    );
+    let (mut cy, _) = camera_cell(&c, looks);
     cy.confirm_home();
     let r1 = cy.run_cycle();
     assert_eq!(r1.outcome, Outcome::Success, "{:?}", r1.message);
@@ -748,22 +757,11 @@ fn eyes_without_a_camera_model_look_only_from_home() {
 #[test]
 fn the_session_ends_at_home() {
     let c = cfg();
-    let map = pickcell::vision::calibration::TableMap::from_config(&c, std::path::Path::new("/"))
-        .expect("the shipped calibration");
     let a = sighting(&c, 0, 13.0, 10.0, 5.0);
     let b = sighting(&c, 0, 20.0, 12.0, 0.0);
     let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
     let looks = vec![look(vec![a, b.clone()]), look(vec![b]), look(vec![placed])];
-    let log = Rc::new(RefCell::new(Log::default()));
-    let mut cy = Cycle::new(
-        &c,
-        CameraEyes(ScriptEyes(looks.into()), map.camera_centre_cm()),
-        RecDriver {
-            log: log.clone(),
-            fail_at: None,
-        },
-        Tick(VirtualClock::new()),
-    );
+    let (mut cy, log) = camera_cell(&c, looks);
     cy.confirm_home();
     assert_eq!(cy.run_cycle().outcome, Outcome::Success);
     assert!(!joints_close(&cy.pose().unwrap().joints, &c.home));
