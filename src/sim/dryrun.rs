@@ -172,14 +172,16 @@ pub struct GraspError {
 }
 
 impl GraspError {
-    /// The close of `closes` nearest `planned` across the table, in the
-    /// frame of the arm whose base stands at `base` (table cm).
+    /// The close of `closes` nearest `planned`, in the frame of the arm
+    /// whose base stands at `base` (table cm).
     pub fn nearest(closes: &[FingerClose], planned: [f64; 3], base: [f64; 2]) -> Option<Self> {
         Self::nearest_against(closes, planned, planned, base)
     }
 
-    /// The close of `closes` nearest `planned` across the table, against
-    /// the point `against`, in the arm's frame at `planned`.
+    /// The close of `closes` nearest `planned` (in three dimensions: the
+    /// gripper also narrows at the approach, straight above the part, when
+    /// the last part was wider), against the point `against`, in the
+    /// arm's frame at `planned`.
     pub fn nearest_against(
         closes: &[FingerClose],
         planned: [f64; 3],
@@ -187,7 +189,11 @@ impl GraspError {
         base: [f64; 2],
     ) -> Option<Self> {
         let c = closes.iter().min_by(|a, b| {
-            let d = |c: &FingerClose| (c.tip_cm[0] - planned[0]).hypot(c.tip_cm[1] - planned[1]);
+            let d = |c: &FingerClose| {
+                (c.tip_cm[0] - planned[0])
+                    .hypot(c.tip_cm[1] - planned[1])
+                    .hypot(c.tip_cm[2] - planned[2])
+            };
             d(a).total_cmp(&d(b))
         })?;
         let radial = (planned[1] - base[1]).atan2(planned[0] - base[0]);
@@ -893,5 +899,15 @@ mod tests {
         assert!((e.across_cm - 0.5).abs() < 1e-12, "{e:?}");
         assert!((e.height_cm + 0.2).abs() < 1e-12, "{e:?}");
         assert!(GraspError::nearest(&[], [0.0, 10.0, 0.0], [0.0, 0.0]).is_none());
+    }
+
+    #[test]
+    fn a_narrowing_at_the_approach_above_the_part_is_not_the_grasp() {
+        // the approach 5 cm straight above the planned point, the grasp
+        // 3 mm off it on the table
+        let closes = [close(10.0, 0.0, 5.0), close(10.3, 0.0, 0.1)];
+        let e = GraspError::nearest(&closes, [10.0, 0.0, 0.0], [0.0, 0.0]).unwrap();
+        assert!((e.height_cm - 0.1).abs() < 1e-12, "{e:?}");
+        assert!((e.along_cm - 0.3).abs() < 1e-12, "{e:?}");
     }
 }
