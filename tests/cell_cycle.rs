@@ -803,3 +803,39 @@ fn with_base_same_side_the_base_goes_past_an_approach_it_would_reach_clockwise()
     let first_cw = base_on.iter().position(|&ms| ms < 0).expect("the turn out");
     assert!(first_cw < first_ccw, "{base_on:?}");
 }
+
+#[test]
+fn no_straight_on_to_the_next_part_through_a_keep_out_zone() {
+    use pickcell::domain::{Keepout, Range};
+    let mut c = cfg();
+    // a post between the place spot and b: the way from the place's lift to
+    // b's approach sweeps through it, the pick of a and its place do not
+    c.workspace.keepout.push(Keepout {
+        name: "post".into(),
+        x_cm: Range {
+            min: 14.0,
+            max: 16.0,
+        },
+        y_cm: Range {
+            min: 3.0,
+            max: 13.0,
+        },
+        z_cm: Range {
+            min: 0.0,
+            max: 40.0,
+        },
+    });
+    let a = sighting(&c, 0, 13.0, 10.0, 5.0);
+    let b = sighting(&c, 0, 20.0, 12.0, 0.0);
+    let placed = sighting(&c, 0, c.place_cm[0] + 0.3, c.place_cm[1], 0.0);
+    let (mut cy, log) = camera_cell(
+        &c,
+        vec![look(vec![a, b.clone()]), look(vec![b]), look(vec![placed])],
+    );
+    cy.confirm_home();
+    let r = cy.run_cycle();
+    // the place went home instead: the cycle is not lost to a refused move
+    assert_eq!(r.outcome, Outcome::Success, "{:?}", r.message);
+    assert!(joints_close(&cy.pose().unwrap().joints, &c.home));
+    assert_eq!(log.borrow().offs, 0, "the gate refused a move");
+}

@@ -399,6 +399,17 @@ pub fn segment_distance(
     q0: Vector3<f64>,
     q1: Vector3<f64>,
 ) -> f64 {
+    segment_closest(p0, p1, q0, q1).0
+}
+
+/// Closest distance between segments `p0-p1` and `q0-q1`, and where along
+/// each (0 at its first end, 1 at its second) the closest points lie.
+pub fn segment_closest(
+    p0: Vector3<f64>,
+    p1: Vector3<f64>,
+    q0: Vector3<f64>,
+    q1: Vector3<f64>,
+) -> (f64, f64, f64) {
     let d1 = p1 - p0;
     let d2 = q1 - q0;
     let r = p0 - q0;
@@ -431,7 +442,7 @@ pub fn segment_distance(
             (s, t)
         }
     };
-    ((p0 + d1 * s) - (q0 + d2 * t)).norm()
+    (((p0 + d1 * s) - (q0 + d2 * t)).norm(), s, t)
 }
 
 #[cfg(test)]

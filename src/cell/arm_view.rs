@@ -14,6 +14,7 @@
 
 use nalgebra::Vector3;
 
+use crate::arm::kinematics::segment_closest;
 use crate::arm::{ArmModel, Joints};
 
 /// The silhouette is widened by this much all round (cm): the estimate's
@@ -67,24 +68,13 @@ impl ArmSilhouette {
     /// Whether the silhouette comes within `radius_cm` of the table point
     /// `at` (cm): a part of that radius lying there may be covered.
     pub fn covers(&self, at: [f64; 2], radius_cm: f64) -> bool {
+        let flat = |p: [f64; 2]| Vector3::new(p[0], p[1], 0.0);
+        let p = flat(at);
         self.segments.iter().any(|&(a, b, wa, wb)| {
-            let (d, t) = point_segment_cm(at, a, b);
+            let (d, _, t) = segment_closest(p, p, flat(a), flat(b));
             d <= wa + t * (wb - wa) + radius_cm
         })
     }
-}
-
-/// Distance from `p` to the segment `a`-`b` in the plane, and where along
-/// it (0 at `a`, 1 at `b`) the nearest point lies.
-fn point_segment_cm(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> (f64, f64) {
-    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-    let len2 = dx * dx + dy * dy;
-    let t = if len2 > 0.0 {
-        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    ((p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy), t)
 }
 
 #[cfg(test)]
@@ -151,21 +141,20 @@ mod tests {
     }
 
     #[test]
-    fn point_segment_distance() {
-        let close = |(d, t): (f64, f64), want: (f64, f64)| {
-            (d - want.0).abs() < 1e-12 && (t - want.1).abs() < 1e-12
+    fn the_silhouette_widens_from_one_end_of_a_capsule_to_the_other() {
+        // 1 cm wide at (0, 0), 3 cm at (10, 0)
+        let s = ArmSilhouette {
+            segments: vec![([0.0, 0.0], [10.0, 0.0], 1.0, 3.0)],
         };
-        assert!(close(
-            point_segment_cm([0.0, 1.0], [-1.0, 0.0], [1.0, 0.0]),
-            (1.0, 0.5)
-        ));
-        assert!(close(
-            point_segment_cm([3.0, 4.0], [0.0, 0.0], [0.0, 0.0]),
-            (5.0, 0.0)
-        ));
-        assert!(close(
-            point_segment_cm([2.0, 0.0], [-1.0, 0.0], [1.0, 0.0]),
-            (1.0, 1.0)
-        ));
+        assert!(s.covers([0.0, 0.9], 0.0));
+        assert!(!s.covers([0.0, 1.1], 0.0));
+        assert!(s.covers([5.0, 1.9], 0.0));
+        assert!(!s.covers([5.0, 2.1], 0.0));
+        assert!(s.covers([10.0, 2.9], 0.0));
+        // beyond the end: from the end point, at the end's width
+        assert!(s.covers([12.0, 0.0], 0.0));
+        assert!(!s.covers([13.5, 0.0], 0.0));
+        // a part's radius adds to the width
+        assert!(s.covers([5.0, 2.1], 0.2));
     }
 }

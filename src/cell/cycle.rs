@@ -27,7 +27,9 @@ use super::servo::{self, MarkerOutcome};
 use super::state::{Action, CellState, Event, Motion, Outcome, SkipReason, step};
 use crate::arm::estimate::{PoseEstimate, Prior, TipSd};
 use crate::arm::grasp::{GraspError, GraspPlan, GraspPlanner, ObjectPose, across_cm};
-use crate::arm::motion::{JointState, MotionError, MotorCommand, MotorModel, PlanMode};
+use crate::arm::motion::{
+    JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
+};
 use crate::arm::{ArmModel, Joints, path};
 use crate::config::{CellConfig, PickPolicy};
 use crate::link::clock::Clock;
@@ -159,8 +161,6 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     exit: Option<Joints>,
     /// the part the place went on to: the next cycle takes it first
     next_part: Option<Sighting>,
-    /// the arm's silhouette at the last look at the table
-    last_silhouette: Option<ArmSilhouette>,
     report: CycleReport,
     /// events queued by actions
     pending: Vec<Event>,
@@ -334,7 +334,6 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             memory: Vec::new(),
             exit: None,
             next_part: None,
-            last_silhouette: None,
             report: blank_report(),
             pending: Vec::new(),
         }
@@ -370,9 +369,9 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         self.feed(Event::HomeConfirmed)
     }
 
-    /// The session is over: the arm goes home (from `Ready`; elsewhere the
-    /// machine answers as it does to any event). A report comes back only
-    /// when the way home failed.
+    /// The session is over: the arm goes home. Only from `Ready`: a cell
+    /// that is faulted, e-stopped or waiting for home sends nothing. A
+    /// report comes back only when the way home failed.
     pub fn park(&mut self) -> Vec<CycleReport> {
         if self.state != CellState::Ready {
             return Vec::new();
@@ -464,13 +463,13 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             Action::CaptureFrame => {
                 let t = self.now();
                 match self.look_table() {
-                    Ok((mut look, _)) => {
+                    Ok((mut look, sil)) => {
                         // what may be picked: what this look saw, and what
                         // the arm hides from it
                         look.sightings = self
                             .memory
                             .iter()
-                            .filter(|m| m.misses == 0 || self.was_hidden(&m.seen))
+                            .filter(|m| m.misses == 0 || self.hidden(sil.as_ref(), &m.seen))
                             .map(|m| m.seen.clone())
                             .collect();
                         if self.report.attempts == 1 {
@@ -751,13 +750,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             );
         }
         self.memory = memory;
-        self.last_silhouette = sil.clone();
         Ok((look, sil))
-    }
-
-    /// Whether the last look's silhouette covered the part seen as `s`.
-    fn was_hidden(&self, s: &Sighting) -> bool {
-        self.hidden(self.last_silhouette.as_ref(), s)
     }
 
     /// Where the place goes on to: the approach over the part the next
@@ -807,6 +800,8 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             -1.0
         };
         let base = self.cfg.limits.rotary_rad[0];
+        let limit = self.cfg.limits.rotary_rad[1].max;
+        let motors = self.motors();
         let mut why = String::new();
         for k in 0..=EXIT_TURNS {
             let turn = away * f64::from(k) * EXIT_TURN_DEG.to_radians();
@@ -827,11 +822,15 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 why = "the arm there would hide the place spot".into();
                 continue;
             }
-            let limit = self.cfg.limits.rotary_rad[1].max;
-            if let Err(e) =
-                path::legs_lifting_first(&self.model, &self.motors(), &from, &at, self.mode, limit)
+            // the way there as it will run: legs that keep the tip off
+            // the table, and every MOVE of them past the gate (a turned
+            // pose may reach into a keep-out zone)
+            let legs = path::legs_lifting_first(&self.model, &motors, &from, &at, self.mode, limit);
+            if let Err(e) = legs
+                .map_err(|e| e.to_string())
+                .and_then(|legs| self.gate_passes(&from, &motors, &legs))
             {
-                why = e.to_string();
+                why = e;
                 continue;
             }
             tracing::debug!(
@@ -844,6 +843,31 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             return Some((next, at));
         }
         home(&why)
+    }
+
+    /// Whether every MOVE of `legs`, planned from `from` and dead-reckoned
+    /// one after the other, passes the gate ([`MotionGate::check`]);
+    /// nothing is sent. The first refusal, as text.
+    fn gate_passes(
+        &self,
+        from: &JointState,
+        motors: &MotorModel,
+        legs: &[Joints],
+    ) -> Result<(), String> {
+        let tracker = JointTracker::new(motors.clone());
+        let mut cur = *from;
+        for leg in legs {
+            let plan = motors
+                .plan(&cur, leg, self.mode)
+                .map_err(|e| e.to_string())?;
+            for cmd in &plan.moves {
+                self.gate
+                    .check(Some(&cur), motors, cmd)
+                    .map_err(|e| e.to_string())?;
+                cur = tracker.apply(&cur, cmd);
+            }
+        }
+        Ok(())
     }
 
     fn count_near_place(&self, look: &Look, class: usize) -> usize {

@@ -778,7 +778,9 @@ pub struct PickArgs {
     /// camera.source of the config)
     #[arg(long, value_name = "N|PATH|URL")]
     pub camera: Option<String>,
-    /// Pick cycles to run
+    /// Pick cycles to run. Between cycles the arm goes from the place
+    /// straight on to the next part, over the table; it goes home after a
+    /// failure, when nothing is left to take, and after the last cycle
     #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = super::num::positive_count)]
     pub cycles: usize,
     #[command(flatten)]

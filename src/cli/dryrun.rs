@@ -24,7 +24,9 @@ pub enum DryRunProbe {
 
 #[derive(Args, Debug)]
 pub struct DryRunArgs {
-    /// Pick cycles to run
+    /// Pick cycles to run. Between cycles the arm goes from the place
+    /// straight on to the next part, over the table; it goes home after a
+    /// failure, when nothing is left to take, and after the last cycle
     #[arg(long, default_value_t = 3, allow_hyphen_values = true, value_parser = super::num::positive_count)]
     pub cycles: usize,
     /// Seed of the twin (true arm parameters) and of the scattered objects
