@@ -1430,17 +1430,14 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         match self.look_table() {
             Ok((look, sil)) => {
                 let n = self.count_near_place(&look, s.class);
-                let [px, py] = self.cfg.place_cm;
-                let spot = Sighting {
-                    x_cm: px,
-                    y_cm: py,
-                    ..s
-                };
                 self.pending.push(if n > self.place_count_before {
                     self.report.message = None;
                     Event::PlaceConfirmed
                 } else {
-                    let why = if self.hidden(sil.as_ref(), &spot) {
+                    let hidden = sil.as_ref().is_some_and(|sil| {
+                        sil.covers(self.cfg.place_cm, self.part_radius(&s))
+                    });
+                    let why = if hidden {
                         " (the arm may hide it)"
                     } else {
                         ""
