@@ -158,6 +158,20 @@ fn marker_calibration_recovers_the_twins_motors_from_pictures_alone() {
             (end[i] - home[i]).to_degrees()
         );
     }
+    // and the pose estimate it drove by (the cell's filter) knows where it
+    // is: the truth within 3 sd of it in every rotary joint
+    let est = cal.ended.expect("the calibration's pose estimate");
+    let (mean, sd) = (est.joints().to_array(), est.sd());
+    for i in 0..4 {
+        let z = (end[i] - mean[i]).abs() / sd[i];
+        eprintln!(
+            "joint {i}: truth {:.2} deg from the estimate, sd {:.2} deg",
+            (end[i] - mean[i]).to_degrees(),
+            sd[i].to_degrees()
+        );
+        assert!(z < 3.0, "joint {i}: {z:.1} sd from the estimate");
+        assert!(sd[i] < 4f64.to_radians(), "joint {i}: sd {}", sd[i]);
+    }
 
     // judged by the truth: the calibrated model repeats better than nominal
     let calibrated = MotorModel::new(cal.apply(&cfg.motors), cfg.limits);

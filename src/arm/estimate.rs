@@ -132,6 +132,10 @@ pub struct PoseEstimate {
     pub cov: StateCov,
     /// the joint limits the mean is kept within
     pub limits: JointLimits,
+    /// per motor, the share of a move's travel the motor model may get
+    /// wrong (sd): [`TRAVEL_SD`] for calibrated motors; more for motors the
+    /// calibration has not measured yet
+    pub travel_sd: [f64; MOTORS],
 }
 
 /// How well the arm's pose is known when the operator confirms it at home:
@@ -198,6 +202,7 @@ impl PoseEstimate {
             rate_factor: 1.0,
             cov,
             limits,
+            travel_sd: [TRAVEL_SD; MOTORS],
         }
     }
 
@@ -242,7 +247,8 @@ impl PoseEstimate {
             let travel = (a[i] - b[i]).abs();
             let rate = calibrated.rate(i, dir) * k;
             let r = &calibrated.cfg.rates[i];
-            let mut var = (TRAVEL_SD * travel).powi(2) + (rate * MOVE_LAG_SD_MS / 1000.0).powi(2);
+            let mut var =
+                (self.travel_sd[i] * travel).powi(2) + (rate * MOVE_LAG_SD_MS / 1000.0).powi(2);
             if before.last_dir[i] != 0 && before.last_dir[i] != dir {
                 var += (BACKLASH_SD * r.backlash).powi(2);
             }
@@ -268,6 +274,29 @@ impl PoseEstimate {
     /// residual.
     pub fn relocate(&mut self, obs: &[BallRay]) -> Result<UpdateResult, EstimateError> {
         self.update_gated(obs, false)
+    }
+
+    /// Correct the estimate by a direct reading of joint `i` (rad; gripper
+    /// cm) with sd `sd`, as a probe that measures the joint itself gives
+    /// it. Refused, and the estimate unchanged, when the reading is too far
+    /// from the prediction ([`GATE_NIS_PER_DOF`]). The result's residual is
+    /// in the joint's own unit.
+    pub fn observe_joint(
+        &mut self,
+        i: usize,
+        value: f64,
+        sd: f64,
+    ) -> Result<UpdateResult, EstimateError> {
+        if i >= MOTORS || !value.is_finite() || !sd.is_finite() || sd <= 0.0 {
+            return Err(EstimateError::Singular);
+        }
+        let resid = |x: &StateVector| {
+            (
+                DVector::from_element(1, x[i] - value),
+                DVector::from_element(1, sd),
+            )
+        };
+        self.solve(1, &resid, true)
     }
 
     fn update_gated(&mut self, obs: &[BallRay], gate: bool) -> Result<UpdateResult, EstimateError> {
@@ -889,5 +918,57 @@ mod tests {
         let (cfg, _, _) = shipped();
         let mut e = PoseEstimate::new(JointState::at(cfg.home), &Prior::at_home(), cfg.limits);
         assert_eq!(e.update(&[]), Err(EstimateError::Singular));
+        assert_eq!(
+            e.observe_joint(1, f64::NAN, 1e-3),
+            Err(EstimateError::Singular)
+        );
+        assert_eq!(e.observe_joint(9, 0.0, 1e-3), Err(EstimateError::Singular));
+        assert_eq!(e.observe_joint(1, 0.0, 0.0), Err(EstimateError::Singular));
+    }
+
+    #[test]
+    fn a_joint_reading_fixes_that_joint_and_what_its_travel_taught() {
+        let (cfg, _, motors) = shipped();
+        let mut e = PoseEstimate::new(JointState::at(cfg.home), &Prior::at_home(), cfg.limits);
+        e.predict(&motors, &[0, 3000, 0, 0, 0]);
+        let predicted = e.joints().shoulder_rad;
+        let sd = e.sd()[1];
+        // the shoulder truly ran 5 % faster than the model: 1.5 sd or so
+        let seen = cfg.home.shoulder_rad + (predicted - cfg.home.shoulder_rad) * 1.05;
+        let r = e.observe_joint(1, seen, 1e-4).expect("a plausible reading");
+        assert_eq!(r.dof, 1);
+        assert!((e.joints().shoulder_rad - seen).abs() < 2e-4);
+        assert!(e.sd()[1] < 2e-4 && e.sd()[1] < sd / 10.0, "{:?}", e.sd());
+        // the travel says the motors run fast: the rate factor rose
+        assert!(e.rate_factor > 1.0, "{}", e.rate_factor);
+        // a joint not read keeps its mean
+        assert_eq!(e.joints().base_rad, cfg.home.base_rad);
+        // a reading far beyond the prediction's scatter is refused
+        let before = e;
+        assert!(matches!(
+            e.observe_joint(1, seen + 0.5, 1e-4),
+            Err(EstimateError::Refused { .. })
+        ));
+        assert_eq!(e, before);
+    }
+
+    #[test]
+    fn a_motor_whose_rates_are_not_yet_measured_scatters_more() {
+        let (cfg, _, motors) = shipped();
+        let prior = Prior::at_home();
+        let mut known = PoseEstimate::new(JointState::at(cfg.home), &prior, cfg.limits);
+        let mut unknown = known;
+        unknown.travel_sd[1] = 0.3;
+        let run = [0, 3000, 0, 0, 0];
+        known.predict(&motors, &run);
+        unknown.predict(&motors, &run);
+        assert_eq!(known.joints(), unknown.joints());
+        assert!(
+            unknown.sd()[1] > 3.0 * known.sd()[1],
+            "{:?} {:?}",
+            unknown.sd(),
+            known.sd()
+        );
+        assert_eq!(unknown.sd()[0], known.sd()[0]);
     }
 }

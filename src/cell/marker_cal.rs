@@ -21,15 +21,16 @@
 //! The joint fits of single pictures are only the start: after each joint,
 //! [`JointProbe::refine`] smooths over the whole record (docs/marker.md).
 
-use crate::arm::estimate::{MOVE_LAG_SD_MS, MOVE_RATE_SD};
+use crate::arm::estimate::{BallRay, MOVE_LAG_SD_MS, MOVE_RATE_SD, PoseEstimate, Ray};
 
 use super::eyes::{marker_blob_anywhere, next_frame};
 use super::marker_plan::{ball_table, finger_for};
 use super::measure::{
-    CalEvent, JointProbe, MotorFit, ProbeError, Refinement, TipProbe, replay_drifting,
-    tracking_model,
+    CalEvent, JointProbe, MotorFit, NOMINAL_RATE_SD, PULSED_RATE_SD, ProbeError, Refinement,
+    TipProbe, calibration_prior, correct_by_reading, replay_drifting, tracking_model,
 };
-use crate::arm::motion::MotorModel;
+use super::servo::{MarkerOutcome, correct_by_rays};
+use crate::arm::motion::{JointState, MotorModel};
 use crate::arm::{ArmModel, Joints, MOTORS};
 use crate::config::{CellConfig, MOTOR_NAMES, MarkerConfig, MotorModelConfig};
 use crate::solve::levenberg_marquardt;
@@ -47,6 +48,10 @@ pub const MAX_RESIDUAL_PX: f64 = 40.0;
 /// The first sighting at a pose may be this far (px) from anywhere the
 /// joint can put the ball: the other joints' dead-reckoning error.
 pub const MAX_ANCHOR_PX: f64 = 80.0;
+
+/// How far the finger marker moves in the picture per cm of opening at the
+/// shipped calibration pose (px; about 14, docs/marker.md), taken low.
+const FINGER_PX_PER_CM: f64 = 10.0;
 
 /// Each joint is searched this far either side of its guess (rad).
 const SEARCH_RAD: f64 = 45.0 * std::f64::consts::PI / 180.0;
@@ -104,6 +109,58 @@ impl<F: FrameSource> MarkerProbe<F> {
     /// picture, for joints `j`.
     fn ball_px(&self, i: usize, j: &Joints) -> Option<[f64; 2]> {
         self.map.project(ball_table(&self.arm, &self.marker, i, j))
+    }
+
+    /// The ray through the gripper marker seen at `px`.
+    fn ray(&self, px: [f64; 2]) -> Option<Ray> {
+        let (origin_cm, dir) = self.map.ray(px)?;
+        Some(Ray {
+            origin_cm,
+            dir,
+            sd_rad: SIGHT_SD_PX / self.map.camera.fx.max(1.0),
+            range_cm: None,
+        })
+    }
+
+    /// Correct `est` by the gripper marker seen at `px`.
+    fn correct_by_px(&self, px: [f64; 2], est: &mut PoseEstimate) -> MarkerOutcome {
+        let Some(ray) = self.ray(px) else {
+            return MarkerOutcome::NotSeen;
+        };
+        let ball = |j: &Joints| ball_table(&self.arm, &self.marker, 0, j);
+        correct_by_rays(est, &[BallRay { ray, ball: &ball }])
+    }
+
+    /// The pose estimate at the end of `record`, filtered from `start`
+    /// with `model`: each MOVE predicted, each sighting a correction (as
+    /// the cell's estimate runs).
+    fn filter_record(
+        &self,
+        model: &MotorModel,
+        start: &Joints,
+        record: &[CalEvent],
+    ) -> PoseEstimate {
+        let mut est = PoseEstimate::new(
+            JointState::at(*start),
+            &calibration_prior(),
+            self.arm.limits,
+        );
+        for e in record {
+            match e {
+                CalEvent::Ran(cmd) => est.predict(model, cmd),
+                CalEvent::Seen(px) => {
+                    let outcome = self.correct_by_px(*px, &mut est);
+                    if !matches!(outcome, MarkerOutcome::Corrected { .. }) {
+                        tracing::debug!(
+                            ?px,
+                            ?outcome,
+                            "marker calibration: a sighting not filtered"
+                        );
+                    }
+                }
+            }
+        }
+        est
     }
 
     /// The ball that measures joint `i`, as a marker config to look for.
@@ -217,6 +274,17 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
 
     fn last_px(&self) -> Option<[f64; 2]> {
         self.last
+    }
+
+    /// The ray through the gripper marker's last sighting; the finger
+    /// marker's fit as a reading of the opening (its ball moves some 14 px
+    /// per cm at the shipped pose: [`SIGHT_SD_PX`] over that).
+    fn correct(&self, i: usize, value: f64, est: &mut PoseEstimate) -> MarkerOutcome {
+        match (i, self.last) {
+            (4, _) => correct_by_reading(est, i, value, SIGHT_SD_PX / FINGER_PX_PER_CM),
+            (_, Some(px)) => self.correct_by_px(px, est),
+            _ => MarkerOutcome::NotSeen,
+        }
     }
 
     /// The pulse fits see each joint alone, with the others where dead
@@ -388,7 +456,7 @@ impl<F: FrameSource> JointProbe for MarkerProbe<F> {
         let (theta, w) = x.split_at(nt);
         unpack(theta, &joints, fits);
         let drift = drift_of(w);
-        let end = replay_drifting(&model_of(theta), start, record, &drift, |_, _| {});
+        let end = self.filter_record(&model_of(theta), start, record);
         self.warm = Some(WarmStart {
             record: record.to_vec(),
             theta: theta.to_vec(),
@@ -514,14 +582,24 @@ fn move_scatter(model: &MotorModel, record: &[CalEvent]) -> Vec<(usize, usize, f
 
 /// Prior standard deviations of the refined parameters of a joint not yet
 /// pulsed, about nominal: ln of each rate, lag (ms), backlash (rad).
-const NOMINAL_SD: [f64; 4] = [0.3, 0.3, 100.0, 3.0 * std::f64::consts::PI / 180.0];
+const NOMINAL_SD: [f64; 4] = [
+    NOMINAL_RATE_SD,
+    NOMINAL_RATE_SD,
+    100.0,
+    3.0 * std::f64::consts::PI / 180.0,
+];
 
 /// The same about a pulsed joint's own pulse fit. Tighter: the fit over all
 /// sightings should correct the pulse fit's bias (the other joints' errors
 /// at its pose, a few per cent), not let a joint that moves the ball little
 /// (the wrist, 2 cm per radian) absorb what the model gets wrong elsewhere;
 /// left at 30 % it drifted the wrist's rates 20 % off on one twin.
-const PULSED_SD: [f64; 4] = [0.08, 0.08, 40.0, 1.5 * std::f64::consts::PI / 180.0];
+const PULSED_SD: [f64; 4] = [
+    PULSED_RATE_SD,
+    PULSED_RATE_SD,
+    40.0,
+    1.5 * std::f64::consts::PI / 180.0,
+];
 
 /// The refined parameters of `joints`: ln up rate, ln down rate, lag ms,
 /// backlash rad.

@@ -16,7 +16,7 @@ use super::ports::{ArmDriver, Eyes, EyesError};
 use super::servo::{
     DriveEstimatedError, MarkerOutcome, correct_by_markers, drive_estimated, pose_distance,
 };
-use crate::arm::estimate::{PoseEstimate, Prior};
+use crate::arm::estimate::{EstimateError, PoseEstimate, Prior, TRAVEL_SD};
 use crate::arm::motion::{
     JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
 };
@@ -45,6 +45,18 @@ pub trait JointProbe {
     fn last_px(&self) -> Option<[f64; 2]> {
         None
     }
+    /// Correct the pose estimate by what the last [`JointProbe::joint`]
+    /// measured (joint `i` at `value`). By default the probe read the joint
+    /// itself, to [`JOINT_READING_SD`] (the simulator's `SIM POSE`); a
+    /// camera probe states what it saw instead, the ray through the ball.
+    fn correct(&self, i: usize, value: f64, est: &mut PoseEstimate) -> MarkerOutcome {
+        let sd = if i < 4 {
+            JOINT_READING_SD[0]
+        } else {
+            JOINT_READING_SD[1]
+        };
+        correct_by_reading(est, i, value, sd)
+    }
     /// Refine `fits` from the whole record of the calibration (what ran and
     /// what was seen, in order, from `start`); `prior` holds the pulse fits
     /// of the motors pulsed so far (`measured`) and nominal values for the
@@ -60,6 +72,50 @@ pub trait JointProbe {
         None
     }
 }
+
+/// How exactly a probe that reads the joints themselves reads them (sd):
+/// rotary joints (rad), the gripper (cm). `SIM POSE` reports millidegrees
+/// and micrometres; these are a little wider, to keep the filter well
+/// conditioned.
+pub const JOINT_READING_SD: [f64; 2] = [1e-4, 1e-3];
+
+/// Correct `est` by a direct reading of joint `i`. A reading the estimate
+/// refuses as too far from its prediction is taken after the estimate is
+/// widened ([`Prior::relocate`]): such a probe is trusted over the motors.
+pub fn correct_by_reading(est: &mut PoseEstimate, i: usize, value: f64, sd: f64) -> MarkerOutcome {
+    let mut e = *est;
+    let (got, widened) = match e.observe_joint(i, value, sd) {
+        Err(EstimateError::Refused { .. }) => {
+            e.widen(&Prior::relocate());
+            (e.observe_joint(i, value, sd), true)
+        }
+        got => (got, false),
+    };
+    match got {
+        Ok(update) => {
+            *est = e;
+            MarkerOutcome::Corrected {
+                update,
+                balls: 0,
+                widened,
+            }
+        }
+        Err(err) => MarkerOutcome::NotUsed {
+            refused: widened,
+            why: err.to_string(),
+        },
+    }
+}
+
+/// Share of a move's travel (sd) the motor model may get wrong for a motor
+/// the calibration has not measured yet: the nominal rates' own prior (30 %,
+/// as the marker probe's refinement assumes about nominal) ...
+pub const NOMINAL_RATE_SD: f64 = 0.3;
+
+/// ... and for one its pulses have measured but no refinement over the
+/// whole record has refit (the pulse fits carry the other joints' errors,
+/// a few per cent).
+pub const PULSED_RATE_SD: f64 = 0.08;
 
 /// One step of the calibration's record.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -77,12 +133,11 @@ pub struct Refinement {
     /// RMS distance (px) between the seen marker and where the refined
     /// model puts it, replaying the record from home
     pub rms_px: f64,
-    /// where the refinement puts the arm at the end of the record: the
-    /// replay with the refined model plus each move's estimated deviation
-    /// from it (the motors' move-to-move scatter), if the probe estimated
-    /// those
+    /// the pose estimate at the end of the record: the record filtered
+    /// again from home with the refined model, as the cell's own estimate
+    /// would have it ([`crate::arm::estimate`])
     #[serde(skip)]
-    pub end: Option<JointState>,
+    pub end: Option<PoseEstimate>,
 }
 
 /// Replay a record with a motor model from `start`, calling `seen` with
@@ -141,6 +196,9 @@ impl<T: JointProbe + ?Sized> JointProbe for Box<T> {
     }
     fn last_px(&self) -> Option<[f64; 2]> {
         (**self).last_px()
+    }
+    fn correct(&self, i: usize, value: f64, est: &mut PoseEstimate) -> MarkerOutcome {
+        (**self).correct(i, value, est)
     }
     fn refine(
         &mut self,
@@ -511,6 +569,10 @@ pub struct MotorCalibration {
     pub start_lag_ms: f64,
     /// the probe's refinement over the whole record, if it made one
     pub refinement: Option<Refinement>,
+    /// the pose estimate when the calibration had driven the arm home
+    /// again (`None` where no calibration ran)
+    #[serde(skip)]
+    pub ended: Option<PoseEstimate>,
 }
 
 impl MotorCalibration {
@@ -622,6 +684,7 @@ pub(crate) fn tracking_model(
         fits: f,
         start_lag_ms: nominal.cfg.start_lag_ms,
         refinement: None,
+        ended: None,
     };
     MotorModel::new(so_far.apply(&nominal.cfg), nominal.limits)
 }
@@ -629,50 +692,129 @@ pub(crate) fn tracking_model(
 /// Runs pulses on one motor and measures the joint after each.
 struct Pulser<'a, D, P> {
     driver: &'a mut D,
+    arm: &'a ArmModel,
     gate: MotionGate,
     probe: &'a mut P,
-    /// dead reckoning with the nominal model (backlash ignored): only the
-    /// probe's guess between sightings
-    nominal: JointTracker,
-    /// the arm as last measured (joint under test) and dead-reckoned (others)
-    est: Joints,
+    /// the arm's pose estimate, the filter `pick` keeps
+    /// ([`crate::arm::estimate`]): every MOVE the device ran is predicted
+    /// with `model`, every sighting corrects it
+    est: PoseEstimate,
+    /// the motor model so far ([`tracking_model`])
+    model: MotorModel,
+    /// the joint being pulsed, and the others as the estimate had them at
+    /// its first sighting at this pose: the probe's guesses hold them
+    /// there, so that a camera probe's first sighting anchors the rest
+    held: Option<(usize, Joints)>,
+    /// each joint's last measurement as the probe made it: the pulse fits
+    /// are differences of these raw sightings, not of the estimate (whose
+    /// prediction is the model being measured)
+    raw: [f64; MOTORS],
     /// everything that ran and was seen, in order
     log: Vec<CalEvent>,
 }
 
+/// The share of a move's travel each motor's model may get wrong, from
+/// what has been measured of it ([`NOMINAL_RATE_SD`], [`PULSED_RATE_SD`],
+/// [`TRAVEL_SD`] once refined over the whole record).
+fn travel_sd(fits: &[MotorFit; MOTORS], refined: bool) -> [f64; MOTORS] {
+    std::array::from_fn(|i| match (fits[i].measured, refined && i < 4) {
+        (_, true) => TRAVEL_SD,
+        (true, false) => PULSED_RATE_SD,
+        (false, false) => NOMINAL_RATE_SD,
+    })
+}
+
 impl<D: ArmDriver, P: JointProbe> Pulser<'_, D, P> {
-    fn set(&mut self, i: usize, v: f64) {
-        let mut a = self.est.to_array();
-        a[i] = v;
-        self.est = Joints::from_array(a);
+    /// Predict with what has been measured so far.
+    fn use_model(&mut self, fits: &[MotorFit; MOTORS], refined: bool, nominal: &MotorModel) {
+        self.model = tracking_model(fits, refined, nominal);
+        self.est.travel_sd = travel_sd(fits, refined);
+    }
+
+    /// Where the probe is told the arm is, to measure joint `i`.
+    fn guess(&mut self, i: usize) -> Joints {
+        let now = self.est.joints();
+        let others = match self.held {
+            Some((k, j)) if k == i => j,
+            _ => {
+                self.held = Some((i, now));
+                now
+            }
+        };
+        let mut a = others.to_array();
+        a[i] = now.to_array()[i];
+        Joints::from_array(a)
     }
 
     fn measure(&mut self, i: usize) -> Result<f64, MeasureError> {
-        let v = self.probe.joint(i, &self.est)?;
+        let guess = self.guess(i);
+        let v = self.probe.joint(i, &guess)?;
         if let Some(px) = self.probe.last_px() {
             self.log.push(CalEvent::Seen(px));
         }
-        self.set(i, v);
+        match self.probe.correct(i, v, &mut self.est) {
+            // before the motors are measured, a long move's prediction can
+            // be far off: not a fault
+            MarkerOutcome::Corrected { widened: true, .. } => tracing::info!(
+                joint = crate::config::MOTOR_NAMES[i],
+                "motor calibration: the sighting contradicted the pose estimate; found again from it"
+            ),
+            MarkerOutcome::Corrected { .. } => {}
+            other => tracing::warn!(
+                joint = crate::config::MOTOR_NAMES[i],
+                ?other,
+                "motor calibration: the sighting left the pose estimate as predicted"
+            ),
+        }
+        self.raw[i] = v;
         Ok(v)
     }
 
     fn run(&mut self, cmd: &MotorCommand) -> Result<MotorCommand, MeasureError> {
-        let belief = JointState::at(self.est);
         let ran = self
             .gate
-            .run(self.driver, Some(&belief), &self.nominal.model, cmd)?;
+            .run(self.driver, Some(&self.est.state), &self.model, cmd)?;
+        self.est.predict(&self.model, &ran);
         self.log.push(CalEvent::Ran(ran));
         Ok(ran)
     }
 
+    /// Drive from the estimate to `to`, the fingertips kept off the table.
+    fn drive(&mut self, to: &Joints) -> Result<(), MeasureError> {
+        let ran = drive_estimated(
+            self.driver,
+            self.arm,
+            &self.model,
+            &mut self.est,
+            to,
+            PlanMode::Concurrent,
+        )
+        .map_err(|e| match e {
+            DriveEstimatedError::Path(e) => MeasureError::Path(e),
+            DriveEstimatedError::Leg(e) => e.into(),
+        })?;
+        self.log.extend(ran.into_iter().map(CalEvent::Ran));
+        self.held = None;
+        Ok(())
+    }
+
     /// Run `ms` on motor `i`; the signed travel measured.
     fn pulse(&mut self, i: usize, ms: i32) -> Result<f64, MeasureError> {
-        let before = self.est.to_array()[i];
+        let before = self.raw[i];
         let mut cmd = [0; MOTORS];
         cmd[i] = ms;
-        let ran = self.run(&cmd)?;
-        self.est = self.nominal.apply(&JointState::at(self.est), &ran).joints;
+        self.run(&cmd)?;
         Ok(self.measure(i)? - before)
+    }
+}
+
+/// How well the arm's pose is known at home before a motor calibration:
+/// as the operator confirms it ([`Prior::at_home`]), with the rate factor
+/// held at one (the rates themselves are what is measured).
+pub fn calibration_prior() -> Prior {
+    Prior {
+        rate_sd: 0.0,
+        ..Prior::at_home()
     }
 }
 
@@ -719,14 +861,21 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
     let mut pulsed = fits;
     let mut p = Pulser {
         driver,
+        arm,
         gate: MotionGate::new(arm.clone(), nominal_model.cfg.max_move_ms),
         probe,
-        nominal: JointTracker::new(nominal_model.clone()),
-        est: *home,
+        est: PoseEstimate::new(
+            JointState::at(*home),
+            &calibration_prior(),
+            nominal_model.limits,
+        ),
+        model: nominal_model.clone(),
+        held: None,
+        raw: home.to_array(),
         log: Vec::new(),
     };
-    let mut state = JointState::at(*home);
     let mut refined = false;
+    p.use_model(&fits, refined, nominal_model);
     for i in 0..MOTORS {
         if !p.probe.measures(i) {
             progress(&format!("{} (not measurable: nominal kept)", names[i]));
@@ -735,18 +884,7 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         progress(names[i]);
         // to this motor's pose with what has been measured so far
         if i == 0 || plan.poses[i] != plan.poses[i - 1] {
-            let model = tracking_model(&fits, refined, nominal_model);
-            state.joints = p.est;
-            let ran = drive_to(
-                p.driver,
-                arm,
-                &model,
-                &mut state,
-                &plan.poses[i],
-                PlanMode::Concurrent,
-            )?;
-            p.log.extend(ran.into_iter().map(CalEvent::Ran));
-            p.est = state.joints;
+            p.drive(&plan.poses[i])?;
         }
         let start = p.measure(i)?;
         // per direction: the rate and lag of each repetition, and the
@@ -756,7 +894,6 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         let mut backlash = Vec::new();
         let mut longs = [0i32; 2];
         let mut fit = fits[i];
-        let mut delta = 0.0;
         for _ in 0..plan.repeats.max(1) {
             for (k, dir) in [1i32, -1].into_iter().enumerate() {
                 let [take_up, short, long] = plan.pulses_ms(i, dir, nominal);
@@ -814,10 +951,14 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
                 backlash: bl,
                 measured: true,
             };
+            // the estimate predicts the return with the model it runs by
+            let mut so_far = fits;
+            so_far[i] = fit;
+            p.use_model(&so_far, refined, nominal_model);
             // Return the joint to where it started with the fitted model
             // (the last pulse ran +, so a move back - pays the backlash).
-            let now = p.est.to_array()[i];
-            delta = start - now;
+            let now = p.raw[i];
+            let delta = start - now;
             let k = if delta > 0.0 { 0 } else { 1 };
             let mut ms = lag[k] + delta.abs() / rate[k] * 1000.0;
             if delta < 0.0 {
@@ -828,7 +969,6 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
                 let mut cmd = [0; MOTORS];
                 cmd[i] = if delta > 0.0 { ms } else { -ms };
                 p.run(&cmd)?;
-                p.set(i, start);
                 p.measure(i)?;
             }
         }
@@ -841,26 +981,21 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
             backlash = fit.backlash,
             "pulse fit"
         );
-        // the motor last ran towards its start
-        state.last_dir[i] = if delta > 0.0 { 1 } else { -1 };
         // A camera probe refits the motors so far to all it has seen: the
         // replay then says where the arm is better than the pulse fits did,
         // and the next pose is reached closer to plan.
         // (It refits the motors not yet pulsed as well, from the moves to the
         // poses: left at nominal, their errors would be blamed on the others.)
         pulsed[i] = fits[i];
+        // The refinement's filter over the whole record, with the refitted
+        // model, then says where the arm is.
         if let Some(r) = p.probe.refine(home, &p.log, nominal, &pulsed, &mut fits) {
             refined = true;
-            state = r.end.unwrap_or_else(|| {
-                replay(
-                    &tracking_model(&fits, refined, nominal_model),
-                    home,
-                    &p.log,
-                    |_, _| {},
-                )
-            });
-            p.est = state.joints;
+            if let Some(end) = r.end {
+                p.est = end;
+            }
         }
+        p.use_model(&fits, refined, nominal_model);
     }
     let refinement = p.probe.refine(home, &p.log, nominal, &pulsed, &mut fits);
     let lags: Vec<f64> = fits
@@ -868,7 +1003,7 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         .filter(|f| f.measured)
         .flat_map(|f| [f.lag_up_ms, f.lag_down_ms])
         .collect();
-    let cal = MotorCalibration {
+    let mut cal = MotorCalibration {
         start_lag_ms: if lags.is_empty() {
             nominal.start_lag_ms
         } else {
@@ -876,24 +1011,16 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
         },
         fits,
         refinement,
+        ended: None,
     };
-    // Home again with what was learnt, from where the record puts the arm
-    // with it (or, without a record, where the last measurements put it).
-    let measured = MotorModel::new(cal.apply(nominal), nominal_model.limits);
-    if let Some(r) = refinement {
-        state = r
-            .end
-            .unwrap_or_else(|| replay(&measured, home, &p.log, |_, _| {}));
-    } else {
-        state.joints = p.est;
+    // Home again with what was learnt, from the estimate (the final
+    // refinement's filter over the record, if it made one).
+    if let Some(end) = refinement.and_then(|r| r.end) {
+        p.est = end;
     }
-    drive_to(
-        p.driver,
-        arm,
-        &measured,
-        &mut state,
-        home,
-        PlanMode::Concurrent,
-    )?;
+    p.model = MotorModel::new(cal.apply(nominal), nominal_model.limits);
+    p.est.travel_sd = [TRAVEL_SD; MOTORS];
+    p.drive(home)?;
+    cal.ended = Some(p.est);
     Ok(cal)
 }

@@ -17,8 +17,9 @@ pub const RELOCATE_RESIDUAL_CM: f64 = 0.3;
 /// What one look at the markers did to the estimate.
 #[derive(Debug, Clone, PartialEq)]
 pub enum MarkerOutcome {
-    /// corrected by `balls` balls; `widened` when the sighting was first
-    /// refused and the estimate then found again from it
+    /// corrected by `balls` balls (none: by a direct reading of a joint);
+    /// `widened` when the sighting was first refused and the estimate then
+    /// found again from it
     Corrected {
         update: UpdateResult,
         balls: usize,
@@ -60,9 +61,18 @@ pub fn correct_by_markers<E: Eyes + ?Sized>(
     if obs.is_empty() {
         return Ok(MarkerOutcome::NotSeen);
     }
+    Ok(correct_by_rays(est, &obs))
+}
+
+/// Correct `est` by rays through balls seen in one picture, as
+/// [`correct_by_markers`] does: refused against the prediction, the
+/// estimate is widened and the rays tried again, kept only if the balls
+/// then fit them within [`RELOCATE_RESIDUAL_CM`]. `est` is unchanged
+/// unless corrected.
+pub fn correct_by_rays(est: &mut PoseEstimate, obs: &[BallRay]) -> MarkerOutcome {
     let balls = obs.len();
     let mut e = *est;
-    let outcome = match e.update(&obs) {
+    let outcome = match e.update(obs) {
         Ok(update) => MarkerOutcome::Corrected {
             update,
             balls,
@@ -70,7 +80,7 @@ pub fn correct_by_markers<E: Eyes + ?Sized>(
         },
         Err(EstimateError::Refused { .. }) => {
             e.widen(&Prior::relocate());
-            match e.relocate(&obs) {
+            match e.relocate(obs) {
                 Ok(update) if update.residual_cm <= RELOCATE_RESIDUAL_CM => {
                     MarkerOutcome::Corrected {
                         update,
@@ -99,7 +109,7 @@ pub fn correct_by_markers<E: Eyes + ?Sized>(
     if matches!(outcome, MarkerOutcome::Corrected { .. }) {
         *est = e;
     }
-    Ok(outcome)
+    outcome
 }
 
 /// The gripper's pitch may differ from the plan's by this much (rad) before

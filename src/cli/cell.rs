@@ -707,6 +707,10 @@ fn run_calibrate_motors(
                 "start_lag_ms": cal.start_lag_ms,
                 "probe": format!("{kind:?}").to_lowercase(),
                 "refinement": cal.refinement,
+                "home_sd_deg": cal.ended.map(|e| {
+                    let sd = e.sd();
+                    [0, 1, 2, 3].map(|i| sd[i].to_degrees())
+                }),
                 "poses_deg": plan.poses.map(|p| p.to_deg_array()),
                 "repeatability_before_cm": before.as_ref().map(|r| r.mean_error_cm),
                 "repeatability_after_cm": after.as_ref().map(|r| r.mean_error_cm),
@@ -743,6 +747,16 @@ fn run_calibrate_motors(
             println!(
                 "fitted to all {} marker sightings, replaying every move from home: RMS {:.2} px",
                 r.sightings, r.rms_px
+            );
+        }
+        if let Some(e) = &cal.ended {
+            let sd = e.sd();
+            println!(
+                "driven home by the pose estimate, which puts the arm there within (sd) base {:.1}, shoulder {:.1}, elbow {:.1}, wrist {:.1} deg: check it stands at home before `pick`",
+                sd[0].to_degrees(),
+                sd[1].to_degrees(),
+                sd[2].to_degrees(),
+                sd[3].to_degrees()
             );
         }
         let show = |r: &Option<pickcell::cell::measure::Repeatability>| {

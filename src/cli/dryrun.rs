@@ -205,13 +205,16 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
             })
             .collect();
         println!(
-            "motors calibrated by {}{}; rates against the twin's truth (up/down %): {}",
+            "motors calibrated by {}{}; rates against the twin's truth (up/down %): {}; driven home, the arm truly stood {:.2} deg (largest joint), {:.2} cm (tip) from it, and at most {:.1} sd from its estimate",
             m.probe,
             m.calibration
                 .refinement
                 .map(|r| format!(" (RMS {:.2} px over {} sightings)", r.rms_px, r.sightings))
                 .unwrap_or_default(),
-            errs.join(", ")
+            errs.join(", "),
+            m.home_error[0],
+            m.home_error[1],
+            m.home_error[2]
         );
     }
     println!(

@@ -271,6 +271,11 @@ pub struct MotorCalibrationScore {
     pub calibration: crate::cell::measure::MotorCalibration,
     /// per motor, measured rate over true rate minus 1 (%), up and down
     pub rate_error_pct: [[f64; 2]; crate::arm::MOTORS],
+    /// where the calibration left the arm when it drove home, from its own
+    /// estimate: the largest rotary joint's error (deg) and the tip's
+    /// distance from home's (cm); and the truth's distance from the
+    /// estimate in the estimate's sd, the largest over the rotary joints
+    pub home_error: [f64; 3],
 }
 
 /// The twin's operator lays parts with their long axis within this angle of
@@ -437,7 +442,18 @@ pub fn dry_run(
                 (f.down_per_s / truth[i][1] - 1.0) * 100.0,
             ];
         }
+        let ended = lock(&handle.cell).arm.true_joints();
+        let (a, b) = (ended.to_array(), cfg.home.to_array());
+        let worst = (0..4).map(|i| (a[i] - b[i]).abs()).fold(0.0, f64::max);
+        let tip = (arm.tip_table(&ended) - arm.tip_table(&cfg.home)).norm();
+        let sigmas = cal.ended.map_or(f64::NAN, |e| {
+            let (m, sd) = (e.joints().to_array(), e.sd());
+            (0..4)
+                .map(|i| (a[i] - m[i]).abs() / sd[i].max(1e-9))
+                .fold(0.0, f64::max)
+        });
         calibration = Some(MotorCalibrationScore {
+            home_error: [worst.to_degrees(), tip, sigmas],
             probe: if opts.calibrate_by_marker {
                 "marker".into()
             } else {
