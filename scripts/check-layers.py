@@ -21,7 +21,7 @@ import sys
 # Bottom first. A module may import its own top-level module and any layer
 # below its own, nothing else.
 LAYERS = [
-    ["domain", "stats", "solve"],
+    ["domain", "stats", "solve", "record"],
     ["arm"],
     ["config"],
     ["link", "vision"],

@@ -42,4 +42,7 @@ fi
 if [ -x scripts/fetch-onnxruntime.sh ]; then
   scripts/fetch-onnxruntime.sh
 fi
+
+# Python's mcap package, the second reader of the recorder's test.
+scripts/fetch-python-mcap.sh
 echo "setup: done"

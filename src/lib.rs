@@ -13,6 +13,7 @@ pub mod config;
 pub mod domain;
 pub mod link;
 pub mod plot;
+pub mod record;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod solve;

@@ -408,6 +408,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             r.timings.complete_ms =
                 self.now() - t0 + r.timings.motion_arm_ms - r.timings.motion_wall_ms;
         }
+        self.record_report(&r);
         r
     }
 
@@ -420,6 +421,16 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         while let Some(ev) = self.pending.pop() {
             let (next, actions) = step(self.state, ev);
             tracing::debug!(?ev, from = ?self.state, to = ?next, ?actions, "cell step");
+            if crate::record::active() {
+                crate::record::json(
+                    crate::record::Topic::State,
+                    &serde_json::json!({
+                        "event": format!("{ev:?}"),
+                        "from": format!("{:?}", self.state),
+                        "to": format!("{next:?}"),
+                    }),
+                );
+            }
             self.state = next;
             for a in actions {
                 if let Some(r) = self.act(a, cycle_t0) {
@@ -428,6 +439,19 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             }
         }
         reports
+    }
+
+    /// The cycle's report to the flight recorder, with its class's name.
+    fn record_report(&self, r: &CycleReport) {
+        if !crate::record::active() {
+            return;
+        }
+        let mut v = serde_json::to_value(r).unwrap_or_default();
+        if let (Some(t), Some(obj)) = (&r.target, v.as_object_mut()) {
+            let name = self.cfg.classes.get(t.class).map(|c| c.name.clone());
+            obj.insert("class".into(), serde_json::json!(name));
+        }
+        crate::record::json(crate::record::Topic::Cycle, &v);
     }
 
     /// Carry out one action; may queue the next event.
@@ -454,6 +478,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 if let Some(old) = &self.estimate {
                     e.rate_factor = old.rate_factor;
                 }
+                servo::record_pose(&e, "home");
                 self.estimate = Some(e);
             }
             Action::ClearSkips => {
@@ -1197,6 +1222,7 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                             joints_deg = ?e.state.joints.to_deg_array().map(|v| (v * 10.0).round() / 10.0),
                             "dead-reckoned pose after the move"
                         );
+                        servo::record_pose(e, "move");
                     }
                 }
                 Err(e) => {

@@ -103,6 +103,12 @@ impl<F: FrameSource> Eyes for VisionEyes<F> {
             .localizer
             .locate_timed(&frame)
             .map_err(EyesError::Localizer)?;
+        if crate::record::active() {
+            crate::record::json(
+                crate::record::Topic::Detections,
+                &serde_json::json!({ "frame_id": frame_id(&frame), "detections": &dets }),
+            );
+        }
         let sightings = dets
             .iter()
             .filter_map(|d| sighting_of(&self.cfg, &self.map, d))
@@ -320,9 +326,37 @@ pub fn marker_blob_anywhere(
 /// The next frame, or why there is none.
 pub fn next_frame<F: FrameSource + ?Sized>(source: &mut F) -> Result<Frame, EyesError> {
     match source.next_frame() {
-        Ok(Some(f)) => Ok(f),
+        Ok(Some(f)) => {
+            record_frame(&f);
+            Ok(f)
+        }
         Ok(None) => Err(EyesError::NoFrame),
         Err(e) => Err(EyesError::Camera(e)),
+    }
+}
+
+/// The recorder's name of a frame: its source and running number.
+pub fn frame_id(f: &Frame) -> String {
+    format!("{}#{}", f.origin, f.index)
+}
+
+/// JPEG quality of recorded frames.
+const RECORD_JPEG_QUALITY: i32 = 85;
+
+/// The frame to the flight recorder, as JPEG, if one runs.
+fn record_frame(f: &Frame) {
+    if !crate::record::active() {
+        return;
+    }
+    use opencv::core::Vector;
+    let mut buf = Vector::<u8>::new();
+    let params =
+        Vector::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, RECORD_JPEG_QUALITY]);
+    match opencv::imgcodecs::imencode(".jpg", &f.image, &mut buf, &params) {
+        Ok(true) => crate::record::jpeg(&frame_id(f), buf.as_slice()),
+        other => {
+            tracing::warn!(frame = %frame_id(f), ?other, "recording: the frame could not be encoded")
+        }
     }
 }
 

@@ -15,6 +15,7 @@ use super::gate::{Belief, GateError, LegError, MotionGate};
 use super::ports::{ArmDriver, Eyes, EyesError};
 use super::servo::{
     DriveEstimatedError, MarkerOutcome, correct_by_markers, drive_estimated, pose_distance,
+    record_pose,
 };
 use crate::arm::estimate::{EstimateError, PoseEstimate, Prior, TRAVEL_SD};
 use crate::arm::motion::{
@@ -752,7 +753,9 @@ impl<D: ArmDriver, P: JointProbe> Pulser<'_, D, P> {
         if let Some(px) = self.probe.last_px() {
             self.log.push(CalEvent::Seen(px));
         }
-        match self.probe.correct(i, v, &mut self.est) {
+        let outcome = self.probe.correct(i, v, &mut self.est);
+        record_pose(&self.est, "probe");
+        match outcome {
             // before the motors are measured, a long move's prediction can
             // be far off: not a fault
             MarkerOutcome::Corrected { widened: true, .. } => tracing::info!(
@@ -775,6 +778,7 @@ impl<D: ArmDriver, P: JointProbe> Pulser<'_, D, P> {
             .gate
             .run(self.driver, Some(&self.est.state), &self.model, cmd)?;
         self.est.predict(&self.model, &ran);
+        record_pose(&self.est, "move");
         self.log.push(CalEvent::Ran(ran));
         Ok(ran)
     }

@@ -108,8 +108,24 @@ pub fn correct_by_rays(est: &mut PoseEstimate, obs: &[BallRay]) -> MarkerOutcome
     };
     if matches!(outcome, MarkerOutcome::Corrected { .. }) {
         *est = e;
+        record_pose(est, "markers");
     }
     outcome
+}
+
+/// The estimate to the flight recorder, if one runs; `why` it changed.
+pub fn record_pose(est: &PoseEstimate, why: &str) {
+    if crate::record::active() {
+        crate::record::json(
+            crate::record::Topic::Pose,
+            &serde_json::json!({
+                "why": why,
+                "joints": est.joints().to_array(),
+                "sd": est.sd(),
+                "rate_factor": est.rate_factor,
+            }),
+        );
+    }
 }
 
 /// The gripper's pitch may differ from the plan's by this much (rad) before
@@ -165,6 +181,7 @@ impl Belief for Estimated<'_> {
     }
     fn ran(&mut self, ran: &MotorCommand) {
         self.est.predict_on_table(self.calibrated, ran, self.model);
+        record_pose(self.est, "move");
     }
 }
 

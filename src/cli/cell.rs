@@ -797,6 +797,10 @@ pub struct PickArgs {
     /// failure, when nothing is left to take, and after the last cycle
     #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = super::num::positive_count)]
     pub cycles: usize,
+    /// Record the run to this MCAP file (frames, detections, pose, motor
+    /// commands, protocol lines, states, cycles; docs/recorder.md)
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     #[command(flatten)]
     pub run: CycleArgs,
     /// The arm stands at its home pose: do not ask
@@ -838,6 +842,11 @@ impl CycleArgs {
 /// once (from the signal handler, on its own handle of the port), leaves the
 /// motors off, reports where the cycle stopped and exits non-zero.
 pub fn pick_cmd(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
+    let record = a.record.clone();
+    super::recorded(record.as_deref(), || pick_session(a, config))
+}
+
+fn pick_session(a: PickArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::cell::cycle::Cycle;
     use pickcell::cell::eyes::VisionEyes;
     use pickcell::cell::eyes::make_localizer;

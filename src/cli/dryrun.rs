@@ -68,6 +68,10 @@ pub struct DryRunArgs {
     /// as `pick` runs, the arm is put at home once, at the start)
     #[arg(long)]
     pub operator_rehome: bool,
+    /// Record the run to this MCAP file (frames, detections, pose, motor
+    /// commands, protocol lines, states, cycles; docs/recorder.md)
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
     /// Have the operator lay parts at any angle within 15 deg of radial, not
     /// only at angles the gripper can take (wide boxes are then often left alone)
     #[arg(long)]
@@ -91,6 +95,13 @@ pub struct DryRunArgs {
 
 /// The whole cell against its digital twin.
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
+    // the report folder before the run, so that no run's results are lost
+    super::check_writable_dir(&a.report, "--report")?;
+    let record = a.record.clone();
+    super::recorded(record.as_deref(), || dry_run_session(a, config))
+}
+
+fn dry_run_session(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     use pickcell::sim::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
     let cfg = load_config(config)?;
     // the table before anything is made
@@ -99,8 +110,6 @@ pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         .as_deref()
         .map(|s| super::simcamera::surface_arg(s, a.seed))
         .transpose()?;
-    // the report folder before the run, so that no run's results are lost
-    super::check_writable_dir(&a.report, "--report")?;
     let localizer = a.run.localizer(&cfg);
     let motors = match &a.run.motors {
         Some(p) => Some(motor_model(&cfg, Some(p))?),

@@ -10,6 +10,7 @@ pub mod firmware;
 pub mod link;
 pub mod num;
 pub mod operator;
+pub mod replay;
 #[cfg(feature = "sim")]
 pub mod simcamera;
 #[cfg(feature = "sim")]
@@ -21,6 +22,42 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use pickcell::config::CellConfig;
+
+/// Run `run` with the flight recorder on when `--record` names a file
+/// (created before anything moves). The recording is finished whatever
+/// `run` returns, and one line on stderr says what it holds.
+pub fn recorded<T>(path: Option<&Path>, run: impl FnOnce() -> Result<T>) -> Result<T> {
+    let Some(p) = path else { return run() };
+    pickcell::record::start(p)?;
+    let out = run();
+    let finished = pickcell::record::finish();
+    let out = match (out, finished) {
+        (Ok(v), Ok(summary)) => {
+            if let Some(s) = summary {
+                let n = |t: pickcell::record::Topic| s.messages.get(t.name()).copied().unwrap_or(0);
+                use pickcell::record::Topic;
+                eprintln!(
+                    "recorded {} frames, {} motor commands, {} protocol lines and {} cycles to {} ({:.1} MB)",
+                    n(Topic::Camera),
+                    n(Topic::MotorCommand),
+                    n(Topic::LinkOut) + n(Topic::LinkIn),
+                    n(Topic::Cycle),
+                    s.path.display(),
+                    s.bytes as f64 / 1e6
+                );
+            }
+            v
+        }
+        (Ok(_), Err(e)) => return Err(e.into()),
+        (Err(e), finished) => {
+            if let Err(f) = finished {
+                eprintln!("pickcell: {f}");
+            }
+            return Err(e);
+        }
+    };
+    Ok(out)
+}
 
 /// Load the cell config named by `--config`, or the embedded default.
 pub fn load_config(path: Option<&Path>) -> Result<CellConfig> {

@@ -289,6 +289,7 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
     }
 
     fn write_bytes(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+        crate::record::line(crate::record::Topic::LinkOut, bytes);
         self.port.write_all(bytes).map_err(|e| self.io_err(e))
     }
 
@@ -303,13 +304,16 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
         };
         for &b in &buf[..n] {
             match self.reader.push(b) {
-                Some(RxItem::Line(l)) => match protocol::decode_device_line(&l) {
-                    Ok(line) => self.inbox.push_back(line),
-                    Err(e) => {
-                        self.stats.bad_lines += 1;
-                        debug!(port = %self.port_name, line = %protocol::escape(&l), code = %e.code, "dropped a device line");
+                Some(RxItem::Line(l)) => {
+                    crate::record::line(crate::record::Topic::LinkIn, &l);
+                    match protocol::decode_device_line(&l) {
+                        Ok(line) => self.inbox.push_back(line),
+                        Err(e) => {
+                            self.stats.bad_lines += 1;
+                            debug!(port = %self.port_name, line = %protocol::escape(&l), code = %e.code, "dropped a device line");
+                        }
                     }
-                },
+                }
                 Some(RxItem::TooLong) => self.stats.bad_lines += 1,
                 Some(RxItem::Estop) | None => {}
             }

@@ -303,7 +303,15 @@ fn send<D: ArmDriver + ?Sized>(
     driver: &mut D,
     cmd: &MotorCommand,
 ) -> Result<MotorCommand, GateError> {
-    driver.run_move(cmd, GateToken::new()).map_err(|e| {
+    let result = driver.run_move(cmd, GateToken::new());
+    if crate::record::active() {
+        let outcome = match &result {
+            Ok(ran) => serde_json::json!({ "sent": cmd, "ran": ran }),
+            Err(e) => serde_json::json!({ "sent": cmd, "error": e.to_string() }),
+        };
+        crate::record::json(crate::record::Topic::MotorCommand, &outcome);
+    }
+    result.map_err(|e| {
         motors_off(driver);
         GateError::Drive(e)
     })
