@@ -8,7 +8,8 @@ use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::json;
 
-use pickcell::config::MOTOR_NAMES;
+use pickcell::arm::motion::MotorModel;
+use pickcell::config::{CellConfig, MOTOR_NAMES};
 
 use super::cell::motor_model;
 use super::load_config;
@@ -95,14 +96,6 @@ pub struct DryRunArgs {
 
 /// The whole cell against its digital twin.
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
-    // the report folder before the run, so that no run's results are lost
-    super::check_writable_dir(&a.report, "--report")?;
-    let record = a.record.clone();
-    super::recorded(record.as_deref(), || dry_run_session(a, config))
-}
-
-fn dry_run_session(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
-    use pickcell::sim::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
     let cfg = load_config(config)?;
     // the table before anything is made
     let surface = a
@@ -110,21 +103,38 @@ fn dry_run_session(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
         .as_deref()
         .map(|s| super::simcamera::surface_arg(s, a.seed))
         .transpose()?;
-    let localizer = a.run.localizer(&cfg);
+    // the report folder before the run, so that no run's results are lost
+    super::check_writable_dir(&a.report, "--report")?;
     let motors = match &a.run.motors {
         Some(p) => Some(motor_model(&cfg, Some(p))?),
         None => None,
     };
+    let record = a.record.clone();
+    super::recorded(record.as_deref(), || {
+        dry_run_session(a, &cfg, surface, motors)
+    })
+}
+
+/// The dry run, once its inputs are known good (the recording, if any,
+/// started).
+fn dry_run_session(
+    a: DryRunArgs,
+    cfg: &CellConfig,
+    surface: Option<pickcell::sim::camera::Surface>,
+    motors: Option<MotorModel>,
+) -> Result<ExitCode> {
+    use pickcell::sim::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
+    let localizer = a.run.localizer(cfg);
     let map = if a.recalibrate {
         if !a.json {
             eprintln!("calibrating the simulated camera and table ...");
         }
-        Some(pickcell::sim::dryrun::recalibrate(&cfg, 1)?)
+        Some(pickcell::sim::dryrun::recalibrate(cfg, 1)?)
     } else {
         None
     };
     let classes = match a.classes.as_deref() {
-        None => pickcell::sim::dryrun::paper_classes(&cfg, localizer),
+        None => pickcell::sim::dryrun::paper_classes(cfg, localizer),
         Some("all") => Vec::new(),
         Some(list) => list
             .split(',')
@@ -163,7 +173,7 @@ fn dry_run_session(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     let quiet = a.json;
     let bars = DryRunBars::new(quiet, a.calibrate_motors, a.cycles);
     let mut ok = 0;
-    let rep = dry_run(&cfg, &opts, |p| match p {
+    let rep = dry_run(cfg, &opts, |p| match p {
         DryRunProgress::Calibrating { index, what } => bars.calibrating(index, what),
         DryRunProgress::Cycle { cycle, row } => {
             if row.outcome == pickcell::cell::state::Outcome::Success {
@@ -174,7 +184,7 @@ fn dry_run_session(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     });
     bars.finish();
     let rep = rep?;
-    let files = write_report(&cfg, &rep, &a.report)?;
+    let files = write_report(cfg, &rep, &a.report)?;
     if a.json {
         println!(
             "{}",

@@ -25,7 +25,8 @@ use pickcell::config::CellConfig;
 
 /// Run `run` with the flight recorder on when `--record` names a file
 /// (created before anything moves). The recording is finished whatever
-/// `run` returns, and one line on stderr says what it holds.
+/// `run` returns, and one line on stderr says what it holds; a run that
+/// fails before anything was recorded leaves no file.
 pub fn recorded<T>(path: Option<&Path>, run: impl FnOnce() -> Result<T>) -> Result<T> {
     let Some(p) = path else { return run() };
     pickcell::record::start(p)?;
@@ -50,8 +51,14 @@ pub fn recorded<T>(path: Option<&Path>, run: impl FnOnce() -> Result<T>) -> Resu
         }
         (Ok(_), Err(e)) => return Err(e.into()),
         (Err(e), finished) => {
-            if let Err(f) = finished {
-                eprintln!("pickcell: {f}");
+            match finished {
+                // failed before anything happened (a bad port, a camera that
+                // did not open): no recording is left behind
+                Ok(Some(s)) if s.messages.values().all(|&n| n == 0) => {
+                    let _ = std::fs::remove_file(&s.path);
+                }
+                Ok(_) => {}
+                Err(f) => eprintln!("pickcell: {f}"),
             }
             return Err(e);
         }
