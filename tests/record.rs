@@ -48,7 +48,16 @@ fn a_recorded_dry_run_holds_every_frame_command_and_cycle() {
     let report = dir.path().join("report");
     let out = pickcell()
         .args([
-            "dry-run", "--cycles", "2", "--seed", "5", "--speed", "50", "--record",
+            "dry-run",
+            "--cycles",
+            "2",
+            "--seed",
+            "5",
+            "--speed",
+            "50",
+            // the calibration's pictures come from a second view of the camera
+            "--calibrate-motors",
+            "--record",
         ])
         .arg(&file)
         .arg("--report")
@@ -92,7 +101,9 @@ fn a_recorded_dry_run_holds_every_frame_command_and_cycle() {
                 .push(k.parse().unwrap());
         }
     }
-    assert!(!by_source.is_empty());
+    // the cell's camera and the calibration's marker probe, each frame
+    // under its own name
+    assert_eq!(by_source.len(), 2, "{:?}", by_source.keys());
     for (src, ks) in &by_source {
         let want: Vec<u64> = (0..ks.len() as u64).collect();
         assert_eq!(ks, &want, "frames of {src}");

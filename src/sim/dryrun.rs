@@ -402,11 +402,12 @@ pub fn dry_run(
         let (mut probe, plan): (Box<dyn JointProbe>, CalibrationPlan) = if opts.calibrate_by_marker
         {
             // a second view of the same camera, with its own sensor noise
-            let frames = LiveSimCamera::new(
+            let mut frames = LiveSimCamera::new(
                 cell_camera(cfg, opts)?,
                 handle.cell.clone(),
                 opts.seed ^ 0x3A7C,
             );
+            frames.origin = "sim-marker-probe".into();
             let plan = marker_plan(cfg, &eyes.map, &nominal.cfg).map_err(failed)?;
             (
                 Box::new(MarkerProbe::new(cfg, frames, eyes.map.clone())),

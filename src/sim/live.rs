@@ -14,6 +14,9 @@ pub struct LiveSimCamera {
     pub camera: SimCamera,
     pub cell: Arc<Mutex<SimCell>>,
     pub seed: u64,
+    /// the frames' origin (`sim` unless told): a second view of the same
+    /// camera names itself, so that every frame's name is its own
+    pub origin: String,
     index: u64,
     t0: Instant,
 }
@@ -24,6 +27,7 @@ impl LiveSimCamera {
             camera,
             cell,
             seed,
+            origin: "sim".into(),
             index: 0,
             t0: Instant::now(),
         }
@@ -43,6 +47,6 @@ impl FrameSource for LiveSimCamera {
             Some(&arm),
             crate::sim::camera::frame_seed(self.seed, i),
         )?;
-        Frame::new(m, i, self.t0.elapsed().as_secs_f64() * 1000.0, "sim").map(Some)
+        Frame::new(m, i, self.t0.elapsed().as_secs_f64() * 1000.0, &self.origin).map(Some)
     }
 }
