@@ -9,6 +9,8 @@ use std::process::Command;
 
 use serde_json::Value;
 
+mod common;
+
 fn pickcell() -> Command {
     Command::new(env!("CARGO_BIN_EXE_pickcell"))
 }
@@ -109,7 +111,10 @@ fn a_recorded_dry_run_holds_every_frame_command_and_cycle() {
         assert_eq!(ks, &want, "frames of {src}");
     }
     // every MOVE the gate sent went out on the link as a MOVE line
-    let moves = counts["/motor_command"];
+    let moves = bodies
+        .iter()
+        .filter(|(t, v)| t == "/motor_command" && v.get("sent").is_some())
+        .count();
     let move_lines = bodies
         .iter()
         .filter(|(t, v)| t == "/link/out" && v["line"].as_str().unwrap().contains(" MOVE "))
@@ -215,4 +220,43 @@ fn a_recording_that_cannot_be_made_stops_the_run_before_it_starts() {
     // nothing ran: no cycle line, no report
     assert!(!String::from_utf8_lossy(&out.stdout).contains("success"));
     assert!(!dir.path().join("report").join("report.json").exists());
+}
+
+#[test]
+fn a_refused_move_is_recorded_with_why_and_never_sent() {
+    use pickcell::arm::ArmModel;
+    use pickcell::arm::motion::MotorModel;
+    use pickcell::cell::gate::MotionGate;
+    use pickcell::config::CellConfig;
+    let cfg = CellConfig::default_cell().unwrap();
+    let (_cell, _dev, mut drv) = common::driven_twin(&cfg, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("refused.mcap");
+    pickcell::record::start(&file).unwrap();
+    let gate = MotionGate::new(ArmModel::from_config(&cfg), cfg.motors.max_move_ms);
+    let motors = MotorModel::new(cfg.motors, cfg.limits);
+    // no confirmed pose: the gate must refuse
+    let r = gate.run(&mut drv, None, &motors, &[300, 0, 0, 0, 0]);
+    let summary = pickcell::record::finish()
+        .unwrap()
+        .expect("a recording ran");
+    assert!(r.is_err());
+    assert_eq!(summary.messages.get("/motor_command"), Some(&1));
+    let (_, bodies) = read_back(&file);
+    let cmds: Vec<&Value> = bodies
+        .iter()
+        .filter(|(t, _)| t == "/motor_command")
+        .map(|(_, v)| v)
+        .collect();
+    assert_eq!(cmds[0]["refused"], serde_json::json!([300, 0, 0, 0, 0]));
+    assert!(cmds[0].get("sent").is_none());
+    let why = cmds[0]["why"].as_str().unwrap();
+    assert!(why.contains("not confirmed"), "{why}");
+    // and no MOVE went out on the link (the motors-off STOP did)
+    assert!(
+        !bodies
+            .iter()
+            .any(|(t, v)| t == "/link/out" && v["line"].as_str().unwrap().contains(" MOVE ")),
+        "{bodies:?}"
+    );
 }

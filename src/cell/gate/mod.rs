@@ -151,7 +151,7 @@ impl MotionGate {
     ) -> Result<MotorCommand, GateError> {
         match self.check(belief, model, cmd) {
             Ok(()) => send(driver, cmd),
-            Err(r) => Err(refuse(driver, r)),
+            Err(r) => Err(refuse(driver, cmd, r)),
         }
     }
 
@@ -195,7 +195,7 @@ impl MotionGate {
         };
         match checked {
             Ok(()) => send(driver, cmd),
-            Err(r) => Err(refuse(driver, r)),
+            Err(r) => Err(refuse(driver, cmd, r)),
         }
     }
 
@@ -317,8 +317,15 @@ fn send<D: ArmDriver + ?Sized>(
     })
 }
 
-/// Motors-off after a refusal; the refusal as the error.
-fn refuse<D: ArmDriver + ?Sized>(driver: &mut D, r: Refusal) -> GateError {
+/// Motors-off after a refusal of `cmd`; the refusal as the error (and on
+/// the flight recorder, if one runs).
+fn refuse<D: ArmDriver + ?Sized>(driver: &mut D, cmd: &MotorCommand, r: Refusal) -> GateError {
+    if crate::record::active() {
+        crate::record::json(
+            crate::record::Topic::MotorCommand,
+            &serde_json::json!({ "refused": cmd, "why": r.to_string() }),
+        );
+    }
     motors_off(driver);
     GateError::Refused(r)
 }
