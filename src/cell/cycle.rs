@@ -27,9 +27,7 @@ use super::servo::{self, MarkerOutcome};
 use super::state::{Action, CellState, Event, Motion, Outcome, SkipReason, step};
 use crate::arm::estimate::{PoseEstimate, Prior, TipSd};
 use crate::arm::grasp::{GraspError, GraspPlan, GraspPlanner, ObjectPose, across_cm};
-use crate::arm::motion::{
-    JointState, JointTracker, MotionError, MotorCommand, MotorModel, PlanMode,
-};
+use crate::arm::motion::{JointState, MotionError, MotorCommand, MotorModel, PlanMode};
 use crate::arm::{ArmModel, Joints, path};
 use crate::config::{CellConfig, PickPolicy};
 use crate::link::clock::Clock;
@@ -851,10 +849,11 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             // the table, and every MOVE of them past the gate (a turned
             // pose may reach into a keep-out zone)
             let legs = path::legs_lifting_first(&self.model, &motors, &from, &at, self.mode, limit);
-            if let Err(e) = legs
-                .map_err(|e| e.to_string())
-                .and_then(|legs| self.gate_passes(&from, &motors, &legs))
-            {
+            if let Err(e) = legs.map_err(|e| e.to_string()).and_then(|legs| {
+                self.gate
+                    .check_legs(&from, &motors, &legs, self.mode)
+                    .map_err(|e| e.to_string())
+            }) {
                 why = e;
                 continue;
             }
@@ -868,31 +867,6 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             return Some((next, at));
         }
         home(&why)
-    }
-
-    /// Whether every MOVE of `legs`, planned from `from` and dead-reckoned
-    /// one after the other, passes the gate ([`MotionGate::check`]);
-    /// nothing is sent. The first refusal, as text.
-    fn gate_passes(
-        &self,
-        from: &JointState,
-        motors: &MotorModel,
-        legs: &[Joints],
-    ) -> Result<(), String> {
-        let tracker = JointTracker::new(motors.clone());
-        let mut cur = *from;
-        for leg in legs {
-            let plan = motors
-                .plan(&cur, leg, self.mode)
-                .map_err(|e| e.to_string())?;
-            for cmd in &plan.moves {
-                self.gate
-                    .check(Some(&cur), motors, cmd)
-                    .map_err(|e| e.to_string())?;
-                cur = tracker.apply(&cur, cmd);
-            }
-        }
-        Ok(())
     }
 
     fn count_near_place(&self, look: &Look, class: usize) -> usize {

@@ -142,18 +142,9 @@ pub struct Refinement {
 }
 
 /// Replay a record with a motor model from `start`, calling `seen` with
-/// the dead-reckoned joints at each sighting; the final state.
-pub fn replay(
-    model: &MotorModel,
-    start: &Joints,
-    record: &[CalEvent],
-    seen: impl FnMut(&Joints, [f64; 2]),
-) -> JointState {
-    replay_drifting(model, start, record, &[], seen)
-}
-
-/// [`replay`], with `drift[k]` (rad per rotary joint) added to the joints
-/// after the record's event `k` (none where `drift` is shorter): what each
+/// the dead-reckoned joints at each sighting, `drift[k]` (rad per rotary
+/// joint) added to the joints after the record's event `k` (none where
+/// `drift` is shorter): what each
 /// move really ran beyond what the model says.
 pub fn replay_drifting(
     model: &MotorModel,
@@ -985,14 +976,12 @@ pub fn calibrate_motors<D: ArmDriver, P: JointProbe>(
             backlash = fit.backlash,
             "pulse fit"
         );
-        // A camera probe refits the motors so far to all it has seen: the
-        // replay then says where the arm is better than the pulse fits did,
-        // and the next pose is reached closer to plan.
+        // A camera probe refits the motors so far to all it has seen, and
+        // its filter over the whole record with the refitted motors then
+        // says where the arm is, so the next pose is reached closer to plan.
         // (It refits the motors not yet pulsed as well, from the moves to the
         // poses: left at nominal, their errors would be blamed on the others.)
         pulsed[i] = fits[i];
-        // The refinement's filter over the whole record, with the refitted
-        // model, then says where the arm is.
         if let Some(r) = p.probe.refine(home, &p.log, nominal, &pulsed, &mut fits) {
             refined = true;
             if let Some(end) = r.end {

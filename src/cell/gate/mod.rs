@@ -178,6 +178,30 @@ impl MotionGate {
         Ok(ran_all)
     }
 
+    /// Whether every MOVE of `legs`, each leg planned from where the last
+    /// left the arm by dead reckoning with `motors`, would pass
+    /// [`MotionGate::check`] from `from`; nothing is sent. The first
+    /// refusal or planning error.
+    pub fn check_legs(
+        &self,
+        from: &JointState,
+        motors: &MotorModel,
+        legs: &[Joints],
+        mode: PlanMode,
+    ) -> Result<(), LegError> {
+        let tracker = JointTracker::new(motors.clone());
+        let mut cur = *from;
+        for leg in legs {
+            let plan = motors.plan(&cur, leg, mode)?;
+            for cmd in &plan.moves {
+                self.check(Some(&cur), motors, cmd)
+                    .map_err(|r| LegError::Gate(GateError::Refused(r)))?;
+                cur = tracker.apply(&cur, cmd);
+            }
+        }
+        Ok(())
+    }
+
     /// The one MOVE without a confirmed pose: an operator's jog of one
     /// motor, by hand, watching the arm (it is how an arm whose pose is lost
     /// is brought home). Only its time is checked; the pose stays
