@@ -45,4 +45,8 @@ fi
 
 # Python's mcap package, the second reader of the recorder's test.
 scripts/fetch-python-mcap.sh
+
+# Table surfaces for training the U-Net: photographs and textures from
+# Debian packages, into third_party/backgrounds (training/README.md).
+scripts/fetch-backgrounds.sh
 echo "setup: done"

@@ -37,14 +37,12 @@ fn pair_ranges(ds: &Dataset, spec: &TargetSpec) -> Vec<[f64; 2]> {
         .collect()
 }
 
-#[test]
-fn generated_targets_decode_back_to_the_labels() {
-    let cfg = CellConfig::default_cell().expect("default cell");
-    let dir = tempfile::tempdir().expect("tempdir");
-    let opts = GenerateOptions {
-        out: dir.path().to_path_buf(),
-        count: 4,
-        seed: 42,
+/// Case-2 scenes of the U-Net paper's four parts, written to `out`.
+fn options(out: &std::path::Path) -> GenerateOptions {
+    GenerateOptions {
+        out: out.to_path_buf(),
+        count: 1,
+        seed: 1,
         case: TargetCase::Two,
         size: 288,
         target: TargetSpec {
@@ -53,13 +51,26 @@ fn generated_targets_decode_back_to_the_labels() {
             small_radius_px: 3.5,
             end_fraction: 0.65,
         },
-        surfaces: vec![Surface::WoodenSlats, Surface::Carpet],
+        surfaces: vec![Surface::PlasticPlate],
         classes: vec![0, 1, 2, 3],
         max_objects: 4,
         camera_seed: 1,
         arm: false,
         keep_frames: false,
         distractors: 0,
+        vary: false,
+    }
+}
+
+#[test]
+fn generated_targets_decode_back_to_the_labels() {
+    let cfg = CellConfig::default_cell().expect("default cell");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let opts = GenerateOptions {
+        count: 4,
+        seed: 42,
+        surfaces: vec![Surface::WoodenSlats, Surface::Carpet],
+        ..options(dir.path())
     };
     let mut calls = 0;
     let index = generate_sim(&cfg, &opts, &mut |_| calls += 1).expect("generate");
@@ -102,6 +113,7 @@ fn generated_targets_decode_back_to_the_labels() {
                     center_px: o.center_px,
                     angle_deg: o.angle_deg,
                     symmetry_deg: 360.0,
+                    visible: 1.0,
                 })
                 .collect();
             let preds: Vec<Predicted> = found
@@ -142,4 +154,59 @@ fn dataset_cli_errors_are_one_line_naming_the_file() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/nonexistent/ds/dataset.json"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
+
+#[test]
+fn varied_scenes_label_the_share_of_each_part_in_view() {
+    let cfg = CellConfig::default_cell().expect("default cell");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let opts = GenerateOptions {
+        count: 40,
+        seed: 7,
+        surfaces: vec![Surface::OldDesk, Surface::Carpet],
+        keep_frames: true,
+        distractors: 4,
+        vary: true,
+        ..options(dir.path())
+    };
+    let index = generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
+    assert!(
+        index
+            .command
+            .as_deref()
+            .is_some_and(|c| c.contains("--vary")),
+        "{:?}",
+        index.command
+    );
+    let ds = Dataset::open(dir.path()).expect("open");
+    let (mut partly, mut empty, mut objects) = (0, 0, 0);
+    for e in &ds.index.frames {
+        let label = ds.label(e).expect("label");
+        if label.objects.is_empty() {
+            empty += 1;
+        }
+        for o in &label.objects {
+            objects += 1;
+            let v = o.visible.expect("a varied scene labels the visible share");
+            assert!(v > 0.0 && v <= 1.0, "{v}");
+            if v < 1.0 {
+                partly += 1;
+            }
+        }
+    }
+    assert!(objects > 40, "{objects} parts");
+    assert!(partly >= 3, "parts partly hidden: {partly} of {objects}");
+    assert!(empty >= 1, "frames with no part: {empty}");
+    // the same seed without the variations: other pictures
+    let plain = tempfile::tempdir().expect("tempdir");
+    let opts = GenerateOptions {
+        out: plain.path().to_path_buf(),
+        count: 1,
+        vary: false,
+        ..opts
+    };
+    generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
+    let a = image::open(dir.path().join("frames/000000.png")).expect("frame");
+    let b = image::open(plain.path().join("frames/000000.png")).expect("frame");
+    assert_ne!(a.to_rgb8().into_raw(), b.to_rgb8().into_raw());
 }

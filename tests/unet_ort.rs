@@ -44,6 +44,7 @@ fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize, keep_frames: boo
         arm: false,
         keep_frames,
         distractors: 0,
+        vary: false,
     };
     generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
     Dataset::open(dir).expect("open")
@@ -157,6 +158,7 @@ fn committed_model_finds_objects_in_fresh_frames() {
                 center_px: o.center_px,
                 angle_deg: o.angle_deg,
                 symmetry_deg: 180.0,
+                visible: 1.0,
             })
             .collect();
         let preds: Vec<Predicted> = found

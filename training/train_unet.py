@@ -23,7 +23,7 @@ locator's sub-pixel centre relies on.
 Validation uses the project's own evaluation: at each checkpoint the model is
 exported and `pickcell eval --dataset VAL --model ... --json` is run (the
 same code that reports the final figures); the best checkpoint by macro
-recall, then precision, then centre error, is kept.
+recall plus precision, then centre error, is kept.
 
 Writes the ONNX model and, beside it, `<model>.toml`: input size, classes and
 colours, target case and circle geometry, normalization, the locator's pairing
@@ -374,7 +374,8 @@ def run_eval(args, onnx_path, toml_path):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", required=True, help="training set (pickcell dataset generate)")
+    ap.add_argument("--data", required=True, action="append",
+                    help="training set (pickcell dataset generate); repeat to train on several")
     ap.add_argument("--val", help="validation set for the project's evaluation")
     ap.add_argument("--case", type=int, default=2, choices=[1, 2])
     ap.add_argument("--depth", type=int, default=3)
@@ -411,7 +412,15 @@ def main():
     np.random.seed(args.seed)
 
     t0 = time.time()
-    meta, imgs, tgts, labels = load_dataset(args.data, args.case)
+    sets = [load_dataset(d, args.case) for d in args.data]
+    meta = sets[0][0]
+    for d, (m, im, _, _) in zip(args.data, sets):
+        if im.shape[1:] != sets[0][1].shape[1:] or m["classes"] != meta["classes"]:
+            raise SystemExit(f"train_unet: {d}: another image size or other classes than {args.data[0]}")
+    imgs = np.concatenate([s[1] for s in sets])
+    tgts = np.concatenate([s[2] for s in sets])
+    labels = [lab for s in sets for lab in s[3]]
+    del sets
     spec = dict(meta["target"])
     spec["case"] = args.case
     n, size = imgs.shape[0], imgs.shape[1]
@@ -491,7 +500,9 @@ def main():
             write_meta(toml_path, args, meta, spec, pairs, {"step": step})
             res = run_eval(args, onnx_path, toml_path)
             if res is not None:
-                key = (res["recall"], res["precision"], -(res["mean_center_err_px"] or 99.0))
+                # recall and precision weigh the same: on photographed,
+                # cluttered tables a net can find every part and many more
+                key = (round(res["recall"] + res["precision"], 4), -(res["mean_center_err_px"] or 99.0))
                 print(f"train_unet: step {step} validation: precision {res['precision']:.4f} "
                       f"recall {res['recall']:.4f} angle {res['mean_angle_err_deg']} deg "
                       f"centre {res['mean_center_err_px']} px", flush=True)
@@ -509,10 +520,11 @@ def main():
     export_onnx(model, args.out, size)
     # the PyTorch weights too, so a later run can fine-tune (--init-from)
     torch.save(model.state_dict(), os.path.splitext(args.out)[0] + ".pt")
-    train_cmd = dataset_command(meta)
+    cmds = [dataset_command(read_index(d)) for d in args.data]
+    train_cmd = (" + ".join(c[0] for c in cmds), all(c[1] for c in cmds))
     val_cmd = dataset_command(read_index(args.val)) if args.val else ("", False)
     summary = {
-        "dataset": dataset_name(args.data),
+        "dataset": " + ".join(dataset_name(d) for d in args.data),
         "dataset_command": train_cmd[0],
         "dataset_command_exact": train_cmd[1],
         "images": n,

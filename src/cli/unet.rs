@@ -80,6 +80,13 @@ pub struct GenerateArgs {
     /// at most this many things that are not parts (coins, paper, tape, screws, cables) a frame
     #[arg(long, default_value_t = 0, allow_negative_numbers = true, value_parser = num::count)]
     distractors: usize,
+    /// the training variations (training/README.md): light and camera
+    /// (colour temperature, exposure, gradients, highlights, noise, blur,
+    /// JPEG), parts a little unlike each other, the surface moved, parts
+    /// over parts and clutter over parts (visible share in the labels),
+    /// the arm in view with its shadow, and frames with no part
+    #[arg(long)]
+    vary: bool,
     /// big circle radius (px of the stored image)
     #[arg(long, default_value_t = 6.0, allow_negative_numbers = true, value_parser = num::positive)]
     big_radius: f64,
@@ -273,6 +280,7 @@ fn generate(a: GenerateArgs, cfg: &CellConfig) -> Result<ExitCode> {
         arm: a.arm,
         keep_frames: a.keep_frames,
         distractors: a.distractors,
+        vary: a.vary,
     };
     let bar = progress(a.count, "dataset generate");
     let index = generate_sim(cfg, &opts, &mut |n| bar.set_position(n as u64))?;
@@ -415,6 +423,7 @@ fn truths(ds: &Dataset, label: &FrameLabel) -> Vec<Truth> {
                 .class_index(&o.class)
                 .map(|i| ds.index.classes[i].symmetry_deg)
                 .unwrap_or(360.0),
+            visible: o.visible.unwrap_or(1.0),
         })
         .collect()
 }
@@ -568,6 +577,27 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                 f(c.mean_angle_err_deg, 3),
                 f(c.mean_center_err_px, 3)
             );
+        }
+        if !r.by_visible.is_empty() {
+            println!(
+                "{} parts under {:.0} % visible left out of the figures above; recall by visible share:",
+                r.hidden_objects,
+                100.0 * pickcell::vision::eval::MIN_VISIBLE
+            );
+            for b in &r.by_visible {
+                println!(
+                    "  {:>3.0}-{:<3.0} %  {:>5} parts  {:>5} found  {}",
+                    100.0 * b.from,
+                    100.0 * b.to,
+                    b.objects,
+                    b.found,
+                    if b.objects > 0 {
+                        format!("{:.2} %", 100.0 * b.found as f64 / b.objects as f64)
+                    } else {
+                        "-".into()
+                    }
+                );
+            }
         }
     }
     Ok(ExitCode::SUCCESS)

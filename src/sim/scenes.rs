@@ -9,8 +9,12 @@ use std::path::{Path, PathBuf};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::arm::{ArmModel, Joints};
 use crate::config::CellConfig;
-use crate::sim::camera::{RenderOptions, SimCamera, Surface, TrueCamera, scatter_clutter};
+use crate::sim::camera::vary::{CameraVariation, draw_part};
+use crate::sim::camera::{
+    RenderOptions, SimCamera, Surface, SurfaceTransform, TrueCamera, scatter_clutter,
+};
 use crate::sim::world::{ScatterOptions, World};
 use crate::vision::dataset::{
     DATASET_FORMAT, DatasetError, DatasetIndex, FrameEntry, FrameLabel, LabelObject,
@@ -19,6 +23,7 @@ use crate::vision::dataset::{
 use crate::vision::targets::{ChwImage, TargetCase, TargetObject, TargetSpec, render_target};
 use crate::vision::unet::{ChannelOrder, resample_to_chw};
 use crate::vision::{Frame, VisionError, canonical_end, label_angle_deg};
+use opencv::core::MatTraitManual;
 
 /// Options of [`generate_sim`].
 #[derive(Debug, Clone, PartialEq)]
@@ -51,7 +56,21 @@ pub struct GenerateOptions {
     /// at most this many things that are not parts (coins, paper, tape,
     /// screws, cables) on the table, a number drawn per frame
     pub distractors: usize,
+    /// the training variations of issue 18 ([`vary_scene`]): light and
+    /// camera, parts unlike each other, the surface moved, parts covering
+    /// each other or covered by clutter (with the visible share in the
+    /// labels), the arm in view with its shadow, and scenes with no part
+    pub vary: bool,
 }
+
+/// With `vary`: share of frames with no part at all.
+pub const VARY_EMPTY: f64 = 0.05;
+/// With `vary`: share of frames with a part laid over another.
+pub const VARY_STACKED: f64 = 0.3;
+/// With `vary`: share of frames with clutter lying over the parts.
+pub const VARY_COVERED: f64 = 0.3;
+/// With `vary`: share of frames with the arm over the table.
+pub const VARY_ARM: f64 = 0.25;
 
 /// The `pickcell dataset generate` command line (without `--out`) that
 /// repeats `opts`, every option spelt out. `None` when the options have no
@@ -107,7 +126,95 @@ pub fn generate_command(cfg: &CellConfig, opts: &GenerateOptions) -> Option<Stri
     if opts.distractors > 0 {
         cmd.push_str(&format!(" --distractors {}", opts.distractors));
     }
+    if opts.vary {
+        cmd.push_str(" --vary");
+    }
     Some(cmd)
+}
+
+/// Draw one training scene's variations (issue 18) onto `camera` and
+/// `world`: each part a little unlike its class, the table's surface moved
+/// under the workspace, sometimes a part laid over another, clutter over
+/// the parts, or the arm over the table with its shadow. Returns the arm's
+/// pose when it is in the scene.
+pub fn vary_scene<R: Rng>(
+    cfg: &CellConfig,
+    classes: &[usize],
+    camera: &mut SimCamera,
+    world: &mut World,
+    rng: &mut R,
+    frame_seed: u64,
+) -> Option<Joints> {
+    if rng.gen_bool(VARY_STACKED) && !world.objects.is_empty() && !classes.is_empty() {
+        // a part laid across another, its bottom on the other's top
+        let under = world.objects[rng.gen_range(0..world.objects.len())].clone();
+        let class = classes[rng.gen_range(0..classes.len())];
+        let reach = cfg
+            .classes
+            .get(under.class)
+            .map_or(1.0, |c| c.length_cm / 2.0);
+        let (dx, dy) = (rng.gen_range(-reach..reach), rng.gen_range(-reach..reach));
+        world.objects.push(crate::sim::world::WorldObject {
+            class,
+            x_cm: under.x_cm + dx,
+            y_cm: under.y_cm + dy,
+            z_cm: under.z_cm + cfg.classes.get(under.class).map_or(0.0, |c| c.height_cm),
+            angle_rad: rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
+            held: false,
+        });
+    }
+    camera.options.parts = world.objects.iter().map(|_| draw_part(rng)).collect();
+    camera.options.surface_transform = Some(SurfaceTransform {
+        scale: rng.gen_range(0.6..1.6),
+        angle_rad: rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
+        offset_cm: [rng.gen_range(-20.0..20.0), rng.gen_range(-20.0..20.0)],
+    });
+    camera.options.cover = if rng.gen_bool(VARY_COVERED) {
+        // clutter dropped over the parts: a piece or two near each of some parts
+        let mut pieces = scatter_clutter(cfg, rng.gen_range(1..=3), frame_seed ^ 0xc0fe);
+        for p in &mut pieces {
+            if let Some(o) = world
+                .objects
+                .get(rng.gen_range(0..world.objects.len().max(1)))
+            {
+                p.x_cm = o.x_cm + rng.gen_range(-2.5..2.5);
+                p.y_cm = o.y_cm + rng.gen_range(-2.5..2.5);
+            }
+        }
+        pieces
+    } else {
+        Vec::new()
+    };
+    camera.options.arm_shadow = true;
+    if !rng.gen_bool(VARY_ARM) {
+        camera.options.draw_arm = false;
+        return None;
+    }
+    camera.options.draw_arm = true;
+    let arm = ArmModel::from_config(cfg);
+    let lim = &cfg.limits;
+    for _ in 0..50 {
+        let r =
+            |rng: &mut R, k: usize| rng.gen_range(lim.rotary_rad[k].min..=lim.rotary_rad[k].max);
+        let j = Joints {
+            base_rad: r(rng, 0),
+            shoulder_rad: r(rng, 1),
+            elbow_rad: r(rng, 2),
+            wrist_rad: r(rng, 3),
+            gripper_cm: rng.gen_range(lim.gripper_cm.min..=lim.gripper_cm.max),
+        };
+        // above the table and its parts (the base column stands on it)
+        if arm
+            .body_capsules(&j)
+            .iter()
+            .skip(1)
+            .all(|(a, b, r)| a.z - r > 1.5 && b.z - r > 1.5)
+        {
+            return Some(j);
+        }
+    }
+    camera.options.draw_arm = false;
+    None
 }
 
 /// Generate a dataset from the simulated camera: random scenes of up to
@@ -162,20 +269,51 @@ pub fn generate_sim(
         camera
             .set_surface(surface)
             .map_err(|e| render_err(e.to_string()))?;
+        let empty = opts.vary && rng.gen_bool(VARY_EMPTY);
         let scatter = ScatterOptions {
-            count: rng.gen_range(1..=opts.max_objects.max(1)),
+            count: if empty {
+                0
+            } else {
+                rng.gen_range(1..=opts.max_objects.max(1))
+            },
             classes: opts.classes.clone(),
             ..ScatterOptions::default()
         };
-        let world = World::scatter(cfg, &scatter, &mut rng);
+        let mut world = World::scatter(cfg, &scatter, &mut rng);
         let frame_seed = crate::sim::camera::frame_seed(opts.seed, i as u64);
-        if opts.distractors > 0 {
+        camera.options.clutter = if opts.distractors > 0 {
             let n = rng.gen_range(0..=opts.distractors);
-            camera.options.clutter = scatter_clutter(cfg, n, frame_seed);
-        }
-        let mat = camera
-            .render(&world, opts.arm.then_some(&home), frame_seed)
+            scatter_clutter(cfg, n, frame_seed)
+        } else {
+            Vec::new()
+        };
+        let arm = if opts.vary {
+            vary_scene(
+                cfg,
+                &opts.classes,
+                &mut camera,
+                &mut world,
+                &mut rng,
+                frame_seed,
+            )
+        } else {
+            opts.arm.then_some(home)
+        };
+        let mut mat = camera
+            .render(&world, arm.as_ref(), frame_seed)
             .map_err(|e| render_err(e.to_string()))?;
+        let visible = if opts.vary {
+            Some(camera.visible_fractions(&world, arm.as_ref()))
+        } else {
+            None
+        };
+        if opts.vary {
+            let v = CameraVariation::draw(&mut rng, fw as usize, fh as usize);
+            let bytes = mat
+                .data_bytes_mut()
+                .map_err(|e| render_err(e.to_string()))?;
+            v.apply(bytes, fw as usize, fh as usize, frame_seed);
+        }
         let frame = Frame::new(mat, i as u64, 0.0, "sim").map_err(|e| render_err(e.to_string()))?;
         let bgr = frame.bgr_bytes().map_err(|e| render_err(e.to_string()))?;
         let frame_rel = if opts.keep_frames {
@@ -208,13 +346,19 @@ pub fn generate_sim(
             data: chw,
         };
         let mut objects = Vec::new();
-        for o in &world.objects {
+        for (k, o) in world.objects.iter().enumerate() {
             let Some(class) = cfg.classes.get(o.class) else {
                 continue;
             };
             let z = o.z_cm + class.height_cm;
             let (s, c) = o.angle_rad.sin_cos();
-            let hl = class.length_cm / 2.0;
+            let scale = camera.options.parts.get(k).map_or(1.0, |v| v.scale);
+            let hl = class.length_cm / 2.0 * scale;
+            let seen = visible.as_ref().and_then(|v| v.get(k).copied());
+            if seen == Some(0.0) {
+                // wholly hidden or out of the frame: not in the picture
+                continue;
+            }
             let p = |k: f64| {
                 camera
                     .truth
@@ -229,6 +373,7 @@ pub fn generate_sim(
                 center_px: cp,
                 end_px: end,
                 angle_deg: label_angle_deg(cp, end),
+                visible: seen,
             };
             objects.push(scale_object(&raw, [fw, fh], [opts.size, opts.size]));
         }

@@ -73,6 +73,10 @@ pub struct LabelObject {
     pub end_px: [f64; 2],
     /// `atan2(-dv, du)` of centre -> end (degrees)
     pub angle_deg: f64,
+    /// share of the part's top the camera sees (0..1), where known: scenes
+    /// with parts covering each other or covered by clutter; absent: all
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub visible: Option<f64>,
 }
 
 /// The label file of one image.
@@ -387,6 +391,7 @@ pub fn labelme_objects(
             center_px: c.p,
             end_px,
             angle_deg: label_angle_deg(c.p, end_px),
+            visible: None,
         });
     }
     // labelme on Windows writes `..\images\a.jpg`
@@ -408,6 +413,7 @@ pub fn scale_object(o: &LabelObject, from: [u32; 2], to: [u32; 2]) -> LabelObjec
         center_px: c,
         end_px: e,
         angle_deg: label_angle_deg(c, e),
+        visible: o.visible,
     }
 }
 
@@ -530,10 +536,16 @@ mod tests {
             center_px: [319.5, 239.5],
             end_px: [639.5, 239.5],
             angle_deg: 0.0,
+            visible: Some(0.7),
         };
         let s = scale_object(&o, [640, 480], [288, 288]);
         assert!((s.center_px[0] - 143.5).abs() < 1e-9 && (s.center_px[1] - 143.5).abs() < 1e-9);
         assert!((s.end_px[0] - 287.5).abs() < 1e-9);
+        assert_eq!(
+            s.visible,
+            Some(0.7),
+            "the visible share goes with the label"
+        );
     }
 
     #[test]
@@ -548,6 +560,7 @@ mod tests {
                 center_px: [30.0, 20.0],
                 end_px: [45.0, 20.0],
                 angle_deg: 0.0,
+                visible: None,
             }],
         };
         write_json(&dir.path().join("labels/000000.json"), &label).expect("label");

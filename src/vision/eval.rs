@@ -5,6 +5,10 @@
 //! nearest pairs first). Per class: precision, recall, mean angle error (of
 //! the correct detections, modulo the class's symmetry) and mean centre
 //! error; the macro average over classes is the paper's Table II figure.
+//!
+//! Parts less than [`MIN_VISIBLE`] visible (covered by other parts or by
+//! clutter) are neither to be found nor false when found: they count in no
+//! figure but the recall per visible share ([`VisibleBin`]).
 //! Pure: frames' truths and detections go in, a report comes out.
 
 use std::collections::BTreeMap;
@@ -13,6 +17,14 @@ use serde::Serialize;
 
 /// The paper's correctness radius (px).
 pub const CORRECT_RADIUS_PX: f64 = 2.0;
+
+/// A part must show at least this share of its top to be one a localizer
+/// has to find (issue 18: "parts at least half visible").
+pub const MIN_VISIBLE: f64 = 0.5;
+
+/// Visible-share bins of [`EvalReport::by_visible`] (lower edges; the last
+/// bin ends at 1 inclusive).
+pub const VISIBLE_BINS: [f64; 6] = [0.0, 0.25, 0.5, 0.75, 0.9, 1.0];
 
 /// A labelled object of one frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,6 +36,8 @@ pub struct Truth {
     pub angle_deg: f64,
     /// the class looks the same after this rotation (degrees)
     pub symmetry_deg: f64,
+    /// share of its top in view (1: all)
+    pub visible: f64,
 }
 
 /// A localizer's detection of one frame.
@@ -58,6 +72,16 @@ pub struct ClassReport {
     pub max_center_err_px: Option<f64>,
 }
 
+/// Recall of the parts whose visible share lies in `[from, to)` (the last
+/// bin: `[from, 1]`), over all classes.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct VisibleBin {
+    pub from: f64,
+    pub to: f64,
+    pub objects: usize,
+    pub found: usize,
+}
+
 /// The report (`pickcell eval --json` prints it).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EvalReport {
@@ -75,6 +99,10 @@ pub struct EvalReport {
     pub mean_center_err_px: Option<f64>,
     pub max_angle_err_deg: Option<f64>,
     pub max_center_err_px: Option<f64>,
+    /// parts less than [`MIN_VISIBLE`] visible, left out of the figures above
+    pub hidden_objects: usize,
+    /// recall per visible share; empty when every part was wholly in view
+    pub by_visible: Vec<VisibleBin>,
 }
 
 #[derive(Default)]
@@ -90,6 +118,18 @@ struct Acc {
 pub struct Evaluator {
     frames: usize,
     classes: BTreeMap<String, Acc>,
+    hidden: usize,
+    /// per bin of [`VISIBLE_BINS`]: parts, found
+    bins: Vec<(usize, usize)>,
+    partly_hidden_seen: bool,
+}
+
+fn bin_of(visible: f64) -> usize {
+    let last = VISIBLE_BINS.len() - 2;
+    (0..=last)
+        .rev()
+        .find(|&i| visible >= VISIBLE_BINS[i])
+        .unwrap_or(0)
 }
 
 fn mean(v: &[f64]) -> Option<f64> {
@@ -108,11 +148,8 @@ impl Evaluator {
     /// Add one frame; returns how many detections were correct.
     pub fn add_frame(&mut self, truths: &[Truth], preds: &[Predicted]) -> usize {
         self.frames += 1;
-        for t in truths {
-            self.classes.entry(t.class.clone()).or_default().objects += 1;
-        }
-        for p in preds {
-            self.classes.entry(p.class.clone()).or_default().detections += 1;
+        if self.bins.is_empty() {
+            self.bins = vec![(0, 0); VISIBLE_BINS.len() - 1];
         }
         let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
         for (ti, t) in truths.iter().enumerate() {
@@ -128,16 +165,20 @@ impl Evaluator {
         }
         pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
         let mut t_used = vec![false; truths.len()];
-        let mut p_used = vec![false; preds.len()];
+        // per detection, the part it was matched to
+        let mut p_match: Vec<Option<usize>> = vec![None; preds.len()];
         let mut correct = 0;
         for (d, ti, pi) in pairs {
-            if t_used[ti] || p_used[pi] {
+            if t_used[ti] || p_match[pi].is_some() {
                 continue;
             }
             t_used[ti] = true;
-            p_used[pi] = true;
-            correct += 1;
+            p_match[pi] = Some(ti);
             let t = &truths[ti];
+            if t.visible < MIN_VISIBLE {
+                continue;
+            }
+            correct += 1;
             let acc = self.classes.entry(t.class.clone()).or_default();
             acc.center.push(d);
             acc.angle.push(angle_err_deg(
@@ -145,6 +186,27 @@ impl Evaluator {
                 t.angle_deg,
                 t.symmetry_deg,
             ));
+        }
+        for (ti, t) in truths.iter().enumerate() {
+            if t.visible < 1.0 {
+                self.partly_hidden_seen = true;
+            }
+            let b = bin_of(t.visible);
+            self.bins[b].0 += 1;
+            if t_used[ti] {
+                self.bins[b].1 += 1;
+            }
+            if t.visible < MIN_VISIBLE {
+                self.hidden += 1;
+            } else {
+                self.classes.entry(t.class.clone()).or_default().objects += 1;
+            }
+        }
+        for (p, m) in preds.iter().zip(&p_match) {
+            // a part found that need not have been is neither right nor wrong
+            if m.is_none_or(|ti| truths[ti].visible >= MIN_VISIBLE) {
+                self.classes.entry(p.class.clone()).or_default().detections += 1;
+            }
         }
         correct
     }
@@ -204,6 +266,21 @@ impl Evaluator {
             mean_center_err_px: mean(&all_center),
             max_angle_err_deg: max(&all_angle),
             max_center_err_px: max(&all_center),
+            hidden_objects: self.hidden,
+            by_visible: if self.partly_hidden_seen {
+                self.bins
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &(objects, found))| VisibleBin {
+                        from: VISIBLE_BINS[i],
+                        to: VISIBLE_BINS[i + 1],
+                        objects,
+                        found,
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            },
         }
     }
 }
@@ -275,6 +352,7 @@ mod tests {
             center_px: [u, v],
             angle_deg: a,
             symmetry_deg: 180.0,
+            visible: 1.0,
         }
     }
 
@@ -284,6 +362,54 @@ mod tests {
             center_px: [u, v],
             angle_deg: a,
         }
+    }
+
+    #[test]
+    fn parts_mostly_hidden_are_neither_missed_nor_false_and_recall_is_binned() {
+        let mut ev = Evaluator::new();
+        let hidden = |u: f64, v: f64, share: f64| Truth {
+            visible: share,
+            ..t("a", u, v, 0.0)
+        };
+        // a fully seen part found; a 60 % visible one missed; a 30 % visible
+        // one found (not counted) and a 10 % visible one not found (not
+        // missed); one false detection
+        ev.add_frame(
+            &[
+                t("a", 10.0, 10.0, 0.0),
+                hidden(50.0, 50.0, 0.6),
+                hidden(90.0, 90.0, 0.3),
+                hidden(130.0, 130.0, 0.1),
+            ],
+            &[
+                p("a", 10.0, 10.5, 0.0),
+                p("a", 90.0, 90.0, 0.0),
+                p("a", 200.0, 200.0, 0.0),
+            ],
+        );
+        let r = ev.report();
+        assert_eq!((r.objects, r.detections, r.correct), (2, 2, 1));
+        assert_eq!(r.hidden_objects, 2);
+        assert!((r.recall - 0.5).abs() < 1e-12 && (r.precision - 0.5).abs() < 1e-12);
+        let bins: Vec<(f64, usize, usize)> = r
+            .by_visible
+            .iter()
+            .map(|b| (b.from, b.objects, b.found))
+            .collect();
+        assert_eq!(
+            bins,
+            vec![
+                (0.0, 1, 0),
+                (0.25, 1, 1),
+                (0.5, 1, 0),
+                (0.75, 0, 0),
+                (0.9, 1, 1)
+            ]
+        );
+        // wholly visible parts only: no bins
+        let mut ev = Evaluator::new();
+        ev.add_frame(&[t("a", 1.0, 1.0, 0.0)], &[]);
+        assert!(ev.report().by_visible.is_empty());
     }
 
     #[test]

@@ -23,6 +23,7 @@ pub mod clutter;
 mod frames;
 mod looks;
 mod model;
+pub mod vary;
 
 pub use clutter::{Clutter, ClutterKind, scatter_clutter};
 pub use frames::{SimFrames, frame_seed};
@@ -63,7 +64,54 @@ pub struct RenderOptions {
     /// flat things on the table that are not parts ([`clutter`]), drawn
     /// over the surface, the later over the earlier
     pub clutter: Vec<Clutter>,
+    /// flat things lying over the parts (a paper scrap, a cable across
+    /// them), drawn just above the tallest part: training scenes of parts
+    /// covered by clutter
+    pub cover: Vec<Clutter>,
+    /// per world object, by index: how this one part differs from its
+    /// class's look (size, print, wear); objects past the end are nominal
+    pub parts: Vec<PartVariation>,
+    /// the table surface turned, scaled and shifted under the workspace
+    pub surface_transform: Option<SurfaceTransform>,
+    /// the arm casts a shadow on the table
+    pub arm_shadow: bool,
 }
+
+/// How one part differs from its class's nominal look.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PartVariation {
+    /// length and width over the class's (1: nominal)
+    pub scale: f64,
+    /// per channel (RGB) gain of the top's print
+    pub tint: [f32; 3],
+    /// share of the top scuffed (0: new)
+    pub wear: f32,
+    /// where the scuffs are
+    pub seed: u64,
+}
+
+impl Default for PartVariation {
+    fn default() -> Self {
+        PartVariation {
+            scale: 1.0,
+            tint: [1.0; 3],
+            wear: 0.0,
+            seed: 0,
+        }
+    }
+}
+
+/// The table surface under the workspace, moved: a table point `p` shows
+/// the surface at `scale * R(angle) * p + offset`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceTransform {
+    pub scale: f64,
+    pub angle_rad: f64,
+    pub offset_cm: [f64; 2],
+}
+
+/// Height of the cover over the tallest part (cm).
+const COVER_ABOVE_CM: f64 = 0.05;
 
 impl Default for RenderOptions {
     fn default() -> Self {
@@ -76,6 +124,10 @@ impl Default for RenderOptions {
             draw_arm: true,
             black_background: false,
             clutter: Vec::new(),
+            cover: Vec::new(),
+            parts: Vec::new(),
+            surface_transform: None,
+            arm_shadow: false,
         }
     }
 }
@@ -112,6 +164,8 @@ struct Light {
 
 /// Per-object data prepared for one frame.
 struct Prepared<'a> {
+    /// index in the world's objects
+    index: usize,
     c: Vector3<f64>,
     cos: f64,
     sin: f64,
@@ -120,7 +174,54 @@ struct Prepared<'a> {
     z0: f64,
     z1: f64,
     look: &'a Look,
+    var: PartVariation,
     bbox: [i32; 4],
+}
+
+impl Prepared<'_> {
+    /// Where the ray `o + t d` first meets this part's box: `t`, the axis
+    /// of the face it enters (2: the top), the hit in the part's frame and
+    /// the sign of the face's outward normal along that axis.
+    fn hit(&self, o: Vector3<f64>, d: Vector3<f64>) -> Option<(f64, usize, [f64; 2], f64)> {
+        let ox = o.x - self.c.x;
+        let oy = o.y - self.c.y;
+        let lo = [
+            self.cos * ox + self.sin * oy,
+            -self.sin * ox + self.cos * oy,
+            o.z,
+        ];
+        let ld = [
+            self.cos * d.x + self.sin * d.y,
+            -self.sin * d.x + self.cos * d.y,
+            d.z,
+        ];
+        let lo_b = [-self.hl, -self.hw, self.z0];
+        let hi_b = [self.hl, self.hw, self.z1];
+        let mut t0 = 0.0f64;
+        let mut t1 = f64::INFINITY;
+        let mut axis = 0usize;
+        for k in 0..3 {
+            if ld[k].abs() < 1e-12 {
+                if lo[k] < lo_b[k] || lo[k] > hi_b[k] {
+                    return None;
+                }
+                continue;
+            }
+            let ta = (lo_b[k] - lo[k]) / ld[k];
+            let tb = (hi_b[k] - lo[k]) / ld[k];
+            let (tn, tf) = if ta < tb { (ta, tb) } else { (tb, ta) };
+            if tn > t0 {
+                t0 = tn;
+                axis = k;
+            }
+            t1 = t1.min(tf);
+            if t0 > t1 {
+                return None;
+            }
+        }
+        let sgn = if ld[axis] > 0.0 { -1.0 } else { 1.0 };
+        Some((t0, axis, [lo[0] + ld[0] * t0, lo[1] + ld[1] * t0], sgn))
+    }
 }
 
 /// A capsule of the arm (table frame, cm).
@@ -298,12 +399,27 @@ impl SimCamera {
     /// Colour of the table at a table point (RGB 0..1, unlit): the clutter
     /// on it, else its surface.
     fn surface_at(&self, x: f64, y: f64) -> [f32; 3] {
+        let (sx, sy) = match &self.options.surface_transform {
+            Some(t) => {
+                let (s, c) = t.angle_rad.sin_cos();
+                (
+                    t.scale * (c * x - s * y) + t.offset_cm[0],
+                    t.scale * (s * x + c * y) + t.offset_cm[1],
+                )
+            }
+            None => (x, y),
+        };
         self.options
             .clutter
             .iter()
             .rev()
             .find_map(|c| c.colour_at(x, y))
-            .unwrap_or_else(|| self.bare_surface_at(x, y))
+            .unwrap_or_else(|| self.bare_surface_at(sx, sy))
+    }
+
+    /// Height of the clutter lying over the parts (cm).
+    fn cover_z(&self, prepared: &[Prepared]) -> f64 {
+        prepared.iter().map(|p| p.z1).fold(0.0, f64::max) + COVER_ABOVE_CM
     }
 
     /// Colour of the table surface itself at a table point.
@@ -381,6 +497,110 @@ impl SimCamera {
         }
     }
 
+    /// The world's parts, ready to be hit by rays.
+    fn prepare(&self, world: &World) -> Vec<Prepared<'_>> {
+        world
+            .objects
+            .iter()
+            .enumerate()
+            .filter_map(|(i, ob)| {
+                let class = self.cfg.classes.get(ob.class)?;
+                let look = self.looks.get(ob.class)?;
+                let var = self.options.parts.get(i).copied().unwrap_or_default();
+                let (sin, cos) = ob.angle_rad.sin_cos();
+                let (hl, hw) = (
+                    class.length_cm / 2.0 * var.scale,
+                    class.width_cm / 2.0 * var.scale,
+                );
+                let z0 = ob.z_cm;
+                let z1 = ob.z_cm + class.height_cm;
+                let mut corners = Vec::new();
+                for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
+                    let x = ob.x_cm + cos * hl * sx - sin * hw * sy;
+                    let y = ob.y_cm + sin * hl * sx + cos * hw * sy;
+                    corners.push([x, y, z0]);
+                    corners.push([x, y, z1]);
+                }
+                Some(Prepared {
+                    index: i,
+                    c: Vector3::new(ob.x_cm, ob.y_cm, z0),
+                    cos,
+                    sin,
+                    hl,
+                    hw,
+                    z0,
+                    z1,
+                    look,
+                    var,
+                    bbox: self.bbox_of(&corners, 2),
+                })
+            })
+            .collect()
+    }
+
+    /// Share of each world object's top face that the camera sees (by
+    /// index; 0 for an object outside the picture or of no class): points
+    /// of the top are seen when no other part, piece of cover or the arm at
+    /// `arm` lies between them and the camera, and they fall in the frame.
+    /// Ground truth for the labels of training scenes.
+    pub fn visible_fractions(&self, world: &World, arm: Option<&Joints>) -> Vec<f64> {
+        const ALONG: usize = 16;
+        const ACROSS: usize = 6;
+        let prepared = self.prepare(world);
+        let capsules = match arm {
+            Some(j) if self.options.draw_arm => self.capsules(j),
+            _ => Vec::new(),
+        };
+        let cover_z = self.cover_z(&prepared);
+        let (w, h) = (self.truth.width_px as f64, self.truth.height_px as f64);
+        let o = self.truth.centre();
+        let mut out = vec![0.0; world.objects.len()];
+        for ob in &prepared {
+            let mut seen = 0usize;
+            for i in 0..ALONG {
+                for j in 0..ACROSS {
+                    let lx = ob.hl * ((i as f64 + 0.5) / ALONG as f64 * 2.0 - 1.0);
+                    let ly = ob.hw * ((j as f64 + 0.5) / ACROSS as f64 * 2.0 - 1.0);
+                    let p = Vector3::new(
+                        ob.c.x + ob.cos * lx - ob.sin * ly,
+                        ob.c.y + ob.sin * lx + ob.cos * ly,
+                        ob.z1,
+                    );
+                    let in_frame = self
+                        .truth
+                        .project([p.x, p.y, p.z])
+                        .is_some_and(|[u, v]| u >= 0.0 && v >= 0.0 && u < w && v < h);
+                    if !in_frame {
+                        continue;
+                    }
+                    // the ray from the camera reaches p at t = 1
+                    let d = p - o;
+                    let before = 1.0 - 1e-9;
+                    let hidden = prepared.iter().any(|other| {
+                        other.index != ob.index && other.hit(o, d).is_some_and(|(t, ..)| t < before)
+                    }) || capsules
+                        .iter()
+                        .any(|cap| ray_capsule(o, d, cap).is_some_and(|(t, _)| t < before))
+                        || (d.z < 0.0 && {
+                            let t = (cover_z - o.z) / d.z;
+                            let q = o + d * t;
+                            t < before
+                                && self
+                                    .options
+                                    .cover
+                                    .iter()
+                                    .any(|c| c.colour_at(q.x, q.y).is_some())
+                        });
+                    if !hidden {
+                        seen += 1;
+                    }
+                }
+            }
+            out[ob.index] = seen as f64 / (ALONG * ACROSS) as f64;
+        }
+        out
+    }
+
     /// Render the world with the arm at `arm` (None: no arm in view) as a BGR frame.
     /// `frame_seed` drives lighting and noise; the same inputs give the same picture.
     pub fn render(
@@ -392,40 +612,14 @@ impl SimCamera {
         let (w, h) = (self.truth.width_px as usize, self.truth.height_px as usize);
         let light = self.light(frame_seed);
         let o = self.truth.centre();
-        let prepared: Vec<Prepared> = world
-            .objects
-            .iter()
-            .filter_map(|ob| {
-                let class = self.cfg.classes.get(ob.class)?;
-                let look = self.looks.get(ob.class)?;
-                let (sin, cos) = ob.angle_rad.sin_cos();
-                let (hl, hw) = (class.length_cm / 2.0, class.width_cm / 2.0);
-                let z0 = ob.z_cm;
-                let z1 = ob.z_cm + class.height_cm;
-                let mut corners = Vec::new();
-                for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
-                    let x = ob.x_cm + cos * hl * sx - sin * hw * sy;
-                    let y = ob.y_cm + sin * hl * sx + cos * hw * sy;
-                    corners.push([x, y, z0]);
-                    corners.push([x, y, z1]);
-                }
-                Some(Prepared {
-                    c: Vector3::new(ob.x_cm, ob.y_cm, z0),
-                    cos,
-                    sin,
-                    hl,
-                    hw,
-                    z0,
-                    z1,
-                    look,
-                    bbox: self.bbox_of(&corners, 2),
-                })
-            })
-            .collect();
+        let prepared = self.prepare(world);
         let capsules = match arm {
             Some(j) if self.options.draw_arm => self.capsules(j),
             _ => Vec::new(),
         };
+        let cover = &self.options.cover;
+        let cover_z = self.cover_z(&prepared);
+        let cover_at = |p: &Vector3<f64>| cover.iter().rev().find_map(|c| c.colour_at(p.x, p.y));
         // shadow offset per cm of height (table frame)
         let lz = light.dir.z.max(0.2);
         let shadow_dx = -light.dir.x / lz;
@@ -450,53 +644,38 @@ impl SimCamera {
                         if ui < u0 || ui > u1 || vi < v0 || vi > v1 {
                             continue;
                         }
-                        // ray in the object frame
-                        let ox = o.x - ob.c.x;
-                        let oy = o.y - ob.c.y;
-                        let lo = [ob.cos * ox + ob.sin * oy, -ob.sin * ox + ob.cos * oy, o.z];
-                        let ld = [
-                            ob.cos * d.x + ob.sin * d.y,
-                            -ob.sin * d.x + ob.cos * d.y,
-                            d.z,
-                        ];
-                        let lo_b = [-ob.hl, -ob.hw, ob.z0];
-                        let hi_b = [ob.hl, ob.hw, ob.z1];
-                        let mut t0 = 0.0f64;
-                        let mut t1 = f64::INFINITY;
-                        let mut axis = 0usize;
-                        let mut ok = true;
-                        for k in 0..3 {
-                            if ld[k].abs() < 1e-12 {
-                                if lo[k] < lo_b[k] || lo[k] > hi_b[k] {
-                                    ok = false;
-                                    break;
-                                }
-                                continue;
-                            }
-                            let ta = (lo_b[k] - lo[k]) / ld[k];
-                            let tb = (hi_b[k] - lo[k]) / ld[k];
-                            let (tn, tf) = if ta < tb { (ta, tb) } else { (tb, ta) };
-                            if tn > t0 {
-                                t0 = tn;
-                                axis = k;
-                            }
-                            t1 = t1.min(tf);
-                            if t0 > t1 {
-                                ok = false;
-                                break;
-                            }
-                        }
-                        if !ok || t0 >= best_t {
+                        let Some((t0, axis, hit, sgn)) = ob.hit(o, d) else {
+                            continue;
+                        };
+                        if t0 >= best_t {
                             continue;
                         }
                         best_t = t0;
-                        let hit = [lo[0] + ld[0] * t0, lo[1] + ld[1] * t0];
                         let look = ob.look;
                         if axis == 2 {
                             // top face: texture, x along the long axis, texture row 0 at +y side
                             let s = (hit[0] + ob.hl) / (2.0 * ob.hl) * (look.tex_w as f64 - 1.0);
                             let tt = (ob.hw - hit[1]) / (2.0 * ob.hw) * (look.tex_h as f64 - 1.0);
                             let mut c = sample(&look.tex, look.tex_w, look.tex_h, s, tt);
+                            let var = &ob.var;
+                            for (ch, k) in c.iter_mut().zip(var.tint) {
+                                *ch *= k;
+                            }
+                            if var.wear > 0.0 {
+                                // scuffs: patches where the print is rubbed
+                                // towards a dull grey
+                                let n = value_noise(hit[0] * 2.5, hit[1] * 2.5, var.seed) * 0.7
+                                    + value_noise(hit[0] * 12.0, hit[1] * 12.0, var.seed ^ 1) * 0.3;
+                                let k = smoothstep(
+                                    1.0 - var.wear as f64 - 0.05,
+                                    1.0 - var.wear as f64 + 0.05,
+                                    n as f64,
+                                ) as f32
+                                    * 0.6;
+                                for ch in &mut c {
+                                    *ch += (0.55 - *ch) * k;
+                                }
+                            }
                             let diff = (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
                             for ch in &mut c {
                                 *ch *= diff;
@@ -513,7 +692,6 @@ impl SimCamera {
                             colour = c;
                         } else {
                             // side face: normal along local axis
-                            let sgn = if ld[axis] > 0.0 { -1.0 } else { 1.0 };
                             let (nx, ny) = if axis == 0 { (sgn, 0.0) } else { (0.0, sgn) };
                             let wn = Vector3::new(
                                 ob.cos * nx - ob.sin * ny,
@@ -573,8 +751,28 @@ impl SimCamera {
                                     lit = lit.min(0.55 + 0.45 * smoothstep(-0.4, 0.6, sd));
                                 }
                             }
+                            if self.options.arm_shadow
+                                && capsules
+                                    .iter()
+                                    .any(|cap| ray_capsule(p, light.dir, cap).is_some())
+                            {
+                                lit = lit.min(0.55);
+                            }
                             shade *= lit as f32;
                         }
+                        for ch in &mut c {
+                            *ch *= shade;
+                        }
+                        colour = c;
+                    }
+                    // clutter over the parts, nearer than anything else hit
+                    if !cover.is_empty()
+                        && d.z < 0.0
+                        && let t = (cover_z - o.z) / d.z
+                        && t < best_t
+                        && let Some(mut c) = cover_at(&(o + d * t))
+                    {
+                        let shade = (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
                         for ch in &mut c {
                             *ch *= shade;
                         }
@@ -601,17 +799,9 @@ impl SimCamera {
         let (w, h) = (self.truth.width_px as i32, self.truth.height_px as i32);
         if self.options.noise_sigma > 0.0 {
             let s = self.options.noise_sigma as f32;
-            let mut state = frame_seed ^ 0x5e15_0e5e_1500_e5e1;
+            let mut normal = vary::normal_stream(frame_seed ^ 0x5e15_0e5e_1500_e5e1);
             for px in out.iter_mut() {
-                // splitmix64; the sum of four 16-bit uniforms is close to Gaussian
-                state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-                let mut z = state;
-                z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-                z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-                z ^= z >> 31;
-                let sum = (z & 0xffff) + ((z >> 16) & 0xffff) + ((z >> 32) & 0xffff) + (z >> 48);
-                // mean 2 * 65535, variance 4 / 12 * 65535^2
-                let n = (sum as f32 / 65535.0 - 2.0) * 1.732_050_8;
+                let n = normal();
                 *px = (*px as f32 + n * s).round().clamp(0.0, 255.0) as u8;
             }
         }
@@ -859,6 +1049,7 @@ fn ray_capsule(o: Vector3<f64>, d: Vector3<f64>, cap: &Capsule) -> Option<(f64, 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::world::WorldObject;
 
     #[test]
     fn distortion_round_trip() {
@@ -870,6 +1061,58 @@ mod tests {
             assert!(((xd * cam.fx + cam.cx) - u).abs() < 1e-6);
             assert!(((yd * cam.fy + cam.cy) - v).abs() < 1e-6);
         }
+    }
+
+    fn part(class: usize, x: f64, y: f64, z: f64, angle: f64) -> WorldObject {
+        WorldObject {
+            class,
+            x_cm: x,
+            y_cm: y,
+            z_cm: z,
+            angle_rad: angle,
+            held: false,
+        }
+    }
+
+    #[test]
+    fn visible_shares_see_parts_over_parts_clutter_and_the_frame_edge() {
+        let cfg = CellConfig::default_cell().unwrap();
+        let mut cam = SimCamera::for_cell(&cfg, 1).unwrap();
+        cam.options.draw_arm = false;
+        let h0 = cfg.classes[0].height_cm;
+        let ws = &cfg.workspace;
+        let (cx, cy) = (
+            (ws.x_cm.min + ws.x_cm.max) / 2.0,
+            (ws.y_cm.min + ws.y_cm.max) / 2.0,
+        );
+        // alone, in the middle: all of it
+        let mut world = World {
+            objects: vec![part(0, cx, cy, 0.0, 0.0)],
+        };
+        assert_eq!(cam.visible_fractions(&world, None), vec![1.0]);
+        // another laid across its middle, on top of it: some of it hidden,
+        // the one on top wholly seen
+        world.objects.push(part(1, cx, cy, h0, PI / 2.0));
+        let v = cam.visible_fractions(&world, None);
+        assert!(v[0] > 0.3 && v[0] < 0.95, "under {}", v[0]);
+        assert_eq!(v[1], 1.0);
+        // a paper scrap over the first one's half
+        world.objects.pop();
+        let len = cfg.classes[0].length_cm;
+        cam.options.cover = vec![Clutter {
+            kind: ClutterKind::Paper,
+            x_cm: cx + len / 2.0,
+            y_cm: cy,
+            angle_rad: 0.0,
+            half_cm: [len / 2.0, 3.0],
+            colour: [0.9, 0.9, 0.9],
+        }];
+        let v = cam.visible_fractions(&world, None)[0];
+        assert!((v - 0.5).abs() < 0.1, "half under paper: {v}");
+        cam.options.cover.clear();
+        // far outside the frame: none of it
+        world.objects[0].x_cm = ws.x_cm.max + 200.0;
+        assert_eq!(cam.visible_fractions(&world, None), vec![0.0]);
     }
 
     #[test]

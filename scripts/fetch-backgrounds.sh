@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# Table surfaces for training the U-Net (issue 18, training/README.md):
+# photographs, wallpapers and texture tiles from Debian packages, fetched
+# with `apt-get download` (the packages are not installed) and converted to
+# PNG in the ignored folder third_party/backgrounds/, with SOURCES.tsv naming
+# each picture's package, file and licence.
+#
+# Not taken: the pictures of opencv-doc, kept for judging (docs/surfaces.md).
+# Idempotent: when SOURCES.tsv is there and complete, it does nothing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+DEST="third_party/backgrounds"
+PY=/usr/bin/python3
+# package=licence of the pictures taken (from each package's copyright file)
+PACKAGES=(
+  "gimp-data=GPL-3+"
+  "mate-backgrounds=GPL-2+"
+  "gnome-backgrounds=CC-BY-SA-3.0"
+  "python3-skimage=BSD-3-clause/CC0 (skimage/data/README.txt)"
+)
+STAMP="${DEST}/SOURCES.tsv"
+if [ -s "${STAMP}" ] && [ "$(tail -n +2 "${STAMP}" | wc -l)" -ge 60 ]; then
+  echo "fetch-backgrounds: $(tail -n +2 "${STAMP}" | wc -l) pictures present in ${DEST}"
+  exit 0
+fi
+work="$(mktemp -d)"
+trap 'rm -rf "${work}"' EXIT
+chmod 755 "${work}"
+names=()
+for p in "${PACKAGES[@]}"; do names+=("${p%%=*}"); done
+echo "fetch-backgrounds: downloading ${names[*]}"
+(cd "${work}" && apt-get download -q "${names[@]}" >/dev/null 2>&1) || {
+  # the package lists may be missing on a fresh machine
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -q >/dev/null
+  (cd "${work}" && apt-get download -q "${names[@]}" >/dev/null)
+}
+for p in "${PACKAGES[@]}"; do
+  n="${p%%=*}"
+  mkdir -p "${work}/x/${n}"
+  dpkg-deb -x "${work}/${n}"_*.deb "${work}/x/${n}"
+done
+mkdir -p "${DEST}"
+rm -f "${DEST}"/*.png
+"${PY}" scripts/convert_backgrounds.py "${work}/x" "${DEST}" "${PACKAGES[@]}"
+echo "fetch-backgrounds: $(tail -n +2 "${STAMP}" | wc -l) pictures in ${DEST}"
