@@ -2,8 +2,10 @@
 //! time on the photographs of Debian's `opencv-doc` (never trained on, kept
 //! for judging), with the SIFT paper's boxes, judged by `pickcell eval`.
 //! The floors are the issue's: recall at least 95 %, no false detection.
-//! (The U-Net's floors on the same photographs, precision 99.5 % and recall
-//! 99 %, are not met by the shipped model: docs/surfaces.md.)
+//! The U-Net on the busy photographs: the 97 % precision and recall.
+//! (Its floors on the everyday photographs, precision 99.5 % and recall
+//! 99 %, and its angle of 0.3 deg, are not met by the shipped model:
+//! docs/surfaces.md.)
 
 #![cfg(feature = "sim")]
 
@@ -47,39 +49,57 @@ fn run(cmd: &mut Command) -> String {
 /// Scenes on `photos` (with `distractors` things that are not parts), and
 /// SIFT's figures on them.
 fn sift_on(dir: &Path, photos: &[&str], seed: u64, distractors: u32) -> serde_json::Value {
+    let sift = [
+        "--classes",
+        "battery,matchbox,card-reader",
+        "--max-objects",
+        "3",
+    ];
+    scenes_and_eval(dir, photos, seed, 12, distractors, &sift, "sift")
+}
+
+/// `count` scenes on `photos` made with the options `scene` (classes), and
+/// the figures of `localizer` on them.
+fn scenes_and_eval(
+    dir: &Path,
+    photos: &[&str],
+    seed: u64,
+    count: u32,
+    distractors: u32,
+    scene: &[&str],
+    localizer: &str,
+) -> serde_json::Value {
     let bg = dir.join("photos");
     std::fs::create_dir_all(&bg).unwrap();
     for p in photos {
         std::fs::copy(Path::new(DATA).join(p), bg.join(p)).expect("opencv-doc's photographs");
     }
     let ds = dir.join("ds");
-    run(pickcell().args([
-        "dataset",
-        "generate",
-        "--out",
-        ds.to_str().unwrap(),
-        "--backgrounds",
-        bg.to_str().unwrap(),
-        "--seed",
-        &seed.to_string(),
-        "--count",
-        "12",
-        "--case",
-        "2",
-        "--keep-frames",
-        "--classes",
-        "battery,matchbox,card-reader",
-        "--max-objects",
-        "3",
-        "--distractors",
-        &distractors.to_string(),
-    ]));
+    run(pickcell()
+        .args([
+            "dataset",
+            "generate",
+            "--out",
+            ds.to_str().unwrap(),
+            "--backgrounds",
+            bg.to_str().unwrap(),
+            "--seed",
+            &seed.to_string(),
+            "--count",
+            &count.to_string(),
+            "--case",
+            "2",
+            "--keep-frames",
+            "--distractors",
+            &distractors.to_string(),
+        ])
+        .args(scene));
     let json = run(pickcell().args([
         "eval",
         "--dataset",
         ds.to_str().unwrap(),
         "--localizer",
-        "sift",
+        localizer,
         "--json",
     ]));
     serde_json::from_str(&json).expect("eval --json")
@@ -110,4 +130,16 @@ fn sift_finds_the_papers_boxes_on_everyday_photographs() {
 fn sift_finds_the_papers_boxes_on_busy_photographs_among_clutter() {
     let dir = tempfile::tempdir().unwrap();
     check("busy + 8 distractors", &sift_on(dir.path(), &BUSY, 32, 8));
+}
+
+#[test]
+fn the_unet_finds_its_parts_on_busy_photographs() {
+    // the U-Net paper's four parts, the shipped case-2 model, the network
+    // alone; 40 frames of up to 4 parts
+    let dir = tempfile::tempdir().unwrap();
+    let e = scenes_and_eval(dir.path(), &BUSY, 34, 40, 0, &[], "unet");
+    let n = |k: &str| e[k].as_f64().unwrap_or_else(|| panic!("no {k} in {e}"));
+    assert!(n("objects") >= 60.0, "{} objects", n("objects"));
+    assert!(n("precision") >= 0.97, "precision {}: {e}", n("precision"));
+    assert!(n("recall") >= 0.97, "recall {}: {e}", n("recall"));
 }
