@@ -47,6 +47,7 @@ fi
 scripts/fetch-python-mcap.sh
 
 # Table surfaces for training the U-Net: photographs and textures from
-# Debian packages, into third_party/backgrounds (training/README.md).
-scripts/fetch-backgrounds.sh
+# Debian packages, into third_party/backgrounds (training/README.md). Only
+# training needs them, so a failed fetch warns instead of stopping the rest.
+scripts/fetch-backgrounds.sh || echo "setup: warning: scripts/fetch-backgrounds.sh failed; training/README.md needs its pictures"
 echo "setup: done"

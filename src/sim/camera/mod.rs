@@ -349,11 +349,13 @@ impl SimCamera {
                 }
             }
         }
+        // points near the camera's plane project far out: `as` saturates,
+        // and so must the margin
         [
-            u0.floor() as i32 - margin,
-            v0.floor() as i32 - margin,
-            u1.ceil() as i32 + margin,
-            v1.ceil() as i32 + margin,
+            (u0.floor() as i32).saturating_sub(margin),
+            (v0.floor() as i32).saturating_sub(margin),
+            (u1.ceil() as i32).saturating_add(margin),
+            (v1.ceil() as i32).saturating_add(margin),
         ]
     }
 
