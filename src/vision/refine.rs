@@ -55,7 +55,9 @@ use crate::vision::{VisionError, angle_diff_deg, angle_of_px};
 /// (0.6 deg mean, up to 3 deg off on the held-out carpet) those bounds turn
 /// away more good refinements than bad ones: the carpet's refined angle
 /// goes from 0.046 to 0.081 deg, photographed tables' from 0.43 to 1.00 deg
-/// (docs/surfaces.md). They wait for a network good to 0.3 deg.
+/// (docs/surfaces.md). Measured again with the models retrained on
+/// photographs (1.2 deg off there): carpet 0.047 -> 0.254 deg, everyday
+/// photographs 0.097 -> 0.669 deg. They wait for a network good to 0.3 deg.
 pub const MAX_SHIFT_PX: f64 = 4.0;
 
 /// ... or that turns the network's angle farther than this (deg, modulo the
