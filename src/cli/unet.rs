@@ -84,8 +84,9 @@ pub struct GenerateArgs {
     /// (colour temperature, exposure, gradients, highlights, noise, blur,
     /// JPEG), parts a little unlike each other, the surface moved, parts
     /// over parts and clutter over parts (visible share in the labels),
-    /// the arm in view with its shadow, and frames with no part
-    #[arg(long)]
+    /// the arm in view with its shadow, and frames with no part (it places
+    /// the arm itself, so not with --arm)
+    #[arg(long, conflicts_with = "arm")]
     vary: bool,
     /// big circle radius (px of the stored image)
     #[arg(long, default_value_t = 6.0, allow_negative_numbers = true, value_parser = num::positive)]

@@ -149,16 +149,16 @@ pub fn vary_scene<R: Rng>(
         // a part laid across another, its bottom on the other's top
         let under = world.objects[rng.gen_range(0..world.objects.len())].clone();
         let class = classes[rng.gen_range(0..classes.len())];
-        let reach = cfg
+        let (reach, height) = cfg
             .classes
             .get(under.class)
-            .map_or(1.0, |c| c.length_cm / 2.0);
+            .map_or((1.0, 0.0), |c| (c.length_cm / 2.0, c.height_cm));
         let (dx, dy) = (rng.gen_range(-reach..reach), rng.gen_range(-reach..reach));
         world.objects.push(crate::sim::world::WorldObject {
             class,
             x_cm: under.x_cm + dx,
             y_cm: under.y_cm + dy,
-            z_cm: under.z_cm + cfg.classes.get(under.class).map_or(0.0, |c| c.height_cm),
+            z_cm: under.z_cm + height,
             angle_rad: rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
             held: false,
         });

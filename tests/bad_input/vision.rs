@@ -863,6 +863,16 @@ pub fn cases() -> Vec<Case> {
         )
         .untouched(&["ds"]),
         Case::new(
+            "dataset generate --vary with --arm",
+            &[
+                "dataset", "generate", "--out", "{tmp}/ds", "--count", "1", "--seed", "1",
+                "--vary", "--arm",
+            ],
+            2,
+            "the argument '--vary' cannot be used with '--arm'",
+        )
+        .untouched(&["ds"]),
+        Case::new(
             "dataset generate --case 3",
             &[
                 "dataset", "generate", "--out", "{tmp}/ds", "--count", "1", "--seed", "1",
