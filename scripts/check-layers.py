@@ -27,7 +27,7 @@ LAYERS = [
     ["link", "vision"],
     ["plot"],
     ["cell"],
-    ["sim"],
+    ["sim", "console"],
 ]
 SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src")
 

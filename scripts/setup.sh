@@ -23,6 +23,9 @@ PKGS=(
   gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev
   # U-Net training (CPU-only PyTorch from Debian)
   python3-torch python3-pip python3-venv
+  # the console's browser test (tests/console.rs): headless Chromium and
+  # its WebDriver
+  chromium chromium-driver
 )
 
 missing=()

@@ -10,6 +10,7 @@
 pub mod arm;
 pub mod cell;
 pub mod config;
+pub mod console;
 pub mod domain;
 pub mod link;
 pub mod plot;

@@ -47,6 +47,8 @@ enum Command {
     DryRun(cli::dryrun::DryRunArgs),
     /// The pick cycle against a real device and camera (Ctrl-C: e-stop)
     Pick(cli::cell::PickArgs),
+    /// The operator's console: a local web page that shows the cell live and runs it (--dry-run: the twin)
+    Serve(cli::serve::ServeArgs),
     /// Print the cycle table of a recording (`--record FILE.mcap`) and write the frames of a cycle
     Replay(cli::replay::ReplayArgs),
     /// The SIFT paper's repeatability test: from home to a target and back, N times
@@ -142,6 +144,7 @@ fn main() -> ExitCode {
         #[cfg(feature = "sim")]
         Command::DryRun(a) => cli::dryrun::dry_run_cmd(a, cli.config.as_deref()),
         Command::Pick(a) => cli::cell::pick_cmd(a, cli.config.as_deref()),
+        Command::Serve(a) => cli::serve::serve_cmd(a, cli.config.as_deref()),
         Command::Replay(a) => cli::replay::run(a),
         Command::Repeatability(a) => cli::cell::repeatability_cmd(a, cli.config.as_deref()),
         #[cfg(feature = "sim")]

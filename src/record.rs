@@ -164,6 +164,44 @@ struct Recorder {
 static ACTIVE: AtomicBool = AtomicBool::new(false);
 static RECORDER: Mutex<Option<Recorder>> = Mutex::new(None);
 
+/// One message as the tap sees it: a camera frame's JPEG bytes, or any
+/// other message's JSON.
+#[derive(Debug, Clone, Copy)]
+pub enum Tapped<'a> {
+    Jpeg { frame_id: &'a str, data: &'a [u8] },
+    Json(&'a [u8]),
+}
+
+/// A second listener on everything recorded (the console's hub), called
+/// on the thread that records, with or without a file being written.
+pub type Tap = Box<dyn Fn(Topic, Tapped<'_>) + Send + Sync>;
+
+static TAPPED: AtomicBool = AtomicBool::new(false);
+static TAP: Mutex<Option<std::sync::Arc<Tap>>> = Mutex::new(None);
+
+/// Hand every message from now on to `tap` as well (None: no more).
+pub fn set_tap(tap: Option<Tap>) {
+    let mut slot = TAP.lock().unwrap_or_else(|p| p.into_inner());
+    TAPPED.store(tap.is_some(), Ordering::Release);
+    *slot = tap.map(std::sync::Arc::new);
+}
+
+fn tap(topic: Topic, msg: Tapped<'_>) {
+    if !TAPPED.load(Ordering::Acquire) {
+        return;
+    }
+    // called without the lock held, so that a slow listener never holds
+    // up another thread's message
+    let t = TAP.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    if let Some(t) = t {
+        t(topic, msg);
+    }
+}
+
+fn recording() -> bool {
+    ACTIVE.load(Ordering::Acquire)
+}
+
 fn lock() -> std::sync::MutexGuard<'static, Option<Recorder>> {
     // a panic elsewhere while holding it leaves a recorder still usable
     RECORDER.lock().unwrap_or_else(|p| p.into_inner())
@@ -214,9 +252,10 @@ pub fn start(path: &Path) -> Result<(), RecordError> {
     Ok(())
 }
 
-/// Whether a recording runs (cheap: callers skip building a message).
+/// Whether a recording runs or a tap listens (cheap: callers skip
+/// building a message).
 pub fn active() -> bool {
-    ACTIVE.load(Ordering::Acquire)
+    recording() || TAPPED.load(Ordering::Acquire)
 }
 
 /// End the recording: the file's summary and index written. `None` when
@@ -260,7 +299,14 @@ pub fn json<T: Serialize + ?Sized>(topic: Topic, value: &T) {
         return;
     }
     match serde_json::to_vec(value) {
-        Ok(data) => write(topic, &data),
+        Ok(data) => {
+            if topic != Topic::Camera {
+                tap(topic, Tapped::Json(&data));
+            }
+            if recording() {
+                write(topic, &data);
+            }
+        }
         Err(e) => {
             if let Some(r) = lock().as_mut() {
                 r.fail(e.to_string());
@@ -272,6 +318,10 @@ pub fn json<T: Serialize + ?Sized>(topic: Topic, value: &T) {
 /// Record a JPEG camera frame (`frame_id`: where it came from).
 pub fn jpeg(frame_id: &str, data: &[u8]) {
     if !active() {
+        return;
+    }
+    tap(Topic::Camera, Tapped::Jpeg { frame_id, data });
+    if !recording() {
         return;
     }
     let ns = now_ns();

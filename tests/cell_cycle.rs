@@ -839,3 +839,39 @@ fn no_straight_on_to_the_next_part_through_a_keep_out_zone() {
     assert!(joints_close(&cy.pose().unwrap().joints, &c.home));
     assert_eq!(log.borrow().offs, 0, "the gate refused a move");
 }
+
+#[test]
+fn the_operator_chooses_the_classes_and_the_next_part() {
+    let c = cfg();
+    // the nearest to the base is taken first by the shipped policy
+    // the base stands at (15, -4) cm
+    let near = sighting(&c, 0, 17.0, 4.0, 5.0);
+    let far = sighting(&c, 1, 13.0, 10.0, 5.0);
+    let chosen = |setup: &dyn Fn(&mut Cycle<ScriptEyes, RecDriver, Tick>)| {
+        let (mut cy, _) = make(vec![look(vec![near.clone(), far.clone()])], None);
+        cy.confirm_home();
+        setup(&mut cy);
+        let r = cy.run_cycle();
+        (r.target.map(|t| (t.class, t.x_cm, t.y_cm)), cy.preferred())
+    };
+    let (t, _) = chosen(&|_| {});
+    assert_eq!(t, Some((0, 17.0, 4.0)));
+    // a click beside the far part names it, and is forgotten once taken
+    let (t, left) = chosen(&|cy| cy.prefer_next(Some([12.0, 9.0])));
+    assert_eq!(t, Some((1, 13.0, 10.0)));
+    assert_eq!(left, None);
+    // a click on nothing changes nothing, and stays asked for
+    let (t, left) = chosen(&|cy| cy.prefer_next(Some([5.0, 20.0])));
+    assert_eq!(t, Some((0, 17.0, 4.0)));
+    assert_eq!(left, Some([5.0, 20.0]));
+    // only the far part's class: the near part is left on the table
+    let (t, _) = chosen(&|cy| cy.select_classes(Some(vec![1])));
+    assert_eq!(t, Some((1, 13.0, 10.0)));
+    // a class that is not on the table: nothing to take, nothing moves
+    let (mut cy, log) = make(vec![look(vec![near.clone(), far.clone()])], None);
+    cy.confirm_home();
+    cy.select_classes(Some(vec![2]));
+    let r = cy.run_cycle();
+    assert!(r.target.is_none(), "{:?}", r.target);
+    assert_eq!(log.borrow().moves.len(), 0);
+}

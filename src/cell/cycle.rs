@@ -159,10 +159,27 @@ pub struct Cycle<E: Eyes, D: ArmDriver, S: Clock> {
     exit: Option<Joints>,
     /// the part the place went on to: the next cycle takes it first
     next_part: Option<Sighting>,
+    /// the operator's choice of what to pick ([`Cycle::select_classes`],
+    /// [`Cycle::prefer_next`])
+    selection: Selection,
     report: CycleReport,
     /// events queued by actions
     pending: Vec<Event>,
 }
+
+/// What the operator asked to pick (the console's choices).
+#[derive(Debug, Clone, Default)]
+struct Selection {
+    /// only these classes (None: every class)
+    classes: Option<Vec<usize>>,
+    /// the part nearest this table point comes first, until a cycle has
+    /// taken it
+    prefer_cm: Option<[f64; 2]>,
+}
+
+/// A preferred point picks the part whose centre lies within this distance
+/// of it (cm), so that a click beside a part still names it.
+pub const PREFER_RADIUS_CM: f64 = 3.0;
 
 /// Where the pick looks at the marker.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -332,9 +349,27 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             memory: Vec::new(),
             exit: None,
             next_part: None,
+            selection: Selection::default(),
             report: blank_report(),
             pending: Vec::new(),
         }
+    }
+
+    /// Take only parts of these classes (indices into the config's
+    /// classes; None: all), from the next choice on.
+    pub fn select_classes(&mut self, classes: Option<Vec<usize>>) {
+        self.selection.classes = classes;
+    }
+
+    /// Take the part nearest `at_cm` (within [`PREFER_RADIUS_CM`]) before
+    /// any other, once; None forgets the choice.
+    pub fn prefer_next(&mut self, at_cm: Option<[f64; 2]>) {
+        self.selection.prefer_cm = at_cm;
+    }
+
+    /// The part the operator asked for, if one is still to be taken.
+    pub fn preferred(&self) -> Option<[f64; 2]> {
+        self.selection.prefer_cm
     }
 
     /// Replace the motor model (after `calibrate motors`).
@@ -549,6 +584,12 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
                 self.next_part = None;
                 match c.into_iter().next() {
                     Some(s) => {
+                        // the operator's choice is taken: it is not asked again
+                        if let Some([x, y]) = self.selection.prefer_cm
+                            && (s.x_cm - x).hypot(s.y_cm - y) <= PREFER_RADIUS_CM
+                        {
+                            self.selection.prefer_cm = None;
+                        }
                         self.chosen = Some(s);
                         self.pending.push(Event::Chosen);
                     }
@@ -637,7 +678,25 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             let first = v.remove(i);
             v.insert(0, first);
         }
+        self.preferred_first(&mut v);
         v
+    }
+
+    /// The part the operator asked for, if it is among `v`, to the front.
+    fn preferred_first(&self, v: &mut Vec<Sighting>) {
+        let Some([x, y]) = self.selection.prefer_cm else {
+            return;
+        };
+        let d = |s: &Sighting| (s.x_cm - x).hypot(s.y_cm - y);
+        if let Some((i, _)) = v
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| d(s) <= PREFER_RADIUS_CM)
+            .min_by(|a, b| d(a.1).total_cmp(&d(b.1)))
+        {
+            let first = v.remove(i);
+            v.insert(0, first);
+        }
     }
 
     /// Of `sightings`, those that may be picked, ordered by the policy.
@@ -645,6 +704,12 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
         let open: Vec<&Sighting> = sightings
             .iter()
             .filter(|s| self.outside_place_zone(s))
+            .filter(|s| {
+                self.selection
+                    .classes
+                    .as_ref()
+                    .is_none_or(|c| c.contains(&s.class))
+            })
             .filter(|s| {
                 let near = |k: &Sighting| {
                     k.class == s.class && (k.x_cm - s.x_cm).hypot(k.y_cm - s.y_cm) < 1.0

@@ -22,6 +22,8 @@ impl From<LinkError> for DriveError {
         match e {
             LinkError::DeviceReset { port } => DriveError::DeviceReset { port },
             LinkError::Estop { port } => DriveError::EStop { port },
+            // the operator's Stop: no move started, or the running one ended
+            LinkError::Interrupted { .. } => DriveError::Stopped,
             LinkError::Fault { port, name } if name.as_deref() == Some("WATCHDOG") => {
                 DriveError::Watchdog { port }
             }

@@ -97,33 +97,39 @@ pub struct DryRunArgs {
 /// The whole cell against its digital twin.
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(config)?;
-    // the table before anything is made
-    let surface = a
-        .surface
-        .as_deref()
-        .map(|s| super::simcamera::surface_arg(s, a.seed))
-        .transpose()?;
-    // the report folder before the run, so that no run's results are lost
-    super::check_writable_dir(&a.report, "--report")?;
-    let motors = match &a.run.motors {
-        Some(p) => Some(motor_model(&cfg, Some(p))?),
-        None => None,
-    };
+    let (surface, motors) = checked_inputs(&a, &cfg)?;
     let record = a.record.clone();
     super::recorded(record.as_deref(), || {
         dry_run_session(a, &cfg, surface, motors)
     })
 }
 
-/// The dry run, once its inputs are known good (the recording, if any,
-/// started).
-fn dry_run_session(
-    a: DryRunArgs,
+/// What the dry run reads before anything is made: the table's surface,
+/// the report folder (so that no run's results are lost), the motors file.
+fn checked_inputs(
+    a: &DryRunArgs,
+    cfg: &CellConfig,
+) -> Result<(Option<pickcell::sim::camera::Surface>, Option<MotorModel>)> {
+    let surface = a
+        .surface
+        .as_deref()
+        .map(|s| super::simcamera::surface_arg(s, a.seed))
+        .transpose()?;
+    super::check_writable_dir(&a.report, "--report")?;
+    let motors = match &a.run.motors {
+        Some(p) => Some(motor_model(cfg, Some(p))?),
+        None => None,
+    };
+    Ok((surface, motors))
+}
+
+/// The dry run's options from its arguments.
+fn dry_run_options(
+    a: &DryRunArgs,
     cfg: &CellConfig,
     surface: Option<pickcell::sim::camera::Surface>,
     motors: Option<MotorModel>,
-) -> Result<ExitCode> {
-    use pickcell::sim::dryrun::{DryRunOptions, DryRunProgress, dry_run, write_report};
+) -> Result<pickcell::sim::dryrun::DryRunOptions> {
     let localizer = a.run.localizer(cfg);
     let map = if a.recalibrate {
         if !a.json {
@@ -152,7 +158,7 @@ fn dry_run_session(
             })
             .collect::<Result<Vec<_>>>()?,
     };
-    let opts = DryRunOptions {
+    Ok(pickcell::sim::dryrun::DryRunOptions {
         classes,
         cycles: a.cycles,
         seed: a.seed,
@@ -169,7 +175,19 @@ fn dry_run_session(
         calibrate_by_marker: a.motor_probe == DryRunProbe::Marker,
         surface,
         distractors: a.distractors,
-    };
+    })
+}
+
+/// The dry run, once its inputs are known good (the recording, if any,
+/// started).
+fn dry_run_session(
+    a: DryRunArgs,
+    cfg: &CellConfig,
+    surface: Option<pickcell::sim::camera::Surface>,
+    motors: Option<MotorModel>,
+) -> Result<ExitCode> {
+    use pickcell::sim::dryrun::{DryRunProgress, dry_run, write_report};
+    let opts = dry_run_options(&a, cfg, surface, motors)?;
     let quiet = a.json;
     let bars = DryRunBars::new(quiet, a.calibrate_motors, a.cycles);
     let mut ok = 0;
@@ -405,5 +423,136 @@ impl DryRunBars {
             self.calibration.finish();
         }
         self.cycles.finish();
+    }
+}
+
+/// The dry run as the console runs it: a cycle at a time, the twin's
+/// operator only doing what the page asks of a person (Clear: the arm put
+/// at home by hand).
+pub struct ServedDryRun {
+    cell: Option<pickcell::sim::dryrun::DryRunCell>,
+    report_dir: PathBuf,
+    cfg: CellConfig,
+    /// the live picture's thread, and what ends it
+    live: Option<(
+        std::sync::Arc<std::sync::atomic::AtomicBool>,
+        std::thread::JoinHandle<()>,
+    )>,
+}
+
+/// Start a dry run for the console: the twin, the cell against it, the
+/// e-stop on a second handle of the port, what the test reads of the twin
+/// (the moment its device latched an e-stop), and `interrupt` wired to the
+/// link (the console's Stop).
+pub fn served_dry_run(
+    a: &DryRunArgs,
+    cfg: &CellConfig,
+    interrupt: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    fps: f64,
+) -> Result<(
+    ServedDryRun,
+    pickcell::console::server::EstopFn,
+    pickcell::console::server::SimStatusFn,
+)> {
+    use pickcell::sim::dryrun::{DryRunCell, DryRunProgress};
+    let (surface, motors) = checked_inputs(a, cfg)?;
+    let opts = dry_run_options(a, cfg, surface, motors)?;
+    let bars = DryRunBars::new(false, a.calibrate_motors, 0);
+    let mut cell = DryRunCell::start(cfg, &opts, |p| {
+        if let DryRunProgress::Calibrating { index, what } = p {
+            bars.calibrating(index, what)
+        }
+    })?;
+    bars.finish();
+    cell.set_interrupt(interrupt);
+    let port = cell
+        .take_estop_port()
+        .context("the twin's port: no second handle for the e-stop")?;
+    let device = cell.sim_device();
+    let sim: pickcell::console::server::SimStatusFn = std::sync::Arc::new(move || {
+        let d = device.lock().unwrap_or_else(|p| p.into_inner());
+        json!({
+            "state": format!("{:?}", d.state()),
+            "estop_unix_ms": d.last_estop_unix_ms(),
+        })
+    });
+    let view = cell.another_view("live")?;
+    let live = super::serve::live_view(Box::new(view), fps)?;
+    Ok((
+        ServedDryRun {
+            cell: Some(cell),
+            report_dir: a.report.clone(),
+            cfg: cfg.clone(),
+            live: Some(live),
+        },
+        super::serve::estop_on(port),
+        sim,
+    ))
+}
+
+impl ServedDryRun {
+    fn cell(&self) -> Result<&pickcell::sim::dryrun::DryRunCell> {
+        self.cell.as_ref().context("the dry run has ended")
+    }
+}
+
+impl super::serve::ServedCell for ServedDryRun {
+    fn state(&self) -> pickcell::cell::state::CellState {
+        self.cell()
+            .map_or(pickcell::cell::state::CellState::WaitHome, |c| {
+                c.cycle().state()
+            })
+    }
+    fn run_cycle(&mut self) -> Option<(pickcell::cell::cycle::CycleReport, serde_json::Value)> {
+        let c = self.cell.as_mut()?;
+        let row = serde_json::to_value(c.run_cycle()).unwrap_or_default();
+        Some((c.last_report()?.clone(), row))
+    }
+    fn estopped(&mut self) {
+        if let Some(c) = self.cell.as_mut() {
+            c.cycle_mut().emergency_stop();
+        }
+    }
+    fn clear(&mut self) -> Result<String> {
+        let c = self.cell.as_mut().context("the dry run has ended")?;
+        Ok(c.operator_clears())
+    }
+    fn select(&mut self, classes: Option<Vec<usize>>) {
+        if let Some(c) = self.cell.as_mut() {
+            c.cycle_mut().select_classes(classes);
+        }
+    }
+    fn prefer(&mut self, at_cm: [f64; 2]) {
+        if let Some(c) = self.cell.as_mut() {
+            c.cycle_mut().prefer_next(Some(at_cm));
+        }
+    }
+    fn map(&self) -> Option<&pickcell::vision::calibration::TableMap> {
+        self.cell.as_ref().map(|c| &c.cycle().eyes().map)
+    }
+    fn counters(&self) -> serde_json::Value {
+        let rows = self.cell.as_ref().map_or(&[][..], |c| c.rows());
+        super::serve::counters_of(rows.iter().map(|r| (r.outcome, r.intervention.is_some())))
+    }
+    fn finish(&mut self) -> Result<Option<String>> {
+        if let Some((stop, thread)) = self.live.take() {
+            stop.store(true, std::sync::atomic::Ordering::SeqCst);
+            let _ = thread.join();
+        }
+        let Some(c) = self.cell.take() else {
+            return Ok(None);
+        };
+        let rep = c.finish();
+        let files = pickcell::sim::dryrun::write_report(&self.cfg, &rep, &self.report_dir)?;
+        Ok(Some(format!(
+            "{} of {} cycles succeeded; the report is in {}",
+            rep.successes,
+            rep.cycles,
+            files
+                .first()
+                .and_then(|f| f.parent())
+                .unwrap_or(&self.report_dir)
+                .display()
+        )))
     }
 }

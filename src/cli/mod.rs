@@ -11,6 +11,7 @@ pub mod link;
 pub mod num;
 pub mod operator;
 pub mod replay;
+pub mod serve;
 #[cfg(feature = "sim")]
 pub mod simcamera;
 #[cfg(feature = "sim")]

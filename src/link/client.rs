@@ -10,6 +10,8 @@
 
 use std::collections::VecDeque;
 use std::io::{self, Read, Write};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use tracing::{debug, warn};
 
@@ -150,6 +152,8 @@ pub enum LinkError {
     BadHello { port: String, reason: String },
     #[error("{port}: no session: send HELLO first")]
     NotConnected { port: String },
+    #[error("{port}: stopped by the operator (Stop): no move is started until Start")]
+    Interrupted { port: String },
     #[error("{port}: {motor} on-time {ms} ms is more than the device's max {max_ms} ms")]
     Range {
         port: String,
@@ -200,6 +204,9 @@ pub struct ArmLink<T: Read + Write, C: Clock> {
     /// fault), not on a reset of the device: `motors_off` writes blind
     link_failed: bool,
     stats: LinkStats,
+    /// set from another thread (the console's Stop): the running move is
+    /// stopped and no new one starts while it stays set
+    interrupt: Option<Arc<AtomicBool>>,
 }
 
 fn no_data(e: &io::Error) -> bool {
@@ -232,7 +239,21 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             stop_sent_for: None,
             link_failed: false,
             stats: LinkStats::default(),
+            interrupt: None,
         }
+    }
+
+    /// Let another thread stop motion through `flag`: while it is set the
+    /// running move is sent STOP (it ends `DONE ... STOPPED`) and
+    /// [`ArmLink::start_move`] refuses every new move.
+    pub fn set_interrupt(&mut self, flag: Arc<AtomicBool>) {
+        self.interrupt = Some(flag);
+    }
+
+    fn interrupted(&self) -> bool {
+        self.interrupt
+            .as_ref()
+            .is_some_and(|f| f.load(Ordering::SeqCst))
     }
 
     pub fn port_name(&self) -> &str {
@@ -567,6 +588,11 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
             });
         };
         let max_ms = info.max_ms;
+        if self.interrupted() {
+            return Err(LinkError::Interrupted {
+                port: self.port_name.clone(),
+            });
+        }
         for (i, &ms) in cmd.iter().enumerate() {
             if ms.unsigned_abs() > max_ms {
                 return Err(LinkError::Range {
@@ -625,6 +651,11 @@ impl<T: Read + Write, C: Clock> ArmLink<T, C> {
                     why,
                     inferred: false,
                 });
+            }
+            if self.interrupted() && self.stop_sent_for != Some(t.seq) {
+                self.stop()?;
+                last_sent = self.clock.now_ms();
+                continue;
             }
             let now = self.clock.now_ms();
             if now >= give_up_at {

@@ -123,6 +123,8 @@ pub struct SimDevice {
     counters: DeviceCounters,
     /// seqs of the MOVEs executed, in order (for tests of exactly-once)
     executed: Vec<u8>,
+    /// wall clock (ms since the Unix epoch) of the last e-stop taken
+    estop_unix_ms: Option<u64>,
 }
 
 fn lock(cell: &Arc<Mutex<SimCell>>) -> MutexGuard<'_, SimCell> {
@@ -147,6 +149,7 @@ impl SimDevice {
             now_ms: now_ms as f64,
             counters: DeviceCounters::default(),
             executed: Vec::new(),
+            estop_unix_ms: None,
         };
         d.boot();
         d
@@ -179,6 +182,12 @@ impl SimDevice {
     pub fn cell(&self) -> Arc<Mutex<SimCell>> {
         self.cell.clone()
     }
+    /// The wall-clock time (ms since the Unix epoch) of the last e-stop
+    /// byte the device took, for measuring how fast an e-stop lands.
+    pub fn last_estop_unix_ms(&self) -> Option<u64> {
+        self.estop_unix_ms
+    }
+
     pub fn counters(&self) -> DeviceCounters {
         self.counters
     }
@@ -339,6 +348,10 @@ impl SimDevice {
 
     fn estop(&mut self) {
         info!("sim device: emergency stop");
+        self.estop_unix_ms = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .ok()
+            .map(|d| d.as_millis() as u64);
         self.latch = Latch::Estop;
         self.event(&Event::Estop);
         self.end_move(DoneReason::Estop);

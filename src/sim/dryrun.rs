@@ -359,182 +359,312 @@ pub enum DryRunProgress<'a> {
     Cycle { cycle: usize, row: &'a CycleRow },
 }
 
+/// The cell's eyes in a dry run: the simulated camera on the twin.
+pub type DryRunEyes = VisionEyes<LiveSimCamera>;
+
+/// The link's driver in a dry run: the real serial code on the twin's pty.
+pub type DryRunDriver = LinkDriver<serialport::TTYPort, SystemClock>;
+
+/// A dry run in progress: the twin on its pty, the cell against it, the
+/// twin's operator and the rows so far. [`dry_run`] runs one to its end;
+/// the console (`serve --dry-run`) runs it a cycle at a time.
+pub struct DryRunCell {
+    cfg: CellConfig,
+    opts: DryRunOptions,
+    handle: crate::sim::device::SimHandle,
+    cycle: Cycle<DryRunEyes, DryRunDriver, SystemClock>,
+    /// the dry run's own handle on the link: its operator resets the
+    /// device after a fault; every MOVE goes through the cycle's gate
+    device: crate::cell::drive::SharedLink<serialport::TTYPort, SystemClock>,
+    /// a second handle of the port, for an e-stop from another thread
+    estop_port: Option<serialport::TTYPort>,
+    rng: ChaCha8Rng,
+    scatter: ScatterOptions,
+    rows: Vec<CycleRow>,
+    calibration: Option<MotorCalibrationScore>,
+    /// what the operator did before the next cycle, if anything
+    intervention: Option<String>,
+    last_report: Option<CycleReport>,
+}
+
 /// Run the dry run; `progress` hears of each motor calibrated and each cycle.
 pub fn dry_run(
     cfg: &CellConfig,
     opts: &DryRunOptions,
     mut progress: impl FnMut(DryRunProgress<'_>),
 ) -> Result<DryRunReport, DryRunError> {
-    if !(opts.speed.is_finite() && opts.speed > 0.0) {
-        return Err(DryRunError::Setting(format!(
-            "speed must be a positive number, got {}",
-            opts.speed
-        )));
-    }
-    let handle = spawn_pty(cfg, opts.seed, opts.speed)?;
-    let port = handle.path.display().to_string();
-    let link = crate::link::client::connect_serial(&port, &cfg.serial)?;
-    let map = match &opts.map {
-        Some(m) => m.clone(),
-        None => TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?,
-    };
-    let camera = cell_camera(cfg, opts)?;
-    let eyes = VisionEyes::new(
-        cfg,
-        LiveSimCamera::new(camera, handle.cell.clone(), opts.seed),
-        make_localizer(cfg, opts.localizer, &map.camera)?,
-        map,
-    );
-    let mut driver = LinkDriver::new(link);
-    // the dry run's own handle on the link: its operator resets the device
-    // after a fault; every MOVE goes through the cycle's gate
-    let device = driver.link.clone();
-    let mut motors = opts.motors.clone();
-    let mut calibration = None;
-    if opts.calibrate_motors {
-        let nominal = motors
-            .clone()
-            .unwrap_or_else(|| MotorModel::new(cfg.motors, cfg.limits));
-        let arm = crate::arm::ArmModel::from_config(cfg);
-        let failed = |e: crate::cell::measure::MeasureError| {
-            DryRunError::Setting(format!("motor calibration: {e}"))
-        };
-        let (mut probe, plan): (Box<dyn JointProbe>, CalibrationPlan) = if opts.calibrate_by_marker
-        {
-            // a second view of the same camera, with its own sensor noise
-            let mut frames = LiveSimCamera::new(
-                cell_camera(cfg, opts)?,
-                handle.cell.clone(),
-                opts.seed ^ 0x3A7C,
-            );
-            frames.origin = "sim-marker-probe".into();
-            let plan = marker_plan(cfg, &eyes.map, &nominal.cfg).map_err(failed)?;
-            (
-                Box::new(MarkerProbe::new(cfg, frames, eyes.map.clone())),
-                plan,
-            )
-        } else {
-            (
-                Box::new(driver.sim_probe()),
-                CalibrationPlan::raised(&nominal.cfg),
-            )
-        };
-        let mut index = 0;
-        let cal = crate::cell::measure::calibrate_motors(
-            &mut driver,
-            &mut probe,
-            &arm,
-            &nominal,
-            &cfg.home,
-            &plan,
-            |what| {
-                progress(DryRunProgress::Calibrating { index, what });
-                index += 1;
-            },
-        )
-        .map_err(failed)?;
-        motors = Some(MotorModel::new(cal.apply(&nominal.cfg), cfg.limits));
-        let truth = lock(&handle.cell).arm.params().rate;
-        let mut err = [[0.0; 2]; crate::arm::MOTORS];
-        for (i, e) in err.iter_mut().enumerate() {
-            let f = &cal.fits[i];
-            *e = [
-                (f.up_per_s / truth[i][0] - 1.0) * 100.0,
-                (f.down_per_s / truth[i][1] - 1.0) * 100.0,
-            ];
-        }
-        let ended = lock(&handle.cell).arm.true_joints();
-        let (a, b) = (ended.to_array(), cfg.home.to_array());
-        let worst = (0..4).map(|i| (a[i] - b[i]).abs()).fold(0.0, f64::max);
-        let tip = (arm.tip_table(&ended) - arm.tip_table(&cfg.home)).norm();
-        let sigmas = cal.ended.map_or(f64::NAN, |e| {
-            let (m, sd) = (e.joints().to_array(), e.sd());
-            (0..4)
-                .map(|i| (a[i] - m[i]).abs() / sd[i].max(1e-9))
-                .fold(0.0, f64::max)
-        });
-        calibration = Some(MotorCalibrationScore {
-            home_error: [worst.to_degrees(), tip, sigmas],
-            probe: if opts.calibrate_by_marker {
-                "marker".into()
-            } else {
-                "pose".into()
-            },
-            calibration: cal,
-            rate_error_pct: err,
-        });
-        // the operator puts the arm back at home after calibrating
-        lock(&handle.cell).arm.set_joints(cfg.home);
-    }
-    let mut cycle = Cycle::new(cfg, eyes, driver, SystemClock::new());
-    cycle.mode = opts.mode;
-    cycle.speed = opts.speed;
-    if let Some(m) = &motors {
-        cycle.set_motor_model(m.clone());
-    }
-    let mut rng = operator_rng(opts.seed);
-    let scatter = operator_layout(cfg, opts.objects, &opts.classes, opts.fit_layout);
-    {
-        let mut c = lock(&handle.cell);
-        c.world = World::scatter(cfg, &scatter, &mut rng);
-    }
-    // The operator confirms the arm stands at home (the twin starts there).
-    cycle.confirm_home();
-    let mut rows = Vec::new();
+    let mut cell = DryRunCell::start(cfg, opts, &mut progress)?;
     for k in 0..opts.cycles {
-        let before = {
+        let row = cell.run_cycle();
+        progress(DryRunProgress::Cycle { cycle: k + 1, row });
+    }
+    Ok(cell.finish())
+}
+
+impl DryRunCell {
+    /// Start the twin and connect to it, calibrate the motors when asked,
+    /// lay the parts out and confirm the home pose; `progress` hears of
+    /// each motor calibrated.
+    pub fn start(
+        cfg: &CellConfig,
+        opts: &DryRunOptions,
+        mut progress: impl FnMut(DryRunProgress<'_>),
+    ) -> Result<DryRunCell, DryRunError> {
+        if !(opts.speed.is_finite() && opts.speed > 0.0) {
+            return Err(DryRunError::Setting(format!(
+                "speed must be a positive number, got {}",
+                opts.speed
+            )));
+        }
+        let handle = spawn_pty(cfg, opts.seed, opts.speed)?;
+        let port = handle.path.display().to_string();
+        let tty = crate::link::transport::open_serial(&port, cfg.serial.baud, 2)
+            .map_err(|e| DryRunError::Connect(e.into()))?;
+        // a second handle of the same port, opened before HELLO, for an e-stop
+        // sent from another thread (the console's)
+        let estop_port = tty.try_clone_native().ok();
+        let link = crate::link::client::connect_tty(tty, &port, &cfg.serial)
+            .map_err(|e| DryRunError::Connect(e.into()))?;
+        let map = match &opts.map {
+            Some(m) => m.clone(),
+            None => TableMap::load(&cfg.camera.calibration, &cfg.camera.table_calibration)?,
+        };
+        let camera = cell_camera(cfg, opts)?;
+        let eyes = VisionEyes::new(
+            cfg,
+            LiveSimCamera::new(camera, handle.cell.clone(), opts.seed),
+            make_localizer(cfg, opts.localizer, &map.camera)?,
+            map,
+        );
+        let mut driver = LinkDriver::new(link);
+        let device = driver.link.clone();
+        let mut motors = opts.motors.clone();
+        let mut calibration = None;
+        if opts.calibrate_motors {
+            let nominal = motors
+                .clone()
+                .unwrap_or_else(|| MotorModel::new(cfg.motors, cfg.limits));
+            let arm = crate::arm::ArmModel::from_config(cfg);
+            let failed = |e: crate::cell::measure::MeasureError| {
+                DryRunError::Setting(format!("motor calibration: {e}"))
+            };
+            let (mut probe, plan): (Box<dyn JointProbe>, CalibrationPlan) =
+                if opts.calibrate_by_marker {
+                    // a second view of the same camera, with its own sensor noise
+                    let mut frames = LiveSimCamera::new(
+                        cell_camera(cfg, opts)?,
+                        handle.cell.clone(),
+                        opts.seed ^ 0x3A7C,
+                    );
+                    frames.origin = "sim-marker-probe".into();
+                    let plan = marker_plan(cfg, &eyes.map, &nominal.cfg).map_err(failed)?;
+                    (
+                        Box::new(MarkerProbe::new(cfg, frames, eyes.map.clone())),
+                        plan,
+                    )
+                } else {
+                    (
+                        Box::new(driver.sim_probe()),
+                        CalibrationPlan::raised(&nominal.cfg),
+                    )
+                };
+            let mut index = 0;
+            let cal = crate::cell::measure::calibrate_motors(
+                &mut driver,
+                &mut probe,
+                &arm,
+                &nominal,
+                &cfg.home,
+                &plan,
+                |what| {
+                    progress(DryRunProgress::Calibrating { index, what });
+                    index += 1;
+                },
+            )
+            .map_err(failed)?;
+            motors = Some(MotorModel::new(cal.apply(&nominal.cfg), cfg.limits));
+            let truth = lock(&handle.cell).arm.params().rate;
+            let mut err = [[0.0; 2]; crate::arm::MOTORS];
+            for (i, e) in err.iter_mut().enumerate() {
+                let f = &cal.fits[i];
+                *e = [
+                    (f.up_per_s / truth[i][0] - 1.0) * 100.0,
+                    (f.down_per_s / truth[i][1] - 1.0) * 100.0,
+                ];
+            }
+            let ended = lock(&handle.cell).arm.true_joints();
+            let (a, b) = (ended.to_array(), cfg.home.to_array());
+            let worst = (0..4).map(|i| (a[i] - b[i]).abs()).fold(0.0, f64::max);
+            let tip = (arm.tip_table(&ended) - arm.tip_table(&cfg.home)).norm();
+            let sigmas = cal.ended.map_or(f64::NAN, |e| {
+                let (m, sd) = (e.joints().to_array(), e.sd());
+                (0..4)
+                    .map(|i| (a[i] - m[i]).abs() / sd[i].max(1e-9))
+                    .fold(0.0, f64::max)
+            });
+            calibration = Some(MotorCalibrationScore {
+                home_error: [worst.to_degrees(), tip, sigmas],
+                probe: if opts.calibrate_by_marker {
+                    "marker".into()
+                } else {
+                    "pose".into()
+                },
+                calibration: cal,
+                rate_error_pct: err,
+            });
+            // the operator puts the arm back at home after calibrating
+            lock(&handle.cell).arm.set_joints(cfg.home);
+        }
+        let mut cycle = Cycle::new(cfg, eyes, driver, SystemClock::new());
+        cycle.mode = opts.mode;
+        cycle.speed = opts.speed;
+        if let Some(m) = &motors {
+            cycle.set_motor_model(m.clone());
+        }
+        let mut rng = operator_rng(opts.seed);
+        let scatter = operator_layout(cfg, opts.objects, &opts.classes, opts.fit_layout);
+        {
             let mut c = lock(&handle.cell);
+            c.world = World::scatter(cfg, &scatter, &mut rng);
+        }
+        // The operator confirms the arm stands at home (the twin starts there).
+        cycle.confirm_home();
+        Ok(DryRunCell {
+            cfg: cfg.clone(),
+            opts: opts.clone(),
+            handle,
+            cycle,
+            device,
+            estop_port,
+            rng,
+            scatter,
+            rows: Vec::new(),
+            calibration,
+            intervention: None,
+            last_report: None,
+        })
+    }
+
+    /// The cell's executor (its state, its choices).
+    pub fn cycle(&self) -> &Cycle<DryRunEyes, DryRunDriver, SystemClock> {
+        &self.cycle
+    }
+
+    /// The executor, to tell it what to pick.
+    pub fn cycle_mut(&mut self) -> &mut Cycle<DryRunEyes, DryRunDriver, SystemClock> {
+        &mut self.cycle
+    }
+
+    /// The second handle of the device's port, for an e-stop from another
+    /// thread (once).
+    pub fn take_estop_port(&mut self) -> Option<serialport::TTYPort> {
+        self.estop_port.take()
+    }
+
+    /// Let another thread stop motion (the console's Stop):
+    /// [`crate::link::client::ArmLink::set_interrupt`].
+    pub fn set_interrupt(&mut self, flag: Arc<std::sync::atomic::AtomicBool>) {
+        self.device.borrow_mut().set_interrupt(flag);
+    }
+
+    /// The twin's device, for what only a simulation can tell (tests,
+    /// measurement): never for control.
+    pub fn sim_device(&self) -> Arc<Mutex<crate::sim::device::SimDevice>> {
+        self.handle.device.clone()
+    }
+
+    /// Another view of the cell's camera, with its own sensor noise and
+    /// frames named `origin`: the console's live picture. It renders what
+    /// the cell's camera would see at each moment.
+    pub fn another_view(&self, origin: &str) -> Result<LiveSimCamera, DryRunError> {
+        let mut v = LiveSimCamera::new(
+            cell_camera(&self.cfg, &self.opts)?,
+            self.handle.cell.clone(),
+            self.opts.seed ^ 0x11FE,
+        );
+        v.origin = origin.to_string();
+        Ok(v)
+    }
+
+    /// The rows so far.
+    pub fn rows(&self) -> &[CycleRow] {
+        &self.rows
+    }
+
+    /// The link's counters.
+    pub fn link_stats(&self) -> crate::link::client::LinkStats {
+        self.device.borrow().stats()
+    }
+
+    fn twin(&self) -> std::sync::MutexGuard<'_, SimCell> {
+        lock(&self.handle.cell)
+    }
+
+    /// The operator clears the device and puts the arm at home by hand
+    /// after a fault or an e-stop, and confirms it, as on a real cell
+    /// (an intervention, counted in the next cycle's row). Returns what
+    /// was done.
+    pub fn operator_clears(&mut self) -> String {
+        let after = match self.cycle.state() {
+            CellState::Faulted { outcome } => outcome.as_str().to_string(),
+            CellState::EStopped => "an e-stop".to_string(),
+            s => format!("{s:?}"),
+        };
+        let what = format!("cleared the device and re-homed the arm by hand after {after}");
+        self.twin().arm.set_joints(self.cfg.home);
+        let reset = {
+            let mut link = self.device.borrow_mut();
+            // a device that rebooted has no session: greet it again first
+            if link.info().is_none()
+                && let Err(e) = link.hello()
+            {
+                tracing::warn!("dry run: HELLO after a fault: {e}");
+            }
+            link.reset()
+        };
+        if let Err(e) = reset {
+            tracing::warn!("dry run: RESET after a fault: {e}");
+        }
+        if self.cycle.state() == CellState::EStopped {
+            self.cycle.estop_cleared();
+        }
+        self.cycle.confirm_home();
+        self.intervention = Some(what.clone());
+        what
+    }
+
+    /// Run the next cycle: the twin's operator refills the table when it
+    /// is empty, re-homes the arm first with `operator_rehome`, and clears
+    /// the device after a fault; then the cycle runs and is scored.
+    pub fn run_cycle(&mut self) -> &CycleRow {
+        let cfg = self.cfg.clone();
+        let k = self.rows.len();
+        let before = {
+            let refill_after = self.rows.last().is_some_and(|r: &CycleRow| {
+                matches!(r.outcome, Outcome::NothingPickable | Outcome::NoObject)
+            });
+            let mut c = lock(&self.handle.cell);
             // the operator refills the table when it is empty or the cell
             // said there was nothing it could pick
-            let refill = c.world.away_from_place(cfg) == 0
-                || rows.last().is_some_and(|r: &CycleRow| {
-                    matches!(r.outcome, Outcome::NothingPickable | Outcome::NoObject)
-                });
-            if refill {
-                c.world = World::scatter(cfg, &scatter, &mut rng);
+            if c.world.away_from_place(&cfg) == 0 || refill_after {
+                c.world = World::scatter(&cfg, &self.scatter, &mut self.rng);
             }
             c.world.clone()
         };
-        let mut intervention = None;
-        if opts.operator_rehome && k > 0 && cycle.state() == CellState::Ready {
+        if self.opts.operator_rehome && k > 0 && self.cycle.state() == CellState::Ready {
             // the operator puts the arm at home by hand and confirms it
-            lock(&handle.cell).arm.set_joints(cfg.home);
-            cycle.confirm_home();
-            intervention = Some("re-homed the arm by hand".to_string());
+            self.twin().arm.set_joints(cfg.home);
+            self.cycle.confirm_home();
+            self.intervention = Some("re-homed the arm by hand".to_string());
         }
-        if !matches!(cycle.state(), CellState::Ready) {
-            let after = match cycle.state() {
-                CellState::Faulted { outcome } => outcome.as_str().to_string(),
-                CellState::EStopped => "an e-stop".to_string(),
-                s => format!("{s:?}"),
-            };
-            intervention = Some(format!(
-                "cleared the device and re-homed the arm by hand after {after}"
-            ));
+        if !matches!(self.cycle.state(), CellState::Ready) {
             // After a fault the operator clears the device, puts the arm at
             // home by hand and confirms it, as on a real cell.
-            lock(&handle.cell).arm.set_joints(cfg.home);
-            let reset = {
-                let mut link = device.borrow_mut();
-                // a device that rebooted has no session: greet it again first
-                if link.info().is_none()
-                    && let Err(e) = link.hello()
-                {
-                    tracing::warn!("dry run: HELLO after a fault: {e}");
-                }
-                link.reset()
-            };
-            if let Err(e) = reset {
-                tracing::warn!("dry run: RESET after a fault: {e}");
-            }
-            if cycle.state() == CellState::EStopped {
-                cycle.estop_cleared();
-            }
-            cycle.confirm_home();
+            self.operator_clears();
         }
-        let r: CycleReport = cycle.run_cycle();
+        let r: CycleReport = self.cycle.run_cycle();
         {
-            let c = lock(&handle.cell);
+            let c = self.twin();
             tracing::debug!(
                 cycle = k + 1,
                 outcome = r.outcome.as_str(),
@@ -544,9 +674,9 @@ pub fn dry_run(
                 "dry run: the twin after the cycle"
             );
         }
-        let mut row = score(cfg, k + 1, &r, &before);
-        row.intervention = intervention;
-        let closes = lock(&handle.cell).arm.take_closes();
+        let mut row = score(&cfg, k + 1, &r, &before);
+        row.intervention = self.intervention.take();
+        let closes = self.twin().arm.take_closes();
         let base = [cfg.table.base_x_cm, cfg.table.base_y_cm];
         row.grasp_error = r
             .grasp_point_cm
@@ -556,27 +686,44 @@ pub fn dry_run(
             .grasp_point_cm
             .zip(r.grasp_estimate_cm)
             .and_then(|(p, e)| GraspError::nearest_against(&closes, p, e, base));
-        progress(DryRunProgress::Cycle {
-            cycle: k + 1,
-            row: &row,
-        });
-        rows.push(row);
+        self.last_report = Some(r);
+        self.rows.push(row);
         // the operator empties the bin at the place spot
-        lock(&handle.cell).world.empty_place_spot(cfg);
+        self.twin().world.empty_place_spot(&cfg);
+        &self.rows[k]
     }
-    // the session ends with the arm at home
-    if let Some(r) = cycle.park().last() {
-        tracing::warn!(
-            "dry run: the way home after the last cycle failed ({}): {}",
-            r.outcome.as_str(),
-            r.message.as_deref().unwrap_or("no message")
-        );
+
+    /// The last cycle's report, as the cell gave it.
+    pub fn last_report(&self) -> Option<&CycleReport> {
+        self.last_report.as_ref()
     }
-    drop(cycle);
-    handle.stop();
-    let mut report = summarize(opts, rows);
-    report.motor_calibration = calibration;
-    Ok(report)
+
+    /// End the session: the arm goes home, the twin stops, the report.
+    pub fn finish(mut self) -> DryRunReport {
+        // the session ends with the arm at home
+        if let Some(r) = self.cycle.park().last() {
+            tracing::warn!(
+                "dry run: the way home after the last cycle failed ({}): {}",
+                r.outcome.as_str(),
+                r.message.as_deref().unwrap_or("no message")
+            );
+        }
+        let DryRunCell {
+            opts,
+            handle,
+            cycle,
+            device,
+            rows,
+            calibration,
+            ..
+        } = self;
+        drop(cycle);
+        drop(device);
+        handle.stop();
+        let mut report = summarize(&opts, rows);
+        report.motor_calibration = calibration;
+        report
+    }
 }
 
 /// Compare a cycle's target with the twin's truth before the cycle.
