@@ -96,6 +96,9 @@ const STICKY: [&str; 10] = [
 /// The link's counts go to the pages at most this often.
 const DEVICE_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
 
+/// The kind of the last message of every stream ([`Hub::close`]).
+pub const CLOSED: &str = "closed";
+
 /// Alarms kept for a page that connects late.
 const ALARMS_KEPT: usize = 20;
 
@@ -144,6 +147,12 @@ impl Hub {
         }
         // no page watching is not an error
         let _ = self.tx.send(Arc::from(value.to_string()));
+    }
+
+    /// The console ends: every page's event stream is closed after this
+    /// last message.
+    pub fn close(&self) {
+        self.publish(CLOSED, json!({}));
     }
 
     /// An alarm in plain words, with what to do about it.

@@ -31,6 +31,9 @@ use super::hub::Hub;
 /// internet).
 const PAGE: &str = include_str!("page.html");
 
+/// How long the server waits for open connections once told to end.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+
 /// What an operator asks of the controller.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Command {
@@ -105,6 +108,7 @@ struct App {
 /// The server, running; dropped or [`Running::stop`]ped, it ends.
 pub struct Running {
     pub addr: SocketAddr,
+    hub: Arc<Hub>,
     shutdown: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<JoinHandle<()>>,
 }
@@ -115,6 +119,9 @@ impl Running {
         self.end();
     }
     fn end(&mut self) {
+        // the pages' event streams end first, or the server would wait
+        // for them
+        self.hub.close();
         if let Some(s) = self.shutdown.take() {
             let _ = s.send(());
         }
@@ -141,6 +148,7 @@ pub fn start(addr: SocketAddr, parts: ServerParts) -> Result<Running, ConsoleErr
         .set_nonblocking(true)
         .map_err(|source| ConsoleError::Bind { addr, source })?;
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let hub = parts.hub.clone();
     let commands = parts.commands.clone();
     let app = Arc::new(App {
         parts,
@@ -170,17 +178,29 @@ pub fn start(addr: SocketAddr, parts: ServerParts) -> Result<Running, ConsoleErr
                     }
                 };
                 let router = router(app);
+                let (ended_tx, ended_rx) = tokio::sync::oneshot::channel::<()>();
                 let served = axum::serve(listener, router).with_graceful_shutdown(async move {
                     let _ = rx.await;
+                    let _ = ended_tx.send(());
                 });
-                if let Err(e) = served.await {
-                    tracing::error!("console: {local}: {e}");
+                // after the signal, connections get a moment to finish,
+                // then the server ends regardless
+                let grace = async move {
+                    let _ = ended_rx.await;
+                    tokio::time::sleep(SHUTDOWN_GRACE).await;
+                };
+                tokio::select! {
+                    r = served => if let Err(e) = r {
+                        tracing::error!("console: {local}: {e}");
+                    },
+                    _ = grace => tracing::warn!("console: {local}: a page did not let go; ended anyway"),
                 }
             });
         })
         .map_err(ConsoleError::Thread)?;
     Ok(Running {
         addr: local,
+        hub,
         shutdown: Some(tx),
         thread: Some(thread),
     })
@@ -246,6 +266,8 @@ struct Stream {
     ticker: tokio::time::Interval,
     last_frame: u64,
     last_tick: Instant,
+    /// the hub has closed: the stream ends once `pending` is sent
+    ending: bool,
 }
 
 async fn events(
@@ -285,6 +307,7 @@ async fn events(
         ticker,
         last_frame: 0,
         last_tick: Instant::now(),
+        ending: false,
         watcher: Watcher {
             app: app.clone(),
             client,
@@ -296,9 +319,16 @@ async fn events(
                 let text = st.pending.remove(0);
                 return Some((Ok(Event::default().data(text)), st));
             }
+            if st.ending {
+                return None;
+            }
             tokio::select! {
                 m = st.rx.recv() => match m {
-                    Ok(text) => return Some((Ok(Event::default().data(&*text)), st)),
+                    Ok(text) => {
+                        st.ending = serde_json::from_str::<Value>(&text)
+                            .is_ok_and(|v| v["kind"] == super::hub::CLOSED);
+                        return Some((Ok(Event::default().data(&*text)), st));
+                    }
                     Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
                         st.pending.push(json!({"kind": "lagged", "missed": n}).to_string());
                     }
