@@ -41,13 +41,23 @@ fn free_port() -> u16 {
 /// says where it listens.
 fn serve(extra: &[&str]) -> Serve {
     let report = tempfile::tempdir().unwrap().keep();
+    let mut args = vec!["--dry-run", "--speed", "20", "--report"];
+    let report = report.display().to_string();
+    args.push(&report);
+    args.extend_from_slice(extra);
+    serve_with(&args)
+}
+
+/// Start `pickcell serve ARGS` on a free port and wait until it says where
+/// it listens.
+fn serve_with(args: &[&str]) -> Serve {
     let port = free_port();
     let mut child = Command::new(env!("CARGO_BIN_EXE_pickcell"))
-        .args(["serve", "--dry-run", "--speed", "20", "--bind"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .arg("serve")
+        .arg("--bind")
         .arg(format!("127.0.0.1:{port}"))
-        .arg("--report")
-        .arg(&report)
-        .args(extra)
+        .args(args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -457,4 +467,151 @@ fn stop_ends_the_running_move_and_nothing_moves_until_start() {
     assert_eq!(st["device"]["link"]["moves"], moves, "{st}");
     assert_eq!(st["rows"].as_array().map(Vec::len), Some(1), "{st}");
     assert_eq!(st["control"]["phase"], "halted", "{st}");
+}
+
+/// `pickcell sim-device` in another process, on a pty linked at `link`:
+/// a device the console can only reach as a real one, over its port.
+struct Device(Child);
+
+impl Drop for Device {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn a_real_cell_waits_for_home_on_the_page_and_takes_its_estop() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("tty");
+    let device = Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .args(["sim-device", "--seed", "3", "--speed", "20", "--link"])
+        .arg(&link)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let _device = Device(device);
+    let t = Instant::now();
+    while !link.exists() {
+        assert!(t.elapsed() < Duration::from_secs(20), "no pty link");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // a picture stands in for the camera
+    let scene = dir.path().join("scene.png");
+    let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .args([
+            "sim-camera",
+            "scene",
+            "--seed",
+            "2",
+            "--objects",
+            "4",
+            "--no-arm",
+            "--out",
+        ])
+        .arg(&scene)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = serve_with(&[
+        "--port",
+        link.to_str().unwrap(),
+        "--camera",
+        scene.to_str().unwrap(),
+        "--token",
+        TOKEN,
+    ]);
+    let base = &s.base;
+    let auth = [("X-Pickcell-Client", "page-r"), ("X-Pickcell-Token", TOKEN)];
+    let (_w, _) = watch(base, "page-r");
+    assert_eq!(post(&format!("{base}/api/claim"), &auth).0, 200);
+    // not a dry run: nothing of a twin to read
+    assert!(matches!(
+        ureq::get(&format!("{base}/api/sim")).call(),
+        Err(ureq::Error::Status(404, _))
+    ));
+    // Start before the operator confirmed home: nothing moves, and the
+    // page says what to do
+    assert_eq!(post(&format!("{base}/api/control/start"), &auth).0, 200);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let st = loop {
+        let st = status(base);
+        if st["control"]["phase"] == "halted" {
+            break st;
+        }
+        assert!(Instant::now() < deadline, "{st}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(st["control"]["cell"], "WaitHome", "{st}");
+    assert_eq!(st["rows"].as_array().map(Vec::len), Some(0));
+    let alarm = st["alarms"]
+        .as_array()
+        .and_then(|a| a.last())
+        .cloned()
+        .unwrap();
+    assert!(alarm["fix"].as_str().unwrap().contains("home"), "{alarm}");
+    assert_eq!(st["device"]["link"]["moves"], 0, "{st}");
+    // Clear (the arm at home): the cell is ready and waits for Start
+    assert_eq!(post(&format!("{base}/api/control/clear"), &auth).0, 200);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while status(base)["control"]["cell"] != "Ready" {
+        assert!(Instant::now() < deadline, "{}", status(base));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(status(base)["control"]["phase"], "idle");
+    // E-STOP on the real port's second handle: the device latches, and the
+    // controller hears it confirmed
+    assert_eq!(post(&format!("{base}/api/control/estop"), &auth).0, 200);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let st = status(base);
+        if st["device"]["state"] == "ESTOP" && st["control"]["cell"] == "EStopped" {
+            break;
+        }
+        assert!(Instant::now() < deadline, "{st}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(status(base)["device"]["link"]["moves"], 0);
+}
+
+#[test]
+fn pause_lets_the_cycle_finish_then_waits_for_start() {
+    let s = serve(&["--cycles", "3", "--start"]);
+    let base = &s.base;
+    let (_w, _) = watch(base, "page-p");
+    let auth = [("X-Pickcell-Client", "page-p")];
+    assert_eq!(post(&format!("{base}/api/claim"), &auth).0, 200);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while status(base)["device"]["state"] != "MOVING" {
+        assert!(Instant::now() < deadline, "no move within 120 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(post(&format!("{base}/api/control/pause"), &auth).0, 200);
+    // the cycle that ran ends as it would have, then the cell waits
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let st = loop {
+        let st = status(base);
+        if st["control"]["phase"] == "paused" {
+            break st;
+        }
+        assert!(Instant::now() < deadline, "{st}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(st["rows"].as_array().map(Vec::len), Some(1), "{st}");
+    assert_eq!(st["control"]["cell"], "Ready", "{st}");
+    std::thread::sleep(Duration::from_secs(2));
+    let st = status(base);
+    assert_eq!(st["rows"].as_array().map(Vec::len), Some(1), "{st}");
+    // Start goes on with the next cycle
+    assert_eq!(post(&format!("{base}/api/control/start"), &auth).0, 200);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while status(base)["rows"].as_array().map_or(0, Vec::len) < 2 {
+        assert!(Instant::now() < deadline, "{}", status(base));
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }

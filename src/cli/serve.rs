@@ -237,6 +237,8 @@ pub fn serve_cmd(a: ServeArgs, config: Option<&Path>) -> Result<ExitCode> {
         view_only: a.view_only,
     };
     let interrupt = Arc::new(AtomicBool::new(false));
+    let hub = Hub::new();
+    let _tap = TapGuard::set(&hub);
     #[cfg(feature = "sim")]
     if a.dry_run {
         if a.port.is_some() || a.camera.is_some() {
@@ -253,11 +255,12 @@ pub fn serve_cmd(a: ServeArgs, config: Option<&Path>) -> Result<ExitCode> {
                 sim_status: Some(sim),
                 interrupt,
                 cycles,
+                hub,
             };
             run_console(&a, &cfg, Box::new(cell), parts)
         });
     }
-    real_console(a, &cfg, access, interrupt)
+    real_console(a, &cfg, access, interrupt, hub)
 }
 
 /// What the console is started with, beside the cell.
@@ -268,6 +271,25 @@ struct Parts {
     /// the link's interrupt: set by Stop
     interrupt: Arc<AtomicBool>,
     cycles: usize,
+    hub: Arc<Hub>,
+}
+
+/// The console's hub listens on the recorder's tap while this lives: from
+/// before the port is opened, so that the page sees every line.
+struct TapGuard;
+
+impl TapGuard {
+    fn set(hub: &Arc<Hub>) -> TapGuard {
+        let hub = hub.clone();
+        pickcell::record::set_tap(Some(Box::new(move |t, m| hub.on_record(t, m))));
+        TapGuard
+    }
+}
+
+impl Drop for TapGuard {
+    fn drop(&mut self) {
+        pickcell::record::set_tap(None);
+    }
 }
 
 /// A real cell's console: the device on `--port`, the camera on
@@ -278,6 +300,7 @@ fn real_console(
     cfg: &CellConfig,
     access: Access,
     interrupt: Arc<AtomicBool>,
+    hub: Arc<Hub>,
 ) -> Result<ExitCode> {
     #[cfg(feature = "sim")]
     let (record, cycles, run) = (a.dry.record.clone(), a.dry.cycles, &a.dry.run);
@@ -297,6 +320,7 @@ fn real_console(
             sim_status: None,
             interrupt,
             cycles,
+            hub,
         };
         run_console(&a, cfg, Box::new(cell), parts)
     })
@@ -308,8 +332,6 @@ enum Phase {
     /// waiting for Start
     Idle,
     Running,
-    /// Pause asked: the cycle that runs finishes, then Paused
-    Pausing,
     Paused,
     /// the cell is latched or faulted: waiting for the operator's Clear
     Halted,
@@ -322,7 +344,6 @@ impl Phase {
         match self {
             Phase::Idle => "idle",
             Phase::Running => "running",
-            Phase::Pausing => "pausing",
             Phase::Paused => "paused",
             Phase::Halted => "halted",
             Phase::Done => "done",
@@ -415,9 +436,11 @@ fn humantime(secs: u64) -> String {
     format!("{y:04}-{mo:02}-{d:02} {h:02}:{m:02} UTC")
 }
 
-/// The estimated arm in pixels: base, shoulder, elbow, wrist and tip.
+/// The estimated arm in pixels: base, shoulder, elbow, wrist and tip, and
+/// where the estimate puts the markers (the gripper's ball, the finger's).
 fn arm_projector(cfg: &CellConfig, map: TableMap) -> pickcell::console::hub::Projector {
     let model = ArmModel::from_config(cfg);
+    let marker = cfg.marker.clone();
     Box::new(move |j: &[f64]| {
         let a: [f64; 5] = j.try_into().ok()?;
         let joints = pickcell::arm::Joints::from_array(a);
@@ -430,7 +453,17 @@ fn arm_projector(cfg: &CellConfig, map: TableMap) -> pickcell::console::hub::Pro
             .iter()
             .filter_map(|p| map.project([p.x, p.y, p.z]))
             .collect();
-        Some(json!({"arm_px": px, "tip_cm": [tip.x, tip.y, tip.z]}))
+        let ball = map.project(model.marker_table(&joints, marker.offset_cm));
+        let finger = marker
+            .finger
+            .as_ref()
+            .and_then(|f| map.project(model.finger_marker_table(&joints, f.radius_cm)));
+        Some(json!({
+            "arm_px": px,
+            "tip_cm": [tip.x, tip.y, tip.z],
+            "marker_px": ball,
+            "finger_px": finger,
+        }))
     })
 }
 
@@ -448,14 +481,11 @@ fn run_console(
         sim_status,
         interrupt,
         cycles,
+        hub: parts_hub,
     } = parts;
-    let hub = Hub::new();
+    let hub = parts_hub;
     if let Some(map) = cell.map() {
         hub.set_projector(arm_projector(cfg, map.clone()));
-    }
-    {
-        let hub = hub.clone();
-        pickcell::record::set_tap(Some(Box::new(move |t, m| hub.on_record(t, m))));
     }
     let (tx, rx) = std::sync::mpsc::channel();
     let quit = Arc::new(AtomicBool::new(false));
@@ -530,7 +560,6 @@ fn run_console(
             hub.alarm("error", &format!("the session's end: {e:#}"), "");
         }
     }
-    pickcell::record::set_tap(None);
     if !a.exit_when_done && !quit.load(Ordering::SeqCst) {
         eprintln!("pickcell console: the cycles are done; the page stays up until Ctrl-C");
         while !quit.load(Ordering::SeqCst) {
@@ -592,7 +621,7 @@ impl Loop<'_> {
             }
             publish(phase, cell, done, &mut last_sent);
             let ready = cell.state() == CellState::Ready;
-            let busy = phase == Phase::Running || phase == Phase::Pausing;
+            let busy = phase == Phase::Running;
             let cmd = if busy && ready {
                 rx.try_recv().ok()
             } else {
@@ -622,8 +651,10 @@ impl Loop<'_> {
                         }
                     },
                     Command::Pause => {
+                        // requests are taken between cycles: the one that
+                        // ran has finished
                         if busy {
-                            phase = Phase::Pausing;
+                            phase = Phase::Paused;
                         }
                     }
                     Command::Stop => {
@@ -730,8 +761,6 @@ impl Loop<'_> {
                 phase = Phase::Done;
                 publish(phase, cell, done, &mut last_sent);
                 break;
-            } else if phase == Phase::Pausing {
-                phase = Phase::Paused;
             }
         }
         let failed = *failed.lock().unwrap_or_else(|p| p.into_inner());
