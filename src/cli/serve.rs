@@ -440,7 +440,7 @@ fn humantime(secs: u64) -> String {
 /// where the estimate puts the markers (the gripper's ball, the finger's).
 fn arm_projector(cfg: &CellConfig, map: TableMap) -> pickcell::console::hub::Projector {
     let model = ArmModel::from_config(cfg);
-    let marker = cfg.marker.clone();
+    let marker = cfg.marker;
     Box::new(move |j: &[f64]| {
         let a: [f64; 5] = j.try_into().ok()?;
         let joints = pickcell::arm::Joints::from_array(a);
