@@ -47,7 +47,7 @@ enum Command {
     DryRun(cli::dryrun::DryRunArgs),
     /// The pick cycle against a real device and camera (Ctrl-C: e-stop)
     Pick(cli::cell::PickArgs),
-    /// The operator's console: a local web page that shows the cell live and runs it (--dry-run: the twin)
+    /// The operator's console: a local web page that shows the cell live and runs it
     Serve(cli::serve::ServeArgs),
     /// Print the cycle table of a recording (`--record FILE.mcap`) and write the frames of a cycle
     Replay(cli::replay::ReplayArgs),
