@@ -604,9 +604,19 @@ fn pause_lets_the_cycle_finish_then_waits_for_start() {
     };
     assert_eq!(st["rows"].as_array().map(Vec::len), Some(1), "{st}");
     assert_eq!(st["control"]["cell"], "Ready", "{st}");
+    // Clear on a cell that is not stopped is refused: it would confirm a
+    // home pose the arm is not at
+    assert_eq!(post(&format!("{base}/api/control/clear"), &auth).0, 200);
     std::thread::sleep(Duration::from_secs(2));
     let st = status(base);
     assert_eq!(st["rows"].as_array().map(Vec::len), Some(1), "{st}");
+    let alarm = st["alarms"].as_array().and_then(|a| a.last()).cloned();
+    assert!(
+        alarm
+            .as_ref()
+            .is_some_and(|a| a["text"].as_str().unwrap_or("").contains("Clear refused")),
+        "{alarm:?}"
+    );
     // Start goes on with the next cycle
     assert_eq!(post(&format!("{base}/api/control/start"), &auth).0, 200);
     let deadline = Instant::now() + Duration::from_secs(120);
@@ -614,4 +624,6 @@ fn pause_lets_the_cycle_finish_then_waits_for_start() {
         assert!(Instant::now() < deadline, "{}", status(base));
         std::thread::sleep(Duration::from_millis(100));
     }
+    let st = status(base);
+    assert!(st["rows"][1]["intervention"].is_null(), "{st}");
 }

@@ -609,7 +609,7 @@ impl Loop<'_> {
             );
             }
         };
-        let failed = Mutex::new(false);
+        let mut failed = false;
         loop {
             if quit.load(Ordering::SeqCst) {
                 hub.alarm(
@@ -679,6 +679,13 @@ impl Loop<'_> {
                             phase = Phase::Halted;
                         }
                     }
+                    // only a stopped cell is cleared: a Clear while it runs
+                    // would confirm a home pose the arm is not at
+                    Command::Clear if cell.state() == CellState::Ready => hub.alarm(
+                        "warn",
+                        "Clear refused: the cell is not stopped",
+                        "Clear confirms that the arm stands at home after a stop; press Stop or E-STOP first",
+                    ),
                     Command::Clear => match cell.clear() {
                         Ok(what) => {
                             hub.alarm("info", &format!("cleared: {what}"), "press Start to go on");
@@ -742,7 +749,7 @@ impl Loop<'_> {
             };
             done += 1;
             if r.outcome != Outcome::Success {
-                *failed.lock().unwrap_or_else(|p| p.into_inner()) = true;
+                failed = true;
                 hub.alarm("warn", &alarm_text(&r), alarm_fix(r.outcome));
             }
             if r.marker_missed >= 3 {
@@ -763,7 +770,6 @@ impl Loop<'_> {
                 break;
             }
         }
-        let failed = *failed.lock().unwrap_or_else(|p| p.into_inner());
         Ok(if failed {
             ExitCode::from(3)
         } else {
