@@ -6,6 +6,8 @@
 
 #![cfg(feature = "sim")]
 
+mod common;
+
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -54,27 +56,7 @@ fn start_device(link: &Path, speed: &str) -> Device {
 }
 
 fn scene(dir: &Path) -> std::path::PathBuf {
-    let p = dir.join("scene.png");
-    let out = bin()
-        .args([
-            "sim-camera",
-            "scene",
-            "--seed",
-            "2",
-            "--objects",
-            "5",
-            "--no-arm",
-            "--out",
-        ])
-        .arg(&p)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    p
+    common::scene_png(dir, 2, 5)
 }
 
 #[test]

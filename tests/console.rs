@@ -7,6 +7,8 @@
 
 #![cfg(feature = "sim")]
 
+mod common;
+
 use std::io::{BufRead, BufReader, Read};
 use std::net::TcpListener;
 use std::process::{Child, Command, Stdio};
@@ -498,26 +500,7 @@ fn a_real_cell_waits_for_home_on_the_page_and_takes_its_estop() {
         std::thread::sleep(Duration::from_millis(20));
     }
     // a picture stands in for the camera
-    let scene = dir.path().join("scene.png");
-    let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
-        .args([
-            "sim-camera",
-            "scene",
-            "--seed",
-            "2",
-            "--objects",
-            "4",
-            "--no-arm",
-            "--out",
-        ])
-        .arg(&scene)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let scene = common::scene_png(dir.path(), 2, 4);
     let s = serve_with(&[
         "--port",
         link.to_str().unwrap(),

@@ -59,3 +59,26 @@ pub fn driven_twin(
     l.hello().expect("HELLO to the simulated device");
     (cell, dev, LinkDriver::new(l))
 }
+
+/// A picture of the twin's table with `objects` parts and no arm, made by
+/// `pickcell sim-camera scene --seed SEED` into `dir`: pictures standing in
+/// for a real cell's camera.
+pub fn scene_png(dir: &std::path::Path, seed: u64, objects: usize) -> std::path::PathBuf {
+    let p = dir.join("scene.png");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pickcell"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["sim-camera", "scene", "--no-arm", "--seed"])
+        .arg(seed.to_string())
+        .arg("--objects")
+        .arg(objects.to_string())
+        .arg("--out")
+        .arg(&p)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    p
+}
