@@ -168,7 +168,12 @@ static RECORDER: Mutex<Option<Recorder>> = Mutex::new(None);
 /// other message's JSON.
 #[derive(Debug, Clone, Copy)]
 pub enum Tapped<'a> {
-    Jpeg { frame_id: &'a str, data: &'a [u8] },
+    Jpeg {
+        frame_id: &'a str,
+        data: &'a [u8],
+    },
+    /// a protocol line's bytes, as they went out or came in
+    Line(&'a [u8]),
     Json(&'a [u8]),
 }
 
@@ -356,12 +361,23 @@ pub fn line(topic: Topic, bytes: &[u8]) {
     if !active() {
         return;
     }
+    tap(topic, Tapped::Line(bytes));
+    if !recording() {
+        return;
+    }
     let text: String = bytes
         .iter()
         .flat_map(|&b| std::ascii::escape_default(b))
         .map(char::from)
         .collect();
-    json(topic, &serde_json::json!({ "line": text }));
+    match serde_json::to_vec(&serde_json::json!({ "line": text })) {
+        Ok(data) => write(topic, &data),
+        Err(e) => {
+            if let Some(r) = lock().as_mut() {
+                r.fail(e.to_string());
+            }
+        }
+    }
 }
 
 fn write(topic: Topic, data: &[u8]) {

@@ -458,6 +458,8 @@ pub fn served_dry_run(
     let (surface, motors) = checked_inputs(a, cfg)?;
     let opts = dry_run_options(a, cfg, surface, motors)?;
     let bars = DryRunBars::new(false, a.calibrate_motors, 0);
+    // the cycles are shown on the page
+    bars.cycles.finish_and_clear();
     let mut cell = DryRunCell::start(cfg, &opts, |p| {
         if let DryRunProgress::Calibrating { index, what } = p {
             bars.calibrating(index, what)

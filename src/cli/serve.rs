@@ -38,8 +38,8 @@ pub struct ServeArgs {
     /// needs --token or --token-file
     #[arg(long, value_name = "ADDR:PORT", default_value = "127.0.0.1:8080")]
     pub bind: SocketAddr,
-    /// Every control request must carry this token (the page asks for it,
-    /// or takes it from `?token=` in its address)
+    /// Every control request must carry this token, at least 8 characters
+    /// (the page asks for it, or takes it from `?token=` in its address)
     #[arg(long, value_name = "TEXT", conflicts_with = "token_file")]
     pub token: Option<String>,
     /// The token, read from this file (its first line)
@@ -704,15 +704,17 @@ impl Loop<'_> {
                             .iter()
                             .filter_map(|n| cfg.classes.iter().position(|c| &c.name == n))
                             .collect();
+                        let known: Vec<&str> =
+                            idx.iter().map(|&i| cfg.classes[i].name.as_str()).collect();
                         cell.select(if idx.len() == cfg.classes.len() {
                             None
                         } else {
                             Some(idx)
                         });
                         hub.publish(
-                        "classes",
-                        json!({"classes": cfg.classes.iter().map(|c| c.name.clone()).collect::<Vec<_>>(), "selected": names}),
-                    );
+                            "classes",
+                            json!({"classes": cfg.classes.iter().map(|c| c.name.clone()).collect::<Vec<_>>(), "selected": known}),
+                        );
                     }
                     Command::PickAt(px) => {
                         let Some(cm) = cell.map().map(|m| m.px_to_table(px)) else {

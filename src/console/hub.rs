@@ -217,7 +217,9 @@ impl Hub {
     pub fn on_record(&self, topic: Topic, msg: Tapped<'_>) {
         match (topic, msg) {
             (Topic::Camera, Tapped::Jpeg { frame_id, data }) => self.frame(frame_id, data.to_vec()),
-            (Topic::LinkOut | Topic::LinkIn, Tapped::Json(data)) => self.on_line(topic, data),
+            (Topic::LinkOut | Topic::LinkIn, Tapped::Line(bytes)) => {
+                self.on_line(topic, &String::from_utf8_lossy(bytes))
+            }
             (_, Tapped::Json(data)) => {
                 let Ok(v) = serde_json::from_slice::<Value>(data) else {
                     return;
@@ -226,7 +228,6 @@ impl Hub {
                     Topic::Detections => self.publish("detections", v),
                     Topic::Pose => self.on_pose(v),
                     Topic::State => self.publish("state", v),
-                    Topic::MotorCommand => self.publish("motor_command", v),
                     _ => {}
                 }
             }
@@ -250,13 +251,7 @@ impl Hub {
     /// A protocol line: counted, and the device's state followed
     /// (PROTOCOL.md: `@seq VERB ...` out; `@seq OK|ERR ...` and `! EVENT`
     /// in).
-    fn on_line(&self, topic: Topic, data: &[u8]) {
-        let Ok(v) = serde_json::from_slice::<Value>(data) else {
-            return;
-        };
-        let Some(line) = v.get("line").and_then(Value::as_str) else {
-            return;
-        };
+    fn on_line(&self, topic: Topic, line: &str) {
         let (send, now) = {
             let mut s = self.lock();
             let was = (s.device, s.link);
@@ -285,7 +280,6 @@ impl Hub {
 impl State {
     /// Count `line` and follow the device's state through it.
     fn follow(&mut self, topic: Topic, line: &str) {
-        // the recorder escapes the line's bytes: drop the trailing `\n`
         let body = line.split('*').next().unwrap_or("");
         let mut words = body.split_whitespace();
         let first = words.next().unwrap_or("");
@@ -341,32 +335,31 @@ mod tests {
     use super::*;
 
     fn line(hub: &Hub, topic: Topic, text: &str) {
-        let v = json!({ "line": text }).to_string();
-        hub.on_record(topic, Tapped::Json(v.as_bytes()));
+        hub.on_record(topic, Tapped::Line(text.as_bytes()));
     }
 
     #[test]
     fn the_device_state_and_the_link_health_follow_the_lines() {
         let hub = Hub::new();
         assert_eq!(hub.device(), None);
-        line(&hub, Topic::LinkOut, "@7 MOVE 100 0 0 0 0*45B9\\n");
-        line(&hub, Topic::LinkIn, "@7 OK*1234\\n");
+        line(&hub, Topic::LinkOut, "@7 MOVE 100 0 0 0 0*45B9\n");
+        line(&hub, Topic::LinkIn, "@7 OK*1234\n");
         assert_eq!(hub.device(), Some(DeviceView::Moving));
         // the same seq again is a retransmission, not a second move
-        line(&hub, Topic::LinkOut, "@7 MOVE 100 0 0 0 0*45B9\\n");
-        line(&hub, Topic::LinkIn, "! NAK 1 CRC*ABCD\\n");
-        line(&hub, Topic::LinkIn, "! DONE 7 100 0 0 0 0 OK*ABCD\\n");
+        line(&hub, Topic::LinkOut, "@7 MOVE 100 0 0 0 0*45B9\n");
+        line(&hub, Topic::LinkIn, "! NAK 1 CRC*ABCD\n");
+        line(&hub, Topic::LinkIn, "! DONE 7 100 0 0 0 0 OK*ABCD\n");
         assert_eq!(hub.device(), Some(DeviceView::Idle));
-        line(&hub, Topic::LinkIn, "! ESTOP*ABCD\\n");
+        line(&hub, Topic::LinkIn, "! ESTOP*ABCD\n");
         assert_eq!(hub.device(), Some(DeviceView::Estop));
         // a DONE after the e-stop leaves it latched
-        line(&hub, Topic::LinkIn, "! DONE 7 50 0 0 0 0 ESTOP*ABCD\\n");
+        line(&hub, Topic::LinkIn, "! DONE 7 50 0 0 0 0 ESTOP*ABCD\n");
         assert_eq!(hub.device(), Some(DeviceView::Estop));
-        line(&hub, Topic::LinkOut, "@8 RESET*0000\\n");
-        line(&hub, Topic::LinkIn, "@8 OK*0000\\n");
+        line(&hub, Topic::LinkOut, "@8 RESET*0000\n");
+        line(&hub, Topic::LinkIn, "@8 OK*0000\n");
         assert_eq!(hub.device(), Some(DeviceView::Idle));
-        line(&hub, Topic::LinkOut, "@9 STATUS*0000\\n");
-        line(&hub, Topic::LinkIn, "@9 OK FAULT 0 0 0 0 0*0000\\n");
+        line(&hub, Topic::LinkOut, "@9 STATUS*0000\n");
+        line(&hub, Topic::LinkIn, "@9 OK FAULT 0 0 0 0 0*0000\n");
         assert_eq!(hub.device(), Some(DeviceView::Fault));
         let l = hub.link();
         assert_eq!(
@@ -383,12 +376,13 @@ mod tests {
         hub.publish("control", json!({"phase": "running"}));
         hub.publish("row", json!({"cycle": 1}));
         hub.publish("row", json!({"cycle": 2}));
-        hub.publish("motor_command", json!({"sent": [1, 0, 0, 0, 0]}));
+        hub.publish("alarm", json!({"text": "a", "fix": "b"}));
         hub.frame("sim#0", vec![0xFF, 0xD8]);
         let snap: Value = serde_json::from_str(&hub.snapshot()).unwrap();
         assert_eq!(snap["control"]["phase"], "running");
         assert_eq!(snap["rows"].as_array().unwrap().len(), 2);
-        assert!(snap.get("motor_command").is_none(), "not sticky");
+        assert_eq!(snap["alarms"].as_array().unwrap().len(), 1);
+        assert!(snap.get("alarm").is_none(), "alarms are a list, not sticky");
         assert_eq!(snap["frame"]["frame_id"], "sim#0");
         assert_eq!(hub.latest_frame().unwrap().jpeg.as_slice(), &[0xFF, 0xD8]);
         // every update went out, each with its kind

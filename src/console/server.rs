@@ -99,7 +99,6 @@ pub struct ServerParts {
 
 struct App {
     parts: ServerParts,
-    commands: Sender<Command>,
     controller: Mutex<Option<String>>,
     /// open event streams per page
     streams: Mutex<HashMap<String, usize>>,
@@ -149,10 +148,8 @@ pub fn start(addr: SocketAddr, parts: ServerParts) -> Result<Running, ConsoleErr
         .map_err(|source| ConsoleError::Bind { addr, source })?;
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
     let hub = parts.hub.clone();
-    let commands = parts.commands.clone();
     let app = Arc::new(App {
         parts,
-        commands,
         controller: Mutex::new(None),
         streams: Mutex::new(HashMap::new()),
     });
@@ -456,7 +453,7 @@ async fn control(
         return r;
     }
     let hub = &app.parts.hub;
-    let send = |c: Command| app.commands.send(c).is_ok();
+    let send = |c: Command| app.parts.commands.send(c).is_ok();
     if action == "estop" {
         // anyone allowed to control may stop the arm, controller or not
         let sent_ms = now_ms();

@@ -591,11 +591,6 @@ impl DryRunCell {
         &self.rows
     }
 
-    /// The link's counters.
-    pub fn link_stats(&self) -> crate::link::client::LinkStats {
-        self.device.borrow().stats()
-    }
-
     fn twin(&self) -> std::sync::MutexGuard<'_, SimCell> {
         lock(&self.handle.cell)
     }
