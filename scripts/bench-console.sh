@@ -1,18 +1,24 @@
 #!/usr/bin/env bash
 # What the console (`pickcell serve`, issue 20) costs a dry run, and what a
-# recording of it weighs: the same dry run three times, one after another,
-# release build, nothing else running:
-#   1. `pickcell dry-run OPTS`                           (the baseline)
-#   2. `pickcell serve --dry-run OPTS --start --exit-when-done` with one page
-#      open in headless Chromium, the live picture at FPS frames a second
-#   3. the same as 2 with `--record FILE.mcap`
-# and prints each one's wall time, its success and median cycle, and the
-# recording's size and messages.
+# recording of it weighs. Release build, nothing else running; the same dry
+# run, one after another, in ROUNDS rounds:
+#   plain   `pickcell dry-run OPTS`                      (the baseline)
+#   page    `pickcell serve --dry-run OPTS --start --exit-when-done` with one
+#           page open in headless Chromium, the live picture at FPS frames a
+#           second
+#   record  the same as page, with `--record FILE.mcap`
+# as plain, page, record, plain, page, record, ..., plain: every served run
+# is set against the mean of the plain runs just before and after it, so
+# that a machine that drifts faster or slower over the bench (a shared
+# host does) counts against neither. Prints each run's wall time, its
+# success and median cycle, the CPU seconds of pickcell and of the browser
+# (all its processes), and the recording's size and messages.
 #
-#   CYCLES=100 FPS=5 SEED=1 scripts/bench-console.sh
+#   CYCLES=100 ROUNDS=2 FPS=5 SEED=1 scripts/bench-console.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CYCLES=${CYCLES:-30}
+ROUNDS=${ROUNDS:-1}
 SEED=${SEED:-1}
 FPS=${FPS:-5}
 OUT=${OUT:-$(mktemp -d /tmp/bench-console.XXXX)}
@@ -23,12 +29,29 @@ command -v chromium >/dev/null || { echo "bench-console: chromium is missing (sc
 mkdir -p "$OUT"
 
 now() { date +%s.%N; }
+# `times` after a command in a subshell: its children's user + system
+# seconds, into $1
+cpu_into() {
+  local file=$1; shift
+  (
+    rc=0
+    "$@" || rc=$?
+    # not in a pipe: that would be a new subshell, with no children
+    times > "$file.times"
+    tail -1 "$file.times" | python3 -c 'import re,sys; print(round(sum(int(m)*60+float(s) for m,s in re.findall(r"(\d+)m([\d.]+)s", sys.stdin.read())),2))' > "$file"
+    exit $rc
+  )
+}
 
-echo "bench-console: $CYCLES cycles, seed $SEED, live picture at $FPS fps; files in $OUT" >&2
-t0=$(now)
-$B dry-run "${OPTS[@]}" --report "$OUT/plain" --json > "$OUT/plain.json"
-t1=$(now)
-plain=$(echo "$t1 - $t0" | bc)
+echo "bench-console: $CYCLES cycles, seed $SEED, live picture at $FPS fps, $ROUNDS rounds; files in $OUT" >&2
+# a plain dry run; $1: name
+plain() {
+  local start end
+  start=$(now)
+  cpu_into "$OUT/$1.cpu" $B dry-run "${OPTS[@]}" --report "$OUT/$1" --json > "$OUT/$1.json"
+  end=$(now)
+  echo "$end - $start" | bc
+}
 
 # serve with one page open; $1: name, the rest: extra arguments
 served() {
@@ -37,7 +60,7 @@ served() {
   port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
   local start end
   start=$(now)
-  $B serve --dry-run "${OPTS[@]}" --report "$OUT/$name" --bind "127.0.0.1:$port" \
+  cpu_into "$OUT/$name.cpu" $B serve --dry-run "${OPTS[@]}" --report "$OUT/$name" --bind "127.0.0.1:$port" \
     --fps "$FPS" --start --exit-when-done "$@" 2> "$OUT/$name.log" &
   local pid=$!
   # the page, once the console listens
@@ -47,20 +70,22 @@ served() {
   done
   local profile
   profile=$(mktemp -d /tmp/bench-console-chromium.XXXX)
-  chromium --headless=new --no-sandbox --disable-gpu --disable-dev-shm-usage \
+  # in a session of its own, so that all its processes are counted
+  setsid chromium --headless=new --no-sandbox --disable-gpu --disable-dev-shm-usage \
     --user-data-dir="$profile" --remote-debugging-port=0 "http://127.0.0.1:$port/" \
     > "$OUT/$name.chromium.log" 2>&1 &
   local cpid=$!
+  python3 scripts/cpu-watch.py "$cpid" "$OUT/$name.done" "$OUT/$name.chromium.json" &
+  local wpid=$!
   wait $pid
   end=$(now)
+  touch "$OUT/$name.done"
+  wait $wpid || true
   kill $cpid 2>/dev/null || true
   wait $cpid 2>/dev/null || true
-  rm -rf "$profile"
+  rm -rf "$profile" 2>/dev/null || { sleep 2; rm -rf "$profile"; }
   echo "$end - $start" | bc
 }
-
-page=$(served page)
-rec=$(served record --record "$OUT/run.mcap")
 
 summary() {
   python3 - "$1" <<'EOF'
@@ -69,10 +94,28 @@ r = json.load(open(sys.argv[1]))
 print(f"{r['successes']}/{r['cycles']} succeeded, median cycle {r['median_cycle_s']:.1f} s")
 EOF
 }
-printf '%-34s %10s %8s  %s\n' "run" "wall s" "vs 1" "cycles"
-printf '%-34s %10.1f %8s  %s\n' "1. dry-run" "$plain" "-" "$(summary "$OUT/plain.json")"
-printf '%-34s %10.1f %+7.1f%%  %s\n' "2. serve, one page at $FPS fps" "$page" "$(echo "($page / $plain - 1) * 100" | bc -l)" "$(summary "$OUT/page/report.json")"
-printf '%-34s %10.1f %+7.1f%%  %s\n' "3. serve, page, --record" "$rec" "$(echo "($rec / $plain - 1) * 100" | bc -l)" "$(summary "$OUT/record/report.json")"
-size=$(stat -c %s "$OUT/run.mcap")
-echo "recording: $(echo "scale=1; $size / 1000000" | bc) MB; recording over serving: $(echo "($rec / $page - 1) * 100" | bc -l | xargs printf '%+.1f')%"
-grep "^recorded" "$OUT/record.log" || true
+browser() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["cpu_s"])' "$1"; }
+declare -A WALL
+WALL[plain1]=$(plain plain1)
+for r in $(seq 1 "$ROUNDS"); do
+  WALL[page$r]=$(served "page$r")
+  WALL[record$r]=$(served "record$r" --record "$OUT/run$r.mcap")
+  WALL[plain$((r + 1))]=$(plain "plain$((r + 1))")
+done
+
+line() { # name, wall, baseline or "-", browser cpu or "-", report.json
+  local vs="-"
+  [ "$3" != "-" ] && vs=$(echo "($2 / $3 - 1) * 100" | bc -l | xargs printf '%+.1f%%')
+  printf '%-28s %9.1f %10s %9s %12s %12s  %s\n' "$1" "$2" "$3" "$vs" "$(cat "$OUT/${1%% *}.cpu")" "$4" "$(summary "$5")"
+}
+printf '%-28s %9s %10s %9s %12s %12s  %s\n' "run" "wall s" "plain s" "vs plain" "pickcell cpu" "browser cpu" "cycles"
+line plain1 "${WALL[plain1]}" - - "$OUT/plain1.json"
+for r in $(seq 1 "$ROUNDS"); do
+  base=$(echo "(${WALL[plain$r]} + ${WALL[plain$((r + 1))]}) / 2" | bc -l)
+  base=$(printf '%.1f' "$base")
+  line "page$r (one page, $FPS fps)" "${WALL[page$r]}" "$base" "$(browser "$OUT/page$r.chromium.json")" "$OUT/page$r/report.json"
+  line "record$r (page, --record)" "${WALL[record$r]}" "$base" "$(browser "$OUT/record$r.chromium.json")" "$OUT/record$r/report.json"
+  line "plain$((r + 1))" "${WALL[plain$((r + 1))]}" - - "$OUT/plain$((r + 1)).json"
+  size=$(stat -c %s "$OUT/run$r.mcap")
+  echo "  round $r recording: $(echo "scale=1; $size / 1000000" | bc) MB; $(grep "^recorded" "$OUT/record$r.log" | sed 's/ to .*//' || true)"
+done

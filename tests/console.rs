@@ -191,19 +191,42 @@ fn control_needs_the_token_and_one_page_controls_at_a_time() {
     assert_eq!(status["control"]["phase"], "idle");
 }
 
-#[test]
-fn an_address_others_can_reach_needs_a_token() {
+/// `pickcell ARGS` fails at once with exit code 1: its one-line message.
+fn refused(args: &[&str]) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
-        .args(["serve", "--dry-run", "--bind", "0.0.0.0:0"])
+        .args(args)
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(err.lines().count(), 1, "{err}");
+    err
+}
+
+#[test]
+fn an_address_others_can_reach_needs_a_token() {
+    let err = refused(&["serve", "--dry-run", "--bind", "0.0.0.0:0"]);
     assert!(
         err.contains("--bind 0.0.0.0:0") && err.contains("--token"),
         "{err}"
     );
-    assert_eq!(err.lines().count(), 1, "{err}");
+}
+
+#[test]
+fn a_real_cells_console_refuses_the_dry_runs_options() {
+    let err = refused(&[
+        "serve",
+        "--port",
+        "/dev/null",
+        "--seed",
+        "2",
+        "--surface",
+        "carpet",
+    ]);
+    assert!(
+        err.contains("--seed, --surface") && err.contains("--dry-run"),
+        "{err}"
+    );
 }
 
 /// A W3C WebDriver session on a `chromedriver` of its own.
@@ -361,6 +384,8 @@ fn a_browser_runs_a_cycle_and_its_estop_latches_the_device_within_100_ms() {
         "const t = document.querySelector('#rows tbody tr'); return t ? t.innerText : null",
     );
     assert!(row.as_str().unwrap().starts_with('1'), "{row}");
+    // the chosen part was drawn while its cycle ran, before its row
+    assert_eq!(b.js("return window.pickcell.firstTargetRows"), json!(0));
     let outcome = b.js("return window.pickcell.rows[0].outcome");
     assert!(outcome.is_string(), "{outcome}");
     // the device's state and the link's health are shown

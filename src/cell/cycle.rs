@@ -455,14 +455,20 @@ impl<E: Eyes, D: ArmDriver, S: Clock> Cycle<E, D, S> {
             let (next, actions) = step(self.state, ev);
             tracing::debug!(?ev, from = ?self.state, to = ?next, ?actions, "cell step");
             if crate::record::active() {
-                crate::record::json(
-                    crate::record::Topic::State,
-                    &serde_json::json!({
-                        "event": format!("{ev:?}"),
-                        "from": format!("{:?}", self.state),
-                        "to": format!("{next:?}"),
-                    }),
-                );
+                let mut v = serde_json::json!({
+                    "event": format!("{ev:?}"),
+                    "from": format!("{:?}", self.state),
+                    "to": format!("{next:?}"),
+                });
+                // what the cycle has chosen and planned so far, for a
+                // console to draw while the cycle runs
+                if let Some(c) = &self.chosen {
+                    v["target_cm"] = serde_json::json!([c.x_cm, c.y_cm]);
+                }
+                if let Some(g) = self.report.grasp_point_cm {
+                    v["grasp_point_cm"] = serde_json::json!(g);
+                }
+                crate::record::json(crate::record::Topic::State, &v);
             }
             self.state = next;
             for a in actions {

@@ -94,6 +94,40 @@ pub struct DryRunArgs {
     pub json: bool,
 }
 
+impl DryRunArgs {
+    /// The options given that only the twin takes (those at other than
+    /// their default), as their flags: a real cell's console has no use
+    /// for them.
+    pub fn twin_only_given(&self) -> Vec<&'static str> {
+        #[derive(clap::Parser)]
+        struct Defaults {
+            #[command(flatten)]
+            a: DryRunArgs,
+        }
+        let d = <Defaults as clap::Parser>::try_parse_from(["pickcell"]).map(|d| d.a);
+        let Ok(d) = d else {
+            return Vec::new();
+        };
+        [
+            (self.seed != d.seed, "--seed"),
+            (self.speed != d.speed, "--speed"),
+            (self.recalibrate, "--recalibrate"),
+            (self.objects != d.objects, "--objects"),
+            (self.classes.is_some(), "--classes"),
+            (self.calibrate_motors, "--calibrate-motors"),
+            (self.operator_rehome, "--operator-rehome"),
+            (self.any_layout, "--any-layout"),
+            (self.surface.is_some(), "--surface"),
+            (self.distractors != d.distractors, "--distractors"),
+            (self.report != d.report, "--report"),
+            (self.json, "--json"),
+        ]
+        .into_iter()
+        .filter_map(|(given, flag)| given.then_some(flag))
+        .collect()
+    }
+}
+
 /// The whole cell against its digital twin.
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {
     let cfg = load_config(config)?;
@@ -479,7 +513,7 @@ pub fn served_dry_run(
         })
     });
     let view = cell.another_view("live")?;
-    let live = super::serve::live_view(Box::new(view), fps)?;
+    let live = super::serve::live_view(view, fps)?;
     Ok((
         ServedDryRun {
             cell: Some(cell),

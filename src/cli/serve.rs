@@ -144,11 +144,12 @@ pub fn counters_of(rows: impl Iterator<Item = (Outcome, bool)>) -> Value {
 const LIVE_JPEG_QUALITY: i32 = 70;
 
 #[cfg(feature = "sim")]
-/// A thread that takes a picture from `source` `fps` times a second and
-/// hands it on as the live picture (to the console through the recorder's
-/// tap, and to the recording when one runs), until the flag is set.
+/// A thread that takes a picture of the twin `fps` times a second, when
+/// it has changed, and hands it on as the live picture (to the console
+/// through the recorder's tap, and to the recording when one runs), until
+/// the flag is set.
 pub fn live_view(
-    mut source: Box<dyn pickcell::vision::FrameSource + Send>,
+    mut source: pickcell::sim::live::LiveSimCamera,
     fps: f64,
 ) -> Result<(Arc<AtomicBool>, std::thread::JoinHandle<()>)> {
     let stop = Arc::new(AtomicBool::new(false));
@@ -162,7 +163,7 @@ pub fn live_view(
                 Vector::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, LIVE_JPEG_QUALITY]);
             while !flag.load(Ordering::SeqCst) {
                 let t0 = std::time::Instant::now();
-                match source.next_frame() {
+                match source.frame_if_changed() {
                     Ok(Some(f)) => {
                         let mut buf = Vector::<u8>::new();
                         if let Ok(true) =
@@ -172,7 +173,7 @@ pub fn live_view(
                             pickcell::record::jpeg(&id, buf.as_slice());
                         }
                     }
-                    Ok(None) => break,
+                    Ok(None) => {}
                     Err(e) => {
                         tracing::warn!("live view: {e}");
                         break;
@@ -303,7 +304,16 @@ fn real_console(
     hub: Arc<Hub>,
 ) -> Result<ExitCode> {
     #[cfg(feature = "sim")]
-    let (record, cycles, run) = (a.dry.record.clone(), a.dry.cycles, &a.dry.run);
+    let (record, cycles, run) = {
+        let twin = a.dry.twin_only_given();
+        if !twin.is_empty() {
+            bail!(
+                "{}: the dry run's options, for `serve --dry-run`; a real cell's console takes --port, --camera, --cycles, --record and the cycle options",
+                twin.join(", ")
+            );
+        }
+        (a.dry.record.clone(), a.dry.cycles, &a.dry.run)
+    };
     #[cfg(not(feature = "sim"))]
     let (record, cycles, run) = (a.real.record.clone(), a.real.cycles, &a.real.run);
     super::recorded(record.as_deref(), || {
@@ -361,15 +371,6 @@ fn cell_name(s: CellState) -> String {
             .unwrap_or("?")
             .to_string(),
     }
-}
-
-/// What the page draws over the picture for a cycle that ended: the part
-/// it chose and the grasp it planned, in pixels.
-fn target_overlay(map: &TableMap, r: &CycleReport) -> Value {
-    json!({
-        "target_px": r.target.as_ref().map(|t| map.table_to_px([t.x_cm, t.y_cm])),
-        "grasp_px": r.grasp_point_cm.and_then(|p| map.project(p)),
-    })
 }
 
 /// The calibration files in use, with when they were made and a warning
@@ -438,10 +439,26 @@ fn humantime(secs: u64) -> String {
 
 /// The estimated arm in pixels: base, shoulder, elbow, wrist and tip, and
 /// where the estimate puts the markers (the gripper's ball, the finger's).
-fn arm_projector(cfg: &CellConfig, map: TableMap) -> pickcell::console::hub::Projector {
-    let model = ArmModel::from_config(cfg);
-    let marker = cfg.marker;
-    Box::new(move |j: &[f64]| {
+/// Draws the cell's estimates over its camera's picture.
+struct CellProjector {
+    model: ArmModel,
+    marker: pickcell::config::MarkerConfig,
+    map: TableMap,
+}
+
+impl CellProjector {
+    fn new(cfg: &CellConfig, map: TableMap) -> CellProjector {
+        CellProjector {
+            model: ArmModel::from_config(cfg),
+            marker: cfg.marker,
+            map,
+        }
+    }
+}
+
+impl pickcell::console::hub::Projector for CellProjector {
+    fn arm(&self, j: &[f64]) -> Option<Value> {
+        let (model, map, marker) = (&self.model, &self.map, &self.marker);
         let a: [f64; 5] = j.try_into().ok()?;
         let joints = pickcell::arm::Joints::from_array(a);
         let caps = model.body_capsules(&joints);
@@ -464,7 +481,14 @@ fn arm_projector(cfg: &CellConfig, map: TableMap) -> pickcell::console::hub::Pro
             "marker_px": ball,
             "finger_px": finger,
         }))
-    })
+    }
+
+    fn target(&self, target_cm: Option<[f64; 2]>, grasp_cm: Option<[f64; 3]>) -> Value {
+        json!({
+            "target_px": target_cm.map(|t| self.map.table_to_px(t)),
+            "grasp_px": grasp_cm.and_then(|p| self.map.project(p)),
+        })
+    }
 }
 
 /// Serve the console and run the cell from it until the cycles are done
@@ -485,7 +509,7 @@ fn run_console(
     } = parts;
     let hub = parts_hub;
     if let Some(map) = cell.map() {
-        hub.set_projector(arm_projector(cfg, map.clone()));
+        hub.set_projector(CellProjector::new(cfg, map.clone()));
     }
     let (tx, rx) = std::sync::mpsc::channel();
     let quit = Arc::new(AtomicBool::new(false));
@@ -760,9 +784,6 @@ impl Loop<'_> {
                     &format!("marker not seen for {} looks", r.marker_missed),
                     "check the light, and that the gripper's marker ball is clean and in place",
                 );
-            }
-            if let Some(m) = cell.map() {
-                hub.publish("target", target_overlay(m, &r));
             }
             hub.publish("row", row);
             hub.publish("counters", cell.counters());

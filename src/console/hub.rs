@@ -52,9 +52,18 @@ pub struct LatestFrame {
     pub jpeg: Arc<Vec<u8>>,
 }
 
-/// Turns an estimated pose (joints, rad; gripper cm) into what the page
-/// draws over the picture: the arm's points in pixels.
-pub type Projector = Box<dyn Fn(&[f64]) -> Option<Value> + Send + Sync>;
+/// Turns what the cell estimates and decides into what the page draws
+/// over the picture, in pixels.
+pub trait Projector: Send + Sync {
+    /// The arm's points for an estimated pose (joints, rad; gripper cm).
+    fn arm(&self, joints: &[f64]) -> Option<Value>;
+    /// The chosen part (table cm) and the planned grasp point (table cm,
+    /// with its height).
+    fn target(&self, target_cm: Option<[f64; 2]>, grasp_cm: Option<[f64; 3]>) -> Value;
+}
+
+/// What the cell has chosen and planned, as a state step carried it.
+type Chosen = (Option<[f64; 2]>, Option<[f64; 3]>);
 
 #[derive(Default)]
 struct State {
@@ -70,13 +79,15 @@ struct State {
     last_out: Option<(String, String)>,
     /// when the device's state and the link's counts were last sent
     device_sent: Option<std::time::Instant>,
-    projector: Option<Arc<Projector>>,
+    projector: Option<Arc<dyn Projector>>,
+    /// the choice the page was last sent
+    chosen: Option<Chosen>,
 }
 
 /// The console's shared state; cheap to share (`Arc<Hub>`).
 pub struct Hub {
     state: Mutex<State>,
-    tx: broadcast::Sender<Arc<str>>,
+    tx: broadcast::Sender<Update>,
 }
 
 /// Kinds whose last message a page that connects late is sent at once.
@@ -92,6 +103,21 @@ const STICKY: [&str; 10] = [
     "overlay",
     "state",
 ];
+
+/// Kinds of which a page needs only the latest: an event stream holds
+/// them back and sends what is new of them once a frame period, in one
+/// `batch` (a pose comes at every move, the device's state at every line;
+/// a page drawing each one costs the cell's computer more than the
+/// pictures do).
+pub const LATEST_ONLY: [&str; 5] = ["pose", "overlay", "device", "detections", "state"];
+
+/// One update to the pages: its kind, and the message (JSON, with the
+/// kind in it).
+#[derive(Debug, Clone)]
+pub struct Update {
+    pub kind: Arc<str>,
+    pub text: Arc<str>,
+}
 
 /// The link's counts go to the pages at most this often.
 const DEVICE_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
@@ -117,7 +143,7 @@ impl Hub {
 
     /// Watch every update from now on (JSON text, one object each, with
     /// its `kind`).
-    pub fn subscribe(&self) -> broadcast::Receiver<Arc<str>> {
+    pub fn subscribe(&self) -> broadcast::Receiver<Update> {
         self.tx.subscribe()
     }
 
@@ -146,7 +172,10 @@ impl Hub {
             }
         }
         // no page watching is not an error
-        let _ = self.tx.send(Arc::from(value.to_string()));
+        let _ = self.tx.send(Update {
+            kind: Arc::from(kind),
+            text: Arc::from(value.to_string()),
+        });
     }
 
     /// The console ends: every page's event stream is closed after this
@@ -199,7 +228,7 @@ impl Hub {
     }
 
     /// What draws the estimated arm over the picture.
-    pub fn set_projector(&self, p: Projector) {
+    pub fn set_projector(&self, p: impl Projector + 'static) {
         self.lock().projector = Some(Arc::new(p));
     }
 
@@ -227,7 +256,7 @@ impl Hub {
                 match topic {
                     Topic::Detections => self.publish("detections", v),
                     Topic::Pose => self.on_pose(v),
-                    Topic::State => self.publish("state", v),
+                    Topic::State => self.on_state(v),
                     _ => {}
                 }
             }
@@ -241,11 +270,36 @@ impl Hub {
             .and_then(|j| serde_json::from_value::<Vec<f64>>(j.clone()).ok());
         let projector = self.lock().projector.clone();
         if let (Some(j), Some(p)) = (joints.as_deref(), projector)
-            && let Some(o) = p(j)
+            && let Some(o) = p.arm(j)
         {
             self.publish("overlay", o);
         }
         self.publish("pose", v);
+    }
+
+    /// A step of the cell's state machine; the part it chose and the grasp
+    /// it planned drawn as soon as a step carries them, and gone when one
+    /// no longer does (a new cycle).
+    fn on_state(&self, v: Value) {
+        fn get<T: serde::de::DeserializeOwned>(v: &Value, k: &str) -> Option<T> {
+            v.get(k)
+                .cloned()
+                .and_then(|x| serde_json::from_value(x).ok())
+        }
+        let chosen: Chosen = (get(&v, "target_cm"), get(&v, "grasp_point_cm"));
+        let projector = {
+            let mut s = self.lock();
+            if s.chosen == Some(chosen) {
+                None
+            } else {
+                s.chosen = Some(chosen);
+                s.projector.clone()
+            }
+        };
+        if let Some(p) = projector {
+            self.publish("target", p.target(chosen.0, chosen.1));
+        }
+        self.publish("state", v);
     }
 
     /// A protocol line: counted, and the device's state followed
@@ -386,21 +440,77 @@ mod tests {
         assert_eq!(snap["frame"]["frame_id"], "sim#0");
         assert_eq!(hub.latest_frame().unwrap().jpeg.as_slice(), &[0xFF, 0xD8]);
         // every update went out, each with its kind
-        let first: Value = serde_json::from_str(&rx.try_recv().unwrap()).unwrap();
+        let first = rx.try_recv().unwrap();
+        assert_eq!(&*first.kind, "control");
+        let first: Value = serde_json::from_str(&first.text).unwrap();
         assert_eq!(first["kind"], "control");
         assert_eq!(first["phase"], "idle");
+    }
+
+    /// Draws a pose as its first two joints and a point as its x and y.
+    struct Flat;
+
+    impl Projector for Flat {
+        fn arm(&self, j: &[f64]) -> Option<Value> {
+            Some(json!({"arm_px": [[j[0], j[1]]]}))
+        }
+        fn target(&self, t: Option<[f64; 2]>, g: Option<[f64; 3]>) -> Value {
+            json!({"target_px": t, "grasp_px": g.map(|g| [g[0], g[1]])})
+        }
     }
 
     #[test]
     fn a_pose_is_drawn_by_the_projector() {
         let hub = Hub::new();
-        hub.set_projector(Box::new(|j: &[f64]| {
-            Some(json!({"arm_px": [[j[0], j[1]]]}))
-        }));
+        hub.set_projector(Flat);
         let pose = json!({"why": "move", "joints": [1.0, 2.0, 3.0, 4.0, 5.0]}).to_string();
         hub.on_record(Topic::Pose, Tapped::Json(pose.as_bytes()));
         let snap: Value = serde_json::from_str(&hub.snapshot()).unwrap();
         assert_eq!(snap["overlay"]["arm_px"], json!([[1.0, 2.0]]));
         assert_eq!(snap["pose"]["why"], "move");
+    }
+
+    #[test]
+    fn the_chosen_part_is_drawn_at_the_step_that_chose_it_and_gone_at_the_next_cycle() {
+        let hub = Hub::new();
+        hub.set_projector(Flat);
+        let mut rx = hub.subscribe();
+        let step = |v: Value| {
+            let text = v.to_string();
+            hub.on_record(Topic::State, Tapped::Json(text.as_bytes()));
+        };
+        let targets = |rx: &mut broadcast::Receiver<Update>| {
+            let mut out = Vec::new();
+            while let Ok(u) = rx.try_recv() {
+                if &*u.kind == "target" {
+                    out.push(serde_json::from_str::<Value>(&u.text).unwrap());
+                }
+            }
+            out
+        };
+        step(json!({"event": "StartCycle", "to": "Capturing"}));
+        assert_eq!(targets(&mut rx)[0]["target_px"], Value::Null);
+        step(json!({"event": "Chosen", "to": "Planning", "target_cm": [3.0, 20.0]}));
+        let t = targets(&mut rx);
+        assert_eq!(t.len(), 1, "{t:?}");
+        assert_eq!(t[0]["target_px"], json!([3.0, 20.0]));
+        assert_eq!(t[0]["grasp_px"], Value::Null);
+        // the same choice again: not sent again
+        step(json!({"event": "Planned", "target_cm": [3.0, 20.0]}));
+        assert!(targets(&mut rx).is_empty());
+        step(
+            json!({"event": "Planned", "target_cm": [3.0, 20.0], "grasp_point_cm": [3.1, 20.2, 1.5]}),
+        );
+        assert_eq!(targets(&mut rx)[0]["grasp_px"], json!([3.1, 20.2]));
+        step(json!({"event": "StartCycle", "to": "Capturing"}));
+        let t = targets(&mut rx);
+        assert_eq!(
+            t[0]["target_px"],
+            Value::Null,
+            "a new cycle has chosen nothing yet"
+        );
+        let snap: Value = serde_json::from_str(&hub.snapshot()).unwrap();
+        assert_eq!(snap["target"]["target_px"], Value::Null);
+        assert_eq!(snap["state"]["event"], "StartCycle");
     }
 }

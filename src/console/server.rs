@@ -25,7 +25,7 @@ use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{get, post};
 use serde_json::{Value, json};
 
-use super::hub::Hub;
+use super::hub::{Hub, LATEST_ONLY, Update};
 
 /// The page, with its script and style inline (no CDN: a cell may have no
 /// internet).
@@ -258,13 +258,41 @@ impl Drop for Watcher {
 
 struct Stream {
     watcher: Watcher,
-    rx: tokio::sync::broadcast::Receiver<Arc<str>>,
+    rx: tokio::sync::broadcast::Receiver<Update>,
     pending: Vec<String>,
     ticker: tokio::time::Interval,
     last_frame: u64,
     last_tick: Instant,
     /// the hub has closed: the stream ends once `pending` is sent
     ending: bool,
+    /// what the next tick sends of the [`LATEST_ONLY`] kinds
+    held: Held,
+}
+
+/// The latest message of each [`LATEST_ONLY`] kind not yet sent, in the
+/// order the kinds first came.
+#[derive(Default)]
+struct Held(Vec<Update>);
+
+impl Held {
+    /// Keep `u` for the next tick, in place of an older one of its kind.
+    fn hold(&mut self, u: Update) {
+        match self.0.iter_mut().find(|h| h.kind == u.kind) {
+            Some(h) => *h = u,
+            None => self.0.push(u),
+        }
+    }
+
+    /// What is held, as one `batch` message (none when nothing is).
+    fn release(&mut self) -> Option<String> {
+        if self.0.is_empty() {
+            return None;
+        }
+        let items: Vec<&str> = self.0.iter().map(|u| &*u.text).collect();
+        let batch = format!("{{\"kind\":\"batch\",\"items\":[{}]}}", items.join(","));
+        self.0.clear();
+        Some(batch)
+    }
 }
 
 async fn events(
@@ -305,6 +333,7 @@ async fn events(
         last_frame: 0,
         last_tick: Instant::now(),
         ending: false,
+        held: Held::default(),
         watcher: Watcher {
             app: app.clone(),
             client,
@@ -321,10 +350,16 @@ async fn events(
             }
             tokio::select! {
                 m = st.rx.recv() => match m {
-                    Ok(text) => {
-                        st.ending = serde_json::from_str::<Value>(&text)
-                            .is_ok_and(|v| v["kind"] == super::hub::CLOSED);
-                        return Some((Ok(Event::default().data(&*text)), st));
+                    Ok(u) if LATEST_ONLY.contains(&&*u.kind) => st.held.hold(u),
+                    Ok(u) => {
+                        if &*u.kind == super::hub::CLOSED {
+                            // what was held goes out before the end
+                            st.ending = true;
+                            st.pending.extend(st.held.release());
+                            st.pending.push(u.text.to_string());
+                            continue;
+                        }
+                        return Some((Ok(Event::default().data(&*u.text)), st));
                     }
                     Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
                         st.pending.push(json!({"kind": "lagged", "missed": n}).to_string());
@@ -332,6 +367,7 @@ async fn events(
                     Err(tokio::sync::broadcast::error::RecvError::Closed) => return None,
                 },
                 _ = st.ticker.tick() => {
+                    st.pending.extend(st.held.release());
                     if let Some(f) = st.watcher.app.parts.hub.latest_frame()
                         && f.seq != st.last_frame
                     {
@@ -542,4 +578,33 @@ async fn control(
         );
     }
     axum::Json(json!({"ok": true})).into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn update(kind: &str, n: u32) -> Update {
+        Update {
+            kind: Arc::from(kind),
+            text: Arc::from(json!({"kind": kind, "n": n}).to_string()),
+        }
+    }
+
+    #[test]
+    fn a_stream_sends_the_latest_of_each_kind_once_a_tick_in_one_batch() {
+        let mut held = Held::default();
+        assert_eq!(held.release(), None, "nothing held, nothing sent");
+        held.hold(update("pose", 1));
+        held.hold(update("device", 2));
+        held.hold(update("pose", 3));
+        let batch: Value = serde_json::from_str(&held.release().unwrap()).unwrap();
+        assert_eq!(batch["kind"], "batch");
+        // the older pose replaced in its place, the device's state kept
+        assert_eq!(
+            batch["items"],
+            json!([{"kind": "pose", "n": 3}, {"kind": "device", "n": 2}])
+        );
+        assert_eq!(held.release(), None, "sent once");
+    }
 }
