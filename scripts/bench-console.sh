@@ -12,13 +12,16 @@
 # that a machine that drifts faster or slower over the bench (a shared
 # host does) counts against neither. Prints each run's wall time, its
 # success and median cycle, the CPU seconds of pickcell and of the browser
-# (all its processes), and the recording's size and messages.
+# (all its processes), the share of the machine's CPU time the host took
+# from it meanwhile ("steal", /proc/stat), the recording's size and
+# messages, and at the end the median over the rounds of each served run
+# against its plain runs.
 #
-#   CYCLES=100 ROUNDS=2 FPS=5 SEED=1 scripts/bench-console.sh
+#   CYCLES=20 ROUNDS=6 FPS=5 SEED=1 scripts/bench-console.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
-CYCLES=${CYCLES:-30}
-ROUNDS=${ROUNDS:-1}
+CYCLES=${CYCLES:-20}
+ROUNDS=${ROUNDS:-5}
 SEED=${SEED:-1}
 FPS=${FPS:-5}
 OUT=${OUT:-$(mktemp -d /tmp/bench-console.XXXX)}
@@ -29,6 +32,17 @@ command -v chromium >/dev/null || { echo "bench-console: chromium is missing (sc
 mkdir -p "$OUT"
 
 now() { date +%s.%N; }
+# the machine's CPU counters (/proc/stat: all fields, and steal), into $1
+stat_into() { head -1 /proc/stat > "$1"; }
+# steal over a run, in % of all CPU time: $1 before, $2 after
+steal() {
+  python3 - "$1" "$2" <<'EOF'
+import sys
+a, b = ([int(x) for x in open(f).read().split()[1:]] for f in sys.argv[1:])
+d = [y - x for x, y in zip(a, b)]
+print(f"{100 * d[7] / max(1, sum(d)):.0f}%")
+EOF
+}
 # `times` after a command in a subshell: its children's user + system
 # seconds, into $1
 cpu_into() {
@@ -48,8 +62,10 @@ echo "bench-console: $CYCLES cycles, seed $SEED, live picture at $FPS fps, $ROUN
 plain() {
   local start end
   start=$(now)
+  stat_into "$OUT/$1.stat0"
   cpu_into "$OUT/$1.cpu" $B dry-run "${OPTS[@]}" --report "$OUT/$1" --json > "$OUT/$1.json"
   end=$(now)
+  stat_into "$OUT/$1.stat1"
   echo "$end - $start" | bc
 }
 
@@ -60,6 +76,7 @@ served() {
   port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
   local start end
   start=$(now)
+  stat_into "$OUT/$name.stat0"
   cpu_into "$OUT/$name.cpu" $B serve --dry-run "${OPTS[@]}" --report "$OUT/$name" --bind "127.0.0.1:$port" \
     --fps "$FPS" --start --exit-when-done "$@" 2> "$OUT/$name.log" &
   local pid=$!
@@ -79,6 +96,7 @@ served() {
   local wpid=$!
   wait $pid
   end=$(now)
+  stat_into "$OUT/$name.stat1"
   touch "$OUT/$name.done"
   wait $wpid || true
   kill $cpid 2>/dev/null || true
@@ -104,11 +122,17 @@ for r in $(seq 1 "$ROUNDS"); do
 done
 
 line() { # name, wall, baseline or "-", browser cpu or "-", report.json
-  local vs="-"
-  [ "$3" != "-" ] && vs=$(echo "($2 / $3 - 1) * 100" | bc -l | xargs printf '%+.1f%%')
-  printf '%-28s %9.1f %10s %9s %12s %12s  %s\n' "$1" "$2" "$3" "$vs" "$(cat "$OUT/${1%% *}.cpu")" "$4" "$(summary "$5")"
+  local vs="-" n=${1%% *}
+  if [ "$3" != "-" ]; then
+    vs=$(echo "($2 / $3 - 1) * 100" | bc -l | xargs printf '%+.1f')
+    echo "${n%%[0-9]*} $vs" >> "$OUT/ratios"
+    vs="$vs%"
+  fi
+  printf '%-28s %9.1f %10s %9s %12s %12s %6s  %s\n' "$1" "$2" "$3" "$vs" "$(cat "$OUT/$n.cpu")" "$4" \
+    "$(steal "$OUT/$n.stat0" "$OUT/$n.stat1")" "$(summary "$5")"
 }
-printf '%-28s %9s %10s %9s %12s %12s  %s\n' "run" "wall s" "plain s" "vs plain" "pickcell cpu" "browser cpu" "cycles"
+: > "$OUT/ratios"
+printf '%-28s %9s %10s %9s %12s %12s %6s  %s\n' "run" "wall s" "plain s" "vs plain" "pickcell cpu" "browser cpu" "steal" "cycles"
 line plain1 "${WALL[plain1]}" - - "$OUT/plain1.json"
 for r in $(seq 1 "$ROUNDS"); do
   base=$(echo "(${WALL[plain$r]} + ${WALL[plain$((r + 1))]}) / 2" | bc -l)
@@ -119,3 +143,14 @@ for r in $(seq 1 "$ROUNDS"); do
   size=$(stat -c %s "$OUT/run$r.mcap")
   echo "  round $r recording: $(echo "scale=1; $size / 1000000" | bc) MB; $(grep "^recorded" "$OUT/record$r.log" | sed 's/ to .*//' || true)"
 done
+python3 - "$OUT/ratios" <<'EOF'
+import statistics, sys
+runs = {}
+for line in open(sys.argv[1]):
+    name, pct = line.split()
+    runs.setdefault(name, []).append(float(pct))
+for name, what in (("page", "served, one page"), ("record", "served, page and --record")):
+    v = sorted(runs.get(name, []))
+    if v:
+        print(f"{what}: median {statistics.median(v):+.1f}% over {len(v)} rounds (each: {', '.join(f'{x:+.1f}' for x in v)})")
+EOF

@@ -169,6 +169,19 @@ impl<F: FrameSource> Eyes for MarkerCamera<F> {
     }
 }
 
+/// The camera's line of sight through pixel `px` (table frame), `sd_px`
+/// pixels of uncertainty across it, no range; `None` where the map has no
+/// ray through it.
+pub fn sight_ray(map: &TableMap, px: [f64; 2], sd_px: f64) -> Option<Ray> {
+    let (origin_cm, dir) = map.ray(px)?;
+    Some(Ray {
+        origin_cm,
+        dir,
+        sd_rad: sd_px / map.camera.fx.max(1.0),
+        range_cm: None,
+    })
+}
+
 /// The rays through the gripper marker and the finger marker in one frame,
 /// each looked for near where the estimate puts it and then in the whole
 /// picture. A ball the arm half hides is not measured; a partly hidden one
@@ -180,22 +193,13 @@ pub fn markers_in(
     gripper_cm: [f64; 3],
     finger_cm: Option<[f64; 3]>,
 ) -> Result<MarkerLook, EyesError> {
-    let fx = map.camera.fx.max(1.0);
     let ray = |blob: Option<(MarkerBlob, f64)>, radius_cm: f64| {
         let (b, r_px) = blob?;
-        let sd_px = sight_sd_px(b.area_px, r_px)?;
-        let (origin_cm, dir) = map.ray(b.center_px)?;
-        let range_cm = if b.is_whole() {
-            range_from_size(map, origin_cm, dir, radius_cm, b.area_px)
-        } else {
-            None
-        };
-        Some(Ray {
-            origin_cm,
-            dir,
-            sd_rad: sd_px / fx,
-            range_cm,
-        })
+        let mut ray = sight_ray(map, b.center_px, sight_sd_px(b.area_px, r_px)?)?;
+        if b.is_whole() {
+            ray.range_cm = range_from_size(map, ray.origin_cm, ray.dir, radius_cm, b.area_px);
+        }
+        Some(ray)
     };
     let gripper = ray(
         marker_blob_anywhere(frame, map, mk, gripper_cm)?,

@@ -21,9 +21,9 @@
 //! The joint fits of single pictures are only the start: after each joint,
 //! [`JointProbe::refine`] smooths over the whole record (docs/marker.md).
 
-use crate::arm::estimate::{BallRay, MOVE_LAG_SD_MS, MOVE_RATE_SD, PoseEstimate, Ray};
+use crate::arm::estimate::{BallRay, MOVE_LAG_SD_MS, MOVE_RATE_SD, PoseEstimate};
 
-use super::eyes::{marker_blob_anywhere, next_frame};
+use super::eyes::{marker_blob_anywhere, next_frame, sight_ray};
 use super::marker_plan::{ball_table, finger_for};
 use super::measure::{
     CalEvent, JointProbe, MotorFit, NOMINAL_RATE_SD, PULSED_RATE_SD, ProbeError, Refinement,
@@ -111,20 +111,9 @@ impl<F: FrameSource> MarkerProbe<F> {
         self.map.project(ball_table(&self.arm, &self.marker, i, j))
     }
 
-    /// The ray through the gripper marker seen at `px`.
-    fn ray(&self, px: [f64; 2]) -> Option<Ray> {
-        let (origin_cm, dir) = self.map.ray(px)?;
-        Some(Ray {
-            origin_cm,
-            dir,
-            sd_rad: SIGHT_SD_PX / self.map.camera.fx.max(1.0),
-            range_cm: None,
-        })
-    }
-
     /// Correct `est` by the gripper marker seen at `px`.
     fn correct_by_px(&self, px: [f64; 2], est: &mut PoseEstimate) -> MarkerOutcome {
-        let Some(ray) = self.ray(px) else {
+        let Some(ray) = sight_ray(&self.map, px, SIGHT_SD_PX) else {
             return MarkerOutcome::NotSeen;
         };
         let ball = |j: &Joints| ball_table(&self.arm, &self.marker, 0, j);

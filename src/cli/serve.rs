@@ -161,10 +161,12 @@ pub fn live_view(
             use opencv::core::Vector;
             let params =
                 Vector::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, LIVE_JPEG_QUALITY]);
+            let (mut shown, mut still) = (0u64, 0u64);
             while !flag.load(Ordering::SeqCst) {
                 let t0 = std::time::Instant::now();
                 match source.frame_if_changed() {
                     Ok(Some(f)) => {
+                        shown += 1;
                         let mut buf = Vector::<u8>::new();
                         if let Ok(true) =
                             opencv::imgcodecs::imencode(".jpg", &f.image, &mut buf, &params)
@@ -173,7 +175,7 @@ pub fn live_view(
                             pickcell::record::jpeg(&id, buf.as_slice());
                         }
                     }
-                    Ok(None) => {}
+                    Ok(None) => still += 1,
                     Err(e) => {
                         tracing::warn!("live view: {e}");
                         break;
@@ -183,6 +185,11 @@ pub fn live_view(
                     std::thread::sleep(rest);
                 }
             }
+            tracing::debug!(
+                shown,
+                still,
+                "live view: pictures rendered, and not (the twin had not changed)"
+            );
         })
         .context("cannot start the live view's thread")?;
     Ok((stop, thread))
