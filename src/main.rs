@@ -109,7 +109,14 @@ fn parse_args() -> Result<Cli, ExitCode> {
             .take_while(|l| !l.trim().is_empty())
             .map(str::trim)
             .collect();
-        let line = first.join(" ");
+        let mut line = first.join(" ");
+        // a missing argument is often asked for by one that was given
+        // (`serve --seed` needs `--dry-run`): the usage line shows them
+        if e.kind() == ErrorKind::MissingRequiredArgument
+            && let Some(usage) = text.lines().find_map(|l| l.strip_prefix("Usage: "))
+        {
+            line = format!("{line}; usage: {usage}");
+        }
         eprintln!(
             "pickcell: error: {} (see --help)",
             line.strip_prefix("error: ").unwrap_or(&line)

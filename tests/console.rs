@@ -191,13 +191,14 @@ fn control_needs_the_token_and_one_page_controls_at_a_time() {
     assert_eq!(status["control"]["phase"], "idle");
 }
 
-/// `pickcell ARGS` fails at once with exit code 1: its one-line message.
-fn refused(args: &[&str]) -> String {
+/// `pickcell ARGS` fails at once with exit code `code`: its one-line
+/// message.
+fn refused(args: &[&str], code: i32) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
         .args(args)
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(code));
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert_eq!(err.lines().count(), 1, "{err}");
     err
@@ -205,7 +206,7 @@ fn refused(args: &[&str]) -> String {
 
 #[test]
 fn an_address_others_can_reach_needs_a_token() {
-    let err = refused(&["serve", "--dry-run", "--bind", "0.0.0.0:0"]);
+    let err = refused(&["serve", "--dry-run", "--bind", "0.0.0.0:0"], 1);
     assert!(
         err.contains("--bind 0.0.0.0:0") && err.contains("--token"),
         "{err}"
@@ -214,19 +215,18 @@ fn an_address_others_can_reach_needs_a_token() {
 
 #[test]
 fn a_real_cells_console_refuses_the_dry_runs_options() {
-    let err = refused(&[
-        "serve",
-        "--port",
-        "/dev/null",
-        "--seed",
-        "2",
-        "--surface",
-        "carpet",
-    ]);
-    assert!(
-        err.contains("--seed, --surface") && err.contains("--dry-run"),
-        "{err}"
-    );
+    // a usage error, before anything is opened: the options given named
+    for (args, given) in [
+        (&["--seed", "2", "--surface", "carpet"][..], "--seed <SEED>"),
+        // at its default value too: it would be ignored all the same
+        (&["--seed", "1"][..], "--seed <SEED>"),
+        (&["--calibrate-motors"][..], "--calibrate-motors"),
+    ] {
+        let mut all = vec!["serve", "--port", "/dev/null"];
+        all.extend_from_slice(args);
+        let err = refused(&all, 2);
+        assert!(err.contains("--dry-run") && err.contains(given), "{err}");
+    }
 }
 
 /// A W3C WebDriver session on a `chromedriver` of its own.

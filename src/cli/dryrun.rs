@@ -94,39 +94,23 @@ pub struct DryRunArgs {
     pub json: bool,
 }
 
-impl DryRunArgs {
-    /// The options given that only the twin takes (those at other than
-    /// their default), as their flags: a real cell's console has no use
-    /// for them.
-    pub fn twin_only_given(&self) -> Vec<&'static str> {
-        #[derive(clap::Parser)]
-        struct Defaults {
-            #[command(flatten)]
-            a: DryRunArgs,
-        }
-        let d = <Defaults as clap::Parser>::try_parse_from(["pickcell"]).map(|d| d.a);
-        let Ok(d) = d else {
-            return Vec::new();
-        };
-        [
-            (self.seed != d.seed, "--seed"),
-            (self.speed != d.speed, "--speed"),
-            (self.recalibrate, "--recalibrate"),
-            (self.objects != d.objects, "--objects"),
-            (self.classes.is_some(), "--classes"),
-            (self.calibrate_motors, "--calibrate-motors"),
-            (self.operator_rehome, "--operator-rehome"),
-            (self.any_layout, "--any-layout"),
-            (self.surface.is_some(), "--surface"),
-            (self.distractors != d.distractors, "--distractors"),
-            (self.report != d.report, "--report"),
-            (self.json, "--json"),
-        ]
-        .into_iter()
-        .filter_map(|(given, flag)| given.then_some(flag))
-        .collect()
-    }
-}
+/// The ids of the options only the twin takes: `serve` takes them only
+/// with `--dry-run` (a real cell's console has no use for them).
+pub const TWIN_ONLY: [&str; 13] = [
+    "seed",
+    "speed",
+    "recalibrate",
+    "objects",
+    "classes",
+    "calibrate_motors",
+    "motor_probe",
+    "operator_rehome",
+    "any_layout",
+    "surface",
+    "distractors",
+    "report",
+    "json",
+];
 
 /// The whole cell against its digital twin.
 pub fn dry_run_cmd(a: DryRunArgs, config: Option<&Path>) -> Result<ExitCode> {

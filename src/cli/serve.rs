@@ -33,6 +33,16 @@ use pickcell::vision::calibration::TableMap;
 use super::load_config;
 
 #[derive(Args, Debug)]
+#[cfg_attr(
+    feature = "sim",
+    command(mut_args(|a| {
+        if super::dryrun::TWIN_ONLY.contains(&a.get_id().as_str()) {
+            a.requires("dry_run")
+        } else {
+            a
+        }
+    }))
+)]
 pub struct ServeArgs {
     /// Address the page is served on. Any address but the loopback one
     /// needs --token or --token-file
@@ -58,7 +68,8 @@ pub struct ServeArgs {
     /// the table, until Ctrl-C)
     #[arg(long)]
     pub exit_when_done: bool,
-    /// Run against the digital twin, with the dry run's options
+    /// Run against the digital twin, with the dry run's options (--seed,
+    /// --speed, --surface and the others only the twin takes need it)
     #[cfg(feature = "sim")]
     #[arg(long)]
     pub dry_run: bool,
@@ -311,16 +322,7 @@ fn real_console(
     hub: Arc<Hub>,
 ) -> Result<ExitCode> {
     #[cfg(feature = "sim")]
-    let (record, cycles, run) = {
-        let twin = a.dry.twin_only_given();
-        if !twin.is_empty() {
-            bail!(
-                "{}: the dry run's options, for `serve --dry-run`; a real cell's console takes --port, --camera, --cycles, --record and the cycle options",
-                twin.join(", ")
-            );
-        }
-        (a.dry.record.clone(), a.dry.cycles, &a.dry.run)
-    };
+    let (record, cycles, run) = (a.dry.record.clone(), a.dry.cycles, &a.dry.run);
     #[cfg(not(feature = "sim"))]
     let (record, cycles, run) = (a.real.record.clone(), a.real.cycles, &a.real.run);
     super::recorded(record.as_deref(), || {
@@ -444,8 +446,6 @@ fn humantime(secs: u64) -> String {
     format!("{y:04}-{mo:02}-{d:02} {h:02}:{m:02} UTC")
 }
 
-/// The estimated arm in pixels: base, shoulder, elbow, wrist and tip, and
-/// where the estimate puts the markers (the gripper's ball, the finger's).
 /// Draws the cell's estimates over its camera's picture.
 struct CellProjector {
     model: ArmModel,
@@ -464,6 +464,9 @@ impl CellProjector {
 }
 
 impl pickcell::console::hub::Projector for CellProjector {
+    /// The estimated arm in pixels: base, shoulder, elbow, wrist and tip,
+    /// and where the estimate puts the markers (the gripper's ball, the
+    /// finger's).
     fn arm(&self, j: &[f64]) -> Option<Value> {
         let (model, map, marker) = (&self.model, &self.map, &self.marker);
         let a: [f64; 5] = j.try_into().ok()?;

@@ -14,7 +14,7 @@
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use tokio::sync::broadcast;
 
@@ -115,7 +115,7 @@ pub const LATEST_ONLY: [&str; 5] = ["pose", "overlay", "device", "detections", "
 /// kind in it).
 #[derive(Debug, Clone)]
 pub struct Update {
-    pub kind: Arc<str>,
+    pub kind: &'static str,
     pub text: Arc<str>,
 }
 
@@ -150,7 +150,7 @@ impl Hub {
     /// Send `value` (an object) as kind `kind` to every page; the sticky
     /// kinds are kept for pages that connect later, rows and alarms in
     /// their lists.
-    pub fn publish(&self, kind: &str, mut value: Value) {
+    pub fn publish(&self, kind: &'static str, mut value: Value) {
         if let Value::Object(m) = &mut value {
             m.insert("kind".into(), Value::String(kind.into()));
         }
@@ -173,7 +173,7 @@ impl Hub {
         }
         // no page watching is not an error
         let _ = self.tx.send(Update {
-            kind: Arc::from(kind),
+            kind,
             text: Arc::from(value.to_string()),
         });
     }
@@ -227,7 +227,8 @@ impl Hub {
         self.lock().frame.clone()
     }
 
-    /// What draws the estimated arm over the picture.
+    /// What draws the estimated arm, the chosen part and its grasp over the
+    /// picture.
     pub fn set_projector(&self, p: impl Projector + 'static) {
         self.lock().projector = Some(Arc::new(p));
     }
@@ -267,7 +268,7 @@ impl Hub {
     fn on_pose(&self, v: Value) {
         let joints: Option<Vec<f64>> = v
             .get("joints")
-            .and_then(|j| serde_json::from_value::<Vec<f64>>(j.clone()).ok());
+            .and_then(|j| Vec::<f64>::deserialize(j).ok());
         let projector = self.lock().projector.clone();
         if let (Some(j), Some(p)) = (joints.as_deref(), projector)
             && let Some(o) = p.arm(j)
@@ -282,9 +283,7 @@ impl Hub {
     /// no longer does (a new cycle).
     fn on_state(&self, v: Value) {
         fn get<T: serde::de::DeserializeOwned>(v: &Value, k: &str) -> Option<T> {
-            v.get(k)
-                .cloned()
-                .and_then(|x| serde_json::from_value(x).ok())
+            v.get(k).and_then(|x| T::deserialize(x).ok())
         }
         let chosen: Chosen = (get(&v, "target_cm"), get(&v, "grasp_point_cm"));
         let projector = {
@@ -441,7 +440,7 @@ mod tests {
         assert_eq!(hub.latest_frame().unwrap().jpeg.as_slice(), &[0xFF, 0xD8]);
         // every update went out, each with its kind
         let first = rx.try_recv().unwrap();
-        assert_eq!(&*first.kind, "control");
+        assert_eq!(first.kind, "control");
         let first: Value = serde_json::from_str(&first.text).unwrap();
         assert_eq!(first["kind"], "control");
         assert_eq!(first["phase"], "idle");
@@ -482,7 +481,7 @@ mod tests {
         let targets = |rx: &mut broadcast::Receiver<Update>| {
             let mut out = Vec::new();
             while let Ok(u) = rx.try_recv() {
-                if &*u.kind == "target" {
+                if u.kind == "target" {
                     out.push(serde_json::from_str::<Value>(&u.text).unwrap());
                 }
             }

@@ -350,9 +350,9 @@ async fn events(
             }
             tokio::select! {
                 m = st.rx.recv() => match m {
-                    Ok(u) if LATEST_ONLY.contains(&&*u.kind) => st.held.hold(u),
+                    Ok(u) if LATEST_ONLY.contains(&u.kind) => st.held.hold(u),
                     Ok(u) => {
-                        if &*u.kind == super::hub::CLOSED {
+                        if u.kind == super::hub::CLOSED {
                             // what was held goes out before the end
                             st.ending = true;
                             st.pending.extend(st.held.release());
@@ -584,9 +584,9 @@ async fn control(
 mod tests {
     use super::*;
 
-    fn update(kind: &str, n: u32) -> Update {
+    fn update(kind: &'static str, n: u32) -> Update {
         Update {
-            kind: Arc::from(kind),
+            kind,
             text: Arc::from(json!({"kind": kind, "n": n}).to_string()),
         }
     }
