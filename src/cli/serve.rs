@@ -539,6 +539,12 @@ fn run_console(
         })
         .context("installing the Ctrl-C handler")?;
     }
+    // what a page asks first is there before the console listens
+    let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
+    hub.publish("classes", json!({"classes": names, "selected": names}));
+    hub.publish("calibration", calibration_info(cfg));
+    let first = if a.start { Phase::Running } else { Phase::Idle };
+    hub.publish("control", control_msg(first, cell.state(), 0, cycles));
     let server = pickcell::console::server::start(
         a.bind,
         ServerParts {
@@ -562,9 +568,6 @@ fn run_console(
             "control from this machine only"
         }
     );
-    let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
-    hub.publish("classes", json!({"classes": names, "selected": names}));
-    hub.publish("calibration", calibration_info(cfg));
     let looped = Loop {
         hub: &hub,
         rx: &rx,
@@ -605,6 +608,11 @@ fn run_console(
     result
 }
 
+/// The control phase as a page is sent it.
+fn control_msg(phase: Phase, cell: CellState, done: usize, cycles: usize) -> Value {
+    json!({"phase": phase.name(), "cell": cell_name(cell), "cycles_done": done, "cycles": cycles})
+}
+
 /// The controller's loop and what it reads.
 struct Loop<'a> {
     hub: &'a Arc<Hub>,
@@ -637,10 +645,7 @@ impl Loop<'_> {
             let now = (phase, cell.state());
             if *last != Some(now) {
                 *last = Some(now);
-                hub.publish(
-                "control",
-                json!({"phase": phase.name(), "cell": cell_name(now.1), "cycles_done": done, "cycles": cycles}),
-            );
+                hub.publish("control", control_msg(phase, now.1, done, cycles));
             }
         };
         let mut failed = false;
