@@ -33,6 +33,7 @@ pub use model::{BoardPose, TrueCamera};
 use looks::{Look, hash01, load_picture, make_look, rgb, sample, smoothstep, value_noise};
 
 use std::f64::consts::PI;
+use std::sync::{Arc, Mutex};
 
 use nalgebra::{Rotation3, Vector3};
 use opencv::core::{Mat, MatTraitManual, Scalar};
@@ -142,6 +143,24 @@ pub struct SimCamera {
     rays: Vec<[f64; 3]>,
     looks: Vec<Look>,
     picture: Option<(Vec<[f32; 3]>, usize, usize)>,
+    /// per pixel: the colour of the table where the pixel's ray meets it,
+    /// for the surface it was made for (the table never moves under the
+    /// camera; only its light changes from frame to frame)
+    table_colours: Mutex<Option<TableColours>>,
+}
+
+/// What the table's colours depend on.
+#[derive(Debug, Clone, PartialEq)]
+struct TableKey {
+    surface: Surface,
+    transform: Option<SurfaceTransform>,
+    clutter: Vec<Clutter>,
+}
+
+/// The table's colour at each pixel, and what it was made for.
+struct TableColours {
+    key: TableKey,
+    colours: Arc<Vec<[f32; 3]>>,
 }
 
 impl std::fmt::Debug for SimCamera {
@@ -268,6 +287,7 @@ impl SimCamera {
             rays,
             looks,
             picture,
+            table_colours: Mutex::new(None),
         })
     }
 
@@ -287,7 +307,46 @@ impl SimCamera {
             _ => None,
         };
         self.options.surface = surface;
+        *self
+            .table_colours
+            .get_mut()
+            .unwrap_or_else(|p| p.into_inner()) = None;
         Ok(())
+    }
+
+    /// The table's colour at each pixel (black where a ray misses the
+    /// table), made on first use and again when the surface, its transform
+    /// or the clutter has changed.
+    fn table_colours(&self) -> Arc<Vec<[f32; 3]>> {
+        let key = TableKey {
+            surface: self.options.surface.clone(),
+            transform: self.options.surface_transform,
+            clutter: self.options.clutter.clone(),
+        };
+        let mut slot = self.table_colours.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(t) = slot.as_ref()
+            && t.key == key
+        {
+            return t.colours.clone();
+        }
+        let (w, h) = (self.truth.width_px as usize, self.truth.height_px as usize);
+        let o = self.truth.centre();
+        let mut colours = vec![[0.0f32; 3]; w * h];
+        run_bands(&mut colours, w, h, &|v0: usize, rows: &mut [[f32; 3]]| {
+            for (i, c) in rows.iter_mut().enumerate() {
+                let d = self.rays[v0 * w + i];
+                if d[2] < 0.0 {
+                    let t = -o.z / d[2];
+                    *c = self.surface_at(o.x + d[0] * t, o.y + d[1] * t);
+                }
+            }
+        });
+        let colours = Arc::new(colours);
+        *slot = Some(TableColours {
+            key,
+            colours: colours.clone(),
+        });
+        colours
     }
 
     /// TRUE pixel centre `[u, v]` and long-axis angle (deg, image convention)
@@ -627,7 +686,21 @@ impl SimCamera {
         let shadow_dx = -light.dir.x / lz;
         let shadow_dy = -light.dir.y / lz;
         let view_gain = light.gain as f32;
+        // per part: its shadow's shift from its footprint, and how far it
+        // reaches past it (the same for every pixel)
+        let shadow_of: Vec<(f64, f64, f64)> = prepared
+            .iter()
+            .map(|ob| {
+                let (dx, dy) = (shadow_dx * ob.z1 * 0.5, shadow_dy * ob.z1 * 0.5);
+                (dx, dy, dx.hypot(dy))
+            })
+            .collect();
 
+        let table = if self.options.black_background {
+            Arc::new(Vec::new())
+        } else {
+            self.table_colours()
+        };
         let mut out = vec![0u8; w * h * 3];
         let (cxp, cyp) = (self.truth.cx, self.truth.cy);
         let diag2 = (w * w + h * h) as f64 / 4.0;
@@ -734,18 +807,16 @@ impl SimCamera {
                     if best_t.is_infinite() && !self.options.black_background && d.z < 0.0 {
                         let t = -o.z / d.z;
                         let p = o + d * t;
-                        let mut c = self.surface_at(p.x, p.y);
+                        let mut c = table[v * w + u];
                         let mut shade =
                             (light.ambient + (1.0 - light.ambient) * light.dir.z) as f32;
                         if self.options.shadows {
                             let mut lit = 1.0f64;
-                            for ob in &prepared {
-                                let hgt = ob.z1;
-                                let sx = p.x - shadow_dx * hgt * 0.5 - ob.c.x;
-                                let sy = p.y - shadow_dy * hgt * 0.5 - ob.c.y;
+                            for (ob, &(ax, ay, ex)) in prepared.iter().zip(&shadow_of) {
+                                let sx = p.x - ax - ob.c.x;
+                                let sy = p.y - ay - ob.c.y;
                                 let lx = ob.cos * sx + ob.sin * sy;
                                 let ly = -ob.sin * sx + ob.cos * sy;
-                                let ex = (shadow_dx * hgt * 0.5).hypot(shadow_dy * hgt * 0.5);
                                 let qx = lx.abs() - ob.hl - ex * 0.5;
                                 let qy = ly.abs() - ob.hw - ex * 0.5;
                                 let sd = qx.max(qy);
@@ -792,7 +863,7 @@ impl SimCamera {
                 }
             }
         };
-        run_bands(&mut out, w, h, &band);
+        run_bands(&mut out, w * 3, h, &band);
         self.finish(out, frame_seed)
     }
 
@@ -916,7 +987,7 @@ impl SimCamera {
                 }
             }
         };
-        run_bands(&mut out, w, h, &band);
+        run_bands(&mut out, w * 3, h, &band);
         self.finish(out, frame_seed)
     }
 
@@ -991,16 +1062,21 @@ impl SimCamera {
     }
 }
 
-/// Run `band(first_row, rows)` over horizontal bands of an RGB8 buffer on
-/// a few threads (rows are independent).
-fn run_bands<F: Fn(usize, &mut [u8]) + Sync>(out: &mut [u8], w: usize, h: usize, band: &F) {
+/// Run `band(first_row, rows)` over horizontal bands of a picture's buffer
+/// (`row_len` items a row) on a few threads (rows are independent).
+fn run_bands<T: Send, F: Fn(usize, &mut [T]) + Sync>(
+    out: &mut [T],
+    row_len: usize,
+    h: usize,
+    band: &F,
+) {
     let threads = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1)
         .clamp(1, 8);
     let rows_per = h.div_ceil(threads).max(1);
     std::thread::scope(|s| {
-        for (i, chunk) in out.chunks_mut(rows_per * w * 3).enumerate() {
+        for (i, chunk) in out.chunks_mut(rows_per * row_len).enumerate() {
             s.spawn(move || band(i * rows_per, chunk));
         }
     });
@@ -1062,6 +1138,45 @@ mod tests {
             let (xd, yd) = cam.distort(x, y);
             assert!(((xd * cam.fx + cam.cx) - u).abs() < 1e-6);
             assert!(((yd * cam.fy + cam.cy) - v).abs() < 1e-6);
+        }
+    }
+
+    /// The table's colours are kept from one frame to the next; a surface,
+    /// transform or clutter changed in the options in between must show.
+    #[test]
+    fn a_changed_table_shows_in_the_next_frame() {
+        let cfg = CellConfig::default_cell().unwrap();
+        let world = World {
+            objects: vec![part(0, 14.0, 12.0, 0.0, 0.3)],
+        };
+        let fresh = |o: &RenderOptions| {
+            let c = SimCamera::new(&cfg, TrueCamera::for_cell(&cfg, 1), o.clone()).unwrap();
+            c.render(&world, None, 7).unwrap()
+        };
+        let same = |a: &Mat, b: &Mat| {
+            use opencv::prelude::MatTraitConstManual;
+            a.data_bytes().unwrap() == b.data_bytes().unwrap()
+        };
+        let mut cam = SimCamera::for_cell(&cfg, 1).unwrap();
+        let first = cam.render(&world, None, 7).unwrap();
+        assert!(same(&first, &cam.render(&world, None, 7).unwrap()));
+        let changes: [fn(&mut RenderOptions, &CellConfig); 3] = [
+            |o, _| o.surface = Surface::Carpet,
+            |o, _| {
+                o.surface_transform = Some(SurfaceTransform {
+                    scale: 1.5,
+                    angle_rad: 0.4,
+                    offset_cm: [3.0, -2.0],
+                })
+            },
+            |o, cfg| o.clutter = clutter::scatter_clutter(cfg, 4, 3),
+        ];
+        for change in changes {
+            let before = cam.render(&world, None, 7).unwrap();
+            change(&mut cam.options, &cfg);
+            let after = cam.render(&world, None, 7).unwrap();
+            assert!(!same(&before, &after), "{:?}", cam.options);
+            assert!(same(&after, &fresh(&cam.options)), "{:?}", cam.options);
         }
     }
 
