@@ -266,9 +266,12 @@ pub fn generate_sim(
         if !used_surfaces.contains(&name) {
             used_surfaces.push(name);
         }
-        camera
-            .set_surface(surface)
-            .map_err(|e| render_err(e.to_string()))?;
+        // a picture is loaded once for a run of scenes on it
+        if camera.options.surface != surface {
+            camera
+                .set_surface(surface)
+                .map_err(|e| render_err(e.to_string()))?;
+        }
         let empty = opts.vary && rng.gen_bool(VARY_EMPTY);
         let scatter = ScatterOptions {
             count: if empty {
