@@ -496,7 +496,7 @@ pub fn served_dry_run(
             "estop_unix_ms": d.last_estop_unix_ms(),
         })
     });
-    let view = cell.another_view("live")?;
+    let view = cell.another_view("live", super::serve::LIVE_SCALE)?;
     let live = super::serve::live_view(view, fps)?;
     Ok((
         ServedDryRun {

@@ -150,6 +150,15 @@ pub fn counters_of(rows: impl Iterator<Item = (Outcome, bool)>) -> Value {
 }
 
 #[cfg(feature = "sim")]
+/// The dry run's live picture is the twin seen by the cell's camera read
+/// out at half its size in each direction (320x240 for the shipped
+/// camera), as a preview stream is: the page draws it over its 640x480
+/// view, the overlays at full size. The frames the cell itself looks at
+/// reach the page at full size. Rendering the twin five times a second
+/// at full size took a third of the dry run's CPU time.
+pub const LIVE_SCALE: f64 = 0.5;
+
+#[cfg(feature = "sim")]
 /// JPEG quality of the live picture's frames (smaller than the cell's
 /// own, recorded at 85: there are many more of them).
 const LIVE_JPEG_QUALITY: i32 = 70;
@@ -170,6 +179,7 @@ pub fn live_view(
         .name("live-view".into())
         .spawn(move || {
             use opencv::core::Vector;
+            give_way();
             let params =
                 Vector::from_slice(&[opencv::imgcodecs::IMWRITE_JPEG_QUALITY, LIVE_JPEG_QUALITY]);
             let (mut shown, mut still) = (0u64, 0u64);
@@ -204,6 +214,26 @@ pub fn live_view(
         })
         .context("cannot start the live view's thread")?;
     Ok((stop, thread))
+}
+
+#[cfg(feature = "sim")]
+/// The calling thread, and the threads it starts from now on, yield the
+/// CPU to the cell's own (nice 10): the live picture is for the operator
+/// and must not slow the cycles it shows. Linux keeps a nice value per
+/// thread; where it cannot be set the thread runs as it was.
+fn give_way() {
+    // SAFETY: plain system calls on this thread's own id; no memory is
+    // shared with them
+    let rc = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 10)
+    };
+    if rc != 0 {
+        tracing::debug!(
+            "live view: its priority stays as it was ({})",
+            std::io::Error::last_os_error()
+        );
+    }
 }
 
 /// The e-stop through `port`, a second handle of the device's port: the

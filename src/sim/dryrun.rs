@@ -574,14 +574,17 @@ impl DryRunCell {
     }
 
     /// Another view of the cell's camera, with its own sensor noise and
-    /// frames named `origin`: the console's live picture. It renders what
-    /// the cell's camera would see at each moment.
-    pub fn another_view(&self, origin: &str) -> Result<LiveSimCamera, DryRunError> {
-        let mut v = LiveSimCamera::new(
-            cell_camera(&self.cfg, &self.opts)?,
-            self.handle.cell.clone(),
-            self.opts.seed ^ 0x11FE,
-        );
+    /// frames named `origin`, read out at `scale` of the camera's size
+    /// ([`SimCamera::scaled`]): the console's live picture. It renders
+    /// what the cell's camera would see at each moment.
+    pub fn another_view(&self, origin: &str, scale: f64) -> Result<LiveSimCamera, DryRunError> {
+        let camera = cell_camera(&self.cfg, &self.opts)?;
+        let camera = if scale == 1.0 {
+            camera
+        } else {
+            camera.scaled(scale)?
+        };
+        let mut v = LiveSimCamera::new(camera, self.handle.cell.clone(), self.opts.seed ^ 0x11FE);
         v.origin = origin.to_string();
         Ok(v)
     }

@@ -300,6 +300,12 @@ impl SimCamera {
         )
     }
 
+    /// The same camera read out at `scale` of its size
+    /// ([`TrueCamera::scaled`]), with the same options.
+    pub fn scaled(&self, scale: f64) -> Result<SimCamera, VisionError> {
+        SimCamera::new(&self.cfg, self.truth.scaled(scale), self.options.clone())
+    }
+
     /// Change the table surface (a picture is loaded now).
     pub fn set_surface(&mut self, surface: Surface) -> Result<(), VisionError> {
         self.picture = match &surface {

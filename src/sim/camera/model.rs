@@ -120,6 +120,23 @@ impl TrueCamera {
         (x, y)
     }
 
+    /// The same camera with its sensor read out at `scale` of its size in
+    /// each direction (a preview stream): the same view, fewer pixels.
+    /// Pixel centres stay where they were: full-size pixel `u` is at
+    /// `scale * (u + 0.5) - 0.5`.
+    pub fn scaled(&self, scale: f64) -> TrueCamera {
+        let at = |c: f64| scale * (c + 0.5) - 0.5;
+        TrueCamera {
+            width_px: ((self.width_px as f64 * scale).round() as u32).max(1),
+            height_px: ((self.height_px as f64 * scale).round() as u32).max(1),
+            fx: self.fx * scale,
+            fy: self.fy * scale,
+            cx: at(self.cx),
+            cy: at(self.cy),
+            ..*self
+        }
+    }
+
     /// TRUE pixel `[u, v]` of a point in the table frame (cm), or `None`
     /// behind the camera. Ground truth for tests and evaluation only.
     pub fn project(&self, p_cm: [f64; 3]) -> Option<[f64; 2]> {
@@ -182,5 +199,24 @@ impl BoardPose {
             *v += self.x_axis[k] * s * i as f64 + self.y_axis[k] * s * j as f64;
         }
         p
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_scaled_camera_sees_the_same_point_at_the_scaled_pixel() {
+        let cfg = CellConfig::default_cell().unwrap();
+        let full = TrueCamera::for_cell(&cfg, 2);
+        let half = full.scaled(0.5);
+        assert_eq!((half.width_px, half.height_px), (320, 240));
+        for p in [[5.0, 4.0, 0.0], [14.0, 12.0, 2.0], [24.0, 20.0, 0.5]] {
+            let [u, v] = full.project(p).unwrap();
+            let [uh, vh] = half.project(p).unwrap();
+            assert!((uh - (0.5 * (u + 0.5) - 0.5)).abs() < 1e-9, "{p:?}");
+            assert!((vh - (0.5 * (v + 0.5) - 0.5)).abs() < 1e-9, "{p:?}");
+        }
     }
 }
