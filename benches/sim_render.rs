@@ -1,7 +1,8 @@
-//! The simulated camera's picture of the dry run's cell: five parts on the
-//! default table, the arm at home, sensor noise, one 640x480 frame per
-//! render (`cargo bench --bench sim_render`). The dry run renders one at
-//! each look of the cell and, with `serve`, one for each live picture.
+//! The simulated camera's picture of the dry run's cell: four parts (the
+//! scatter's default) on the default table, the arm at home, sensor noise,
+//! one 640x480 frame per render (`cargo bench --bench sim_render`). The dry
+//! run renders one at each look of the cell and, with `serve`, one for each
+//! live picture.
 
 use std::hint::black_box;
 
@@ -20,7 +21,7 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("sim_camera");
     g.sample_size(30);
     let mut seed = 0u64;
-    g.bench_function("render_640x480_five_parts_arm_at_home", |b| {
+    g.bench_function("render_640x480_four_parts_arm_at_home", |b| {
         b.iter(|| {
             seed += 1;
             cam.render(black_box(&world), Some(&home), seed)

@@ -155,7 +155,8 @@ pub fn counters_of(rows: impl Iterator<Item = (Outcome, bool)>) -> Value {
 /// camera), as a preview stream is: the page draws it over its 640x480
 /// view, the overlays at full size. The frames the cell itself looks at
 /// reach the page at full size. Rendering the twin five times a second
-/// at full size took a third of the dry run's CPU time.
+/// at full size took 36 % of a served dry run's CPU samples (`perf`, with
+/// the table's colours kept), at half size 12 %.
 pub const LIVE_SCALE: f64 = 0.5;
 
 #[cfg(feature = "sim")]
@@ -389,6 +390,12 @@ enum Phase {
 }
 
 impl Phase {
+    /// The phase a console starts in: running with `--start`, else
+    /// waiting for Start.
+    fn first(start: bool) -> Phase {
+        if start { Phase::Running } else { Phase::Idle }
+    }
+
     fn name(self) -> &'static str {
         match self {
             Phase::Idle => "idle",
@@ -573,8 +580,10 @@ fn run_console(
     let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
     hub.publish("classes", json!({"classes": names, "selected": names}));
     hub.publish("calibration", calibration_info(cfg));
-    let first = if a.start { Phase::Running } else { Phase::Idle };
-    hub.publish("control", control_msg(first, cell.state(), 0, cycles));
+    hub.publish(
+        "control",
+        control_msg(Phase::first(a.start), cell.state(), 0, cycles),
+    );
     let server = pickcell::console::server::start(
         a.bind,
         ServerParts {
@@ -665,7 +674,7 @@ impl Loop<'_> {
             cycles,
             start,
         } = *self;
-        let mut phase = if start { Phase::Running } else { Phase::Idle };
+        let mut phase = Phase::first(start);
         let mut done = 0usize;
         let mut last_sent: Option<(Phase, CellState)> = None;
         let publish = |phase: Phase,

@@ -150,7 +150,7 @@ pub struct SimCamera {
 }
 
 /// What the table's colours depend on.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug)]
 struct TableKey {
     surface: Surface,
     transform: Option<SurfaceTransform>,
@@ -324,17 +324,21 @@ impl SimCamera {
     /// table), made on first use and again when the surface, its transform
     /// or the clutter has changed.
     fn table_colours(&self) -> Arc<Vec<[f32; 3]>> {
-        let key = TableKey {
-            surface: self.options.surface.clone(),
-            transform: self.options.surface_transform,
-            clutter: self.options.clutter.clone(),
-        };
+        let o = &self.options;
         let mut slot = self.table_colours.lock().unwrap_or_else(|p| p.into_inner());
+        // compared in place: a frame that finds them made copies nothing
         if let Some(t) = slot.as_ref()
-            && t.key == key
+            && t.key.surface == o.surface
+            && t.key.transform == o.surface_transform
+            && t.key.clutter == o.clutter
         {
             return t.colours.clone();
         }
+        let key = TableKey {
+            surface: o.surface.clone(),
+            transform: o.surface_transform,
+            clutter: o.clutter.clone(),
+        };
         let (w, h) = (self.truth.width_px as usize, self.truth.height_px as usize);
         let o = self.truth.centre();
         let mut colours = vec![[0.0f32; 3]; w * h];
