@@ -12,10 +12,11 @@
 # that a machine that drifts faster or slower over the bench (a shared
 # host does) counts against neither. Prints each run's wall time, its
 # success and median cycle, the CPU seconds of pickcell and of the browser
-# (all its processes), the share of the machine's CPU time the host took
-# from it meanwhile ("steal", /proc/stat), the recording's size and
-# messages, and at the end the median over the rounds of each served run
-# against its plain runs.
+# (all its processes), the live pictures the page was sent (the console's
+# last line; a page that never loaded shows few or none), the share of the
+# machine's CPU time the host took from it meanwhile ("steal",
+# /proc/stat), the recording's size and messages, and at the end the
+# median over the rounds of each served run against its plain runs.
 #
 #   CYCLES=20 ROUNDS=6 FPS=5 SEED=1 scripts/bench-console.sh
 set -euo pipefail
@@ -122,17 +123,23 @@ for r in $(seq 1 "$ROUNDS"); do
 done
 
 line() { # name, wall, baseline or "-", browser cpu or "-", report.json
-  local vs="-" n=${1%% *}
+  local vs="-" n=${1%% *} pictures="-"
+  # what the page was sent (the console's last line): a page that never
+  # loaded would make a served run look cheap
+  if [ -f "$OUT/$n.log" ]; then
+    pictures=$(sed -n 's/^pickcell console: sent \([0-9]*\) live pictures.*/\1/p' "$OUT/$n.log")
+    pictures=${pictures:-?}
+  fi
   if [ "$3" != "-" ]; then
     vs=$(echo "($2 / $3 - 1) * 100" | bc -l | xargs printf '%+.1f')
     echo "${n%%[0-9]*} $vs" >> "$OUT/ratios"
     vs="$vs%"
   fi
-  printf '%-28s %9.1f %10s %9s %12s %12s %6s  %s\n' "$1" "$2" "$3" "$vs" "$(cat "$OUT/$n.cpu")" "$4" \
-    "$(steal "$OUT/$n.stat0" "$OUT/$n.stat1")" "$(summary "$5")"
+  printf '%-28s %9.1f %10s %9s %12s %12s %8s %6s  %s\n' "$1" "$2" "$3" "$vs" "$(cat "$OUT/$n.cpu")" "$4" \
+    "$pictures" "$(steal "$OUT/$n.stat0" "$OUT/$n.stat1")" "$(summary "$5")"
 }
 : > "$OUT/ratios"
-printf '%-28s %9s %10s %9s %12s %12s %6s  %s\n' "run" "wall s" "plain s" "vs plain" "pickcell cpu" "browser cpu" "steal" "cycles"
+printf '%-28s %9s %10s %9s %12s %12s %8s %6s  %s\n' "run" "wall s" "plain s" "vs plain" "pickcell cpu" "browser cpu" "pictures" "steal" "cycles"
 line plain1 "${WALL[plain1]}" - - "$OUT/plain1.json"
 for r in $(seq 1 "$ROUNDS"); do
   base=$(echo "(${WALL[plain$r]} + ${WALL[plain$((r + 1))]}) / 2" | bc -l)

@@ -642,7 +642,11 @@ fn run_console(
             std::thread::sleep(Duration::from_millis(100));
         }
     }
-    server.stop();
+    let served = server.stop();
+    eprintln!(
+        "pickcell console: sent {} live pictures over {} page connections",
+        served.frames, served.streams
+    );
     finished?;
     result
 }

@@ -12,6 +12,7 @@
 use std::collections::HashMap;
 use std::convert::Infallible;
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::Sender;
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -102,20 +103,45 @@ struct App {
     controller: Mutex<Option<String>>,
     /// open event streams per page
     streams: Mutex<HashMap<String, usize>>,
+    /// what the pages were sent, for the session's last line
+    served: Arc<ServedCounts>,
+}
+
+/// What the console sent its pages over a session.
+#[derive(Debug, Default)]
+struct ServedCounts {
+    streams: AtomicU64,
+    frames: AtomicU64,
+}
+
+/// What the console sent its pages, counted when it stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Served {
+    /// event streams opened (a page opens one, and one more each time it
+    /// reconnects)
+    pub streams: u64,
+    /// live pictures sent
+    pub frames: u64,
 }
 
 /// The server, running; dropped or [`Running::stop`]ped, it ends.
 pub struct Running {
     pub addr: SocketAddr,
     hub: Arc<Hub>,
+    served: Arc<ServedCounts>,
     shutdown: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<JoinHandle<()>>,
 }
 
 impl Running {
-    /// End the server and wait for its thread.
-    pub fn stop(mut self) {
+    /// End the server, wait for its thread, and say what the pages were
+    /// sent.
+    pub fn stop(mut self) -> Served {
         self.end();
+        Served {
+            streams: self.served.streams.load(Ordering::Relaxed),
+            frames: self.served.frames.load(Ordering::Relaxed),
+        }
     }
     fn end(&mut self) {
         // the pages' event streams end first, or the server would wait
@@ -148,10 +174,12 @@ pub fn start(addr: SocketAddr, parts: ServerParts) -> Result<Running, ConsoleErr
         .map_err(|source| ConsoleError::Bind { addr, source })?;
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
     let hub = parts.hub.clone();
+    let served = Arc::new(ServedCounts::default());
     let app = Arc::new(App {
         parts,
         controller: Mutex::new(None),
         streams: Mutex::new(HashMap::new()),
+        served: served.clone(),
     });
     let thread = std::thread::Builder::new()
         .name("console".into())
@@ -198,6 +226,7 @@ pub fn start(addr: SocketAddr, parts: ServerParts) -> Result<Running, ConsoleErr
     Ok(Running {
         addr: local,
         hub,
+        served,
         shutdown: Some(tx),
         thread: Some(thread),
     })
@@ -300,6 +329,7 @@ async fn events(
     Query(q): Query<HashMap<String, String>>,
 ) -> Sse<impl futures_util::Stream<Item = Result<Event, Infallible>>> {
     let hub = &app.parts.hub;
+    app.served.streams.fetch_add(1, Ordering::Relaxed);
     let client = q.get("client").cloned().filter(|c| !c.is_empty());
     if let Some(c) = &client {
         *app.streams
@@ -389,14 +419,17 @@ async fn events(
 
 async fn frame(State(app): State<Arc<App>>) -> Response {
     match app.parts.hub.latest_frame() {
-        Some(f) => (
-            [
-                (header::CONTENT_TYPE, "image/jpeg"),
-                (header::CACHE_CONTROL, "no-store"),
-            ],
-            f.jpeg.as_ref().clone(),
-        )
-            .into_response(),
+        Some(f) => {
+            app.served.frames.fetch_add(1, Ordering::Relaxed);
+            (
+                [
+                    (header::CONTENT_TYPE, "image/jpeg"),
+                    (header::CACHE_CONTROL, "no-store"),
+                ],
+                f.jpeg.as_ref().clone(),
+            )
+                .into_response()
+        }
         None => (StatusCode::NOT_FOUND, "no frame yet").into_response(),
     }
 }
@@ -606,5 +639,48 @@ mod tests {
             json!([{"kind": "pose", "n": 3}, {"kind": "device", "n": 2}])
         );
         assert_eq!(held.release(), None, "sent once");
+    }
+
+    #[test]
+    fn the_server_counts_the_pictures_and_the_event_streams_it_sent() {
+        let hub = Hub::new();
+        let (tx, _rx) = std::sync::mpsc::channel();
+        let parts = ServerParts {
+            hub: hub.clone(),
+            commands: tx,
+            estop: Arc::new(|| Ok(())),
+            access: Access::default(),
+            fps: 5.0,
+            sim_status: None,
+            interrupt: Arc::new(std::sync::atomic::AtomicBool::new(false)),
+        };
+        let server = start("127.0.0.1:0".parse().unwrap(), parts).unwrap();
+        let addr = server.addr;
+        let get = |path: &str| {
+            use std::io::{Read, Write};
+            let mut c = std::net::TcpStream::connect(addr).unwrap();
+            c.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+            write!(
+                c,
+                "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+            )
+            .unwrap();
+            let mut head = [0u8; 12];
+            c.read_exact(&mut head).unwrap();
+            String::from_utf8_lossy(&head[9..12]).into_owned()
+        };
+        // no picture yet: refused, and not counted
+        assert_eq!(get("/api/frame.jpg"), "404");
+        hub.frame("f1", vec![0xff, 0xd8, 0xff, 0xd9]);
+        assert_eq!(get("/api/frame.jpg"), "200");
+        assert_eq!(get("/api/frame.jpg"), "200");
+        assert_eq!(get("/api/events?client=a"), "200");
+        assert_eq!(
+            server.stop(),
+            Served {
+                streams: 1,
+                frames: 2
+            }
+        );
     }
 }
