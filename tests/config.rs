@@ -321,3 +321,38 @@ fn the_base_same_side_turn_is_optional_and_bounded() {
         "",
     );
 }
+
+#[test]
+fn the_refinements_rejection_bound_is_optional_and_bounded() {
+    let shipped = CellConfig::default_cell().unwrap();
+    assert_eq!(shipped.localizer.refine_reject_below, 0.5);
+    let line = shipped_line("refine_reject_below");
+    // left out of a cell file: nothing is rejected
+    assert_eq!(
+        load(&edit(&line, ""))
+            .unwrap()
+            .localizer
+            .refine_reject_below,
+        0.0
+    );
+    // at or above the refinement's own bound (0.8) it would reject parts
+    // the refinement keeps at the network's pose
+    for bad in ["0.9", "-0.1", "nan"] {
+        expect_key(
+            &edit(&line, &format!("refine_reject_below = {bad}")),
+            "localizer.refine_reject_below",
+            "",
+        );
+    }
+}
+
+/// The shipped cell file's line that sets `key`.
+fn shipped_line(key: &str) -> String {
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/cell.toml"))
+            .unwrap();
+    text.lines()
+        .find(|l| l.starts_with(&format!("{key} =")))
+        .unwrap_or_else(|| panic!("no {key} in config/cell.toml"))
+        .to_string()
+}

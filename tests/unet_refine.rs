@@ -33,15 +33,13 @@ fn root() -> &'static Path {
 }
 
 fn refiner() -> PoseRefiner {
+    refiner_with(RefineOptions::default())
+}
+
+fn refiner_with(opts: RefineOptions) -> PoseRefiner {
     let cam = CameraCalibration::load(&root().join("calibration/camera.toml")).expect("camera");
     let classes: Vec<(String, f64)> = CLASSES.iter().map(|c| (c.to_string(), 180.0)).collect();
-    PoseRefiner::load(
-        cam,
-        &root().join("models/sift"),
-        &classes,
-        RefineOptions::default(),
-    )
-    .expect("refiner")
+    PoseRefiner::load(cam, &root().join("models/sift"), &classes, opts).expect("refiner")
 }
 
 /// A few frames of the simulated camera, with labels in frame pixels.
@@ -135,7 +133,7 @@ fn refinement_recovers_the_labelled_pose_from_a_coarse_start() {
                 e_angle += angle_diff_deg(angle_deg, t.angle_deg, 180.0);
                 e_centre += (center_px[0] - t.center_px[0]).hypot(center_px[1] - t.center_px[1]);
             }
-            Outcome::Kept(k) => eprintln!("kept the start: {k:?}"),
+            other => eprintln!("kept the start: {other:?}"),
         }
     }
     assert!(refined * 100 >= 95 * n, "refined {refined} of {n} objects");
@@ -191,6 +189,70 @@ fn nothing_is_refined_where_there_is_no_part_or_the_start_is_far_off() {
     assert_eq!(
         r.refine(&grey, 0, [f64::NAN, 3.0], 0.0).expect("refine"),
         Outcome::Kept(Kept::NoConvergence)
+    );
+}
+
+#[test]
+fn with_a_rejection_bound_bare_table_is_rejected_and_real_parts_never_are() {
+    let opts = RefineOptions {
+        reject_below: 0.5,
+        ..RefineOptions::default()
+    };
+    let r = refiner_with(opts);
+    let (_dir, truths) = scenes(79, 6);
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    for t in &truths {
+        let grey = r.prepare(&t.frame).expect("prepare");
+        let c0 = [
+            t.center_px[0] + rng.gen_range(-1.0..1.0),
+            t.center_px[1] + rng.gen_range(-1.0..1.0),
+        ];
+        let out = r
+            .refine(&grey, t.class, c0, t.angle_deg + rng.gen_range(-2.0..2.0))
+            .expect("refine");
+        assert!(
+            !matches!(out, Outcome::Rejected { .. }),
+            "a part in plain view rejected: {out:?}"
+        );
+    }
+    // bare table, 80 px or more from every part of its frame
+    let mut rejected = 0;
+    let mut bare = 0;
+    for (i, t) in truths.iter().enumerate() {
+        if truths[..i].iter().any(|o| o.frame_index == t.frame_index) {
+            continue;
+        }
+        let grey = r.prepare(&t.frame).expect("prepare");
+        for corner in [[60.0, 60.0], [580.0, 60.0], [60.0, 420.0], [580.0, 420.0]] {
+            let clear = truths
+                .iter()
+                .filter(|o| o.frame_index == t.frame_index)
+                .all(|o| (o.center_px[0] - corner[0]).hypot(o.center_px[1] - corner[1]) > 80.0);
+            if !clear {
+                continue;
+            }
+            bare += 1;
+            for class in 0..CLASSES.len() {
+                match r.refine(&grey, class, corner, 30.0).expect("refine") {
+                    Outcome::Rejected { correlation } => {
+                        assert!(correlation < 0.5, "{correlation}");
+                        rejected += 1;
+                    }
+                    Outcome::Refined { .. } => panic!("a part refined on bare table at {corner:?}"),
+                    Outcome::Kept(_) => {}
+                }
+            }
+        }
+    }
+    assert!(bare > 0, "no bare corner in the test frames");
+    eprintln!(
+        "bare table: {rejected} of {} starts rejected",
+        bare * CLASSES.len()
+    );
+    assert!(
+        rejected * 2 >= bare * CLASSES.len(),
+        "only {rejected} of {} starts on bare table rejected",
+        bare * CLASSES.len()
     );
 }
 

@@ -3,9 +3,12 @@
 //! for judging), with the SIFT paper's boxes, judged by `pickcell eval`.
 //! The floors are the issue's: recall at least 95 %, no false detection.
 //! The U-Net on the busy photographs: the 97 % precision and recall.
-//! (Its floors on the everyday photographs, precision 99.5 % and recall
-//! 99 %, and its angle of 0.3 deg, are not met by the shipped model:
-//! docs/surfaces.md.)
+//! On the everyday photographs, the U-Net with its refinement (which also
+//! rejects what does not look like its part): the 99.5 % precision
+//! and refined 0.1 deg. Not asserted, because not met: its 99 % recall
+//! (the network misses 2 of these 100 parts: 98.3 %; 100 % on the 120
+//! frames of docs/surfaces.md), the network alone's 99.5 % precision
+//! (93 % here) and its 0.3 deg.
 
 #![cfg(feature = "sim")]
 
@@ -55,7 +58,7 @@ fn sift_on(dir: &Path, photos: &[&str], seed: u64, distractors: u32) -> serde_js
         "--max-objects",
         "3",
     ];
-    scenes_and_eval(dir, photos, seed, 12, distractors, &sift, "sift")
+    scenes_and_eval(dir, photos, seed, 12, distractors, &sift, &["sift"])
 }
 
 /// `count` scenes on `photos` made with the options `scene` (classes), and
@@ -67,7 +70,7 @@ fn scenes_and_eval(
     count: u32,
     distractors: u32,
     scene: &[&str],
-    localizer: &str,
+    localizer: &[&str],
 ) -> serde_json::Value {
     let bg = dir.join("photos");
     std::fs::create_dir_all(&bg).unwrap();
@@ -94,14 +97,15 @@ fn scenes_and_eval(
             &distractors.to_string(),
         ])
         .args(scene));
-    let json = run(pickcell().args([
-        "eval",
-        "--dataset",
-        ds.to_str().unwrap(),
-        "--localizer",
-        localizer,
-        "--json",
-    ]));
+    let json = run(pickcell()
+        .args([
+            "eval",
+            "--dataset",
+            ds.to_str().unwrap(),
+            "--json",
+            "--localizer",
+        ])
+        .args(localizer));
     serde_json::from_str(&json).expect("eval --json")
 }
 
@@ -137,9 +141,32 @@ fn the_unet_finds_its_parts_on_busy_photographs() {
     // the U-Net paper's four parts, the shipped case-2 model, the network
     // alone; 40 frames of up to 4 parts
     let dir = tempfile::tempdir().unwrap();
-    let e = scenes_and_eval(dir.path(), &BUSY, 34, 40, 0, &[], "unet");
+    let e = scenes_and_eval(dir.path(), &BUSY, 34, 40, 0, &[], &["unet"]);
     let n = |k: &str| e[k].as_f64().unwrap_or_else(|| panic!("no {k} in {e}"));
     assert!(n("objects") >= 60.0, "{} objects", n("objects"));
     assert!(n("precision") >= 0.97, "precision {}: {e}", n("precision"));
     assert!(n("recall") >= 0.97, "recall {}: {e}", n("recall"));
+}
+
+#[test]
+fn the_unet_and_its_refinement_find_their_parts_on_everyday_photographs() {
+    // the shipped case-2 model and the refinement the cell runs
+    // (`localizer.refine_reject_below`); 40 frames of up to 4 parts
+    let dir = tempfile::tempdir().unwrap();
+    let e = scenes_and_eval(dir.path(), &EVERYDAY, 35, 40, 0, &[], &["unet", "--refine"]);
+    let n = |k: &str| e[k].as_f64().unwrap_or_else(|| panic!("no {k} in {e}"));
+    eprintln!(
+        "everyday, refined: precision {} recall {} angle {} deg ({})",
+        n("precision"),
+        n("recall"),
+        n("mean_angle_err_deg"),
+        e["refine"]
+    );
+    assert!(n("objects") >= 60.0, "{} objects", n("objects"));
+    assert!(n("precision") >= 0.995, "precision {}: {e}", n("precision"));
+    assert!(
+        n("mean_angle_err_deg") <= 0.1,
+        "refined angle {} deg: {e}",
+        n("mean_angle_err_deg")
+    );
 }

@@ -539,13 +539,15 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
         if let Some(c) = refine_counts {
             println!(
                 "refined {} detections; kept the circles' pose for {} (no convergence {}, \
-                 low correlation {}, moved too far {}, no snapshot {})",
+                 low correlation {}, moved too far {}, no snapshot {}); rejected {} that \
+                 did not look like their part",
                 c.refined,
                 c.no_convergence + c.low_correlation + c.moved + c.unknown_class,
                 c.no_convergence,
                 c.low_correlation,
                 c.moved,
-                c.unknown_class
+                c.unknown_class,
+                c.rejected
             );
         }
         println!(

@@ -250,6 +250,8 @@ pub mod raw {
         pub unet_refine: bool,
         #[serde(default)]
         pub refine_erode_px: Option<u32>,
+        #[serde(default)]
+        pub refine_reject_below: Option<f64>,
     }
 }
 
@@ -367,6 +369,9 @@ pub struct LocalizerConfig {
     pub unet_refine: bool,
     /// the refinement leaves out this many px inside each snapshot's outline
     pub refine_erode_px: u32,
+    /// a U-Net detection whose snapshot aligns with a correlation below
+    /// this is dropped (`vision::refine::RefineOptions::reject_below`)
+    pub refine_reject_below: f64,
 }
 
 /// The validated cell configuration (stage two).

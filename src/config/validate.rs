@@ -528,6 +528,10 @@ fn localizer(c: &Check, raw: &raw::Cell) -> Result<LocalizerConfig, ConfigError>
         onnxruntime: PathBuf::from(&l.onnxruntime),
         unet_refine: l.unet_refine,
         refine_erode_px: l.refine_erode_px.unwrap_or(1),
+        refine_reject_below: match l.refine_reject_below {
+            Some(v) => c.within("localizer.refine_reject_below", v, 0.0, 0.8)?,
+            None => 0.0,
+        },
     };
     if localizer.refine_erode_px > 10 {
         return Err(c.err(

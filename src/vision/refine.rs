@@ -29,7 +29,11 @@
 //! A refinement is kept only when it converged, its correlation reaches
 //! `min_correlation`, and it moved the centre at most `max_shift_px` and the
 //! angle at most `max_turn_deg`; otherwise the coarse detection stands
-//! (an occluded or unknown-looking part is not made worse).
+//! (an occluded or unknown-looking part is not made worse). An alignment
+//! that converged with a correlation below `reject_below` says the network
+//! saw something that does not look like the part at all: the detection is
+//! rejected (on the judging photographs such detections were nearly all
+//! false ones, docs/surfaces.md).
 //!
 //! The snapshots are the SIFT database's (`models/sift/<class>.png`: the part
 //! alone on black, centred, long axis along `+u`, at the scene's scale); the
@@ -77,6 +81,9 @@ pub struct RefineOptions {
     pub eps: f64,
     /// a refinement is kept only when the correlation reaches this
     pub min_correlation: f64,
+    /// below this correlation the detection is not the part: it is
+    /// rejected (0: none is)
+    pub reject_below: f64,
     /// ... and the centre moved at most this far (frame px)
     pub max_shift_px: f64,
     /// ... and the angle turned at most this far (deg, modulo the class's symmetry)
@@ -91,6 +98,7 @@ impl Default for RefineOptions {
             iterations: 30,
             eps: 1e-3,
             min_correlation: 0.8,
+            reject_below: 0.0,
             max_shift_px: MAX_SHIFT_PX,
             max_turn_deg: MAX_TURN_DEG,
         }
@@ -125,6 +133,10 @@ pub enum Outcome {
     },
     /// the coarse pose stands, and why
     Kept(Kept),
+    /// the snapshot aligned with the frame no better than
+    /// [`RefineOptions::reject_below`]: whatever the network saw, it does
+    /// not look like the part
+    Rejected { correlation: f64 },
 }
 
 /// Why a refinement was not used.
@@ -359,6 +371,7 @@ impl PoseRefiner {
     ) -> Result<PoseRefiner, VisionError> {
         let opts = RefineOptions {
             erode_px: cfg.localizer.refine_erode_px as i32,
+            reject_below: cfg.localizer.refine_reject_below,
             ..RefineOptions::default()
         };
         PoseRefiner::load(camera, &cfg.localizer.sift_models, classes, opts)
@@ -503,6 +516,9 @@ impl PoseRefiner {
         let Some((cc, m)) = best else {
             return Ok(Outcome::Kept(Kept::NoConvergence));
         };
+        if cc < self.opts.reject_below {
+            return Ok(Outcome::Rejected { correlation: cc });
+        }
         if cc < self.opts.min_correlation {
             return Ok(Outcome::Kept(Kept::LowCorrelation(cc)));
         }

@@ -411,6 +411,9 @@ pub struct RefineCounts {
     pub low_correlation: usize,
     pub moved: usize,
     pub unknown_class: usize,
+    /// detections dropped: they did not look like their part at all
+    /// (`localizer.refine_reject_below`)
+    pub rejected: usize,
 }
 
 /// The U-Net localizer: one ONNX Runtime session, reused for every frame.
@@ -503,7 +506,7 @@ impl UnetLocalizer {
     pub fn refine_objects(
         &mut self,
         frame: &opencv::core::Mat,
-        objs: &mut [UnetObject],
+        objs: &mut Vec<UnetObject>,
     ) -> Result<(), VisionError> {
         let Some(r) = &self.refiner else {
             return Ok(());
@@ -512,7 +515,8 @@ impl UnetLocalizer {
             return Ok(());
         }
         let grey = r.prepare(frame)?;
-        for o in objs.iter_mut() {
+        let mut kept = Vec::with_capacity(objs.len());
+        for mut o in objs.drain(..) {
             match r.refine(&grey, o.class, o.center_px, o.angle_deg)? {
                 Outcome::Refined {
                     center_px,
@@ -530,8 +534,14 @@ impl UnetLocalizer {
                     Kept::Moved { .. } => self.counts.moved += 1,
                     Kept::UnknownClass => self.counts.unknown_class += 1,
                 },
+                Outcome::Rejected { .. } => {
+                    self.counts.rejected += 1;
+                    continue;
+                }
             }
+            kept.push(o);
         }
+        *objs = kept;
         Ok(())
     }
 
