@@ -165,14 +165,7 @@ fn nothing_is_refined_where_there_is_no_part_or_the_start_is_far_off() {
     }
     // empty table: a picture of the bare surface in a corner of the frame
     let mut bare = 0;
-    for corner in [[60.0, 60.0], [580.0, 60.0], [60.0, 420.0], [580.0, 420.0]] {
-        let clear = truths
-            .iter()
-            .filter(|o| o.frame_index == t.frame_index)
-            .all(|o| (o.center_px[0] - corner[0]).hypot(o.center_px[1] - corner[1]) > 80.0);
-        if !clear {
-            continue;
-        }
+    for corner in bare_corners(&truths, t.frame_index) {
         bare += 1;
         let out = r.refine(&grey, 0, corner, 0.0).expect("refine");
         assert!(
@@ -190,6 +183,20 @@ fn nothing_is_refined_where_there_is_no_part_or_the_start_is_far_off() {
         r.refine(&grey, 0, [f64::NAN, 3.0], 0.0).expect("refine"),
         Outcome::Kept(Kept::NoConvergence)
     );
+}
+
+/// The corners of frame `frame_index` more than 80 px from each of its parts:
+/// bare table.
+fn bare_corners(truths: &[Truth], frame_index: usize) -> Vec<[f64; 2]> {
+    [[60.0, 60.0], [580.0, 60.0], [60.0, 420.0], [580.0, 420.0]]
+        .into_iter()
+        .filter(|c| {
+            truths
+                .iter()
+                .filter(|o| o.frame_index == frame_index)
+                .all(|o| (o.center_px[0] - c[0]).hypot(o.center_px[1] - c[1]) > 80.0)
+        })
+        .collect()
 }
 
 #[test]
@@ -223,14 +230,7 @@ fn with_a_rejection_bound_bare_table_is_rejected_and_real_parts_never_are() {
             continue;
         }
         let grey = r.prepare(&t.frame).expect("prepare");
-        for corner in [[60.0, 60.0], [580.0, 60.0], [60.0, 420.0], [580.0, 420.0]] {
-            let clear = truths
-                .iter()
-                .filter(|o| o.frame_index == t.frame_index)
-                .all(|o| (o.center_px[0] - corner[0]).hypot(o.center_px[1] - corner[1]) > 80.0);
-            if !clear {
-                continue;
-            }
+        for corner in bare_corners(&truths, t.frame_index) {
             bare += 1;
             for class in 0..CLASSES.len() {
                 match r.refine(&grey, class, corner, 30.0).expect("refine") {
