@@ -580,10 +580,8 @@ fn run_console(
     let names: Vec<String> = cfg.classes.iter().map(|c| c.name.clone()).collect();
     hub.publish("classes", json!({"classes": names, "selected": names}));
     hub.publish("calibration", calibration_info(cfg));
-    hub.publish(
-        "control",
-        control_msg(Phase::first(a.start), cell.state(), 0, cycles),
-    );
+    let first = (Phase::first(a.start), cell.state());
+    hub.publish("control", control_msg(first.0, first.1, 0, cycles));
     let server = pickcell::console::server::start(
         a.bind,
         ServerParts {
@@ -614,6 +612,7 @@ fn run_console(
         interrupt: &interrupt,
         cycles,
         start: a.start,
+        published: first,
     };
     let result = looped.run(cfg, cell.as_mut());
     // the pages' requests are refused from now on
@@ -665,6 +664,9 @@ struct Loop<'a> {
     cycles: usize,
     /// run at once, without waiting for Start
     start: bool,
+    /// the control phase and cell state published before the console
+    /// listened: not sent again until one of them changes
+    published: (Phase, CellState),
 }
 
 impl Loop<'_> {
@@ -677,10 +679,11 @@ impl Loop<'_> {
             interrupt,
             cycles,
             start,
+            published,
         } = *self;
         let mut phase = Phase::first(start);
         let mut done = 0usize;
-        let mut last_sent: Option<(Phase, CellState)> = None;
+        let mut last_sent: Option<(Phase, CellState)> = Some(published);
         let publish = |phase: Phase,
                        cell: &dyn ServedCell,
                        done: usize,
