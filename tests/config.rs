@@ -335,8 +335,8 @@ fn the_refinements_rejection_bound_is_optional_and_bounded() {
             .refine_reject_below,
         0.0
     );
-    // at or above the refinement's own bound (0.8) it would reject parts
-    // the refinement keeps at the network's pose
+    // above the refinement's own bound (0.8) it would reject parts the
+    // refinement keeps at the network's pose
     for bad in ["0.9", "-0.1", "nan"] {
         expect_key(
             &edit(&line, &format!("refine_reject_below = {bad}")),
@@ -346,13 +346,11 @@ fn the_refinements_rejection_bound_is_optional_and_bounded() {
     }
 }
 
-/// The shipped cell file's line that sets `key`.
+/// The default cell's line that sets `key`.
 fn shipped_line(key: &str) -> String {
-    let text =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/cell.toml"))
-            .unwrap();
-    text.lines()
+    DEFAULT_CELL_TOML
+        .lines()
         .find(|l| l.starts_with(&format!("{key} =")))
-        .unwrap_or_else(|| panic!("no {key} in config/cell.toml"))
+        .unwrap_or_else(|| panic!("no {key} in the default cell"))
         .to_string()
 }

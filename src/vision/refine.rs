@@ -81,13 +81,13 @@ pub struct RefineOptions {
     pub eps: f64,
     /// a refinement is kept only when the correlation reaches this
     pub min_correlation: f64,
-    /// below this correlation the detection is not the part: it is
-    /// rejected (0: none is)
-    pub reject_below: f64,
     /// ... and the centre moved at most this far (frame px)
     pub max_shift_px: f64,
     /// ... and the angle turned at most this far (deg, modulo the class's symmetry)
     pub max_turn_deg: f64,
+    /// below this correlation the detection is not the part: it is
+    /// rejected (0: none is)
+    pub reject_below: f64,
 }
 
 impl Default for RefineOptions {
@@ -98,9 +98,9 @@ impl Default for RefineOptions {
             iterations: 30,
             eps: 1e-3,
             min_correlation: 0.8,
-            reject_below: 0.0,
             max_shift_px: MAX_SHIFT_PX,
             max_turn_deg: MAX_TURN_DEG,
+            reject_below: 0.0,
         }
     }
 }
