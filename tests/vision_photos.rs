@@ -1,7 +1,8 @@
 //! SIFT on photographed tables (issue 18 items 5 and 6): scenes made at test
 //! time on the photographs of Debian's `opencv-doc` (never trained on, kept
 //! for judging), with the SIFT paper's boxes, judged by `pickcell eval`.
-//! The floors are the issue's: recall at least 95 %, no false detection.
+//! The floors are the issue's: recall at least 95 %, no false detection,
+//! also of the parts at least half visible among other parts and clutter.
 //! The U-Net on the busy photographs: the issue's 97 % precision and recall.
 //! On the everyday photographs, the U-Net with its refinement (which also
 //! rejects what does not look like its part): the issue's 99.5 % precision
@@ -134,6 +135,33 @@ fn sift_finds_the_papers_boxes_on_everyday_photographs() {
 fn sift_finds_the_papers_boxes_on_busy_photographs_among_clutter() {
     let dir = tempfile::tempdir().unwrap();
     check("busy + 8 distractors", &sift_on(dir.path(), &BUSY, 32, 8));
+}
+
+/// Parts laid over parts and clutter laid over parts (`--vary`), light and
+/// camera varied: the issue's 95 % of the parts at least half visible, no
+/// false detection. Without the similarity fallback of `vision::sift`
+/// (inliers on one end of a box leave its homography unsure) 93 % of them
+/// were found on docs/surfaces.md's 100 such frames.
+#[test]
+fn sift_finds_half_hidden_boxes_on_everyday_photographs() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = [
+        "--classes",
+        "battery,matchbox,card-reader",
+        "--max-objects",
+        "3",
+        "--vary",
+    ];
+    let e = scenes_and_eval(dir.path(), &EVERYDAY, 36, 60, 8, &scene, &["sift"]);
+    check("everyday, varied, 8 distractors", &e);
+    let half_hidden: u64 = e["by_visible"]
+        .as_array()
+        .expect("by_visible: the scenes hide parts")
+        .iter()
+        .filter(|b| b["from"].as_f64() == Some(0.5))
+        .map(|b| b["objects"].as_u64().unwrap())
+        .sum();
+    assert!(half_hidden >= 5, "{half_hidden} parts 50 - 75 % visible");
 }
 
 #[test]

@@ -210,6 +210,9 @@ impl<T: FrameSource + ?Sized> FrameSource for Box<T> {
 pub enum Method {
     /// SIFT matches registered by a homography (RANSAC, then least squares on the inliers)
     SiftHomography,
+    /// SIFT matches registered by a similarity, where the homography was
+    /// left unsure by inliers on one part of the snapshot
+    SiftSimilarity,
     /// SIFT: the SIFT paper's midpoint of the max and min matched x and y
     SiftMinMax,
     /// U-Net gradient-circle targets and the circle locator
@@ -222,7 +225,7 @@ impl Method {
     /// A word for pictures and listings: `sift`, `circles` or `refined`.
     pub fn how(self) -> &'static str {
         match self {
-            Method::SiftHomography | Method::SiftMinMax => "sift",
+            Method::SiftHomography | Method::SiftSimilarity | Method::SiftMinMax => "sift",
             Method::UnetCircles => "circles",
             Method::UnetRefined => "refined",
         }

@@ -29,6 +29,9 @@ use opencv::prelude::*;
 use super::source::read_bgr;
 use super::{Detection, Frame, Localizer, Method, VisionError, angle_of_px};
 
+/// A plane-to-plane map, row-major (`apply_h`).
+type Homography = [[f64; 3]; 3];
+
 /// Settings of the SIFT localizer.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SiftOptions {
@@ -516,6 +519,7 @@ impl SiftLocalizer {
                     break;
                 }
                 match self.fit(mi, &pairs)? {
+                    None => break,
                     Some((hit, inlier_mask)) => {
                         pairs = pairs
                             .into_iter()
@@ -532,13 +536,52 @@ impl SiftLocalizer {
                             hits.push(hit);
                         }
                     }
-                    None => break,
                 }
             }
         }
         timing.fit_ms = t2.elapsed().as_secs_f64() * 1e3;
         self.last_timing = timing;
         Ok(hits)
+    }
+
+    /// A similarity (turn, scale, shift) from snapshot to frame fitted to
+    /// homography inliers `ins` (RANSAC, then refined on its own inliers), as
+    /// a homography, with which of `ins` it keeps; `None` when it keeps
+    /// fewer than `min_inliers`.
+    fn similarity(
+        &self,
+        ins: &[&([f64; 2], [f64; 2])],
+    ) -> Result<Option<(Homography, Vec<bool>)>, VisionError> {
+        let cv = VisionError::cv;
+        let (src, dst) = point_mats(ins.iter().copied())?;
+        let mut mask = Mat::default();
+        let a = calib3d::estimate_affine_partial_2d(
+            &src,
+            &dst,
+            &mut mask,
+            calib3d::RANSAC,
+            self.opts.ransac_px,
+            2000,
+            0.995,
+            10,
+        )
+        .map_err(cv("estimateAffinePartial2D"))?;
+        if a.empty() {
+            return Ok(None);
+        }
+        let keep = mask_flags(&mask, ins.len())?;
+        if keep.iter().filter(|&&k| k).count() < self.opts.min_inliers {
+            return Ok(None);
+        }
+        let at = |r: i32, c: i32| a.at_2d::<f64>(r, c).copied().map_err(cv("affine"));
+        Ok(Some((
+            [
+                [at(0, 0)?, at(0, 1)?, at(0, 2)?],
+                [at(1, 0)?, at(1, 1)?, at(1, 2)?],
+                [0.0, 0.0, 1.0],
+            ],
+            keep,
+        )))
     }
 
     /// One instance of model `mi` among `pairs` (frame px, model px).
@@ -549,10 +592,7 @@ impl SiftLocalizer {
     ) -> Result<Option<(SiftHit, Vec<bool>)>, VisionError> {
         let cv = VisionError::cv;
         let model = &self.models[mi];
-        let src = Mat::from_exact_iter(pairs.iter().map(|p| Point2d::new(p.1[0], p.1[1])))
-            .map_err(cv("points"))?;
-        let dst = Mat::from_exact_iter(pairs.iter().map(|p| Point2d::new(p.0[0], p.0[1])))
-            .map_err(cv("points"))?;
+        let (src, dst) = point_mats(pairs.iter())?;
         let mut mask = Mat::default();
         let h = calib3d::find_homography_ext(
             &src,
@@ -567,35 +607,50 @@ impl SiftLocalizer {
         if h.empty() {
             return Ok(None);
         }
-        let mut inl = Vec::with_capacity(pairs.len());
-        for i in 0..pairs.len() {
-            inl.push(*mask.at::<u8>(i as i32).map_err(cv("mask"))? != 0);
-        }
+        let inl = mask_flags(&mask, pairs.len())?;
         let n_in = inl.iter().filter(|&&b| b).count();
         if n_in < self.opts.min_inliers {
             return Ok(None);
         }
         // least squares on the inliers
-        let ins: Vec<&([f64; 2], [f64; 2])> = pairs
+        let mut ins: Vec<&([f64; 2], [f64; 2])> = pairs
             .iter()
             .zip(&inl)
             .filter(|(_, b)| **b)
             .map(|(p, _)| p)
             .collect();
-        let src_in = Mat::from_exact_iter(ins.iter().map(|p| Point2d::new(p.1[0], p.1[1])))
-            .map_err(cv("points"))?;
-        let dst_in = Mat::from_exact_iter(ins.iter().map(|p| Point2d::new(p.0[0], p.0[1])))
-            .map_err(cv("points"))?;
+        let (src_in, dst_in) = point_mats(ins.iter().copied())?;
         let h_ls =
             calib3d::find_homography(&src_in, &dst_in, &mut opencv::core::no_array(), 0, 3.0)
                 .map_err(cv("findHomography"))?;
         let h = if h_ls.empty() { h } else { h_ls };
-        let ha = h_to_array(&h)?;
+        let mut ha = h_to_array(&h)?;
         let (w, hh) = (model.width_px as f64, model.height_px as f64);
+        let mut method = Method::SiftHomography;
         if !plausible(&ha, w, hh) {
-            tracing::debug!(class = %model.class, inliers = n_in, "implausible homography rejected");
-            return Ok(None);
+            // Inliers bunched on one part of the snapshot (the rest hidden,
+            // or without texture) leave the homography's perspective free:
+            // its corners fly off though it maps the inliers well. Seen from
+            // above, a part on the table is a turned, scaled copy of its
+            // snapshot, which two points already fix.
+            match self.similarity(&ins)? {
+                Some((s, keep)) if plausible(&s, w, hh) => {
+                    ha = s;
+                    method = Method::SiftSimilarity;
+                    ins = ins
+                        .into_iter()
+                        .zip(keep)
+                        .filter(|(_, k)| *k)
+                        .map(|(p, _)| p)
+                        .collect();
+                }
+                _ => {
+                    tracing::debug!(class = %model.class, inliers = n_in, "implausible homography rejected");
+                    return Ok(None);
+                }
+            }
         }
+        let n_in = ins.len();
         let c = model.centre_px();
         let centre = apply_h(&ha, c);
         // the model's axis: +u, or the snapshot's measured axis
@@ -624,7 +679,7 @@ impl SiftLocalizer {
             center_px: centre,
             angle_deg: angle,
             score: n_in as f64 / pairs.len() as f64,
-            method: Method::SiftHomography,
+            method,
             center_minmax_px: Some([(u0 + u1) / 2.0, (v0 + v1) / 2.0]),
             inliers: Some(n_in),
         };
@@ -640,6 +695,26 @@ impl SiftLocalizer {
             inl,
         )))
     }
+}
+
+/// Snapshot points and frame points of (frame px, model px) pairs, as
+/// OpenCV point lists.
+fn point_mats<'a>(
+    pairs: impl ExactSizeIterator<Item = &'a ([f64; 2], [f64; 2])> + Clone,
+) -> Result<(Mat, Mat), VisionError> {
+    let cv = VisionError::cv;
+    let src = Mat::from_exact_iter(pairs.clone().map(|p| Point2d::new(p.1[0], p.1[1])))
+        .map_err(cv("points"))?;
+    let dst =
+        Mat::from_exact_iter(pairs.map(|p| Point2d::new(p.0[0], p.0[1]))).map_err(cv("points"))?;
+    Ok((src, dst))
+}
+
+/// A RANSAC inlier mask of `n` points as flags.
+fn mask_flags(mask: &Mat, n: usize) -> Result<Vec<bool>, VisionError> {
+    (0..n)
+        .map(|i| Ok(*mask.at::<u8>(i as i32).map_err(VisionError::cv("mask"))? != 0))
+        .collect()
 }
 
 impl Localizer for SiftLocalizer {
