@@ -346,6 +346,34 @@ fn the_refinements_rejection_bound_is_optional_and_bounded() {
     }
 }
 
+#[test]
+fn the_refinements_bounds_are_optional_and_bounded() {
+    let shipped = CellConfig::default_cell().unwrap();
+    // the default cell leaves them to vision::refine's constants
+    assert_eq!(shipped.localizer.refine_max_shift_px, None);
+    assert_eq!(shipped.localizer.refine_max_turn_deg, None);
+    let line = shipped_line("refine_reject_below");
+    let tight = load(&edit(
+        &line,
+        &format!("{line}\nrefine_max_shift_px = 1.0\nrefine_max_turn_deg = 2.0"),
+    ))
+    .unwrap();
+    assert_eq!(tight.localizer.refine_max_shift_px, Some(1.0));
+    assert_eq!(tight.localizer.refine_max_turn_deg, Some(2.0));
+    for (key, bad) in [
+        ("refine_max_shift_px", "0"),
+        ("refine_max_shift_px", "nan"),
+        ("refine_max_turn_deg", "-2"),
+        ("refine_max_turn_deg", "90"),
+    ] {
+        expect_key(
+            &edit(&line, &format!("{line}\n{key} = {bad}")),
+            &format!("localizer.{key}"),
+            "",
+        );
+    }
+}
+
 /// The default cell's line that sets `key`.
 fn shipped_line(key: &str) -> String {
     DEFAULT_CELL_TOML

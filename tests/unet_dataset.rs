@@ -124,6 +124,7 @@ fn generated_targets_decode_back_to_the_labels() {
                     angle_deg: (-(f.small_px[1] - f.big_px[1]))
                         .atan2(f.small_px[0] - f.big_px[0])
                         .to_degrees(),
+                    refined: false,
                 })
                 .collect();
             ev.add_frame(&truths, &preds);

@@ -167,6 +167,7 @@ fn committed_model_finds_objects_in_fresh_frames() {
                 class: loc.meta().classes[o.class].name.clone(),
                 center_px: o.center_px,
                 angle_deg: o.angle_deg,
+                refined: false,
             })
             .collect();
         ev.add_frame(&truths, &preds);

@@ -25,7 +25,7 @@ use pickcell::vision::sift::{SiftLocalizer, SiftOptions, load_database};
 use pickcell::vision::source::{read_bgr, read_rgb};
 use pickcell::vision::targets::{TargetCase, TargetSpec};
 use pickcell::vision::unet::{ChannelOrder, UnetLocalizer, UnetOptions, resample_to_chw};
-use pickcell::vision::{Frame, Localizer};
+use pickcell::vision::{Frame, Localizer, Method};
 
 use super::num;
 
@@ -500,6 +500,7 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                             class: loc.meta().classes.get(o.class)?.name.clone(),
                             center_px: o.center_px,
                             angle_deg: o.angle_deg,
+                            refined: false,
                         })
                     })
                     .collect();
@@ -554,6 +555,14 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
             "{} frames, {} objects, {} detections, {} correct (centre within 2 px, right class)",
             r.frames, r.objects, r.detections, r.correct
         );
+        if refine_counts.is_some() && r.correct > 0 {
+            println!(
+                "refined {} of the {} correct detections ({:.1} %)",
+                r.correct_refined,
+                r.correct,
+                100.0 * r.correct_refined as f64 / r.correct as f64
+            );
+        }
         println!(
             "precision {:.2} %  recall {:.2} %  (macro over classes)",
             100.0 * r.precision,
@@ -632,6 +641,7 @@ fn locate_on_frame(
                 class: d.class.clone(),
                 center_px: c,
                 angle_deg: (s * sy).atan2(co * sx).to_degrees(),
+                refined: d.method == Method::UnetRefined,
             }
         })
         .collect())

@@ -252,6 +252,10 @@ pub mod raw {
         pub refine_erode_px: Option<u32>,
         #[serde(default)]
         pub refine_reject_below: Option<f64>,
+        #[serde(default)]
+        pub refine_max_shift_px: Option<f64>,
+        #[serde(default)]
+        pub refine_max_turn_deg: Option<f64>,
     }
 }
 
@@ -372,6 +376,11 @@ pub struct LocalizerConfig {
     /// a U-Net detection whose snapshot aligns with a correlation below
     /// this is dropped (`vision::refine::RefineOptions::reject_below`)
     pub refine_reject_below: f64,
+    /// a refinement that moves the centre farther (px) or turns the angle
+    /// farther (deg) than this from the network's leaves the network's pose;
+    /// `None`: `vision::refine::MAX_SHIFT_PX`, `MAX_TURN_DEG`
+    pub refine_max_shift_px: Option<f64>,
+    pub refine_max_turn_deg: Option<f64>,
 }
 
 /// The validated cell configuration (stage two).

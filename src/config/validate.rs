@@ -532,6 +532,14 @@ fn localizer(c: &Check, raw: &raw::Cell) -> Result<LocalizerConfig, ConfigError>
             Some(v) => c.within("localizer.refine_reject_below", v, 0.0, 0.8)?,
             None => 0.0,
         },
+        refine_max_shift_px: l
+            .refine_max_shift_px
+            .map(|v| c.within("localizer.refine_max_shift_px", v, 0.25, 20.0))
+            .transpose()?,
+        refine_max_turn_deg: l
+            .refine_max_turn_deg
+            .map(|v| c.within("localizer.refine_max_turn_deg", v, 0.25, 45.0))
+            .transpose()?,
     };
     if localizer.refine_erode_px > 10 {
         return Err(c.err(

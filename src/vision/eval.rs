@@ -46,6 +46,8 @@ pub struct Predicted {
     pub class: String,
     pub center_px: [f64; 2],
     pub angle_deg: f64,
+    /// the pose is the refinement's (`Method::UnetRefined`), not the network's
+    pub refined: bool,
 }
 
 /// Smallest absolute angle difference (deg) modulo `symmetry_deg`: the
@@ -99,6 +101,9 @@ pub struct EvalReport {
     pub mean_center_err_px: Option<f64>,
     pub max_angle_err_deg: Option<f64>,
     pub max_center_err_px: Option<f64>,
+    /// correct detections whose pose the refinement gave (issue 18: at
+    /// least 98 % of the correct ones on photographed tables)
+    pub correct_refined: usize,
     /// parts less than [`MIN_VISIBLE`] visible, left out of the figures above
     pub hidden_objects: usize,
     /// recall per visible share; empty when every part was wholly in view
@@ -119,6 +124,7 @@ pub struct Evaluator {
     frames: usize,
     classes: BTreeMap<String, Acc>,
     hidden: usize,
+    correct_refined: usize,
     /// per bin of [`VISIBLE_BINS`]: parts, found
     bins: Vec<(usize, usize)>,
     partly_hidden_seen: bool,
@@ -179,6 +185,7 @@ impl Evaluator {
                 continue;
             }
             correct += 1;
+            self.correct_refined += usize::from(preds[pi].refined);
             let acc = self.classes.entry(t.class.clone()).or_default();
             acc.center.push(d);
             acc.angle.push(angle_err_deg(
@@ -266,6 +273,7 @@ impl Evaluator {
             mean_center_err_px: mean(&all_center),
             max_angle_err_deg: max(&all_angle),
             max_center_err_px: max(&all_center),
+            correct_refined: self.correct_refined,
             hidden_objects: self.hidden,
             by_visible: if self.partly_hidden_seen {
                 self.bins
@@ -361,6 +369,7 @@ mod tests {
             class: class.into(),
             center_px: [u, v],
             angle_deg: a,
+            refined: false,
         }
     }
 

@@ -372,6 +372,8 @@ impl PoseRefiner {
         let opts = RefineOptions {
             erode_px: cfg.localizer.refine_erode_px as i32,
             reject_below: cfg.localizer.refine_reject_below,
+            max_shift_px: cfg.localizer.refine_max_shift_px.unwrap_or(MAX_SHIFT_PX),
+            max_turn_deg: cfg.localizer.refine_max_turn_deg.unwrap_or(MAX_TURN_DEG),
             ..RefineOptions::default()
         };
         PoseRefiner::load(camera, &cfg.localizer.sift_models, classes, opts)
