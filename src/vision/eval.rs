@@ -374,6 +374,35 @@ mod tests {
     }
 
     #[test]
+    fn only_correct_refined_detections_count_as_refined_correct() {
+        let refined = |u: f64, v: f64| Predicted {
+            refined: true,
+            ..p("a", u, v, 0.0)
+        };
+        let mut ev = Evaluator::new();
+        // a refined correct detection, an unrefined correct one, a refined
+        // false one, and a refined one of a part mostly hidden (no figure)
+        ev.add_frame(
+            &[
+                t("a", 10.0, 10.0, 0.0),
+                t("a", 50.0, 50.0, 0.0),
+                Truth {
+                    visible: 0.2,
+                    ..t("a", 90.0, 90.0, 0.0)
+                },
+            ],
+            &[
+                refined(10.0, 10.5),
+                p("a", 50.0, 50.0, 0.0),
+                refined(200.0, 200.0),
+                refined(90.0, 90.0),
+            ],
+        );
+        let r = ev.report();
+        assert_eq!((r.correct, r.correct_refined), (2, 1));
+    }
+
+    #[test]
     fn parts_mostly_hidden_are_neither_missed_nor_false_and_recall_is_binned() {
         let mut ev = Evaluator::new();
         let hidden = |u: f64, v: f64, share: f64| Truth {
