@@ -49,6 +49,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+import widen  # training/widen.py, beside this script
+
 try:
     from PIL import Image  # noqa: F401  (Debian python3-pil, used if present)
 except ImportError:  # pragma: no cover
@@ -399,12 +401,21 @@ def main():
     ap.add_argument("--peak-threshold", type=float, default=0.4)
     ap.add_argument("--out", default="models/unet.onnx")
     ap.add_argument("--init-from", help="start from these PyTorch weights (a previous run's .pt)")
+    ap.add_argument("--widen-from",
+                    help="start from a narrower run's .pt, widened to --width so that it computes "
+                         "the same (Net2WiderNet, training/widen.py); same depth, not separable")
+    ap.add_argument("--widen-noise", type=float, default=0.01,
+                    help="noise added to the widened weights, a share of each tensor's std")
     ap.add_argument("--eval-bin", help="the pickcell binary for validation (e.g. target/release/pickcell)")
     args = ap.parse_args()
     if args.lr_final is not None and not 0.0 < args.lr_final <= args.lr:
         ap.error(f"--lr-final {args.lr_final}: must be above 0 and at most --lr ({args.lr})")
     if args.init_from and not os.path.isfile(args.init_from):
         ap.error(f"--init-from {args.init_from}: no such file (a previous run's .pt)")
+    if args.widen_from and (args.init_from or args.separable):
+        ap.error("--widen-from: not with --init-from or --separable")
+    if args.widen_from and not os.path.isfile(args.widen_from):
+        ap.error(f"--widen-from {args.widen_from}: no such file (a previous run's .pt)")
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -440,8 +451,20 @@ def main():
     init_normal(model, args.init_std)
     if args.init_from:
         model.load_state_dict(torch.load(args.init_from))
+    if args.widen_from:
+        small = torch.load(args.widen_from)
+        try:
+            diff = widen.check(UNet, small, args.depth, args.width)
+            model.load_state_dict(widen.widen_state(small, args.depth, args.width, args.seed, args.widen_noise))
+        except (ValueError, KeyError, RuntimeError) as e:
+            raise SystemExit(f"train_unet: --widen-from {args.widen_from}: {e}")
+        print(f"train_unet: widened {args.widen_from} from width {widen.narrow_width(small)} to "
+              f"{args.width} (noiseless output differs by {diff:.2e}), noise {args.widen_noise}", flush=True)
+        if diff > 1e-3:
+            raise SystemExit(f"train_unet: --widen-from {args.widen_from}: the widened net differs "
+                             f"by {diff} from the narrow one")
     # read now: the run may overwrite the files it started from
-    prior = previous_training(args.init_from)
+    prior = previous_training(args.init_from or args.widen_from)
     # channels-last tensors take oneDNN's convolutions (3-5x faster here)
     model = model.to(memory_format=torch.channels_last)
     params = sum(p.numel() for p in model.parameters())
@@ -541,8 +564,9 @@ def main():
         "lr_final": args.lr_final if args.lr_final is not None else args.lr,
         "init_std": args.init_std,
         "init_from": dataset_name(args.init_from) if args.init_from else "",
+        "widened_from": dataset_name(args.widen_from) if args.widen_from else "",
         # the whole training behind the model, over the runs it continues
-        "runs": prior.get("runs", 1 if args.init_from else 0) + 1,
+        "runs": prior.get("runs", 1 if args.init_from or args.widen_from else 0) + 1,
         "total_steps": prior.get("total_steps", 0) + step,
         "total_train_seconds": round(prior.get("total_train_seconds", 0.0) + train_s, 1),
         "batch": args.batch,
