@@ -69,7 +69,7 @@ enum Command {
         doc = "Make SIFT model snapshots (from a picture and a rectangle)"
     )]
     SiftModel(cli::vision::SiftModelArgs),
-    /// Locate objects in pictures with the SIFT localizer
+    /// Locate objects in pictures with the SIFT or the U-Net localizer
     Locate(cli::vision::LocateArgs),
     #[cfg(feature = "sim")]
     /// Time the SIFT localizer on 320x240 simulated frames (models cached); see scripts/bench-sift.sh
