@@ -30,7 +30,12 @@ use super::source::read_bgr;
 use super::{Detection, Frame, Localizer, Method, VisionError, angle_of_px};
 
 /// A plane-to-plane map, row-major (`apply_h`).
-type Homography = [[f64; 3]; 3];
+pub type Homography = [[f64; 3]; 3];
+
+/// RANSAC's iterations and confidence, for the homography and its
+/// similarity fallback alike.
+const RANSAC_ITERS: usize = 2000;
+const RANSAC_CONFIDENCE: f64 = 0.995;
 
 /// Settings of the SIFT localizer.
 #[derive(Debug, Clone, PartialEq)]
@@ -264,7 +269,7 @@ pub struct SiftHit {
     /// the model's outline (picture corners) mapped into the frame (px)
     pub outline_px: [[f64; 2]; 4],
     /// model -> frame homography, row by row
-    pub homography: [[f64; 3]; 3],
+    pub homography: Homography,
     /// the box around the model's keypoints (the object) mapped into the frame (px)
     pub extent_px: [[f64; 2]; 4],
 }
@@ -316,9 +321,17 @@ impl std::fmt::Debug for SiftLocalizer {
     }
 }
 
-fn h_to_array(h: &Mat) -> Result<[[f64; 3]; 3], VisionError> {
-    let mut a = [[0.0; 3]; 3];
-    for (r, row) in a.iter_mut().enumerate() {
+/// A 3x3 homography, or a 2x3 affine map (its last row then `0 0 1`), as an array.
+fn h_to_array(h: &Mat) -> Result<Homography, VisionError> {
+    let rows = h.rows();
+    if !(rows == 2 || rows == 3) || h.cols() != 3 {
+        return Err(VisionError::Compute {
+            what: "SIFT registration".into(),
+            reason: format!("a {rows}x{} map, not 2x3 or 3x3", h.cols()),
+        });
+    }
+    let mut a = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
+    for (r, row) in a.iter_mut().enumerate().take(rows as usize) {
         for (c, v) in row.iter_mut().enumerate() {
             *v = *h
                 .at_2d::<f64>(r as i32, c as i32)
@@ -329,7 +342,7 @@ fn h_to_array(h: &Mat) -> Result<[[f64; 3]; 3], VisionError> {
 }
 
 /// Map a point through a homography.
-pub fn apply_h(h: &[[f64; 3]; 3], p: [f64; 2]) -> [f64; 2] {
+pub fn apply_h(h: &Homography, p: [f64; 2]) -> [f64; 2] {
     let x = h[0][0] * p[0] + h[0][1] * p[1] + h[0][2];
     let y = h[1][0] * p[0] + h[1][1] * p[1] + h[1][2];
     let w = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
@@ -339,7 +352,7 @@ pub fn apply_h(h: &[[f64; 3]; 3], p: [f64; 2]) -> [f64; 2] {
 /// Is a model -> frame homography a plausible view of a flat object?
 /// Orientation kept (no mirror), scale between 1/4 and 4, limited skew and
 /// perspective, and the outline convex.
-fn plausible(h: &[[f64; 3]; 3], w: f64, hgt: f64) -> bool {
+fn plausible(h: &Homography, w: f64, hgt: f64) -> bool {
     let corners = [[0.0, 0.0], [w, 0.0], [w, hgt], [0.0, hgt]];
     let q: Vec<[f64; 2]> = corners.iter().map(|&c| apply_h(h, c)).collect();
     if q.iter().any(|p| !p[0].is_finite() || !p[1].is_finite()) {
@@ -561,8 +574,8 @@ impl SiftLocalizer {
             &mut mask,
             calib3d::RANSAC,
             self.opts.ransac_px,
-            2000,
-            0.995,
+            RANSAC_ITERS,
+            RANSAC_CONFIDENCE,
             10,
         )
         .map_err(cv("estimateAffinePartial2D"))?;
@@ -573,15 +586,7 @@ impl SiftLocalizer {
         if keep.iter().filter(|&&k| k).count() < self.opts.min_inliers {
             return Ok(None);
         }
-        let at = |r: i32, c: i32| a.at_2d::<f64>(r, c).copied().map_err(cv("affine"));
-        Ok(Some((
-            [
-                [at(0, 0)?, at(0, 1)?, at(0, 2)?],
-                [at(1, 0)?, at(1, 1)?, at(1, 2)?],
-                [0.0, 0.0, 1.0],
-            ],
-            keep,
-        )))
+        Ok(Some((h_to_array(&a)?, keep)))
     }
 
     /// One instance of model `mi` among `pairs` (frame px, model px).
@@ -600,8 +605,8 @@ impl SiftLocalizer {
             calib3d::RANSAC,
             self.opts.ransac_px,
             &mut mask,
-            2000,
-            0.995,
+            RANSAC_ITERS as i32,
+            RANSAC_CONFIDENCE,
         )
         .map_err(cv("findHomography"))?;
         if h.empty() {
