@@ -454,8 +454,9 @@ def main():
     if args.widen_from:
         small = torch.load(args.widen_from)
         try:
+            wide = widen.widen_state(small, args.depth, args.width, args.seed, args.widen_noise)
             diff = widen.check(UNet, small, args.depth, args.width)
-            model.load_state_dict(widen.widen_state(small, args.depth, args.width, args.seed, args.widen_noise))
+            model.load_state_dict(wide)
         except (ValueError, KeyError, RuntimeError) as e:
             raise SystemExit(f"train_unet: --widen-from {args.widen_from}: {e}")
         print(f"train_unet: widened {args.widen_from} from width {widen.narrow_width(small)} to "

@@ -33,6 +33,9 @@ def widen_state(small, depth, width, seed=1, noise=0.0):
     """The state dict of a `depth`-level U-Net of `width` channels computing what
     the narrower saved state `small` computes (plus `noise`, see the module)."""
     w = narrow_width(small)
+    levels = len({k.split(".")[1] for k in small if k.startswith("down.")})
+    if levels != depth:
+        raise ValueError(f"the saved net has depth {levels}, not {depth} (--depth)")
     if width < w:
         raise ValueError(f"width {width} is narrower than the saved net's {w}")
     gen = torch.Generator().manual_seed(seed)
