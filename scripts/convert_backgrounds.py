@@ -54,6 +54,14 @@ def shrink(img):
     return img
 
 
+def taken(root, pkg, folder, suffixes=(".jpg", ".png")):
+    """Every picture under `folder` of package `pkg`, sorted."""
+    base = root / pkg / folder
+    for p in sorted(base.rglob("*")):
+        if p.suffix.lower() in suffixes:
+            yield pkg, p.relative_to(root / pkg), None
+
+
 def pictures(root):
     """(package, path inside the package, BGR image) for every picture taken."""
     gimp = root / "gimp-data/usr/share/gimp/2.0/patterns"
@@ -71,6 +79,11 @@ def pictures(root):
         for p in sorted(sk.iterdir()):
             if p.name in SKIMAGE:
                 yield "python3-skimage", p.relative_to(root / "python3-skimage"), None
+    # stop 33: Ubuntu Kylin's and Lomiri's wallpapers (abstract art, a tree
+    # trunk, a painting), MyPaint's paper, canvas and cork textures
+    yield from taken(root, "ukui-wallpapers", "usr/share/backgrounds")
+    yield from taken(root, "lomiri-wallpapers-20.04", "usr/share/backgrounds")
+    yield from taken(root, "mypaint-data-extras", "usr/share/mypaint/backgrounds")
 
 
 def main():

@@ -18,9 +18,19 @@ PACKAGES=(
   "mate-backgrounds=GPL-2+"
   "gnome-backgrounds=CC-BY-SA-3.0"
   "python3-skimage=BSD-3-clause/CC0 (skimage/data/README.txt)"
+  "ukui-wallpapers=CC-BY-SA-3.0"
+  "lomiri-wallpapers-20.04=CC-BY-SA-3.0"
+  "mypaint-data-extras=CC0-1.0"
 )
 STAMP="${DEST}/SOURCES.tsv"
-if [ -s "${STAMP}" ] && [ "$(tail -n +2 "${STAMP}" | wc -l)" -ge 60 ]; then
+# done when SOURCES.tsv names a picture of every package above (a folder
+# made before a package was added is made again)
+complete=1
+[ -s "${STAMP}" ] || complete=0
+for p in "${PACKAGES[@]}"; do
+  [ "${complete}" = 1 ] && cut -f2 "${STAMP}" | grep -qx "${p%%=*}" || complete=0
+done
+if [ "${complete}" = 1 ]; then
   echo "fetch-backgrounds: $(tail -n +2 "${STAMP}" | wc -l) pictures present in ${DEST}"
   exit 0
 fi

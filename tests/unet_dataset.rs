@@ -59,6 +59,7 @@ fn options(out: &std::path::Path) -> GenerateOptions {
         keep_frames: false,
         distractors: 0,
         vary: false,
+        recolour_tables: false,
     }
 }
 
@@ -168,6 +169,7 @@ fn varied_scenes_label_the_share_of_each_part_in_view() {
         keep_frames: true,
         distractors: 4,
         vary: true,
+        recolour_tables: false,
         ..options(dir.path())
     };
     let index = generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
@@ -204,10 +206,70 @@ fn varied_scenes_label_the_share_of_each_part_in_view() {
         out: plain.path().to_path_buf(),
         count: 1,
         vary: false,
+        recolour_tables: false,
         ..opts
     };
     generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
     let a = image::open(dir.path().join("frames/000000.png")).expect("frame");
     let b = image::open(plain.path().join("frames/000000.png")).expect("frame");
     assert_ne!(a.to_rgb8().into_raw(), b.to_rgb8().into_raw());
+}
+
+#[test]
+fn recoloured_tables_change_the_table_and_leave_the_scene_alone() {
+    let cfg = CellConfig::default_cell().expect("default cell");
+    let (plain, recoloured) = (
+        tempfile::tempdir().expect("tempdir"),
+        tempfile::tempdir().expect("tempdir"),
+    );
+    let opts = GenerateOptions {
+        count: 8,
+        seed: 9,
+        surfaces: vec![Surface::OldDesk, Surface::WoodenSlats],
+        ..options(plain.path())
+    };
+    generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
+    let opts = GenerateOptions {
+        out: recoloured.path().to_path_buf(),
+        recolour_tables: true,
+        ..opts
+    };
+    let index = generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
+    assert!(
+        index
+            .command
+            .as_deref()
+            .is_some_and(|c| c.ends_with("--recolour-tables")),
+        "{:?}",
+        index.command
+    );
+    let (a, b) = (
+        Dataset::open(plain.path()).expect("open"),
+        Dataset::open(recoloured.path()).expect("open"),
+    );
+    let (mut changed, mut pixels, mut parts) = (0usize, 0usize, 0usize);
+    for (ea, eb) in a.index.frames.iter().zip(&b.index.frames) {
+        let (la, lb) = (a.label(ea).expect("label"), b.label(eb).expect("label"));
+        // the same scenes: parts, poses and labels
+        assert_eq!(la.objects, lb.objects);
+        let (ia, ib) = (a.image(ea).expect("image"), b.image(eb).expect("image"));
+        for (pa, pb) in ia.pixels().zip(ib.pixels()) {
+            pixels += 1;
+            changed += usize::from(pa != pb);
+        }
+        // each part's top as it was
+        for o in &la.objects {
+            let (u, v) = (o.center_px[0].round() as u32, o.center_px[1].round() as u32);
+            assert_eq!(
+                ia.get_pixel(u, v),
+                ib.get_pixel(u, v),
+                "{} at {u}, {v}",
+                o.class
+            );
+            parts += 1;
+        }
+    }
+    assert!(parts >= 8, "{parts} parts");
+    // the table is most of each picture
+    assert!(changed * 2 > pixels, "{changed} of {pixels} pixels changed");
 }

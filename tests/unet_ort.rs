@@ -45,6 +45,7 @@ fn tiny_dataset(dir: &std::path::Path, seed: u64, count: usize, keep_frames: boo
         keep_frames,
         distractors: 0,
         vary: false,
+        recolour_tables: false,
     };
     generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
     Dataset::open(dir).expect("open")

@@ -79,6 +79,7 @@ fn scenes(seed: u64, count: usize) -> (tempfile::TempDir, Vec<Truth>) {
         keep_frames: true,
         distractors: 0,
         vary: false,
+        recolour_tables: false,
     };
     generate_sim(&cfg, &opts, &mut |_| {}).expect("generate");
     let ds = Dataset::open(dir.path()).expect("open");

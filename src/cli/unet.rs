@@ -88,6 +88,11 @@ pub struct GenerateArgs {
     /// the arm itself, so not with --arm)
     #[arg(long, conflicts_with = "arm")]
     vary: bool,
+    /// each frame's table recoloured (channels swapped, greyed or more
+    /// saturated, sometimes inverted tones; parts and clutter as they are),
+    /// so that one picture stands for tables of other colours
+    #[arg(long)]
+    recolour_tables: bool,
     /// big circle radius (px of the stored image)
     #[arg(long, default_value_t = 6.0, allow_negative_numbers = true, value_parser = num::positive)]
     big_radius: f64,
@@ -282,6 +287,7 @@ fn generate(a: GenerateArgs, cfg: &CellConfig) -> Result<ExitCode> {
         keep_frames: a.keep_frames,
         distractors: a.distractors,
         vary: a.vary,
+        recolour_tables: a.recolour_tables,
     };
     let bar = progress(a.count, "dataset generate");
     let index = generate_sim(cfg, &opts, &mut |n| bar.set_position(n as u64))?;

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::arm::{ArmModel, Joints};
 use crate::config::CellConfig;
-use crate::sim::camera::vary::{CameraVariation, draw_part};
+use crate::sim::camera::vary::{CameraVariation, Recolour, draw_part};
 use crate::sim::camera::{
     RenderOptions, SimCamera, Surface, SurfaceTransform, TrueCamera, scatter_clutter,
 };
@@ -61,6 +61,10 @@ pub struct GenerateOptions {
     /// each other or covered by clutter (with the visible share in the
     /// labels), the arm in view with its shadow, and scenes with no part
     pub vary: bool,
+    /// each frame's table recoloured ([`Recolour`]: channels swapped,
+    /// saturation, inverted tones), drawn from the frame's own seed so that
+    /// the rest of the scenes is what it is without it
+    pub recolour_tables: bool,
 }
 
 /// With `vary`: share of frames with no part at all.
@@ -129,6 +133,9 @@ pub fn generate_command(cfg: &CellConfig, opts: &GenerateOptions) -> Option<Stri
     if opts.vary {
         cmd.push_str(" --vary");
     }
+    if opts.recolour_tables {
+        cmd.push_str(" --recolour-tables");
+    }
     Some(cmd)
 }
 
@@ -168,6 +175,7 @@ pub fn vary_scene<R: Rng>(
         scale: rng.gen_range(0.6..1.6),
         angle_rad: rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI),
         offset_cm: [rng.gen_range(-20.0..20.0), rng.gen_range(-20.0..20.0)],
+        recolour: None,
     });
     camera.options.cover = if rng.gen_bool(VARY_COVERED) {
         // clutter dropped over the parts: a piece or two near each of some parts
@@ -302,6 +310,14 @@ pub fn generate_sim(
         } else {
             opts.arm.then_some(home)
         };
+        if opts.recolour_tables {
+            let mut own = ChaCha8Rng::seed_from_u64(frame_seed ^ 0x7ab1_e5c0_10e5_0000);
+            let t = camera
+                .options
+                .surface_transform
+                .get_or_insert_with(SurfaceTransform::identity);
+            t.recolour = Some(Recolour::draw(&mut own));
+        }
         let mut mat = camera
             .render(&world, arm.as_ref(), frame_seed)
             .map_err(|e| render_err(e.to_string()))?;

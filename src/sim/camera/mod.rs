@@ -109,6 +109,20 @@ pub struct SurfaceTransform {
     pub scale: f64,
     pub angle_rad: f64,
     pub offset_cm: [f64; 2],
+    /// the surface's colours changed too (not the clutter's)
+    pub recolour: Option<vary::Recolour>,
+}
+
+impl SurfaceTransform {
+    /// The surface as it is.
+    pub fn identity() -> SurfaceTransform {
+        SurfaceTransform {
+            scale: 1.0,
+            angle_rad: 0.0,
+            offset_cm: [0.0, 0.0],
+            recolour: None,
+        }
+    }
 }
 
 /// Height of the cover over the tallest part (cm).
@@ -485,7 +499,13 @@ impl SimCamera {
             .iter()
             .rev()
             .find_map(|c| c.colour_at(x, y))
-            .unwrap_or_else(|| self.bare_surface_at(sx, sy))
+            .unwrap_or_else(|| {
+                let c = self.bare_surface_at(sx, sy);
+                match self.options.surface_transform.and_then(|t| t.recolour) {
+                    Some(r) => r.apply(c),
+                    None => c,
+                }
+            })
     }
 
     /// Height of the clutter lying over the parts (cm).
@@ -1170,13 +1190,23 @@ mod tests {
         let mut cam = SimCamera::for_cell(&cfg, 1).unwrap();
         let first = cam.render(&world, None, 7).unwrap();
         assert!(same(&first, &cam.render(&world, None, 7).unwrap()));
-        let changes: [fn(&mut RenderOptions, &CellConfig); 3] = [
+        let changes: [fn(&mut RenderOptions, &CellConfig); 4] = [
             |o, _| o.surface = Surface::Carpet,
             |o, _| {
                 o.surface_transform = Some(SurfaceTransform {
                     scale: 1.5,
                     angle_rad: 0.4,
                     offset_cm: [3.0, -2.0],
+                    recolour: None,
+                })
+            },
+            |o, _| {
+                o.surface_transform = Some(SurfaceTransform {
+                    recolour: Some(vary::Recolour {
+                        order: [1, 2, 0],
+                        ..vary::Recolour::none()
+                    }),
+                    ..SurfaceTransform::identity()
                 })
             },
             |o, cfg| o.clutter = clutter::scatter_clutter(cfg, 4, 3),

@@ -229,6 +229,70 @@ pub fn draw_part<R: Rng>(rng: &mut R) -> PartVariation {
     }
 }
 
+/// A table's colours changed, the table only (not the parts or the clutter
+/// on it): its channels swapped, its saturation changed and sometimes its
+/// tones inverted, so that one picture stands for tables of other colours.
+/// `dataset generate --recolour-tables` (stop 33): the network should tell
+/// a part from the table by its shape and print, not by a colour the
+/// training tables happen not to have.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Recolour {
+    /// output channel `k` (RGB) reads input channel `order[k]`
+    pub order: [usize; 3],
+    /// 0: grey, 1: as is, above 1: more saturated
+    pub saturation: f32,
+    /// tones inverted (`1 - c`) after the rest
+    pub invert: bool,
+}
+
+impl Recolour {
+    /// The identity.
+    pub fn none() -> Recolour {
+        Recolour {
+            order: [0, 1, 2],
+            saturation: 1.0,
+            invert: false,
+        }
+    }
+
+    /// One drawn at random: any of the six channel orders, a grey table in
+    /// a fifth of them, and inverted tones in one in eight.
+    pub fn draw<R: Rng>(rng: &mut R) -> Recolour {
+        const ORDERS: [[usize; 3]; 6] = [
+            [0, 1, 2],
+            [0, 2, 1],
+            [1, 0, 2],
+            [1, 2, 0],
+            [2, 0, 1],
+            [2, 1, 0],
+        ];
+        let order = ORDERS[rng.gen_range(0..ORDERS.len())];
+        let saturation = if rng.gen_bool(0.2) {
+            0.0
+        } else {
+            rng.gen_range(0.5..1.4)
+        };
+        Recolour {
+            order,
+            saturation,
+            invert: rng.gen_bool(0.125),
+        }
+    }
+
+    /// The table colour `c` (RGB, 0..1) recoloured, still within 0..1.
+    pub fn apply(&self, c: [f32; 3]) -> [f32; 3] {
+        let p = [c[self.order[0]], c[self.order[1]], c[self.order[2]]];
+        let y = 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2];
+        let s = self.saturation;
+        let mut out = [0.0f32; 3];
+        for (o, v) in out.iter_mut().zip(p) {
+            let w = (y + s * (v - y)).clamp(0.0, 1.0);
+            *o = if self.invert { 1.0 - w } else { w };
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -301,5 +365,44 @@ mod tests {
         assert_eq!((at(8), at(24)), (0, 200));
         jpeg_round_trip(&mut f, w, h, 50);
         assert!((mean(&f) - before).abs() < 3.0);
+    }
+
+    #[test]
+    fn a_recolour_swaps_greys_and_inverts_within_range() {
+        let c = [0.8f32, 0.4, 0.1];
+        assert_eq!(Recolour::none().apply(c), c);
+        let swap = Recolour {
+            order: [2, 1, 0],
+            ..Recolour::none()
+        };
+        assert_eq!(swap.apply(c), [0.1, 0.4, 0.8]);
+        let grey = Recolour {
+            saturation: 0.0,
+            ..Recolour::none()
+        }
+        .apply(c);
+        assert!((grey[0] - grey[1]).abs() < 1e-6 && (grey[1] - grey[2]).abs() < 1e-6);
+        let inv = Recolour {
+            invert: true,
+            ..Recolour::none()
+        }
+        .apply(c);
+        assert!((inv[0] - 0.2).abs() < 1e-6 && (inv[2] - 0.9).abs() < 1e-6);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let (mut greys, mut inverted, mut orders) = (0, 0, std::collections::HashSet::new());
+        for _ in 0..400 {
+            let r = Recolour::draw(&mut rng);
+            greys += usize::from(r.saturation == 0.0);
+            inverted += usize::from(r.invert);
+            orders.insert(r.order);
+            let out = r.apply([1.0, 0.0, 0.5]);
+            assert!(
+                out.iter().all(|v| (0.0..=1.0).contains(v)),
+                "{r:?}: {out:?}"
+            );
+        }
+        assert_eq!(orders.len(), 6);
+        assert!((50..110).contains(&greys), "{greys}");
+        assert!((25..80).contains(&inverted), "{inverted}");
     }
 }
