@@ -10,8 +10,10 @@ pairing at the expected distance), so both sides do the same work.
 
 With --refine it times the cell's path instead: the full camera frames (a
 dataset made with --keep-frames), and each detection refined by aligning its
-class snapshot (src/vision/refine.rs, step by step: an undistorted patch,
-OpenCV's affine ECC from the coarse pose and its half turn, the chord to the
+class snapshot (src/vision/refine.rs, step by step: an undistorted patch as
+big as the part turned to the coarse angle and a margin, OpenCV's affine ECC
+from the coarse pose or its half turn, whichever the snapshot matches better
+at the start (from both when the two are within 0.1), the chord to the
 canonical end mapped back through the distortion).
 
 Usage: scripts/bench_unet.py --dataset DIR [--model models/unet.onnx] [--frames 200] [--threads 2] [--refine] [--json]
@@ -179,7 +181,7 @@ class Decoder:
 class Refiner:
     """src/vision/refine.rs with its default settings."""
 
-    PATCH, ERODE, ITERS, EPS = 96, 1, 30, 1e-3
+    ERODE, ITERS, EPS, MARGIN, FLIP_MARGIN = 1, 30, 1e-3, 2, 0.1
     MIN_CC, MAX_SHIFT, MAX_TURN = 0.8, 4.0, 5.0
 
     def __init__(self, meta, camera_toml, sift_dir, erode=1):
@@ -212,6 +214,10 @@ class Refiner:
             axis = np.array([np.cos(phi), np.sin(phi)])
             vs, us = np.nonzero(m)
             proj = (us - mo["m10"] / mo["m00"]) * axis[0] + (vs - mo["m01"] / mo["m00"]) * axis[1]
+            # how far the part reaches from the snapshot's centre, along and across its axis
+            du, dv = us - (g.shape[1] - 1) / 2, vs - (g.shape[0] - 1) / 2
+            reach = (np.abs(du * axis[0] + dv * axis[1]).max() + 0.5,
+                     np.abs(dv * axis[0] - du * axis[1]).max() + 0.5)
             e = 2 * self.ERODE + 1
             mask = cv2.erode(m, np.ones((e, e), np.uint8))
             centre = np.array([(g.shape[1] - 1) / 2, (g.shape[0] - 1) / 2])
@@ -220,9 +226,8 @@ class Refiner:
             u1, v1 = min(cols.max() + 5, g.shape[1]), min(rows.max() + 5, g.shape[0])
             self.templates.append((g[v0:v1, u0:u1].astype(np.float32), mask[v0:v1, u0:u1].copy(),
                                    centre - np.array([u0, v0]),
-                                   (proj.max() - proj.min() + 1) / 2, axis, c.get("symmetry_deg", 360.0)))
-        p = self.PATCH
-        self.grid = np.mgrid[0:p, 0:p].astype(np.float64)  # rows, cols
+                                   (proj.max() - proj.min() + 1) / 2, axis, c.get("symmetry_deg", 360.0),
+                                   reach))
 
     def distort(self, x, y):
         """undistorted px -> distorted px (arrays)"""
@@ -242,26 +247,61 @@ class Refiner:
     def angle(du, dv):
         return float(np.degrees(np.arctan2(-dv, du)))
 
-    def refine(self, grey, cls, centre, angle):
-        tg, mask, cs, hl, axis, sym = self.templates[cls]
+    def start_cc(self, tg, mask, patch, w):
+        """the snapshot's correlation with the patch at warp w, before any alignment"""
+        size = (patch.shape[1], patch.shape[0])
+        g = cv2.warpAffine(tg, w, size, flags=cv2.INTER_LINEAR + cv2.WARP_INVERSE_MAP)
+        m = cv2.warpAffine(mask, w, size, flags=cv2.INTER_NEAREST + cv2.WARP_INVERSE_MAP)
+        if cv2.countNonZero(m) < 16:
+            return -np.inf
+        try:
+            c = cv2.computeECC(g, patch, m)
+        except cv2.error:
+            return -np.inf
+        return -np.inf if np.isnan(c) else c
+
+    def refine(self, bgr, cls, centre, angle):
+        tg, mask, cs, hl, axis, sym, reach = self.templates[cls]
         phi = np.degrees(np.arctan2(axis[1], axis[0]))
-        p = self.PATCH
         cu = self.undistort(centre)
-        x0, y0 = round(cu[0]) - p // 2, round(cu[1]) - p // 2
-        mx, my = self.distort(self.grid[1] + x0, self.grid[0] + y0)
-        patch = cv2.remap(grey, mx.astype(np.float32), my.astype(np.float32),
-                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         a = np.radians(angle)
         q = self.undistort(np.asarray(centre) + 10 * np.array([np.cos(a), -np.sin(a)]))
         th = self.angle(*(q - cu))
+        # the patch: as big as the part turned to the coarse angle and a margin
+        # for the farthest move a refinement may make (refine.rs)
+        mg = np.ceil(min(self.MAX_SHIFT + hl * np.sin(np.radians(min(self.MAX_TURN, 90.0))), 64.0)) + self.MARGIN
+        sb, cb = abs(np.sin(np.radians(th))), abs(np.cos(np.radians(th)))
+        hx = int(np.ceil(cb * reach[0] + sb * reach[1] + mg))
+        hy = int(np.ceil(sb * reach[0] + cb * reach[1] + mg))
+        x0, y0 = round(cu[0]) - hx, round(cu[1]) - hy
+        gr, gc = np.mgrid[0:2 * hy + 1, 0:2 * hx + 1].astype(np.float64)
+        mx, my = self.distort(gc + x0, gr + y0)
+        mx, my = mx.astype(np.float32), my.astype(np.float32)
+        # only the frame's part that the maps read, made grey (refine.rs)
+        h, w = bgr.shape[:2]
+        u0 = int(np.clip(np.floor(mx.min()) - 1, 0, w - 1))
+        u1 = int(np.clip(np.ceil(mx.max()) + 2, u0 + 1, w))
+        v0 = int(np.clip(np.floor(my.min()) - 1, 0, h - 1))
+        v1 = int(np.clip(np.ceil(my.max()) + 2, v0 + 1, h))
+        grey = cv2.cvtColor(bgr[v0:v1, u0:u1], cv2.COLOR_BGR2GRAY).astype(np.float32)
+        patch = cv2.remap(grey, mx - u0, my - v0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         pc = cu - np.array([x0, y0])
-        best = None
-        for flip in ((0.0, 180.0) if sym <= 180.0 else (0.0,)):
+        flips = (0.0, 180.0) if sym <= 180.0 else (0.0,)
+        tries = []
+        for flip in flips:
             t = np.radians(th + flip + phi)
             r = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
             w = np.zeros((2, 3), np.float32)
             w[:, :2] = r
             w[:, 2] = cs - r @ pc
+            tries.append((self.start_cc(tg, mask, patch, w) if len(flips) > 1 else 0.0, w))
+        # the better start only, unless the two are close (refine.rs)
+        tries.sort(key=lambda x: -x[0])
+        close = len(tries) > 1 and (tries[0][0] - tries[1][0] < self.FLIP_MARGIN or not np.isfinite(tries[0][0]))
+        best = None
+        for k, (_, w) in enumerate(tries):
+            if k > 0 and best is not None and not close:
+                break
             try:
                 cc, w = cv2.findTransformECC(patch, tg, w, cv2.MOTION_AFFINE,
                                              (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, self.ITERS, self.EPS),
@@ -348,9 +388,8 @@ def main():
             objs.append((k, cf, float(np.degrees(np.arctan2(np.sin(ar) * sy, np.cos(ar) * sx)))))
         t3 = time.perf_counter()
         if refiner is not None and objs:
-            grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
             for k, cf, a in objs:
-                refined += refiner.refine(grey, k, cf, a) is not None
+                refined += refiner.refine(bgr, k, cf, a) is not None
         t4 = time.perf_counter()
         pre.append((t1 - t0) * 1e3)
         inf.append((t2 - t1) * 1e3)

@@ -68,11 +68,23 @@ pub const MAX_SHIFT_PX: f64 = 4.0;
 /// class's symmetry).
 pub const MAX_TURN_DEG: f64 = 5.0;
 
+/// Of a part that looks alike after a half turn, both starts are aligned
+/// only when the snapshot's correlation at one is within this of the
+/// other's; otherwise only the better one is. On the tuning sets (seeds 42
+/// and 43, 555 detections refined) the better start at the outset was the
+/// better one at the end in all but one (which had converged to a
+/// correlation of 1.0 from a start at -0.002: a degenerate fit), and two
+/// starts were this close.
+const FLIP_MARGIN: f64 = 0.1;
+
+/// The patch holds the snapshot's crop, the farthest a refinement may move
+/// it (`max_shift_px`, and `max_turn_deg` at the part's ends) and this many
+/// pixels more on each side.
+const PATCH_MARGIN_PX: i32 = 2;
+
 /// Settings of the refinement.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RefineOptions {
-    /// side of the square patch cut around the coarse centre (undistorted px)
-    pub patch_px: i32,
     /// the snapshot's object mask is eroded by this many px
     pub erode_px: i32,
     /// ECC iterations at most
@@ -93,7 +105,6 @@ pub struct RefineOptions {
 impl Default for RefineOptions {
     fn default() -> Self {
         RefineOptions {
-            patch_px: 96,
             erode_px: 1,
             iterations: 30,
             eps: 1e-3,
@@ -115,6 +126,9 @@ struct Template {
     centre: [f64; 2],
     /// half the object's length along its axis (snapshot px)
     half_len_px: f64,
+    /// how far the part reaches from the snapshot's centre along its axis
+    /// and across it (px, to the outer edge of its outermost pixels)
+    reach_px: [f64; 2],
     /// the snapshot's long axis, a unit vector in its pixels (u right, v
     /// down): `+u` by the convention, measured from the part's outline so
     /// that a snapshot taken a little askew still gives true angles
@@ -152,8 +166,9 @@ pub enum Kept {
     UnknownClass,
 }
 
-/// A frame prepared for refinement: grey, `CV_32F`.
-pub struct GreyFrame(Mat);
+/// A frame checked for refinement (the camera's size, BGR or grey); each
+/// patch is made grey and `CV_32F` from its own part of it only.
+pub struct GreyFrame<'a>(&'a Mat);
 
 /// The refiner: the camera calibration and one snapshot per class.
 pub struct PoseRefiner {
@@ -255,6 +270,10 @@ impl Template {
         };
         let (cx, cy) = (mo.m10 / mo.m00, mo.m01 / mo.m00);
         let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+        // how far the part reaches from the snapshot's centre, along its
+        // axis and across it
+        let sc = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
+        let mut reach = [0.0f64; 2];
         {
             let pd = part.data_bytes().map_err(cv("mask"))?;
             for v in v0..=v1 {
@@ -263,6 +282,9 @@ impl Template {
                         let t = (f64::from(u) - cx) * axis[0] + (f64::from(v) - cy) * axis[1];
                         lo = lo.min(t);
                         hi = hi.max(t);
+                        let (du, dv) = (f64::from(u) - sc[0], f64::from(v) - sc[1]);
+                        reach[0] = reach[0].max((du * axis[0] + dv * axis[1]).abs());
+                        reach[1] = reach[1].max((dv * axis[0] - du * axis[1]).abs());
                     }
                 }
             }
@@ -307,6 +329,7 @@ impl Template {
                 (h as f64 - 1.0) / 2.0 - f64::from(cv0),
             ],
             half_len_px: (hi - lo + 1.0) / 2.0,
+            reach_px: [reach[0] + 0.5, reach[1] + 0.5],
             axis,
             symmetry_deg,
         })
@@ -322,13 +345,10 @@ impl PoseRefiner {
         classes: &[(String, f64)],
         opts: RefineOptions,
     ) -> Result<PoseRefiner, VisionError> {
-        if opts.patch_px < 16 || opts.iterations < 1 {
+        if opts.iterations < 1 {
             return Err(VisionError::Setting {
                 key: "refine".into(),
-                reason: format!(
-                    "patch {} px and {} iterations: need a patch of at least 16 px and 1 iteration",
-                    opts.patch_px, opts.iterations
-                ),
+                reason: format!("{} iterations: need at least 1", opts.iterations),
             });
         }
         let mut templates = Vec::new();
@@ -380,7 +400,7 @@ impl PoseRefiner {
     }
 
     /// Check a frame against the calibration and make it grey.
-    pub fn prepare(&self, frame: &Mat) -> Result<GreyFrame, VisionError> {
+    pub fn prepare<'a>(&self, frame: &'a Mat) -> Result<GreyFrame<'a>, VisionError> {
         let (w, h) = (frame.cols(), frame.rows());
         if w != self.camera.width_px as i32 || h != self.camera.height_px as i32 {
             return Err(VisionError::BadFrame {
@@ -397,18 +417,14 @@ impl PoseRefiner {
                 reason: format!("{n} channels; expected BGR or grey"),
             });
         }
-        let g8 = grey(frame)?;
-        let mut g = Mat::default();
-        g8.convert_to(&mut g, core::CV_32F, 1.0, 0.0)
-            .map_err(cv("convert"))?;
-        Ok(GreyFrame(g))
+        Ok(GreyFrame(frame))
     }
 
     /// Refine one detection of class index `class` (coarse centre in frame px,
     /// angle in degrees).
     pub fn refine(
         &self,
-        frame: &GreyFrame,
+        frame: &GreyFrame<'_>,
         class: usize,
         center_px: [f64; 2],
         angle_deg: f64,
@@ -420,29 +436,48 @@ impl PoseRefiner {
             return Ok(Outcome::Kept(Kept::NoConvergence));
         }
         let cam = &self.camera;
-        let p = self.opts.patch_px;
-        // the patch, in undistorted pixels around the coarse centre
+        // the coarse pose in undistorted pixels
         let cu = cam.undistort_px(center_px);
-        let x0 = cu[0].round() - f64::from(p / 2);
-        let y0 = cu[1].round() - f64::from(p / 2);
-        let mut map_x = Mat::new_rows_cols_with_default(p, p, core::CV_32F, Scalar::all(0.0))
+        let (s, c) = angle_deg.to_radians().sin_cos();
+        let q = cam.undistort_px([center_px[0] + 10.0 * c, center_px[1] - 10.0 * s]);
+        let theta_u = angle_of_px(q[0] - cu[0], q[1] - cu[1]);
+        // the patch: undistorted pixels around the coarse centre, on the
+        // frame's own grid (a grid turned to the part would blur it: the
+        // refined angles came out 10 - 20 % worse), as big as the
+        // part turned to the coarse angle, and a margin for the farthest
+        // move a refinement may make
+        let reach = self.opts.max_shift_px
+            + t.half_len_px * self.opts.max_turn_deg.clamp(0.0, 90.0).to_radians().sin();
+        let m = reach.ceil().clamp(0.0, 64.0) + f64::from(PATCH_MARGIN_PX);
+        let (sb, cb) = theta_u.to_radians().sin_cos();
+        let (sb, cb) = (sb.abs(), cb.abs());
+        let [a, b] = t.reach_px;
+        let half = |e: f64| (e + m).ceil() as i32;
+        let (hx, hy) = (half(cb * a + sb * b), half(sb * a + cb * b));
+        let (pw, ph) = (2 * hx + 1, 2 * hy + 1);
+        let x0 = cu[0].round() - f64::from(hx);
+        let y0 = cu[1].round() - f64::from(hy);
+        let to_undistorted = |pp: [f64; 2]| [pp[0] + x0, pp[1] + y0];
+        let pc = [cu[0] - x0, cu[1] - y0];
+        let mut map_x = Mat::new_rows_cols_with_default(ph, pw, core::CV_32F, Scalar::all(0.0))
             .map_err(cv("map"))?;
         let mut map_y = map_x.try_clone().map_err(cv("map"))?;
         {
             let mx = map_x.data_typed_mut::<f32>().map_err(cv("map"))?;
             let my = map_y.data_typed_mut::<f32>().map_err(cv("map"))?;
-            for r in 0..p {
-                for c in 0..p {
-                    let d = cam.distort_px([x0 + f64::from(c), y0 + f64::from(r)]);
-                    let i = (r * p + c) as usize;
+            for r in 0..ph {
+                for c in 0..pw {
+                    let d = cam.distort_px(to_undistorted([f64::from(c), f64::from(r)]));
+                    let i = (r * pw + c) as usize;
                     mx[i] = d[0] as f32;
                     my[i] = d[1] as f32;
                 }
             }
         }
+        let source = frame.region(&mut map_x, &mut map_y)?;
         let mut patch = Mat::default();
         imgproc::remap(
-            &frame.0,
+            &source,
             &mut patch,
             &map_x,
             &map_y,
@@ -451,12 +486,6 @@ impl PoseRefiner {
             Scalar::all(0.0),
         )
         .map_err(cv("remap"))?;
-
-        // the coarse angle in undistorted pixels
-        let (s, c) = angle_deg.to_radians().sin_cos();
-        let q = cam.undistort_px([center_px[0] + 10.0 * c, center_px[1] - 10.0 * s]);
-        let theta_u = angle_of_px(q[0] - cu[0], q[1] - cu[1]);
-        let pc = [cu[0] - x0, cu[1] - y0];
         let starts: &[f64] = if t.symmetry_deg <= 180.0 + 1e-9 {
             &[0.0, 180.0]
         } else {
@@ -470,7 +499,8 @@ impl PoseRefiner {
         .map_err(cv("criteria"))?;
         // patch -> snapshot: the coarse axis onto the snapshot's, centre onto centre
         let phi = t.axis[1].atan2(t.axis[0]).to_degrees();
-        let mut best: Option<(f64, [[f64; 3]; 2])> = None;
+        // each start's warp, and how well the snapshot matches there
+        let mut tries = Vec::with_capacity(starts.len());
         for flip in starts {
             let (sn, cs) = (theta_u + flip + phi).to_radians().sin_cos();
             let r = [[cs, -sn], [sn, cs]];
@@ -494,11 +524,38 @@ impl PoseRefiner {
                     wd[i] = *v as f32;
                 }
             }
+            let at_start = if starts.len() > 1 {
+                // NaN (no overlap) ranks last
+                let c = start_correlation(t, &patch, &w)?;
+                if c.is_nan() { f64::NEG_INFINITY } else { c }
+            } else {
+                0.0
+            };
+            tries.push((at_start, w));
+        }
+        // the alignment from the start that matches best; from the other as
+        // well only when the two are close, or the first does not converge:
+        // the print of a part that looks alike either way round gives the
+        // same answer from both, one that does not tells them apart at once
+        // (docs/unet.md, "Refinement": one alignment a part instead of two)
+        tries.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let close = tries.len() > 1
+            && (tries[0].0 - tries[1].0
+                < std::env::var("PK_FM")
+                    .ok()
+                    .and_then(|v| v.parse().ok())
+                    .unwrap_or(FLIP_MARGIN)
+                || !tries[0].0.is_finite());
+        let mut best: Option<(f64, [[f64; 3]; 2])> = None;
+        for (k, (_, w)) in tries.iter_mut().enumerate() {
+            if k > 0 && best.is_some() && !close {
+                break;
+            }
             // a start that does not converge is not an error: the other may
             let Ok(cc) = video::find_transform_ecc(
                 &patch,
                 &t.grey,
-                &mut w,
+                w,
                 video::MOTION_AFFINE,
                 criteria,
                 &t.mask,
@@ -531,9 +588,9 @@ impl PoseRefiner {
         }
         let to_frame = |ps: [f64; 2]| {
             let (dx, dy) = (ps[0] - m[0][2], ps[1] - m[1][2]);
-            let xu = (m[1][1] * dx - m[0][1] * dy) / det;
-            let yu = (-m[1][0] * dx + m[0][0] * dy) / det;
-            cam.distort_px([xu + x0, yu + y0])
+            let xp = (m[1][1] * dx - m[0][1] * dy) / det;
+            let yp = (-m[1][0] * dx + m[0][0] * dy) / det;
+            cam.distort_px(to_undistorted([xp, yp]))
         };
         let cf = to_frame(t.centre);
         let (ax, hl) = (t.axis, t.half_len_px);
@@ -552,6 +609,82 @@ impl PoseRefiner {
             correlation: cc,
         })
     }
+}
+
+impl GreyFrame<'_> {
+    /// The part of the frame that the maps read (and a pixel more for the
+    /// interpolation), grey and `CV_32F`, with the maps moved to it: the
+    /// patch comes out as it would from the whole frame made grey.
+    fn region(&self, map_x: &mut Mat, map_y: &mut Mat) -> Result<Mat, VisionError> {
+        let (w, h) = (self.0.cols(), self.0.rows());
+        let mut lo = [f32::MAX; 2];
+        let mut hi = [f32::MIN; 2];
+        for (k, m) in [&*map_x, &*map_y].into_iter().enumerate() {
+            for &v in m.data_typed::<f32>().map_err(cv("map"))? {
+                lo[k] = lo[k].min(v);
+                hi[k] = hi[k].max(v);
+            }
+        }
+        // non-finite maps give an empty span: a pixel of the frame's edge
+        let span = |lo: f32, hi: f32, n: i32| {
+            let a = if lo.is_finite() {
+                (lo.floor() as i64 - 1).clamp(0, i64::from(n) - 1)
+            } else {
+                0
+            } as i32;
+            let b = if hi.is_finite() {
+                (hi.ceil() as i64 + 2).clamp(i64::from(a) + 1, i64::from(n))
+            } else {
+                i64::from(a) + 1
+            } as i32;
+            (a, b)
+        };
+        let (u0, u1) = span(lo[0], hi[0], w);
+        let (v0, v1) = span(lo[1], hi[1], h);
+        let part = Mat::roi(self.0, core::Rect::new(u0, v0, u1 - u0, v1 - v0))
+            .map_err(cv("region"))?
+            .try_clone()
+            .map_err(cv("region"))?;
+        let g8 = grey(&part)?;
+        let mut g = Mat::default();
+        g8.convert_to(&mut g, core::CV_32F, 1.0, 0.0)
+            .map_err(cv("convert"))?;
+        for (m, o) in [(map_x, u0), (map_y, v0)] {
+            for v in m.data_typed_mut::<f32>().map_err(cv("map"))? {
+                *v -= o as f32;
+            }
+        }
+        Ok(g)
+    }
+}
+
+/// The correlation of the snapshot with the patch under `warp` (patch ->
+/// snapshot) before any alignment: the snapshot and its mask warped into the
+/// patch. NaN where the mask falls (nearly) outside the patch.
+fn start_correlation(t: &Template, patch: &Mat, warp: &Mat) -> Result<f64, VisionError> {
+    let size = patch.size().map_err(cv("patch"))?;
+    let mut grey = Mat::default();
+    let mut mask = Mat::default();
+    for (src, dst, interp) in [
+        (&t.grey, &mut grey, imgproc::INTER_LINEAR),
+        (&t.mask, &mut mask, imgproc::INTER_NEAREST),
+    ] {
+        imgproc::warp_affine(
+            src,
+            dst,
+            warp,
+            size,
+            interp + imgproc::WARP_INVERSE_MAP,
+            core::BORDER_CONSTANT,
+            Scalar::all(0.0),
+        )
+        .map_err(cv("warp snapshot"))?;
+    }
+    if core::count_non_zero(&mask).map_err(cv("mask"))? < 16 {
+        return Ok(f64::NAN);
+    }
+    // an empty or flat overlap has no correlation: ranked last, not an error
+    Ok(video::compute_ecc(&grey, patch, &mask).unwrap_or(f64::NAN))
 }
 
 #[cfg(test)]
