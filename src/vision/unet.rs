@@ -350,39 +350,43 @@ pub fn resample_to_chw(
     }
     let wx = area_weights(w, dw);
     let wy = area_weights(h, dh);
-    let chan = |c: usize| match order {
-        ChannelOrder::Rgb => c,
-        ChannelOrder::Bgr => 2 - c,
+    // where each output channel (R, G, B) sits in a source pixel
+    let at: [usize; 3] = match order {
+        ChannelOrder::Rgb => [0, 1, 2],
+        ChannelOrder::Bgr => [2, 1, 0],
     };
-    // horizontal pass: h x dw x 3 (RGB)
-    let mut tmp = vec![0.0f32; h * dw * 3];
-    for y in 0..h {
-        let row = &src[y * w * 3..(y + 1) * w * 3];
-        for (x, ws) in wx.iter().enumerate() {
-            let mut acc = [0.0f32; 3];
-            for &(i, f) in ws {
-                for (c, a) in acc.iter_mut().enumerate() {
-                    *a += f * f32::from(row[i * 3 + chan(c)]);
-                }
+    // vertical pass: dh x w x 3 (the source's channel order), whole rows
+    // at a time
+    let mut tmp = vec![0.0f32; dh * w * 3];
+    for (ws, out) in wy.iter().zip(tmp.chunks_exact_mut(w * 3)) {
+        for &(i, f) in ws {
+            for (o, &p) in out.iter_mut().zip(&src[i * w * 3..(i + 1) * w * 3]) {
+                *o += f * f32::from(p);
             }
-            tmp[(y * dw + x) * 3..(y * dw + x) * 3 + 3].copy_from_slice(&acc);
         }
     }
-    // vertical pass into planes
+    // horizontal pass into RGB planes
     let plane = dw * dh;
     let mut out = vec![0.0f32; 3 * plane];
-    for (y, ws) in wy.iter().enumerate() {
-        for x in 0..dw {
-            let mut acc = [0.0f32; 3];
+    let (rp, rest) = out.split_at_mut(plane);
+    let (gp, bp) = rest.split_at_mut(plane);
+    for (y, row) in tmp.chunks_exact(w * 3).enumerate() {
+        let span = y * dw..(y + 1) * dw;
+        let planes = rp[span.clone()]
+            .iter_mut()
+            .zip(&mut gp[span.clone()])
+            .zip(&mut bp[span]);
+        for (ws, ((r, g), b)) in wx.iter().zip(planes) {
+            let (mut sr, mut sg, mut sb) = (0.0f32, 0.0f32, 0.0f32);
             for &(i, f) in ws {
-                let p = &tmp[(i * dw + x) * 3..(i * dw + x) * 3 + 3];
-                for c in 0..3 {
-                    acc[c] += f * p[c];
-                }
+                let p = &row[i * 3..i * 3 + 3];
+                sr += f * p[at[0]];
+                sg += f * p[at[1]];
+                sb += f * p[at[2]];
             }
-            for (c, a) in acc.iter().enumerate() {
-                out[c * plane + y * dw + x] = a / 255.0;
-            }
+            *r = sr / 255.0;
+            *g = sg / 255.0;
+            *b = sb / 255.0;
         }
     }
     Ok(out)
