@@ -58,6 +58,8 @@ impl SimCameraOpts {
             noise_sigma: self.noise,
             blur_sigma_px: self.blur,
             clutter: scatter_clutter(cfg, self.distractors, seed),
+            // the arm, where drawn, shadows the table as in the dry run
+            arm_shadow: true,
             ..RenderOptions::default()
         };
         Ok(SimCamera::new(

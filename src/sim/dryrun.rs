@@ -97,9 +97,11 @@ pub struct DryRunOptions {
 }
 
 /// The simulated camera of the dry run's cell: its true camera, the table's
-/// surface and the clutter on it.
+/// surface and the clutter on it, and the arm's shadow on the table (as in
+/// the training scenes and a real cell under its lamp).
 fn cell_camera(cfg: &CellConfig, opts: &DryRunOptions) -> Result<SimCamera, DryRunError> {
     let mut camera = SimCamera::for_cell(cfg, opts.camera_seed)?;
+    camera.options.arm_shadow = true;
     if let Some(s) = &opts.surface {
         camera.set_surface(s.clone())?;
     }
