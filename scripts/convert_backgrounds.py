@@ -1,4 +1,4 @@
-"""Convert the training surfaces of scripts/fetch-backgrounds.sh to PNG.
+"""Convert the training (or validation) surfaces of scripts/fetch-backgrounds.sh to PNG.
 
 usage: convert_backgrounds.py EXTRACTED_DIR DEST PACKAGE=LICENCE...
 
@@ -84,6 +84,16 @@ def pictures(root):
     yield from taken(root, "ukui-wallpapers", "usr/share/backgrounds")
     yield from taken(root, "lomiri-wallpapers-20.04", "usr/share/backgrounds")
     yield from taken(root, "mypaint-data-extras", "usr/share/mypaint/backgrounds")
+    # the validation tables (fetch-backgrounds.sh val): KDE Plasma's
+    # wallpapers, one picture each, the size nearest 1920 px wide
+    plasma = root / "plasma-workspace-wallpapers/usr/share/wallpapers"
+    if plasma.is_dir():
+        for wp in sorted(d for d in plasma.iterdir() if (d / "contents/images").is_dir()):
+            imgs = [p for p in (wp / "contents/images").iterdir() if p.suffix.lower() in (".jpg", ".png")]
+            width = lambda p: int(p.stem.split("x")[0]) if p.stem.split("x")[0].isdigit() else 0
+            if imgs:
+                best = min(imgs, key=lambda p: (abs(width(p) - 1920), p.name))
+                yield "plasma-workspace-wallpapers", best.relative_to(root / "plasma-workspace-wallpapers"), None
 
 
 def main():
@@ -98,7 +108,10 @@ def main():
                 print(f"convert_backgrounds: {rel}: unreadable, skipped", file=sys.stderr)
                 continue
         img = shrink(img)
-        stem = "-".join(rel.with_suffix("").parts[-2:]).lower().replace(" ", "_")
+        parts = rel.with_suffix("").parts
+        # a Plasma wallpaper is named by its folder (.../NAME/contents/images/WxH)
+        keep = [parts[-4]] if pkg == "plasma-workspace-wallpapers" else list(parts[-2:])
+        stem = "-".join(keep).lower().replace(" ", "_")
         name = f"{pkg}-{stem}.png"
         cv2.imwrite(str(dest / name), img)
         h, w = img.shape[:2]

@@ -12,6 +12,10 @@ cd "$(dirname "$0")/.."
 
 DEST="third_party/backgrounds"
 PY=/usr/bin/python3
+# `fetch-backgrounds.sh val`: the validation tables instead, pictures used
+# neither for training nor for judging, to choose a run's checkpoint and
+# threshold on tables it never saw (training/README.md)
+SET="${1:-train}"
 # package=licence of the pictures taken (from each package's copyright file)
 PACKAGES=(
   "gimp-data=GPL-3+"
@@ -22,6 +26,11 @@ PACKAGES=(
   "lomiri-wallpapers-20.04=CC-BY-SA-3.0"
   "mypaint-data-extras=CC0-1.0"
 )
+case "${SET}" in
+  train) ;;
+  val) DEST="third_party/backgrounds-val"; PACKAGES=("plasma-workspace-wallpapers=GPL-2+") ;;
+  *) echo "fetch-backgrounds: the argument is \`val\` or nothing, got \`${SET}\`" >&2; exit 2 ;;
+esac
 STAMP="${DEST}/SOURCES.tsv"
 # done when SOURCES.tsv names a picture of every package above (a folder
 # made before a package was added is made again)
