@@ -286,7 +286,12 @@ impl Recolour {
         let s = self.saturation;
         let mut out = [0.0f32; 3];
         for (o, v) in out.iter_mut().zip(p) {
-            let w = (y + s * (v - y)).clamp(0.0, 1.0);
+            // at saturation 1 the colour itself, not a sum that rounds
+            let w = if s == 1.0 {
+                v
+            } else {
+                (y + s * (v - y)).clamp(0.0, 1.0)
+            };
             *o = if self.invert { 1.0 - w } else { w };
         }
         out
