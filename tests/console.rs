@@ -110,9 +110,11 @@ fn watch(base: &str, client: &str) -> (std::thread::JoinHandle<()>, Value) {
         reader.read_line(&mut line).unwrap();
         if let Some(d) = line.strip_prefix("data: ") {
             let first: Value = serde_json::from_str(d.trim()).unwrap();
+            // the page stays open for the whole test (a closed stream lets
+            // go of control): until the server ends it, or ten minutes
             let h = std::thread::spawn(move || {
                 let mut sink = [0u8; 4096];
-                let deadline = Instant::now() + Duration::from_secs(30);
+                let deadline = Instant::now() + Duration::from_secs(600);
                 while Instant::now() < deadline {
                     if reader.read(&mut sink).unwrap_or(0) == 0 {
                         break;

@@ -6,16 +6,20 @@
 //! over a lever of 10 - 17 px is half a degree. The frame holds more than
 //! that: the part's printed top is texture that pins its pose far better.
 //! Per detection:
-//! 1. a square patch around the coarse centre is resampled from the frame
+//! 1. a patch around the coarse centre, as big as the part turned to the
+//!    coarse angle plus the farthest kept move, is resampled from the frame
 //!    into *undistorted* pixels (the camera calibration): a straight part's
-//!    axis is straight there, so an affine warp describes the part;
+//!    axis is straight there, so an affine warp describes the part; only
+//!    the frame's pixels the patch reads are made grey;
 //! 2. OpenCV's ECC alignment (`findTransformECC`, affine, Evangelidis and
 //!    Psarakis 2008) of the patch with the snapshot, over the snapshot's
 //!    object pixels only (its mask, eroded by `erode_px` so that edges and
 //!    the part's visible sides do not count); started from the coarse pose
-//!    and, for a part that looks the same after a half turn, also from the
-//!    turned pose: the network cannot tell the ends apart, the print can;
-//!    the start with the higher correlation wins;
+//!    or, for a part that looks the same after a half turn, from the turned
+//!    pose if the snapshot matches better there before any alignment: the
+//!    network cannot tell the ends apart, the print can. Both starts are
+//!    aligned only when they match within `FLIP_MARGIN` (or the first does
+//!    not converge), and then the higher correlation wins;
 //! 3. the snapshot's centre and the two ends of its long axis are mapped
 //!    back through the warp and the lens distortion to frame pixels (the axis
 //!    from the outline's second moments: `+u` for a snapshot that keeps the
