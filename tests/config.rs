@@ -347,6 +347,25 @@ fn the_refinements_rejection_bound_is_optional_and_bounded() {
 }
 
 #[test]
+fn refining_from_one_end_is_shipped_on_and_off_when_left_out() {
+    let shipped = CellConfig::default_cell().unwrap();
+    assert!(shipped.localizer.refine_from_end);
+    let line = shipped_line("refine_from_end");
+    assert!(!load(&edit(&line, "")).unwrap().localizer.refine_from_end);
+    assert!(
+        !load(&edit(&line, "refine_from_end = false"))
+            .unwrap()
+            .localizer
+            .refine_from_end
+    );
+    expect_key(
+        &edit(&line, "refine_from_end = 1"),
+        "localizer.refine_from_end",
+        "invalid type",
+    );
+}
+
+#[test]
 fn the_refinements_bounds_are_optional_and_bounded() {
     let shipped = CellConfig::default_cell().unwrap();
     // the default cell leaves them to vision::refine's constants

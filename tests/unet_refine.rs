@@ -128,6 +128,7 @@ fn refinement_recovers_the_labelled_pose_from_a_coarse_start() {
                 center_px,
                 angle_deg,
                 correlation,
+                ..
             } => {
                 refined += 1;
                 assert!((0.8..=1.0 + 1e-9).contains(&correlation));
@@ -202,8 +203,10 @@ fn bare_corners(truths: &[Truth], frame_index: usize) -> Vec<[f64; 2]> {
 
 #[test]
 fn with_a_rejection_bound_bare_table_is_rejected_and_real_parts_never_are() {
+    // as shipped: an end of the snapshot alone may refine a detection
     let opts = RefineOptions {
         reject_below: 0.5,
+        from_end: true,
         ..RefineOptions::default()
     };
     let r = refiner_with(opts);
@@ -255,6 +258,88 @@ fn with_a_rejection_bound_bare_table_is_rejected_and_real_parts_never_are() {
         "only {rejected} of {} starts on bare table rejected",
         bare * CLASSES.len()
     );
+}
+
+/// `frame` with the part's `-axis` end, from 3 px short of its centre on,
+/// painted over flat grey: a part half under a sheet of card.
+fn cover_one_end(frame: &Mat, t: &Truth) -> Mat {
+    use opencv::core::{Point, Vector};
+    let mut out = frame.try_clone().expect("clone");
+    let (s, c) = t.angle_deg.to_radians().sin_cos();
+    // the axis in frame px (v down) and across it
+    let (ax, ac) = ([c, -s], [s, c]);
+    let at = |along: f64, across: f64| {
+        Point::new(
+            (t.center_px[0] + along * ax[0] + across * ac[0]).round() as i32,
+            (t.center_px[1] + along * ax[1] + across * ac[1]).round() as i32,
+        )
+    };
+    let poly: Vector<Point> = Vector::from_iter([
+        at(-3.0, -25.0),
+        at(-3.0, 25.0),
+        at(-45.0, 25.0),
+        at(-45.0, -25.0),
+    ]);
+    opencv::imgproc::fill_convex_poly_def(&mut out, &poly, Scalar::all(128.0)).expect("fill");
+    out
+}
+
+#[test]
+fn a_part_with_one_end_hidden_is_refined_from_the_end_that_shows() {
+    let (_dir, truths) = scenes(80, 6);
+    let with = refiner_with(RefineOptions {
+        reject_below: 0.5,
+        from_end: true,
+        ..RefineOptions::default()
+    });
+    let without = refiner_with(RefineOptions {
+        reject_below: 0.5,
+        ..RefineOptions::default()
+    });
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let (mut n, mut from_end, mut whole, mut e_angle, mut e_centre) = (0, 0, 0, 0.0, 0.0);
+    for t in &truths {
+        let frame = cover_one_end(&t.frame, t);
+        let c0 = [
+            t.center_px[0] + rng.gen_range(-1.0..1.0),
+            t.center_px[1] + rng.gen_range(-1.0..1.0),
+        ];
+        let a0 = t.angle_deg + rng.gen_range(-2.0..2.0);
+        n += 1;
+        let grey = without.prepare(&frame).expect("prepare");
+        if matches!(
+            without.refine(&grey, t.class, c0, a0).expect("refine"),
+            Outcome::Refined { .. }
+        ) {
+            whole += 1;
+        }
+        match with.refine(&grey, t.class, c0, a0).expect("refine") {
+            Outcome::Refined {
+                center_px,
+                angle_deg,
+                from_end: true,
+                ..
+            } => {
+                from_end += 1;
+                e_angle += angle_diff_deg(angle_deg, t.angle_deg, 180.0);
+                e_centre += (center_px[0] - t.center_px[0]).hypot(center_px[1] - t.center_px[1]);
+            }
+            Outcome::Refined { .. } => {}
+            other => eprintln!("half hidden, not refined: {other:?}"),
+        }
+    }
+    let (ma, mc) = (e_angle / from_end as f64, e_centre / from_end as f64);
+    eprintln!(
+        "{n} parts half hidden: {whole} refined from the whole snapshot, {from_end} from an end \
+         (angle {ma:.3} deg, centre {mc:.3} px)"
+    );
+    assert!(whole * 2 < n, "{whole} of {n} refined although half hidden");
+    assert!(
+        from_end * 10 >= n * 9,
+        "{from_end} of {n} refined from an end"
+    );
+    assert!(ma < 0.3, "mean angle error {ma:.3} deg from an end");
+    assert!(mc < 0.4, "mean centre error {mc:.3} px from an end");
 }
 
 #[test]

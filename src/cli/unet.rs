@@ -545,10 +545,11 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
     } else {
         if let Some(c) = refine_counts {
             println!(
-                "refined {} detections; kept the circles' pose for {} (no convergence {}, \
-                 low correlation {}, moved too far {}, no snapshot {}); rejected {} that \
-                 did not look like their part",
+                "refined {} detections ({} from one end of the snapshot); kept the circles' \
+                 pose for {} (no convergence {}, low correlation {}, moved too far {}, no \
+                 snapshot {}); rejected {} that did not look like their part",
                 c.refined,
+                c.refined_from_end,
                 c.no_convergence + c.low_correlation + c.moved + c.unknown_class,
                 c.no_convergence,
                 c.low_correlation,

@@ -253,6 +253,8 @@ pub mod raw {
         #[serde(default)]
         pub refine_reject_below: Option<f64>,
         #[serde(default)]
+        pub refine_from_end: bool,
+        #[serde(default)]
         pub refine_max_shift_px: Option<f64>,
         #[serde(default)]
         pub refine_max_turn_deg: Option<f64>,
@@ -376,6 +378,10 @@ pub struct LocalizerConfig {
     /// a U-Net detection whose snapshot aligns with a correlation below
     /// this is dropped (`vision::refine::RefineOptions::reject_below`)
     pub refine_reject_below: f64,
+    /// a detection its whole snapshot matches too poorly is refined from
+    /// one end of it when that end matches well (a part partly hidden;
+    /// `vision::refine::RefineOptions::from_end`)
+    pub refine_from_end: bool,
     /// a refinement that moves the centre farther (px) or turns the angle
     /// farther (deg) than this from the network's leaves the network's pose;
     /// `None`: `vision::refine::MAX_SHIFT_PX`, `MAX_TURN_DEG`

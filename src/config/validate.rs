@@ -532,6 +532,7 @@ fn localizer(c: &Check, raw: &raw::Cell) -> Result<LocalizerConfig, ConfigError>
             Some(v) => c.within("localizer.refine_reject_below", v, 0.0, 0.8)?,
             None => 0.0,
         },
+        refine_from_end: l.refine_from_end,
         refine_max_shift_px: l
             .refine_max_shift_px
             .map(|v| c.within("localizer.refine_max_shift_px", v, 0.25, 20.0))

@@ -33,7 +33,12 @@
 //! A refinement is kept only when it converged, its correlation reaches
 //! `min_correlation`, and it moved the centre at most `max_shift_px` and the
 //! angle at most `max_turn_deg`; otherwise the coarse detection stands
-//! (an occluded or unknown-looking part is not made worse). An alignment
+//! (an occluded or unknown-looking part is not made worse). With `from_end`,
+//! a whole snapshot that matches below `min_correlation` is followed by each
+//! of its two end halves (cut across the long axis at the centroid) aligned
+//! alone from the same starts: a part with one end under something shows
+//! the other, and the better end, if it reaches `min_correlation`, gives
+//! the pose under the same bounds. An alignment
 //! that converged with a correlation below `reject_below` says the network
 //! saw something that does not look like the part at all: the detection is
 //! rejected (on the judging photographs such detections were nearly all
@@ -104,6 +109,10 @@ pub struct RefineOptions {
     /// below this correlation the detection is not the part: it is
     /// rejected (0: none is)
     pub reject_below: f64,
+    /// when the whole snapshot matches below `min_correlation`, align each
+    /// end half of it alone as well, and refine from the better end if that
+    /// reaches `min_correlation`: a part partly hidden under something
+    pub from_end: bool,
 }
 
 impl Default for RefineOptions {
@@ -116,6 +125,7 @@ impl Default for RefineOptions {
             max_shift_px: MAX_SHIFT_PX,
             max_turn_deg: MAX_TURN_DEG,
             reject_below: 0.0,
+            from_end: false,
         }
     }
 }
@@ -126,6 +136,9 @@ struct Template {
     grey: Mat,
     /// object pixels, `CV_8U` (0 / 255), eroded
     mask: Mat,
+    /// `mask` cut in two across the long axis at the part's centroid: the
+    /// `+axis` end and the other
+    ends: [Mat; 2],
     /// snapshot centre (px)
     centre: [f64; 2],
     /// half the object's length along its axis (snapshot px)
@@ -148,6 +161,9 @@ pub enum Outcome {
         center_px: [f64; 2],
         angle_deg: f64,
         correlation: f64,
+        /// from one end of the snapshot alone ([`RefineOptions::from_end`]):
+        /// the whole matched too poorly, a part partly hidden
+        from_end: bool,
     },
     /// the coarse pose stands, and why
     Kept(Kept),
@@ -325,9 +341,12 @@ impl Template {
                 .try_clone()
                 .map_err(cv("crop"))
         };
+        let mask = crop(&mask)?;
+        let ends = end_halves(&mask, [cx - f64::from(cu0), cy - f64::from(cv0)], axis)?;
         Ok(Template {
             grey: crop(&grey)?,
-            mask: crop(&mask)?,
+            mask,
+            ends,
             centre: [
                 (w as f64 - 1.0) / 2.0 - f64::from(cu0),
                 (h as f64 - 1.0) / 2.0 - f64::from(cv0),
@@ -396,6 +415,7 @@ impl PoseRefiner {
         let opts = RefineOptions {
             erode_px: cfg.localizer.refine_erode_px as i32,
             reject_below: cfg.localizer.refine_reject_below,
+            from_end: cfg.localizer.refine_from_end,
             max_shift_px: cfg.localizer.refine_max_shift_px.unwrap_or(MAX_SHIFT_PX),
             max_turn_deg: cfg.localizer.refine_max_turn_deg.unwrap_or(MAX_TURN_DEG),
             ..RefineOptions::default()
@@ -520,14 +540,7 @@ impl PoseRefiner {
                     t.centre[1] - (r[1][0] * pc[0] + r[1][1] * pc[1]),
                 ],
             ];
-            let mut w = Mat::new_rows_cols_with_default(2, 3, core::CV_32F, Scalar::all(0.0))
-                .map_err(cv("warp"))?;
-            {
-                let wd = w.data_typed_mut::<f32>().map_err(cv("warp"))?;
-                for (i, v) in init.iter().flatten().enumerate() {
-                    wd[i] = *v as f32;
-                }
-            }
+            let w = warp_mat(&init)?;
             let at_start = if starts.len() > 1 {
                 // NaN (no overlap) ranks last
                 let c = start_correlation(t, &patch, &w)?;
@@ -535,7 +548,7 @@ impl PoseRefiner {
             } else {
                 0.0
             };
-            tries.push((at_start, w));
+            tries.push((at_start, init, w));
         }
         // the alignment from the start that matches best; from the other as
         // well only when the two are close, or the first does not converge:
@@ -543,15 +556,10 @@ impl PoseRefiner {
         // same answer from both, one that does not tells them apart at once
         // (docs/unet.md, "Refinement": one alignment a part instead of two)
         tries.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let close = tries.len() > 1
-            && (tries[0].0 - tries[1].0
-                < std::env::var("PK_FM")
-                    .ok()
-                    .and_then(|v| v.parse().ok())
-                    .unwrap_or(FLIP_MARGIN)
-                || !tries[0].0.is_finite());
-        let mut best: Option<(f64, [[f64; 3]; 2])> = None;
-        for (k, (_, w)) in tries.iter_mut().enumerate() {
+        let close =
+            tries.len() > 1 && (tries[0].0 - tries[1].0 < FLIP_MARGIN || !tries[0].0.is_finite());
+        let mut best: Option<(f64, Warp)> = None;
+        for (k, (_, _, w)) in tries.iter_mut().enumerate() {
             if k > 0 && best.is_some() && !close {
                 break;
             }
@@ -567,13 +575,21 @@ impl PoseRefiner {
             ) else {
                 continue;
             };
-            let wd = w.data_typed::<f32>().map_err(cv("warp"))?;
-            let m = [
-                [f64::from(wd[0]), f64::from(wd[1]), f64::from(wd[2])],
-                [f64::from(wd[3]), f64::from(wd[4]), f64::from(wd[5])],
-            ];
+            let m = warp_of(w)?;
             if cc.is_finite() && best.is_none_or(|(b, _)| cc > b) {
                 best = Some((cc, m));
+            }
+        }
+        // a part partly under something matches at one end only (or not
+        // at all as a whole): the end that shows, aligned alone, refines it
+        // when it matches as well as a whole part must
+        let mut from_end = false;
+        if self.opts.from_end && best.is_none_or(|(cc, _)| cc < self.opts.min_correlation) {
+            let starts: Vec<_> = tries.iter().map(|(_, init, _)| *init).collect();
+            if let Some((ce, me)) = end_alignment(t, &patch, &starts, criteria)?
+                && ce >= self.opts.min_correlation
+            {
+                (best, from_end) = (Some((ce, me)), true);
             }
         }
         let Some((cc, m)) = best else {
@@ -611,6 +627,7 @@ impl PoseRefiner {
             center_px: cf,
             angle_deg: angle,
             correlation: cc,
+            from_end,
         })
     }
 }
@@ -660,6 +677,87 @@ impl GreyFrame<'_> {
         }
         Ok(g)
     }
+}
+
+/// `mask` cut across `axis` at `centre` (px of the mask): the pixels on the
+/// `+axis` side (and on the line), and the others.
+fn end_halves(mask: &Mat, centre: [f64; 2], axis: [f64; 2]) -> Result<[Mat; 2], VisionError> {
+    let w = mask.cols();
+    let mut ends = [
+        mask.try_clone().map_err(cv("mask"))?,
+        mask.try_clone().map_err(cv("mask"))?,
+    ];
+    let [plus, minus] = &mut ends;
+    let (pd, md) = (
+        plus.data_bytes_mut().map_err(cv("mask"))?,
+        minus.data_bytes_mut().map_err(cv("mask"))?,
+    );
+    for (i, (p, m)) in pd.iter_mut().zip(md.iter_mut()).enumerate() {
+        let (u, v) = ((i as i32 % w) as f64, (i as i32 / w) as f64);
+        if (u - centre[0]) * axis[0] + (v - centre[1]) * axis[1] >= 0.0 {
+            *m = 0;
+        } else {
+            *p = 0;
+        }
+    }
+    Ok(ends)
+}
+
+/// An affine warp's 2x3 entries.
+type Warp = [[f64; 3]; 2];
+
+/// A 2x3 `CV_32F` warp.
+fn warp_mat(m: &Warp) -> Result<Mat, VisionError> {
+    let mut w = Mat::new_rows_cols_with_default(2, 3, core::CV_32F, Scalar::all(0.0))
+        .map_err(cv("warp"))?;
+    let wd = w.data_typed_mut::<f32>().map_err(cv("warp"))?;
+    for (i, v) in m.iter().flatten().enumerate() {
+        wd[i] = *v as f32;
+    }
+    Ok(w)
+}
+
+/// The best alignment of either end of the snapshot alone (ECC over that
+/// end's mask, affine as the whole's: rotation and shift only refined 9
+/// parts of the varied tuning set where affine refined 15, at a worse mean
+/// angle) from any of `starts`: its correlation and warp (patch ->
+/// snapshot); `None` when none converged.
+fn end_alignment(
+    t: &Template,
+    patch: &Mat,
+    starts: &[Warp],
+    criteria: TermCriteria,
+) -> Result<Option<(f64, Warp)>, VisionError> {
+    let mut best: Option<(f64, Warp)> = None;
+    for init in starts {
+        for end in &t.ends {
+            let mut w = warp_mat(init)?;
+            let Ok(cc) = video::find_transform_ecc(
+                patch,
+                &t.grey,
+                &mut w,
+                video::MOTION_AFFINE,
+                criteria,
+                end,
+                1,
+            ) else {
+                continue;
+            };
+            if cc.is_finite() && best.is_none_or(|(b, _)| cc > b) {
+                best = Some((cc, warp_of(&w)?));
+            }
+        }
+    }
+    Ok(best)
+}
+
+/// A 2x3 `CV_32F` warp's entries.
+fn warp_of(w: &Mat) -> Result<Warp, VisionError> {
+    let wd = w.data_typed::<f32>().map_err(cv("warp"))?;
+    Ok([
+        [f64::from(wd[0]), f64::from(wd[1]), f64::from(wd[2])],
+        [f64::from(wd[3]), f64::from(wd[4]), f64::from(wd[5])],
+    ])
 }
 
 /// The correlation of the snapshot with the patch under `warp` (patch ->

@@ -418,6 +418,9 @@ pub struct RefineCounts {
     /// detections dropped: they did not look like their part at all
     /// (`localizer.refine_reject_below`)
     pub rejected: usize,
+    /// of `refined`, those refined from one end of the snapshot alone, the
+    /// whole matching too poorly (`localizer.refine_from_end`)
+    pub refined_from_end: usize,
 }
 
 /// The U-Net localizer: one ONNX Runtime session, reused for every frame.
@@ -525,12 +528,14 @@ impl UnetLocalizer {
                 Outcome::Refined {
                     center_px,
                     angle_deg,
+                    from_end,
                     ..
                 } => {
                     o.center_px = center_px;
                     o.angle_deg = angle_deg;
                     o.refined = true;
                     self.counts.refined += 1;
+                    self.counts.refined_from_end += usize::from(from_end);
                 }
                 Outcome::Kept(k) => match k {
                     Kept::NoConvergence => self.counts.no_convergence += 1,
