@@ -224,10 +224,15 @@ class Refiner:
             # only the object and a 4 px margin, as refine.rs
             u0, v0 = max(cols.min() - 4, 0), max(rows.min() - 4, 0)
             u1, v1 = min(cols.max() + 5, g.shape[1]), min(rows.max() + 5, g.shape[0])
-            self.templates.append((g[v0:v1, u0:u1].astype(np.float32), mask[v0:v1, u0:u1].copy(),
+            mask = mask[v0:v1, u0:u1].copy()
+            # the mask's two end halves, cut across the axis at the centroid (refine.rs)
+            gv, gu = np.mgrid[0:mask.shape[0], 0:mask.shape[1]]
+            plus = (gu - (mo["m10"] / mo["m00"] - u0)) * axis[0] + (gv - (mo["m01"] / mo["m00"] - v0)) * axis[1] >= 0
+            ends = (np.where(plus, mask, 0).astype(np.uint8), np.where(plus, 0, mask).astype(np.uint8))
+            self.templates.append((g[v0:v1, u0:u1].astype(np.float32), mask,
                                    centre - np.array([u0, v0]),
                                    (proj.max() - proj.min() + 1) / 2, axis, c.get("symmetry_deg", 360.0),
-                                   reach))
+                                   reach, ends))
 
     def distort(self, x, y):
         """undistorted px -> distorted px (arrays)"""
@@ -261,7 +266,7 @@ class Refiner:
         return -np.inf if np.isnan(c) else c
 
     def refine(self, bgr, cls, centre, angle):
-        tg, mask, cs, hl, axis, sym, reach = self.templates[cls]
+        tg, mask, cs, hl, axis, sym, reach, ends = self.templates[cls]
         phi = np.degrees(np.arctan2(axis[1], axis[0]))
         cu = self.undistort(centre)
         a = np.radians(angle)
@@ -298,20 +303,32 @@ class Refiner:
         # the better start only, unless the two are close (refine.rs)
         tries.sort(key=lambda x: -x[0])
         close = len(tries) > 1 and (tries[0][0] - tries[1][0] < self.FLIP_MARGIN or not np.isfinite(tries[0][0]))
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, self.ITERS, self.EPS)
+
+        def align(w, m):
+            try:
+                cc, w = cv2.findTransformECC(patch, tg, w.copy(), cv2.MOTION_AFFINE, crit, m, 1)
+            except cv2.error:
+                return None
+            return (cc, w.astype(np.float64)) if np.isfinite(cc) else None
+
         best = None
         for k, (_, w) in enumerate(tries):
             if k > 0 and best is not None and not close:
                 break
-            try:
-                cc, w = cv2.findTransformECC(patch, tg, w, cv2.MOTION_AFFINE,
-                                             (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, self.ITERS, self.EPS),
-                                             mask, 1)
-            except cv2.error:
-                continue
-            if best is None or cc > best[0]:
-                best = (cc, w.astype(np.float64))
+            r = align(w, mask)
+            if r is not None and (best is None or r[0] > best[0]):
+                best = r
         if best is None or best[0] < self.MIN_CC:
-            return None
+            # each end half alone, from the same starts (refine.rs, from_end)
+            best = None
+            for _, w in tries:
+                for m in ends:
+                    r = align(w, m)
+                    if r is not None and (best is None or r[0] > best[0]):
+                        best = r
+            if best is None or best[0] < self.MIN_CC:
+                return None
         m = best[1]
         ai = np.linalg.inv(m[:, :2])
 
