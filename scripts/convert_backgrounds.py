@@ -84,6 +84,9 @@ def pictures(root):
     yield from taken(root, "ukui-wallpapers", "usr/share/backgrounds")
     yield from taken(root, "lomiri-wallpapers-20.04", "usr/share/backgrounds")
     yield from taken(root, "mypaint-data-extras", "usr/share/mypaint/backgrounds")
+    # the photographed validation tables (fetch-backgrounds.sh val-photo):
+    # Ubuntu's 2016 wallpaper contest, photographs
+    yield from taken(root, "lomiri-wallpapers-16.04", "usr/share/backgrounds")
     # the validation tables (fetch-backgrounds.sh val): KDE Plasma's
     # wallpapers, one picture each, the size nearest 1920 px wide
     plasma = root / "plasma-workspace-wallpapers/usr/share/wallpapers"

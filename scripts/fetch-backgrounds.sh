@@ -12,9 +12,9 @@ cd "$(dirname "$0")/.."
 
 DEST="third_party/backgrounds"
 PY=/usr/bin/python3
-# `fetch-backgrounds.sh val`: the validation tables instead, pictures used
-# neither for training nor for judging, to choose a run's checkpoint and
-# threshold on tables it never saw (training/README.md)
+# `fetch-backgrounds.sh val` (or `val-photo`): the validation tables
+# instead, pictures used neither for training nor for judging, to choose a
+# run's checkpoint and threshold on tables it never saw (training/README.md)
 SET="${1:-train}"
 # package=licence of the pictures taken (from each package's copyright file)
 PACKAGES=(
@@ -29,7 +29,10 @@ PACKAGES=(
 case "${SET}" in
   train) ;;
   val) DEST="third_party/backgrounds-val"; PACKAGES=("plasma-workspace-wallpapers=GPL-2+") ;;
-  *) echo "fetch-backgrounds: the argument is \`val\` or nothing, got \`${SET}\`" >&2; exit 2 ;;
+  # photographs (Ubuntu's wallpaper contest of 2016: landscapes, plants,
+  # things), which wallpapers of abstract art are not (stop 34)
+  val-photo) DEST="third_party/backgrounds-valphoto"; PACKAGES=("lomiri-wallpapers-16.04=CC-BY-4.0/CC-BY-SA-4.0/CC0-1.0 (per file, its copyright)") ;;
+  *) echo "fetch-backgrounds: the argument is \`val\`, \`val-photo\` or nothing, got \`${SET}\`" >&2; exit 2 ;;
 esac
 STAMP="${DEST}/SOURCES.tsv"
 # done when SOURCES.tsv names a picture of every package above (a folder
