@@ -239,7 +239,7 @@ fn with_a_rejection_bound_bare_table_is_rejected_and_real_parts_never_are() {
             for class in 0..CLASSES.len() {
                 match r.refine(&grey, class, corner, 30.0).expect("refine") {
                     Outcome::Rejected { correlation } => {
-                        assert!(correlation < 0.5, "{correlation}");
+                        assert!(correlation.is_nan() || correlation < 0.5, "{correlation}");
                         rejected += 1;
                     }
                     Outcome::Refined { .. } => panic!("a part refined on bare table at {corner:?}"),
@@ -249,6 +249,23 @@ fn with_a_rejection_bound_bare_table_is_rejected_and_real_parts_never_are() {
         }
     }
     assert!(bare > 0, "no bare corner in the test frames");
+    // an alignment that converges from no start is no part either: a flat
+    // grey frame, where ECC has no gradient to follow (kept without the bound)
+    let flat = Mat::new_rows_cols_with_default(480, 640, opencv::core::CV_8UC3, Scalar::all(128.0))
+        .expect("mat");
+    let grey = r.prepare(&flat).expect("prepare");
+    match r.refine(&grey, 0, [320.0, 240.0], 10.0).expect("refine") {
+        Outcome::Rejected { correlation } => assert!(correlation.is_nan(), "{correlation}"),
+        other => panic!("a start that converges nowhere kept: {other:?}"),
+    }
+    let unbounded = refiner();
+    let grey = unbounded.prepare(&flat).expect("prepare");
+    assert_eq!(
+        unbounded
+            .refine(&grey, 0, [320.0, 240.0], 10.0)
+            .expect("refine"),
+        Outcome::Kept(Kept::NoConvergence)
+    );
     eprintln!(
         "bare table: {rejected} of {} starts rejected",
         bare * CLASSES.len()

@@ -39,7 +39,8 @@
 //! alone from the same starts: a part with one end under something shows
 //! the other, and the better end, if it reaches `min_correlation`, gives
 //! the pose under the same bounds. An alignment
-//! that converged with a correlation below `reject_below` says the network
+//! that converged with a correlation below `reject_below`, or (with that
+//! bound set) one that converged from no start at all, says the network
 //! saw something that does not look like the part at all: the detection is
 //! rejected (on the judging photographs such detections were nearly all
 //! false ones, docs/surfaces.md).
@@ -168,8 +169,9 @@ pub enum Outcome {
     /// the coarse pose stands, and why
     Kept(Kept),
     /// the snapshot aligned with the frame no better than
-    /// [`RefineOptions::reject_below`]: whatever the network saw, it does
-    /// not look like the part
+    /// [`RefineOptions::reject_below`], or (`NaN`) did not converge from any
+    /// start, whole or by an end: whatever the network saw, it does not look
+    /// like the part
     Rejected { correlation: f64 },
 }
 
@@ -593,6 +595,14 @@ impl PoseRefiner {
             }
         }
         let Some((cc, m)) = best else {
+            // nothing aligned from any start, whole or an end: with a
+            // rejection bound that is no part either (on the photographed
+            // validation tables such detections were false ones)
+            if self.opts.reject_below > 0.0 {
+                return Ok(Outcome::Rejected {
+                    correlation: f64::NAN,
+                });
+            }
             return Ok(Outcome::Kept(Kept::NoConvergence));
         };
         if cc < self.opts.reject_below {
