@@ -11,7 +11,7 @@
 # Usage: [ROUNDS=3] scripts/bench-unet.sh DATASET_DIR [MODEL] [FRAMES] [THREADS] [refine]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATASET="${1:?usage: scripts/bench-unet.sh DATASET_DIR [MODEL] [FRAMES] [THREADS]}"
+DATASET="${1:?usage: [ROUNDS=3] scripts/bench-unet.sh DATASET_DIR [MODEL] [FRAMES] [THREADS] [refine]}"
 MODEL="${2:-models/unet.onnx}"
 FRAMES="${3:-200}"
 THREADS="${4:-2}"
@@ -20,9 +20,10 @@ PY_REFINE=()
 case "${5:-}" in
   "") ;;
   refine)
-    # the Python side takes the config's erosion (docs/unet.md, "Refinement")
+    # the Python side takes the config's erosion and end halves (docs/unet.md, "Refinement")
     ERODE="$(sed -n 's/^refine_erode_px = \([0-9]*\).*/\1/p' config/cell.toml)"
-    REFINE=(--refine) PY_REFINE=(--refine --erode "${ERODE:-1}") ;;
+    REFINE=(--refine) PY_REFINE=(--refine --erode "${ERODE:-1}")
+    grep -q '^refine_from_end = true' config/cell.toml && PY_REFINE+=(--from-end) ;;
   *) echo "bench-unet: fifth argument must be \`refine\` or nothing, got \`$5\`" >&2; exit 2 ;;
 esac
 ROUNDS="${ROUNDS:-3}"

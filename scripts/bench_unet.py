@@ -184,8 +184,9 @@ class Refiner:
     ERODE, ITERS, EPS, MARGIN, FLIP_MARGIN = 1, 30, 1e-3, 2, 0.1
     MIN_CC, MAX_SHIFT, MAX_TURN = 0.8, 4.0, 5.0
 
-    def __init__(self, meta, camera_toml, sift_dir, erode=1):
+    def __init__(self, meta, camera_toml, sift_dir, erode=1, from_end=False):
         self.ERODE = erode
+        self.from_end = from_end
         with open(camera_toml, "rb") as f:
             cal = tomllib.load(f)
         self.f = np.array([cal["fx"], cal["fy"]])
@@ -319,7 +320,7 @@ class Refiner:
             r = align(w, mask)
             if r is not None and (best is None or r[0] > best[0]):
                 best = r
-        if best is None or best[0] < self.MIN_CC:
+        if self.from_end and (best is None or best[0] < self.MIN_CC):
             # each end half alone, from the same starts (refine.rs, from_end)
             best = None
             for _, w in tries:
@@ -327,8 +328,8 @@ class Refiner:
                     r = align(w, m)
                     if r is not None and (best is None or r[0] > best[0]):
                         best = r
-            if best is None or best[0] < self.MIN_CC:
-                return None
+        if best is None or best[0] < self.MIN_CC:
+            return None
         m = best[1]
         ai = np.linalg.inv(m[:, :2])
 
@@ -360,6 +361,7 @@ def main():
     ap.add_argument("--camera", default="calibration/camera.toml")
     ap.add_argument("--snapshots", default="models/sift")
     ap.add_argument("--erode", type=int, default=1, help="localizer.refine_erode_px")
+    ap.add_argument("--from-end", action="store_true", help="localizer.refine_from_end")
     args = ap.parse_args()
     meta = load_meta(os.path.splitext(args.model)[0] + ".toml")
     with open(os.path.join(args.dataset, "dataset.json")) as f:
@@ -375,7 +377,7 @@ def main():
         if bgr is None:
             sys.exit(f"bench_unet: cannot read {name}")
         images.append((cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), bgr))
-    refiner = Refiner(meta, args.camera, args.snapshots, args.erode) if args.refine else None
+    refiner = Refiner(meta, args.camera, args.snapshots, args.erode, args.from_end) if args.refine else None
     mw, mh = meta["model"]["input_width"], meta["model"]["input_height"]
     so = ort.SessionOptions()
     so.intra_op_num_threads = args.threads

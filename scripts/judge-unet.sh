@@ -12,8 +12,8 @@ for ds in "$@"; do
   for mode in network refined; do
     flag=()
     [ "${mode}" = refined ] && flag=(--refine)
-    printf '  %-8s ' "${mode}:"
-    target/release/pickcell eval --dataset "${ds}" --localizer unet --model "${MODEL}" --meta "${META}" "${flag[@]}" --json \
-      | python3 scripts/eval_summary.py
+    # eval's own one-line error, not a JSON traceback, when it fails
+    out="$(target/release/pickcell eval --dataset "${ds}" --localizer unet --model "${MODEL}" --meta "${META}" "${flag[@]}" --json)"
+    printf '  %-8s %s\n' "${mode}:" "$(python3 scripts/eval_summary.py <<< "${out}")"
   done
 done

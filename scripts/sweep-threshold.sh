@@ -13,8 +13,9 @@ for t in 0.4 0.5 0.6 0.7 0.8; do
   sed -e "s/^peak_threshold = .*/peak_threshold = ${t}/" -e 's/^onnx = .*/onnx = "unet.onnx"/' \
     "${DIR}/unet.toml" > "${DIR}/unet-t${t}.toml"
   for ds in "$@"; do
-    printf 'threshold %s %s: ' "${t}" "${ds}"
-    target/release/pickcell eval --dataset "${ds}" --localizer unet --model "${DIR}/unet.onnx" \
-      --meta "${DIR}/unet-t${t}.toml" --json | python3 scripts/eval_summary.py | cut -c1-110
+    # eval's own one-line error, not a JSON traceback, when it fails
+    out="$(target/release/pickcell eval --dataset "${ds}" --localizer unet --model "${DIR}/unet.onnx" \
+      --meta "${DIR}/unet-t${t}.toml" --json)"
+    printf 'threshold %s %s: %s\n' "${t}" "${ds}" "$(python3 scripts/eval_summary.py <<< "${out}" | cut -c1-110)"
   done
 done

@@ -110,9 +110,10 @@ pub struct RefineOptions {
     /// below this correlation the detection is not the part: it is
     /// rejected (0: none is)
     pub reject_below: f64,
-    /// when the whole snapshot matches below `min_correlation`, align each
-    /// end half of it alone as well, and refine from the better end if that
-    /// reaches `min_correlation`: a part partly hidden under something
+    /// when the whole snapshot matches below `min_correlation` or does not
+    /// converge, align each end half of it alone as well, and refine from
+    /// the better end if that reaches `min_correlation`: a part partly
+    /// hidden under something
     pub from_end: bool,
 }
 
@@ -542,15 +543,14 @@ impl PoseRefiner {
                     t.centre[1] - (r[1][0] * pc[0] + r[1][1] * pc[1]),
                 ],
             ];
-            let w = warp_mat(&init)?;
             let at_start = if starts.len() > 1 {
                 // NaN (no overlap) ranks last
-                let c = start_correlation(t, &patch, &w)?;
+                let c = start_correlation(t, &patch, &warp_mat(&init)?)?;
                 if c.is_nan() { f64::NEG_INFINITY } else { c }
             } else {
                 0.0
             };
-            tries.push((at_start, init, w));
+            tries.push((at_start, init));
         }
         // the alignment from the start that matches best; from the other as
         // well only when the two are close, or the first does not converge:
@@ -561,34 +561,24 @@ impl PoseRefiner {
         let close =
             tries.len() > 1 && (tries[0].0 - tries[1].0 < FLIP_MARGIN || !tries[0].0.is_finite());
         let mut best: Option<(f64, Warp)> = None;
-        for (k, (_, _, w)) in tries.iter_mut().enumerate() {
+        for (k, (_, init)) in tries.iter().enumerate() {
             if k > 0 && best.is_some() && !close {
                 break;
             }
-            // a start that does not converge is not an error: the other may
-            let Ok(cc) = video::find_transform_ecc(
-                &patch,
-                &t.grey,
-                w,
-                video::MOTION_AFFINE,
-                criteria,
-                &t.mask,
-                1,
-            ) else {
-                continue;
-            };
-            let m = warp_of(w)?;
-            if cc.is_finite() && best.is_none_or(|(b, _)| cc > b) {
-                best = Some((cc, m));
-            }
+            best = better(best, align(t, &patch, init, &t.mask, criteria)?);
         }
         // a part partly under something matches at one end only (or not
         // at all as a whole): the end that shows, aligned alone, refines it
         // when it matches as well as a whole part must
         let mut from_end = false;
         if self.opts.from_end && best.is_none_or(|(cc, _)| cc < self.opts.min_correlation) {
-            let starts: Vec<_> = tries.iter().map(|(_, init, _)| *init).collect();
-            if let Some((ce, me)) = end_alignment(t, &patch, &starts, criteria)?
+            let mut ends = None;
+            for (_, init) in &tries {
+                for end in &t.ends {
+                    ends = better(ends, align(t, &patch, init, end, criteria)?);
+                }
+            }
+            if let Some((ce, me)) = ends
                 && ce >= self.opts.min_correlation
             {
                 (best, from_end) = (Some((ce, me)), true);
@@ -727,38 +717,40 @@ fn warp_mat(m: &Warp) -> Result<Mat, VisionError> {
     Ok(w)
 }
 
-/// The best alignment of either end of the snapshot alone (ECC over that
-/// end's mask, affine as the whole's: rotation and shift only refined 9
+/// The snapshot aligned with the patch over `mask` (the whole part's or
+/// an end's; affine for an end too: rotation and shift only refined 9
 /// parts of the varied tuning set where affine refined 15, at a worse mean
-/// angle) from any of `starts`: its correlation and warp (patch ->
-/// snapshot); `None` when none converged.
-fn end_alignment(
+/// angle) from the warp `init` (patch -> snapshot): the correlation and the
+/// warp, `None` when it does not converge (not an error: another start or
+/// end may).
+fn align(
     t: &Template,
     patch: &Mat,
-    starts: &[Warp],
+    init: &Warp,
+    mask: &Mat,
     criteria: TermCriteria,
 ) -> Result<Option<(f64, Warp)>, VisionError> {
-    let mut best: Option<(f64, Warp)> = None;
-    for init in starts {
-        for end in &t.ends {
-            let mut w = warp_mat(init)?;
-            let Ok(cc) = video::find_transform_ecc(
-                patch,
-                &t.grey,
-                &mut w,
-                video::MOTION_AFFINE,
-                criteria,
-                end,
-                1,
-            ) else {
-                continue;
-            };
-            if cc.is_finite() && best.is_none_or(|(b, _)| cc > b) {
-                best = Some((cc, warp_of(&w)?));
-            }
-        }
+    let mut w = warp_mat(init)?;
+    match video::find_transform_ecc(
+        patch,
+        &t.grey,
+        &mut w,
+        video::MOTION_AFFINE,
+        criteria,
+        mask,
+        1,
+    ) {
+        Ok(cc) if cc.is_finite() => Ok(Some((cc, warp_of(&w)?))),
+        _ => Ok(None),
     }
-    Ok(best)
+}
+
+/// The higher-correlation alignment of two.
+fn better(a: Option<(f64, Warp)>, b: Option<(f64, Warp)>) -> Option<(f64, Warp)> {
+    match (a, b) {
+        (Some(x), Some(y)) => Some(if y.0 > x.0 { y } else { x }),
+        (x, y) => x.or(y),
+    }
 }
 
 /// A 2x3 `CV_32F` warp's entries.
