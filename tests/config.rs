@@ -393,6 +393,27 @@ fn the_refinements_bounds_are_optional_and_bounded() {
     }
 }
 
+#[test]
+fn the_lone_circle_search_is_optional_and_bounded() {
+    let line = shipped_line("refine_reject_below");
+    // without the line, lone circles are dropped as before
+    let base: String = DEFAULT_CELL_TOML
+        .lines()
+        .filter(|l| !l.starts_with("lone_circles ="))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_eq!(load(&base).unwrap().localizer.lone_circles, None);
+    let with = |v: &str| base.replacen(&line, &format!("{line}\nlone_circles = {v}"), 1);
+    assert_eq!(
+        load(&with("0.3")).unwrap().localizer.lone_circles,
+        Some(0.3)
+    );
+    for bad in ["0", "1.5", "nan"] {
+        expect_key(&with(bad), "localizer.lone_circles", "");
+    }
+    expect_key(&with("\"yes\""), "localizer.lone_circles", "invalid type");
+}
+
 /// The default cell's line that sets `key`.
 fn shipped_line(key: &str) -> String {
     DEFAULT_CELL_TOML

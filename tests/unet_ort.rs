@@ -279,3 +279,116 @@ fn locate_cli_runs_the_unet_with_and_without_refinement() {
         }
     }
 }
+
+/// `frame` with the part at `c` (frame px), angle `a` (deg), covered by
+/// flat grey from `from` px along its axis to 45 px (a sheet of card).
+fn cover_along(frame: &mut opencv::core::Mat, c: [f64; 2], a: f64, from: f64) {
+    use opencv::core::{Point, Scalar, Vector};
+    let (s, co) = a.to_radians().sin_cos();
+    let at = |along: f64, across: f64| {
+        Point::new(
+            (c[0] + along * co + across * s).round() as i32,
+            (c[1] - along * s + across * co).round() as i32,
+        )
+    };
+    let far = 45.0f64.copysign(from);
+    let poly: Vector<Point> = Vector::from_iter([
+        at(from, -25.0),
+        at(from, 25.0),
+        at(far, 25.0),
+        at(far, -25.0),
+    ]);
+    opencv::imgproc::fill_convex_poly_def(frame, &poly, Scalar::all(128.0)).expect("fill");
+}
+
+/// With the refinement, `localizer.lone_circles` looks for a part whose
+/// other circle the network did not paint (the part's end under card) by
+/// its snapshot from the circle it did: it finds parts the pairing alone
+/// loses, and adds nothing that is not a part.
+#[test]
+fn lone_circles_find_parts_with_one_end_hidden_and_nothing_else() {
+    use pickcell::vision::calibration::CameraCalibration;
+    use pickcell::vision::refine::PoseRefiner;
+    let cfg = CellConfig::default_cell().expect("cell");
+    let camera =
+        CameraCalibration::load(std::path::Path::new("calibration/camera.toml")).expect("camera");
+    let mut cam = SimCamera::for_cell(&cfg, 1).expect("camera");
+    cam.options.draw_arm = false;
+    cam.set_surface(Surface::OldDesk).expect("surface");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(41);
+    let mut frames = Vec::new();
+    for k in 0..6u64 {
+        let world = World::scatter(
+            &cfg,
+            &ScatterOptions {
+                count: 2,
+                classes: vec![0, 1, 2, 3],
+                ..ScatterOptions::default()
+            },
+            &mut rng,
+        );
+        let mut mat = cam.render(&world, None, 2000 + k).expect("render");
+        let mut truth = Vec::new();
+        for i in 0..world.objects.len() {
+            let (c, a) = cam.true_object_px(&world, i).expect("in view");
+            // the small circle's end (towards the angle) under card
+            cover_along(&mut mat, c, a, 5.0);
+            truth.push((cfg.classes[world.objects[i].class].name.clone(), c, a));
+        }
+        frames.push((mat, truth));
+    }
+    let run = |lone: Option<f32>| {
+        let mut opts = options(&cfg);
+        opts.lone_circles = lone;
+        let mut loc = UnetLocalizer::new(&opts).expect("model and library");
+        let r =
+            PoseRefiner::for_camera(&cfg, camera.clone(), &loc.refine_classes()).expect("refiner");
+        loc.set_refiner(Some(r));
+        let (mut found, mut wrong, mut total) = (0, 0, 0);
+        for (k, (mat, truth)) in frames.iter().enumerate() {
+            let frame = Frame::new(mat.clone(), k as u64, 0.0, "sim").expect("frame");
+            let dets = loc.locate(&frame).expect("locate");
+            let near = |name: &str, c: [f64; 2], a: f64, d: &pickcell::vision::Detection| {
+                d.class == name
+                    && (d.center_px[0] - c[0]).hypot(d.center_px[1] - c[1]) < 4.5
+                    && angle_diff_deg(d.angle_deg, a, 180.0) < 5.0
+            };
+            total += truth.len();
+            found += truth
+                .iter()
+                .filter(|(n, c, a)| dets.iter().any(|d| near(n, *c, *a, d)))
+                .count();
+            wrong += dets
+                .iter()
+                .filter(|d| !truth.iter().any(|(n, c, a)| near(n, *c, *a, d)))
+                .count();
+        }
+        (found, wrong, total, loc.refine_counts())
+    };
+    let (f0, w0, n, _) = run(None);
+    let (f1, w1, _, counts) = run(Some(0.6));
+    eprintln!(
+        "{n} parts with one end hidden: {f0} found ({w0} wrong) by pairs alone, {f1} ({w1} wrong) \
+         with lone circles ({} searched, {} found)",
+        counts.lone_searched, counts.lone_found
+    );
+    assert!(counts.lone_searched > 0, "{counts:?}");
+    assert!(f1 > f0, "{f1} found with lone circles, {f0} without");
+    assert_eq!(w1, 0, "{w1} detections that are no part");
+    // an empty table: nothing, whatever the network paints there
+    let mut opts = options(&cfg);
+    opts.lone_circles = Some(0.6);
+    let mut loc = UnetLocalizer::new(&opts).expect("model and library");
+    let r = PoseRefiner::for_camera(&cfg, camera, &loc.refine_classes()).expect("refiner");
+    loc.set_refiner(Some(r));
+    let empty = World { objects: vec![] };
+    let frame = Frame::new(
+        cam.render(&empty, None, 3000).expect("render"),
+        0,
+        0.0,
+        "sim",
+    )
+    .expect("frame");
+    let dets = loc.locate(&frame).expect("locate");
+    assert!(dets.is_empty(), "{dets:?}");
+}

@@ -22,6 +22,7 @@ use pickcell::vision::dataset::Dataset;
 use pickcell::vision::refine::{Kept, Outcome, PoseRefiner, RefineOptions};
 use pickcell::vision::source::read_bgr;
 use pickcell::vision::targets::{TargetCase, TargetSpec};
+use pickcell::vision::unet::LONE_STEP_DEG;
 use pickcell::vision::{VisionError, angle_of_px};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -189,6 +190,16 @@ fn nothing_is_refined_where_there_is_no_part_or_the_start_is_far_off() {
 
 /// The corners of frame `frame_index` more than 80 px from each of its parts:
 /// bare table.
+/// Each frame of the test scenes once, with its bare corners.
+fn bare_frames(truths: &[Truth]) -> Vec<(&Mat, Vec<[f64; 2]>)> {
+    truths
+        .iter()
+        .enumerate()
+        .filter(|(i, t)| !truths[..*i].iter().any(|o| o.frame_index == t.frame_index))
+        .map(|(_, t)| (&t.frame, bare_corners(truths, t.frame_index)))
+        .collect()
+}
+
 fn bare_corners(truths: &[Truth], frame_index: usize) -> Vec<[f64; 2]> {
     [[60.0, 60.0], [580.0, 60.0], [60.0, 420.0], [580.0, 420.0]]
         .into_iter()
@@ -229,12 +240,9 @@ fn with_a_rejection_bound_bare_table_is_rejected_and_real_parts_never_are() {
     // bare table, 80 px or more from every part of its frame
     let mut rejected = 0;
     let mut bare = 0;
-    for (i, t) in truths.iter().enumerate() {
-        if truths[..i].iter().any(|o| o.frame_index == t.frame_index) {
-            continue;
-        }
-        let grey = r.prepare(&t.frame).expect("prepare");
-        for corner in bare_corners(&truths, t.frame_index) {
+    for (frame, corners) in bare_frames(&truths) {
+        let grey = r.prepare(frame).expect("prepare");
+        for corner in corners {
             bare += 1;
             for class in 0..CLASSES.len() {
                 match r.refine(&grey, class, corner, 30.0).expect("refine") {
@@ -304,11 +312,7 @@ fn cover_one_end(frame: &Mat, t: &Truth) -> Mat {
 #[test]
 fn a_part_with_one_end_hidden_is_refined_from_the_end_that_shows() {
     let (_dir, truths) = scenes(80, 6);
-    let with = refiner_with(RefineOptions {
-        reject_below: 0.5,
-        from_end: true,
-        ..RefineOptions::default()
-    });
+    let with = shipped_refiner();
     let without = refiner_with(RefineOptions {
         reject_below: 0.5,
         ..RefineOptions::default()
@@ -440,5 +444,118 @@ fn the_calibrated_snapshot_axis_matches_the_true_picture() {
     assert!(
         worst < 0.05,
         "calibrated axis off the truth by {worst:.3} deg"
+    );
+}
+
+/// The poses a part could have whose big circle (its centre, case 2) is
+/// all the network painted: one every `LONE_STEP_DEG` over a half turn, the
+/// first at `phase` (deg), as the U-Net localizer makes them.
+fn hypotheses_about(c: [f64; 2], phase: f64) -> Vec<([f64; 2], f64)> {
+    let n = (180.0 / LONE_STEP_DEG).round() as u32;
+    (0..n)
+        .map(|k| (c, phase + LONE_STEP_DEG * f64::from(k)))
+        .collect()
+}
+
+/// The refiner with the shipped config's rejection bound and ends.
+fn shipped_refiner() -> PoseRefiner {
+    refiner_with(RefineOptions {
+        reject_below: 0.5,
+        from_end: true,
+        ..RefineOptions::default()
+    })
+}
+
+#[test]
+fn a_search_from_one_circle_finds_the_part_whole_or_half_hidden_and_nothing_on_bare_table() {
+    let (_dir, truths) = scenes(81, 6);
+    let r = shipped_refiner();
+    let (shift, turn) = (r.max_shift_px(), 0.5 * LONE_STEP_DEG + r.max_turn_deg());
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let (mut n, mut found, mut e_angle, mut e_centre) = (0, 0, 0.0f64, 0.0f64);
+    for (k, t) in truths.iter().enumerate() {
+        // every other part with one end under card
+        let frame = if k % 2 == 1 {
+            cover_one_end(&t.frame, t)
+        } else {
+            t.frame.try_clone().expect("clone")
+        };
+        let grey = r.prepare(&frame).expect("prepare");
+        // the circle off the true centre by up to 1 px; no hypothesis
+        // nearer the true angle than chance puts it
+        let c0 = [
+            t.center_px[0] + rng.gen_range(-1.0..1.0),
+            t.center_px[1] + rng.gen_range(-1.0..1.0),
+        ];
+        let hyps = hypotheses_about(c0, rng.gen_range(0.0..LONE_STEP_DEG));
+        n += 1;
+        match r
+            .search(&grey, t.class, &hyps, shift, turn)
+            .expect("search")
+        {
+            Some(f) => {
+                found += 1;
+                let ea = angle_diff_deg(f.angle_deg, t.angle_deg, 180.0);
+                let ec = (f.center_px[0] - t.center_px[0]).hypot(f.center_px[1] - t.center_px[1]);
+                e_angle = e_angle.max(ea);
+                e_centre = e_centre.max(ec);
+                assert!(f.correlation >= 0.5, "{f:?}");
+                // the part it found covers its own circle, not a point off it
+                assert!(r.covers(t.class, f.center_px, f.angle_deg, c0));
+                let (s, c) = f.angle_deg.to_radians().sin_cos();
+                let beyond = [f.center_px[0] + 60.0 * c, f.center_px[1] - 60.0 * s];
+                assert!(!r.covers(t.class, f.center_px, f.angle_deg, beyond));
+            }
+            None => eprintln!(
+                "not found from one circle: class {} at {:.1} deg (covered: {})",
+                t.class,
+                t.angle_deg,
+                k % 2
+            ),
+        }
+    }
+    eprintln!(
+        "{found} of {n} parts found from one circle, worst {e_angle:.2} deg, {e_centre:.2} px"
+    );
+    assert!(found * 10 >= n * 9, "{found} of {n} found");
+    assert!(e_angle < 1.0, "worst angle {e_angle:.2} deg");
+    assert!(e_centre < 1.0, "worst centre {e_centre:.2} px");
+    // bare table and a flat frame: no part, whichever class is looked for
+    let mut bare = 0;
+    for (frame, corners) in bare_frames(&truths) {
+        let grey = r.prepare(frame).expect("prepare");
+        for corner in corners {
+            for class in 0..CLASSES.len() {
+                bare += 1;
+                let f = r
+                    .search(&grey, class, &hypotheses_about(corner, 5.0), shift, turn)
+                    .expect("search");
+                assert!(
+                    f.is_none(),
+                    "a part found on bare table at {corner:?}: {f:?}"
+                );
+            }
+        }
+    }
+    assert!(bare > 0, "no bare corner in the test frames");
+    let flat = Mat::new_rows_cols_with_default(480, 640, opencv::core::CV_8UC3, Scalar::all(128.0))
+        .expect("mat");
+    let grey = r.prepare(&flat).expect("prepare");
+    let hyps = hypotheses_about([320.0, 240.0], 0.0);
+    assert_eq!(
+        r.search(&grey, 0, &hyps, shift, turn).expect("search"),
+        None
+    );
+    // no usable hypothesis, or an unknown class: nothing, and no panic
+    assert_eq!(r.search(&grey, 0, &[], shift, turn).expect("search"), None);
+    assert_eq!(
+        r.search(&grey, 0, &[([f64::NAN, 1.0], 0.0)], shift, turn)
+            .expect("search"),
+        None
+    );
+    assert_eq!(
+        r.search(&grey, CLASSES.len(), &hyps, shift, turn)
+            .expect("search"),
+        None
     );
 }

@@ -258,6 +258,8 @@ pub mod raw {
         pub refine_max_shift_px: Option<f64>,
         #[serde(default)]
         pub refine_max_turn_deg: Option<f64>,
+        #[serde(default)]
+        pub lone_circles: Option<f64>,
     }
 }
 
@@ -387,6 +389,11 @@ pub struct LocalizerConfig {
     /// `None`: `vision::refine::MAX_SHIFT_PX`, `MAX_TURN_DEG`
     pub refine_max_shift_px: Option<f64>,
     pub refine_max_turn_deg: Option<f64>,
+    /// with the refinement: a circle the U-Net painted alone (no partner
+    /// at the pair distance) at least this bright is looked for as a part
+    /// by its snapshot (`vision::refine::PoseRefiner::search`); `None`:
+    /// such circles are dropped
+    pub lone_circles: Option<f64>,
 }
 
 /// The validated cell configuration (stage two).

@@ -541,6 +541,10 @@ fn localizer(c: &Check, raw: &raw::Cell) -> Result<LocalizerConfig, ConfigError>
             .refine_max_turn_deg
             .map(|v| c.within("localizer.refine_max_turn_deg", v, 0.25, 45.0))
             .transpose()?,
+        lone_circles: l
+            .lone_circles
+            .map(|v| c.within("localizer.lone_circles", v, 0.05, 1.0))
+            .transpose()?,
     };
     if localizer.refine_erode_px > 10 {
         return Err(c.err(

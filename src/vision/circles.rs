@@ -381,6 +381,15 @@ pub fn locate_circles(
 
 /// Pair big and small peaks (see [`locate_circles`]).
 pub fn pair_peaks(peaks: &[CirclePeak], params: &LocatorParams) -> Vec<CircleObject> {
+    pair_peaks_and_rest(peaks, params).0
+}
+
+/// [`pair_peaks`], and the peaks it paired with none: circles the network
+/// painted alone (the part's other end hidden, or painted too faint).
+pub fn pair_peaks_and_rest(
+    peaks: &[CirclePeak],
+    params: &LocatorParams,
+) -> (Vec<CircleObject>, Vec<CirclePeak>) {
     let mut cands: Vec<(f64, usize, usize)> = Vec::new();
     for (bi, b) in peaks.iter().enumerate().filter(|(_, p)| p.big) {
         let Some(range) = params.pair_distance_px.get(b.class) else {
@@ -424,7 +433,13 @@ pub fn pair_peaks(peaks: &[CirclePeak], params: &LocatorParams) -> Vec<CircleObj
             score: b.peak.min(s.peak),
         });
     }
-    out
+    let rest = peaks
+        .iter()
+        .zip(&used)
+        .filter(|(_, u)| !**u)
+        .map(|(p, _)| *p)
+        .collect();
+    (out, rest)
 }
 
 #[cfg(test)]
@@ -659,16 +674,22 @@ mod tests {
         }
     }
 
-    #[test]
-    fn unpaired_and_misplaced_peaks_are_dropped() {
-        let p = params(TargetCase::Two);
+    /// A part of class 0 whose big circle is at about (50, 50) and whose
+    /// small one lies off the image.
+    fn lone_big(p: &LocatorParams) -> TargetObject {
         let (big, _) = p.spec.circles([50.0, 50.0], [68.0, 50.0]);
-        // a lone big circle: drawn as an object whose small circle is off the image
-        let lone = TargetObject {
+        TargetObject {
             class: 0,
             center_px: big,
             end_px: [big[0] - 60.0, -100.0],
-        };
+        }
+    }
+
+    #[test]
+    fn unpaired_and_misplaced_peaks_are_dropped() {
+        let p = params(TargetCase::Two);
+        // a lone big circle: drawn as an object whose small circle is off the image
+        let lone = lone_big(&p);
         // a big and a small of different classes at the right distance
         let a = obj(1, [150.0, 60.0], 0.0);
         let b = obj(2, [150.0, 60.0], 0.0);
@@ -698,6 +719,30 @@ mod tests {
         };
         let img = render_target(200, 120, &p.spec, &COLOURS, &[far]);
         assert!(locate_circles(&img.view(), &p).expect("valid").is_empty());
+    }
+
+    #[test]
+    fn the_peaks_left_unpaired_are_returned_with_the_pairs() {
+        let p = params(TargetCase::Two);
+        // a lone big circle (its small one off the image) and a whole part
+        let lone = lone_big(&p);
+        let whole = obj(2, [140.0, 70.0], 0.5);
+        let img = render_target(200, 120, &p.spec, &COLOURS, &[lone, whole]);
+        let peaks = find_peaks(&img.view(), &p).expect("valid input");
+        let (pairs, rest) = pair_peaks_and_rest(&peaks, &p);
+        assert_eq!(pairs.len(), 1, "{pairs:?}");
+        assert_eq!(pairs[0].class, 2);
+        assert_eq!(rest.len(), 1, "{rest:?}");
+        let r = rest[0];
+        assert!(r.big && r.class == 0, "{r:?}");
+        assert!(
+            (r.center_px[0] - lone.center_px[0]).hypot(r.center_px[1] - lone.center_px[1]) < 0.5,
+            "{r:?} vs {:?}",
+            lone.center_px
+        );
+        // every peak is in one place or the other
+        assert_eq!(peaks.len(), 2 * pairs.len() + rest.len());
+        assert_eq!(pair_peaks(&peaks, &p), pairs);
     }
 
     #[test]

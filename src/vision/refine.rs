@@ -87,6 +87,28 @@ pub const MAX_TURN_DEG: f64 = 5.0;
 /// starts were this close.
 const FLIP_MARGIN: f64 = 0.1;
 
+/// A search for a part the network painted one circle of
+/// ([`PoseRefiner::search`]) aligns the snapshot from this many of its
+/// hypotheses, those the snapshot matches best at the outset.
+pub const SEARCH_STARTS: usize = 3;
+
+/// A search's alignments stop after this many iterations: one from near
+/// the part converges in fewer, one from far runs all and fails.
+pub const SEARCH_ITERATIONS: i32 = 12;
+
+/// ... those of them only that the snapshot matches at least this well
+/// before any alignment: an alignment from a poor start takes all its
+/// iterations and fails.
+pub const SEARCH_MIN_START: f64 = 0.15;
+
+/// ... and by its ends from this many of them, when the whole does not
+/// match.
+pub const SEARCH_END_STARTS: usize = 3;
+
+/// [`PoseRefiner::covers`]: a point this far (px) outside a part's outline
+/// still lies on it.
+const COVER_MARGIN_PX: f64 = 2.0;
+
 /// The patch holds the snapshot's crop, the farthest a refinement may move
 /// it (`max_shift_px`, and `max_turn_deg` at the part's ends) and this many
 /// pixels more on each side.
@@ -174,6 +196,17 @@ pub enum Outcome {
     /// start, whole or by an end: whatever the network saw, it does not look
     /// like the part
     Rejected { correlation: f64 },
+}
+
+/// A part found by [`PoseRefiner::search`]: its pose (frame px, degrees)
+/// and the alignment's correlation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Found {
+    pub center_px: [f64; 2],
+    pub angle_deg: f64,
+    pub correlation: f64,
+    /// from one end of the snapshot alone
+    pub from_end: bool,
 }
 
 /// Why a refinement was not used.
@@ -462,12 +495,7 @@ impl PoseRefiner {
         if !(center_px[0].is_finite() && center_px[1].is_finite() && angle_deg.is_finite()) {
             return Ok(Outcome::Kept(Kept::NoConvergence));
         }
-        let cam = &self.camera;
-        // the coarse pose in undistorted pixels
-        let cu = cam.undistort_px(center_px);
-        let (s, c) = angle_deg.to_radians().sin_cos();
-        let q = cam.undistort_px([center_px[0] + 10.0 * c, center_px[1] - 10.0 * s]);
-        let theta_u = angle_of_px(q[0] - cu[0], q[1] - cu[1]);
+        let (cu, theta_u) = self.undistort_pose(center_px, angle_deg);
         // the patch: undistorted pixels around the coarse centre, on the
         // frame's own grid (a grid turned to the part would blur it: the
         // refined angles came out 10 - 20 % worse), as big as the
@@ -475,77 +503,18 @@ impl PoseRefiner {
         // move a refinement may make
         let reach = self.opts.max_shift_px
             + t.half_len_px * self.opts.max_turn_deg.clamp(0.0, 90.0).to_radians().sin();
-        let m = reach.ceil().clamp(0.0, 64.0) + f64::from(PATCH_MARGIN_PX);
-        let (sb, cb) = theta_u.to_radians().sin_cos();
-        let (sb, cb) = (sb.abs(), cb.abs());
-        let [a, b] = t.reach_px;
-        let half = |e: f64| (e + m).ceil() as i32;
-        let (hx, hy) = (half(cb * a + sb * b), half(sb * a + cb * b));
-        let (pw, ph) = (2 * hx + 1, 2 * hy + 1);
-        let x0 = cu[0].round() - f64::from(hx);
-        let y0 = cu[1].round() - f64::from(hy);
-        let to_undistorted = |pp: [f64; 2]| [pp[0] + x0, pp[1] + y0];
-        let pc = [cu[0] - x0, cu[1] - y0];
-        let mut map_x = Mat::new_rows_cols_with_default(ph, pw, core::CV_32F, Scalar::all(0.0))
-            .map_err(cv("map"))?;
-        let mut map_y = map_x.try_clone().map_err(cv("map"))?;
-        {
-            let mx = map_x.data_typed_mut::<f32>().map_err(cv("map"))?;
-            let my = map_y.data_typed_mut::<f32>().map_err(cv("map"))?;
-            for r in 0..ph {
-                for c in 0..pw {
-                    let d = cam.distort_px(to_undistorted([f64::from(c), f64::from(r)]));
-                    let i = (r * pw + c) as usize;
-                    mx[i] = d[0] as f32;
-                    my[i] = d[1] as f32;
-                }
-            }
-        }
-        let source = frame.region(&mut map_x, &mut map_y)?;
-        let mut patch = Mat::default();
-        imgproc::remap(
-            &source,
-            &mut patch,
-            &map_x,
-            &map_y,
-            imgproc::INTER_LINEAR,
-            core::BORDER_REPLICATE,
-            Scalar::all(0.0),
-        )
-        .map_err(cv("remap"))?;
-        let starts: &[f64] = if t.symmetry_deg <= 180.0 + 1e-9 {
-            &[0.0, 180.0]
-        } else {
-            &[0.0]
-        };
-        let criteria = TermCriteria::new(
-            core::TermCriteria_COUNT + core::TermCriteria_EPS,
-            self.opts.iterations,
-            self.opts.eps,
-        )
-        .map_err(cv("criteria"))?;
-        // patch -> snapshot: the coarse axis onto the snapshot's, centre onto centre
-        let phi = t.axis[1].atan2(t.axis[0]).to_degrees();
+        let (hx, hy) = patch_half(t, theta_u, reach);
+        let origin = [cu[0].round() - f64::from(hx), cu[1].round() - f64::from(hy)];
+        let patch = self.patch(frame, origin, 2 * hx + 1, 2 * hy + 1)?;
+        let pc = [cu[0] - origin[0], cu[1] - origin[1]];
+        let criteria = self.criteria(self.opts.iterations)?;
         // each start's warp, and how well the snapshot matches there
-        let mut tries = Vec::with_capacity(starts.len());
-        for flip in starts {
-            let (sn, cs) = (theta_u + flip + phi).to_radians().sin_cos();
-            let r = [[cs, -sn], [sn, cs]];
-            let init = [
-                [
-                    r[0][0],
-                    r[0][1],
-                    t.centre[0] - (r[0][0] * pc[0] + r[0][1] * pc[1]),
-                ],
-                [
-                    r[1][0],
-                    r[1][1],
-                    t.centre[1] - (r[1][0] * pc[0] + r[1][1] * pc[1]),
-                ],
-            ];
-            let at_start = if starts.len() > 1 {
+        let mut tries = Vec::with_capacity(2);
+        for flip in flips(t) {
+            let init = start_warp(t, theta_u + flip, pc);
+            let at_start = if flips(t).len() > 1 {
                 // NaN (no overlap) ranks last
-                let c = start_correlation(t, &patch, &warp_mat(&init)?)?;
+                let c = start_correlation(t, &patch, &warp_mat(&init)?, &t.mask)?;
                 if c.is_nan() { f64::NEG_INFINITY } else { c }
             } else {
                 0.0
@@ -567,23 +536,8 @@ impl PoseRefiner {
             }
             best = better(best, align(t, &patch, init, &t.mask, criteria)?);
         }
-        // a part partly under something matches at one end only (or not
-        // at all as a whole): the end that shows, aligned alone, refines it
-        // when it matches as well as a whole part must
-        let mut from_end = false;
-        if self.opts.from_end && best.is_none_or(|(cc, _)| cc < self.opts.min_correlation) {
-            let mut ends = None;
-            for (_, init) in &tries {
-                for end in &t.ends {
-                    ends = better(ends, align(t, &patch, init, end, criteria)?);
-                }
-            }
-            if let Some((ce, me)) = ends
-                && ce >= self.opts.min_correlation
-            {
-                (best, from_end) = (Some((ce, me)), true);
-            }
-        }
+        let inits: Vec<&Warp> = tries.iter().map(|(_, w)| w).collect();
+        let (best, from_end) = self.or_an_end(t, &patch, &inits, best, criteria)?;
         let Some((cc, m)) = best else {
             // nothing aligned from any start, whole or an end: with a
             // rejection bound that is no part either (on the photographed
@@ -601,23 +555,9 @@ impl PoseRefiner {
         if cc < self.opts.min_correlation {
             return Ok(Outcome::Kept(Kept::LowCorrelation(cc)));
         }
-        // snapshot -> patch: the inverse of the affine warp
-        let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
-        if !det.is_finite() || det.abs() < 1e-6 {
+        let Some((cf, angle)) = self.pose_of(t, &m, origin) else {
             return Ok(Outcome::Kept(Kept::NoConvergence));
-        }
-        let to_frame = |ps: [f64; 2]| {
-            let (dx, dy) = (ps[0] - m[0][2], ps[1] - m[1][2]);
-            let xp = (m[1][1] * dx - m[0][1] * dy) / det;
-            let yp = (-m[1][0] * dx + m[0][0] * dy) / det;
-            cam.distort_px(to_undistorted([xp, yp]))
         };
-        let cf = to_frame(t.centre);
-        let (ax, hl) = (t.axis, t.half_len_px);
-        let e1 = to_frame([t.centre[0] + hl * ax[0], t.centre[1] + hl * ax[1]]);
-        let e2 = to_frame([t.centre[0] - hl * ax[0], t.centre[1] - hl * ax[1]]);
-        let end = canonical_end(t.symmetry_deg, e1, e2);
-        let angle = angle_of_px(end[0] - cf[0], end[1] - cf[1]);
         let shift_px = (cf[0] - center_px[0]).hypot(cf[1] - center_px[1]);
         let turn_deg = angle_diff_deg(angle, angle_deg, t.symmetry_deg);
         if !(shift_px <= self.opts.max_shift_px && turn_deg <= self.opts.max_turn_deg) {
@@ -630,6 +570,280 @@ impl PoseRefiner {
             from_end,
         })
     }
+
+    /// Look for a part of class `class` where the network painted only one
+    /// of its circles (the other end hidden, or too faint to pair): each
+    /// hypothesis is a pose it could have (frame px, deg). The snapshot is
+    /// matched at every hypothesis before any alignment, aligned from the
+    /// [`SEARCH_STARTS`] that match best (whole, then by an end with
+    /// `from_end`), and the best alignment gives the part when it reaches
+    /// `min_correlation` and lies within `max_shift_px` and `max_turn_deg`
+    /// of the hypothesis it started from. `None`: no part there.
+    pub fn search(
+        &self,
+        frame: &GreyFrame<'_>,
+        class: usize,
+        hypotheses: &[([f64; 2], f64)],
+        max_shift_px: f64,
+        max_turn_deg: f64,
+    ) -> Result<Option<Found>, VisionError> {
+        let Some(t) = self.templates.get(class) else {
+            return Ok(None);
+        };
+        let poses: Vec<([f64; 2], f64, [f64; 2], f64)> = hypotheses
+            .iter()
+            .filter(|(c, a)| c[0].is_finite() && c[1].is_finite() && a.is_finite())
+            .map(|&(c, a)| {
+                let (cu, tu) = self.undistort_pose(c, a);
+                (c, a, cu, tu)
+            })
+            .collect();
+        if poses.is_empty() {
+            return Ok(None);
+        }
+        // a patch per hypothesis, as in `refine`, for the farthest move
+        let reach = max_shift_px + t.half_len_px * max_turn_deg.clamp(0.0, 90.0).to_radians().sin();
+        let criteria = self.criteria(SEARCH_ITERATIONS.min(self.opts.iterations))?;
+        let mut patches = Vec::with_capacity(poses.len());
+        let mut tries = Vec::new();
+        for (k, (_, _, cu, tu)) in poses.iter().enumerate() {
+            let (hx, hy) = patch_half(t, *tu, reach);
+            let origin = [cu[0].round() - f64::from(hx), cu[1].round() - f64::from(hy)];
+            let patch = self.patch(frame, origin, 2 * hx + 1, 2 * hy + 1)?;
+            let pc = [cu[0] - origin[0], cu[1] - origin[1]];
+            for flip in flips(t) {
+                let init = start_warp(t, tu + flip, pc);
+                let warp = warp_mat(&init)?;
+                // whole, or with `from_end` by the end that matches best: a
+                // part with one end hidden matches poorly as a whole
+                let mut c = start_correlation(t, &patch, &warp, &t.mask)?;
+                if self.opts.from_end {
+                    for end in &t.ends {
+                        c = c.max(start_correlation(t, &patch, &warp, end)?);
+                    }
+                }
+                // a start the snapshot matches this poorly is no part's
+                // (the tuning sets' parts found all started above it)
+                if c >= SEARCH_MIN_START {
+                    tries.push((c, k, init));
+                }
+            }
+            patches.push((origin, patch));
+        }
+        tries.sort_by(|a, b| b.0.total_cmp(&a.0));
+        tries.truncate(SEARCH_STARTS);
+        let mut found: Option<Found> = None;
+        for (rank, (_, k, init)) in tries.iter().enumerate() {
+            let (c, a, _, _) = poses[*k];
+            let (origin, patch) = &patches[*k];
+            let mut best = align(t, patch, init, &t.mask, criteria)?;
+            let mut from_end = false;
+            if rank < SEARCH_END_STARTS {
+                (best, from_end) = self.or_an_end(t, patch, &[init], best, criteria)?;
+            }
+            let Some((cc, m)) = best else { continue };
+            if cc < self.opts.min_correlation {
+                continue;
+            }
+            let Some((cf, angle)) = self.pose_of(t, &m, *origin) else {
+                continue;
+            };
+            // the first start that matches well and stays near its
+            // hypothesis gives the part
+            if (cf[0] - c[0]).hypot(cf[1] - c[1]) <= max_shift_px
+                && angle_diff_deg(angle, a, t.symmetry_deg) <= max_turn_deg
+            {
+                found = Some(Found {
+                    center_px: cf,
+                    angle_deg: angle,
+                    correlation: cc,
+                    from_end,
+                });
+                break;
+            }
+        }
+        Ok(found)
+    }
+
+    /// Whether the point `p` (frame px) lies on a part of class `class`
+    /// at this pose (frame px, deg), or within 2 px of its outline: the
+    /// snapshot's length and width about its axis.
+    pub fn covers(&self, class: usize, center_px: [f64; 2], angle_deg: f64, p: [f64; 2]) -> bool {
+        let Some(t) = self.templates.get(class) else {
+            return false;
+        };
+        let (s, c) = angle_deg.to_radians().sin_cos();
+        let (du, dv) = (p[0] - center_px[0], p[1] - center_px[1]);
+        let along = du * c - dv * s;
+        let across = du * s + dv * c;
+        along.abs() <= t.reach_px[0] + COVER_MARGIN_PX
+            && across.abs() <= t.reach_px[1] + COVER_MARGIN_PX
+    }
+
+    /// The farthest a refinement may move the network's centre (px).
+    pub fn max_shift_px(&self) -> f64 {
+        self.opts.max_shift_px
+    }
+
+    /// ... and turn its angle (deg).
+    pub fn max_turn_deg(&self) -> f64 {
+        self.opts.max_turn_deg
+    }
+
+    /// A pose in frame px and degrees as undistorted px and the angle there.
+    fn undistort_pose(&self, center_px: [f64; 2], angle_deg: f64) -> ([f64; 2], f64) {
+        let cam = &self.camera;
+        let cu = cam.undistort_px(center_px);
+        let (s, c) = angle_deg.to_radians().sin_cos();
+        let q = cam.undistort_px([center_px[0] + 10.0 * c, center_px[1] - 10.0 * s]);
+        (cu, angle_of_px(q[0] - cu[0], q[1] - cu[1]))
+    }
+
+    /// The ECC's stopping rule.
+    fn criteria(&self, iterations: i32) -> Result<TermCriteria, VisionError> {
+        TermCriteria::new(
+            core::TermCriteria_COUNT + core::TermCriteria_EPS,
+            iterations,
+            self.opts.eps,
+        )
+        .map_err(cv("criteria"))
+    }
+
+    /// A `pw` x `ph` patch of undistorted pixels whose top left is the
+    /// undistorted point `origin`, resampled from the frame.
+    fn patch(
+        &self,
+        frame: &GreyFrame<'_>,
+        origin: [f64; 2],
+        pw: i32,
+        ph: i32,
+    ) -> Result<Mat, VisionError> {
+        let cam = &self.camera;
+        let mut map_x = Mat::new_rows_cols_with_default(ph, pw, core::CV_32F, Scalar::all(0.0))
+            .map_err(cv("map"))?;
+        let mut map_y = map_x.try_clone().map_err(cv("map"))?;
+        {
+            let mx = map_x.data_typed_mut::<f32>().map_err(cv("map"))?;
+            let my = map_y.data_typed_mut::<f32>().map_err(cv("map"))?;
+            for r in 0..ph {
+                for c in 0..pw {
+                    let d = cam.distort_px([f64::from(c) + origin[0], f64::from(r) + origin[1]]);
+                    let i = (r * pw + c) as usize;
+                    mx[i] = d[0] as f32;
+                    my[i] = d[1] as f32;
+                }
+            }
+        }
+        let source = frame.region(&mut map_x, &mut map_y)?;
+        let mut patch = Mat::default();
+        imgproc::remap(
+            &source,
+            &mut patch,
+            &map_x,
+            &map_y,
+            imgproc::INTER_LINEAR,
+            core::BORDER_REPLICATE,
+            Scalar::all(0.0),
+        )
+        .map_err(cv("remap"))?;
+        Ok(patch)
+    }
+
+    /// A part partly under something matches at one end only (or not at
+    /// all as a whole): with `from_end`, when the whole's `best` is below
+    /// `min_correlation`, each end half is aligned alone from each start,
+    /// and the better end replaces it when it matches as well as a whole
+    /// part must. Returns the alignment and whether it is an end's.
+    fn or_an_end(
+        &self,
+        t: &Template,
+        patch: &Mat,
+        inits: &[&Warp],
+        best: Option<(f64, Warp)>,
+        criteria: TermCriteria,
+    ) -> Result<(Option<(f64, Warp)>, bool), VisionError> {
+        if !self.opts.from_end || best.is_some_and(|(cc, _)| cc >= self.opts.min_correlation) {
+            return Ok((best, false));
+        }
+        let mut ends = None;
+        for init in inits {
+            for end in &t.ends {
+                ends = better(ends, align(t, patch, init, end, criteria)?);
+            }
+        }
+        match ends {
+            Some((ce, me)) if ce >= self.opts.min_correlation => Ok((Some((ce, me)), true)),
+            _ => Ok((best, false)),
+        }
+    }
+
+    /// The pose (frame px, deg) a warp (patch -> snapshot, the patch's top
+    /// left at the undistorted point `origin`) gives the snapshot's part:
+    /// its centre, and the angle of the chord to its canonical end. `None`
+    /// for a degenerate warp.
+    fn pose_of(&self, t: &Template, m: &Warp, origin: [f64; 2]) -> Option<([f64; 2], f64)> {
+        let cam = &self.camera;
+        // snapshot -> patch: the inverse of the affine warp
+        let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+        if !det.is_finite() || det.abs() < 1e-6 {
+            return None;
+        }
+        let to_frame = |ps: [f64; 2]| {
+            let (dx, dy) = (ps[0] - m[0][2], ps[1] - m[1][2]);
+            let xp = (m[1][1] * dx - m[0][1] * dy) / det;
+            let yp = (-m[1][0] * dx + m[0][0] * dy) / det;
+            cam.distort_px([xp + origin[0], yp + origin[1]])
+        };
+        let cf = to_frame(t.centre);
+        let (ax, hl) = (t.axis, t.half_len_px);
+        let e1 = to_frame([t.centre[0] + hl * ax[0], t.centre[1] + hl * ax[1]]);
+        let e2 = to_frame([t.centre[0] - hl * ax[0], t.centre[1] - hl * ax[1]]);
+        let end = canonical_end(t.symmetry_deg, e1, e2);
+        Some((cf, angle_of_px(end[0] - cf[0], end[1] - cf[1])))
+    }
+}
+
+/// Half the width and height (px) of a patch that holds the part turned
+/// to `theta_u` (deg) and moved up to `reach` px at its ends, with a
+/// margin.
+fn patch_half(t: &Template, theta_u: f64, reach: f64) -> (i32, i32) {
+    let m = reach.ceil().clamp(0.0, 64.0) + f64::from(PATCH_MARGIN_PX);
+    let (sb, cb) = theta_u.to_radians().sin_cos();
+    let (sb, cb) = (sb.abs(), cb.abs());
+    let [a, b] = t.reach_px;
+    let half = |e: f64| (e + m).ceil() as i32;
+    (half(cb * a + sb * b), half(sb * a + cb * b))
+}
+
+/// The turns a start is tried at: a part that looks the same after a half
+/// turn may lie either way round.
+fn flips(t: &Template) -> &'static [f64] {
+    if t.symmetry_deg <= 180.0 + 1e-9 {
+        &[0.0, 180.0]
+    } else {
+        &[0.0]
+    }
+}
+
+/// The start warp (patch -> snapshot) that lays a part at `theta_u` (deg,
+/// undistorted) and `pc` (patch px) on the snapshot's: the axis onto the
+/// snapshot's, centre onto centre.
+fn start_warp(t: &Template, theta_u: f64, pc: [f64; 2]) -> Warp {
+    let phi = t.axis[1].atan2(t.axis[0]).to_degrees();
+    let (sn, cs) = (theta_u + phi).to_radians().sin_cos();
+    let r = [[cs, -sn], [sn, cs]];
+    [
+        [
+            r[0][0],
+            r[0][1],
+            t.centre[0] - (r[0][0] * pc[0] + r[0][1] * pc[1]),
+        ],
+        [
+            r[1][0],
+            r[1][1],
+            t.centre[1] - (r[1][0] * pc[0] + r[1][1] * pc[1]),
+        ],
+    ]
 }
 
 impl GreyFrame<'_> {
@@ -763,15 +977,21 @@ fn warp_of(w: &Mat) -> Result<Warp, VisionError> {
 }
 
 /// The correlation of the snapshot with the patch under `warp` (patch ->
-/// snapshot) before any alignment: the snapshot and its mask warped into the
-/// patch. NaN where the mask falls (nearly) outside the patch.
-fn start_correlation(t: &Template, patch: &Mat, warp: &Mat) -> Result<f64, VisionError> {
+/// snapshot) before any alignment, over `mask` (the whole or an end): the
+/// snapshot and the mask warped into the patch. NaN where the mask falls
+/// (nearly) outside the patch.
+fn start_correlation(
+    t: &Template,
+    patch: &Mat,
+    warp: &Mat,
+    mask_of: &Mat,
+) -> Result<f64, VisionError> {
     let size = patch.size().map_err(cv("patch"))?;
     let mut grey = Mat::default();
     let mut mask = Mat::default();
     for (src, dst, interp) in [
         (&t.grey, &mut grey, imgproc::INTER_LINEAR),
-        (&t.mask, &mut mask, imgproc::INTER_NEAREST),
+        (mask_of, &mut mask, imgproc::INTER_NEAREST),
     ] {
         imgproc::warp_affine(
             src,

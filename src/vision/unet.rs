@@ -18,6 +18,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
+use opencv::core::MatTraitConst;
 use ort::environment::Environment;
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
@@ -25,7 +26,10 @@ use ort::value::TensorRef;
 use serde::Deserialize;
 
 use crate::config::LocalizerConfig;
-use crate::vision::circles::{ChwView, CircleObject, LocatorParams, locate_circles};
+use crate::vision::circles::{
+    ChwView, CircleObject, CirclePeak, LocatorParams, find_peaks, locate_circles,
+    pair_peaks_and_rest,
+};
 use crate::vision::refine::{Kept, Outcome, PoseRefiner};
 use crate::vision::targets::{TargetCase, TargetSpec};
 use crate::vision::{Detection, Frame, Localizer, Method, VisionError, angle_of_px};
@@ -236,6 +240,10 @@ pub struct UnetOptions {
     pub onnxruntime_setting: String,
     /// intra-op threads of the session
     pub threads: usize,
+    /// with a refiner: circles left unpaired at least this bright are
+    /// looked for as parts by their snapshot (`localizer.lone_circles`;
+    /// `None`: dropped)
+    pub lone_circles: Option<f32>,
 }
 
 impl UnetOptions {
@@ -251,6 +259,7 @@ impl UnetOptions {
             onnxruntime,
             onnxruntime_setting: setting,
             threads: cfg.unet_threads.max(1) as usize,
+            lone_circles: cfg.lone_circles.map(|t| t as f32),
         }
     }
 }
@@ -421,6 +430,52 @@ pub struct RefineCounts {
     /// of `refined`, those refined from one end of the snapshot alone, the
     /// whole matching too poorly (`localizer.refine_from_end`)
     pub refined_from_end: usize,
+    /// circles the network painted alone that were looked for as parts
+    /// (`localizer.lone_circles`), and the parts found that way
+    pub lone_searched: usize,
+    pub lone_found: usize,
+}
+
+/// At most this many lone circles of a frame are looked for as parts, the
+/// brightest first: each costs a search of its snapshot.
+pub const MAX_LONE_SEARCHES: usize = 3;
+
+/// A lone circle's hypotheses are this far apart in angle (deg).
+pub const LONE_STEP_DEG: f64 = 15.0;
+
+/// How far (frame px) the centre of a part lies from one of its circles,
+/// towards its angle: `pair` is the big-to-small distance. Case 2 puts the
+/// big circle at the centre, case 1 the two circles at the ends.
+fn circle_lever(case: TargetCase, big: bool, pair: f64) -> f64 {
+    match (case, big) {
+        (TargetCase::Two, true) => 0.0,
+        (TargetCase::Two, false) => -pair,
+        (TargetCase::One, true) => 0.5 * pair,
+        (TargetCase::One, false) => -0.5 * pair,
+    }
+}
+
+/// The poses (frame px, deg) a part may have whose only circle the network
+/// painted is at `c`, its centre `lever` px from it towards the angle
+/// ([`circle_lever`]): one every [`LONE_STEP_DEG`].
+fn lone_hypotheses(c: [f64; 2], lever: f64) -> Vec<([f64; 2], f64)> {
+    let n = (360.0 / LONE_STEP_DEG).round() as usize;
+    (0..n)
+        .filter_map(|k| {
+            let a = k as f64 * LONE_STEP_DEG;
+            let (s, co) = a.to_radians().sin_cos();
+            // at the centre, the refinement's own half turn covers the rest
+            (lever != 0.0 || a < 180.0).then_some(([c[0] + lever * co, c[1] - lever * s], a))
+        })
+        .collect()
+}
+
+/// A point of the model's image in a `width` x `height` frame (pixel-area
+/// resampling's geometry).
+fn model_to_frame(meta: &UnetMeta, p: [f64; 2], width: usize, height: usize) -> [f64; 2] {
+    let sx = width as f64 / meta.input_width as f64;
+    let sy = height as f64 / meta.input_height as f64;
+    [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5]
 }
 
 /// The U-Net localizer: one ONNX Runtime session, reused for every frame.
@@ -431,6 +486,11 @@ pub struct UnetLocalizer {
     model_path: PathBuf,
     refiner: Option<PoseRefiner>,
     counts: RefineCounts,
+    /// `UnetOptions::lone_circles`
+    lone_circles: Option<f32>,
+    /// the circles the last [`Self::decode`] left unpaired (model px,
+    /// brightest first), for [`Self::refine_objects`] to look at
+    lone: Vec<CirclePeak>,
 }
 
 impl UnetLocalizer {
@@ -486,6 +546,8 @@ impl UnetLocalizer {
             model_path: opts.model.clone(),
             refiner: None,
             counts: RefineCounts::default(),
+            lone_circles: opts.lone_circles,
+            lone: Vec::new(),
         })
     }
 
@@ -518,7 +580,7 @@ impl UnetLocalizer {
         let Some(r) = &self.refiner else {
             return Ok(());
         };
-        if objs.is_empty() {
+        if objs.is_empty() && self.lone.is_empty() {
             return Ok(());
         }
         let grey = r.prepare(frame)?;
@@ -549,6 +611,61 @@ impl UnetLocalizer {
                 }
             }
             kept.push(o);
+        }
+        let lone = std::mem::take(&mut self.lone);
+        let (w, h) = (frame.cols().max(0) as usize, frame.rows().max(0) as usize);
+        for p in lone.iter().take(MAX_LONE_SEARCHES) {
+            let c = model_to_frame(&self.meta, p.center_px, w, h);
+            let Some(pair) = self.meta.classes.get(p.class).map(|k| k.pair_distance_px) else {
+                continue;
+            };
+            // a circle on a part already found (its other circle, or a
+            // stray peak on it) is no new part
+            if kept
+                .iter()
+                .any(|o| r.covers(o.class, o.center_px, o.angle_deg, c))
+            {
+                continue;
+            }
+            self.counts.lone_searched += 1;
+            let scale = 0.5
+                * (w as f64 / self.meta.input_width as f64
+                    + h as f64 / self.meta.input_height as f64);
+            let pair_px = 0.5 * (pair[0] + pair[1]) * scale;
+            let lever = circle_lever(self.meta.target.case, p.big, pair_px);
+            let hyps = lone_hypotheses(c, lever);
+            // a circle at the centre places it as the network's pair
+            // would; one off it leaves the centre as uncertain as the turn
+            // between two hypotheses, at its lever
+            let shift = r.max_shift_px() + lever.abs() * (0.5 * LONE_STEP_DEG).to_radians().sin();
+            let turn = 0.5 * LONE_STEP_DEG + r.max_turn_deg();
+            let Some(f) = r.search(&grey, p.class, &hyps, shift, turn)? else {
+                continue;
+            };
+            // the search's alignments are cut short: from its pose the
+            // refinement's own runs to the end
+            let (center_px, angle_deg) = match r.refine(&grey, p.class, f.center_px, f.angle_deg)? {
+                Outcome::Refined {
+                    center_px,
+                    angle_deg,
+                    ..
+                } => (center_px, angle_deg),
+                _ => (f.center_px, f.angle_deg),
+            };
+            if kept
+                .iter()
+                .any(|o| r.covers(o.class, o.center_px, o.angle_deg, center_px))
+            {
+                continue;
+            }
+            self.counts.lone_found += 1;
+            kept.push(UnetObject {
+                class: p.class,
+                center_px,
+                angle_deg,
+                score: p.peak,
+                refined: true,
+            });
         }
         *objs = kept;
         Ok(())
@@ -604,16 +721,36 @@ impl UnetLocalizer {
     }
 
     /// Decode a target image of the model's size into objects (model px).
-    pub fn decode(&self, target: &[f32]) -> Result<Vec<CircleObject>, VisionError> {
+    /// With a refiner and `lone_circles`, the circles left unpaired, down
+    /// to that brightness, are kept for [`Self::refine_objects`] of the
+    /// same frame.
+    pub fn decode(&mut self, target: &[f32]) -> Result<Vec<CircleObject>, VisionError> {
         let view = ChwView {
             width: self.meta.input_width,
             height: self.meta.input_height,
             data: target,
         };
-        locate_circles(&view, &self.params).map_err(|e| VisionError::Compute {
+        let err = |e: crate::vision::circles::CircleError| VisionError::Compute {
             what: "circle locator".into(),
             reason: e.to_string(),
-        })
+        };
+        self.lone.clear();
+        let Some(lone) = self.lone_circles.filter(|_| self.refiner.is_some()) else {
+            return locate_circles(&view, &self.params).map_err(err);
+        };
+        // peaks down to the lone bound; those at the locator's own
+        // threshold pair as without it (a fainter peak suppresses none)
+        let mut low = self.params.clone();
+        low.peak_threshold = lone.min(self.params.peak_threshold);
+        let peaks = find_peaks(&view, &low).map_err(err)?;
+        let (strong, weak): (Vec<CirclePeak>, Vec<CirclePeak>) = peaks
+            .into_iter()
+            .partition(|p| p.peak >= self.params.peak_threshold);
+        let (objs, mut rest) = pair_peaks_and_rest(&strong, &self.params);
+        rest.extend(weak);
+        rest.sort_by(|a, b| b.peak.total_cmp(&a.peak));
+        self.lone = rest;
+        Ok(objs)
     }
 
     /// The whole localization of one packed 8-bit image: resample,
@@ -636,9 +773,7 @@ impl UnetLocalizer {
     /// Objects of the model's image mapped to a `width` x `height` frame
     /// (pixel-area resampling's geometry; the angle computed in the frame).
     pub fn to_frame(&self, found: &[CircleObject], width: usize, height: usize) -> Vec<UnetObject> {
-        let (mw, mh) = (self.meta.input_width, self.meta.input_height);
-        let (sx, sy) = (width as f64 / mw as f64, height as f64 / mh as f64);
-        let to_frame = |p: [f64; 2]| [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5];
+        let to_frame = |p: [f64; 2]| model_to_frame(&self.meta, p, width, height);
         found
             .iter()
             .map(|o| {
@@ -777,6 +912,7 @@ pair_distance_px = [8.0, 20.0]
             onnxruntime: dir.path().join("libonnxruntime.so"),
             onnxruntime_setting: "localizer.onnxruntime".into(),
             threads: 1,
+            lone_circles: None,
         };
         let e = UnetLocalizer::new(&opts).err().expect("no model");
         let msg = e.to_string();
