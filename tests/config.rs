@@ -395,6 +395,11 @@ fn the_refinements_bounds_are_optional_and_bounded() {
 
 #[test]
 fn the_lone_circle_search_is_optional_and_bounded() {
+    // shipped on, at the bound chosen on the validation tables
+    assert_eq!(
+        CellConfig::default_cell().unwrap().localizer.lone_circles,
+        Some(0.6)
+    );
     let line = shipped_line("refine_reject_below");
     // without the line, lone circles are dropped as before
     let base: String = DEFAULT_CELL_TOML
