@@ -101,10 +101,6 @@ pub const SEARCH_ITERATIONS: i32 = 12;
 /// iterations and fails.
 pub const SEARCH_MIN_START: f64 = 0.15;
 
-/// ... and by its ends from this many of them, when the whole does not
-/// match.
-pub const SEARCH_END_STARTS: usize = 3;
-
 /// [`PoseRefiner::covers`]: a point this far (px) outside a part's outline
 /// still lies on it.
 const COVER_MARGIN_PX: f64 = 2.0;
@@ -514,7 +510,7 @@ impl PoseRefiner {
             let init = start_warp(t, theta_u + flip, pc);
             let at_start = if flips(t).len() > 1 {
                 // NaN (no overlap) ranks last
-                let c = start_correlation(t, &patch, &warp_mat(&init)?, &t.mask)?;
+                let c = start_correlations(t, &patch, &warp_mat(&init)?, &[&t.mask])?[0];
                 if c.is_nan() { f64::NEG_INFINITY } else { c }
             } else {
                 0.0
@@ -575,8 +571,9 @@ impl PoseRefiner {
     /// of its circles (the other end hidden, or too faint to pair): each
     /// hypothesis is a pose it could have (frame px, deg). The snapshot is
     /// matched at every hypothesis before any alignment, aligned from the
-    /// [`SEARCH_STARTS`] that match best (whole, then by an end with
-    /// `from_end`), and the best alignment gives the part when it reaches
+    /// [`SEARCH_STARTS`] that match best, each by the mask it matched best
+    /// with (the whole, or an end with `from_end`; the best start by the
+    /// others too when that fails), and the first alignment gives the part when it reaches
     /// `min_correlation` and lies within `max_shift_px` and `max_turn_deg`
     /// of the hypothesis it started from. `None`: no part there.
     pub fn search(
@@ -604,28 +601,81 @@ impl PoseRefiner {
         // a patch per hypothesis, as in `refine`, for the farthest move
         let reach = max_shift_px + t.half_len_px * max_turn_deg.clamp(0.0, 90.0).to_radians().sin();
         let criteria = self.criteria(SEARCH_ITERATIONS.min(self.opts.iterations))?;
+        // each hypothesis's patch is a window of one patch around them all
+        // (undistorting a patch costs more than all its matching)
+        let boxes: Vec<([f64; 2], i32, i32)> = poses
+            .iter()
+            .map(|(_, _, cu, tu)| {
+                let (hx, hy) = patch_half(t, *tu, reach);
+                let origin = [cu[0].round() - f64::from(hx), cu[1].round() - f64::from(hy)];
+                (origin, 2 * hx + 1, 2 * hy + 1)
+            })
+            .collect();
+        let (lo, hi) = boxes
+            .iter()
+            .fold(([f64::MAX; 2], [f64::MIN; 2]), |(lo, hi), (o, w, h)| {
+                (
+                    [lo[0].min(o[0]), lo[1].min(o[1])],
+                    [
+                        hi[0].max(o[0] + f64::from(*w)),
+                        hi[1].max(o[1] + f64::from(*h)),
+                    ],
+                )
+            });
+        let (span_w, span_h) = (hi[0] - lo[0], hi[1] - lo[1]);
+        let apart: f64 = boxes
+            .iter()
+            .map(|(_, w, h)| f64::from(*w) * f64::from(*h))
+            .sum();
+        // hypotheses spread wide apart: a patch each
+        let whole = if span_w * span_h <= apart && span_w.max(span_h) <= 4096.0 {
+            Some(self.patch(frame, lo, span_w as i32, span_h as i32)?)
+        } else {
+            None
+        };
+        // the whole, or with `from_end` an end too: a part with one end
+        // hidden matches poorly as a whole, and is aligned by the end that
+        // matches best at the outset
+        let mut masks = vec![&t.mask];
+        if self.opts.from_end {
+            masks.extend(t.ends.iter());
+        }
         let mut patches = Vec::with_capacity(poses.len());
         let mut tries = Vec::new();
-        for (k, (_, _, cu, tu)) in poses.iter().enumerate() {
-            let (hx, hy) = patch_half(t, *tu, reach);
-            let origin = [cu[0].round() - f64::from(hx), cu[1].round() - f64::from(hy)];
-            let patch = self.patch(frame, origin, 2 * hx + 1, 2 * hy + 1)?;
+        for (k, ((_, _, cu, tu), (origin, pw, ph))) in poses.iter().zip(&boxes).enumerate() {
+            let origin = *origin;
+            let patch = match &whole {
+                Some(all) => {
+                    let at = core::Rect::new(
+                        (origin[0] - lo[0]) as i32,
+                        (origin[1] - lo[1]) as i32,
+                        *pw,
+                        *ph,
+                    );
+                    Mat::roi(all, at)
+                        .map_err(cv("window"))?
+                        .try_clone()
+                        .map_err(cv("window"))?
+                }
+                None => self.patch(frame, origin, *pw, *ph)?,
+            };
             let pc = [cu[0] - origin[0], cu[1] - origin[1]];
             for flip in flips(t) {
                 let init = start_warp(t, tu + flip, pc);
-                let warp = warp_mat(&init)?;
-                // whole, or with `from_end` by the end that matches best: a
-                // part with one end hidden matches poorly as a whole
-                let mut c = start_correlation(t, &patch, &warp, &t.mask)?;
-                if self.opts.from_end {
-                    for end in &t.ends {
-                        c = c.max(start_correlation(t, &patch, &warp, end)?);
-                    }
-                }
+                let cs = start_correlations(t, &patch, &warp_mat(&init)?, &masks)?;
+                // the mask that matches best (NaN last)
+                let Some((m, c)) = cs
+                    .into_iter()
+                    .enumerate()
+                    .filter(|(_, c)| !c.is_nan())
+                    .max_by(|a, b| a.1.total_cmp(&b.1))
+                else {
+                    continue;
+                };
                 // a start the snapshot matches this poorly is no part's
                 // (the tuning sets' parts found all started above it)
                 if c >= SEARCH_MIN_START {
-                    tries.push((c, k, init));
+                    tries.push((c, k, init, m));
                 }
             }
             patches.push((origin, patch));
@@ -633,15 +683,24 @@ impl PoseRefiner {
         tries.sort_by(|a, b| b.0.total_cmp(&a.0));
         tries.truncate(SEARCH_STARTS);
         let mut found: Option<Found> = None;
-        for (rank, (_, k, init)) in tries.iter().enumerate() {
+        for (rank, (_, k, init, mask)) in tries.iter().enumerate() {
             let (c, a, _, _) = poses[*k];
             let (origin, patch) = &patches[*k];
-            let mut best = align(t, patch, init, &t.mask, criteria)?;
-            let mut from_end = false;
-            if rank < SEARCH_END_STARTS {
-                (best, from_end) = self.or_an_end(t, patch, &[init], best, criteria)?;
+            let mut best = align(t, patch, init, masks[*mask], criteria)?.map(|b| (b, *mask));
+            // from the best start, the other masks too when that one fails
+            if rank == 0 && !best.is_some_and(|((cc, _), _)| cc >= self.opts.min_correlation) {
+                for (i, other) in masks.iter().enumerate().filter(|(i, _)| i != mask) {
+                    if let Some(b) = align(t, patch, init, other, criteria)?
+                        && best.as_ref().is_none_or(|((cc, _), _)| b.0 > *cc)
+                    {
+                        best = Some((b, i));
+                    }
+                }
             }
-            let Some((cc, m)) = best else { continue };
+            let Some(((cc, m), used)) = best else {
+                continue;
+            };
+            let from_end = used > 0;
             if cc < self.opts.min_correlation {
                 continue;
             }
@@ -976,26 +1035,22 @@ fn warp_of(w: &Mat) -> Result<Warp, VisionError> {
     ])
 }
 
-/// The correlation of the snapshot with the patch under `warp` (patch ->
-/// snapshot) before any alignment, over `mask` (the whole or an end): the
-/// snapshot and the mask warped into the patch. NaN where the mask falls
-/// (nearly) outside the patch.
-fn start_correlation(
+/// The correlations of the snapshot with the patch under `warp` (patch ->
+/// snapshot) before any alignment, one over each of `masks` (the whole, an
+/// end): the snapshot warped into the patch once, each mask with it. NaN
+/// where a mask falls (nearly) outside the patch.
+fn start_correlations(
     t: &Template,
     patch: &Mat,
     warp: &Mat,
-    mask_of: &Mat,
-) -> Result<f64, VisionError> {
+    masks: &[&Mat],
+) -> Result<Vec<f64>, VisionError> {
     let size = patch.size().map_err(cv("patch"))?;
-    let mut grey = Mat::default();
-    let mut mask = Mat::default();
-    for (src, dst, interp) in [
-        (&t.grey, &mut grey, imgproc::INTER_LINEAR),
-        (mask_of, &mut mask, imgproc::INTER_NEAREST),
-    ] {
+    let warped = |src: &Mat, interp: i32| -> Result<Mat, VisionError> {
+        let mut dst = Mat::default();
         imgproc::warp_affine(
             src,
-            dst,
+            &mut dst,
             warp,
             size,
             interp + imgproc::WARP_INVERSE_MAP,
@@ -1003,12 +1058,20 @@ fn start_correlation(
             Scalar::all(0.0),
         )
         .map_err(cv("warp snapshot"))?;
-    }
-    if core::count_non_zero(&mask).map_err(cv("mask"))? < 16 {
-        return Ok(f64::NAN);
-    }
-    // an empty or flat overlap has no correlation: ranked last, not an error
-    Ok(video::compute_ecc(&grey, patch, &mask).unwrap_or(f64::NAN))
+        Ok(dst)
+    };
+    let grey = warped(&t.grey, imgproc::INTER_LINEAR)?;
+    masks
+        .iter()
+        .map(|m| {
+            let mask = warped(m, imgproc::INTER_NEAREST)?;
+            if core::count_non_zero(&mask).map_err(cv("mask"))? < 16 {
+                return Ok(f64::NAN);
+            }
+            // an empty or flat overlap has no correlation: ranked last, not an error
+            Ok(video::compute_ecc(&grey, patch, &mask).unwrap_or(f64::NAN))
+        })
+        .collect()
 }
 
 #[cfg(test)]
