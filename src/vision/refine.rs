@@ -510,7 +510,7 @@ impl PoseRefiner {
             let init = start_warp(t, theta_u + flip, pc);
             let at_start = if flips(t).len() > 1 {
                 // NaN (no overlap) ranks last
-                let c = start_correlations(t, &patch, &warp_mat(&init)?, &[&t.mask])?[0];
+                let c = start_correlations(&t.grey, &patch, &warp_mat(&init)?, &[&t.mask])?[0];
                 if c.is_nan() { f64::NEG_INFINITY } else { c }
             } else {
                 0.0
@@ -636,6 +636,10 @@ impl PoseRefiner {
         // the whole, or with `from_end` an end too: a part with one end
         // hidden matches poorly as a whole, and is aligned by the end that
         // matches best at the outset
+        // the snapshot softened as the half-size patch is
+        let mut soft = Mat::default();
+        imgproc::gaussian_blur_def(&t.grey, &mut soft, core::Size::new(0, 0), 0.8)
+            .map_err(cv("soften snapshot"))?;
         let mut masks = vec![&t.mask];
         if self.opts.from_end {
             masks.extend(t.ends.iter());
@@ -660,9 +664,25 @@ impl PoseRefiner {
                 None => self.patch(frame, origin, *pw, *ph)?,
             };
             let pc = [cu[0] - origin[0], cu[1] - origin[1]];
+            // matched and aligned at half size: a quarter of the work, and
+            // the refinement polishes the pose it gives at full size
+            let mut small = Mat::default();
+            imgproc::resize(
+                &patch,
+                &mut small,
+                core::Size::new((*pw + 1) / 2, (*ph + 1) / 2),
+                0.0,
+                0.0,
+                imgproc::INTER_AREA,
+            )
+            .map_err(cv("half patch"))?;
+            let scale = [
+                f64::from(*pw) / f64::from(small.cols().max(1)),
+                f64::from(*ph) / f64::from(small.rows().max(1)),
+            ];
             for flip in flips(t) {
-                let init = start_warp(t, tu + flip, pc);
-                let cs = start_correlations(t, &patch, &warp_mat(&init)?, &masks)?;
+                let init = to_half(&start_warp(t, tu + flip, pc), scale);
+                let cs = start_correlations(&soft, &small, &warp_mat(&init)?, &masks)?;
                 // the mask that matches best (NaN last)
                 let Some((m, c)) = cs
                     .into_iter()
@@ -678,19 +698,20 @@ impl PoseRefiner {
                     tries.push((c, k, init, m));
                 }
             }
-            patches.push((origin, patch));
+            patches.push((origin, small, scale));
         }
         tries.sort_by(|a, b| b.0.total_cmp(&a.0));
         tries.truncate(SEARCH_STARTS);
         let mut found: Option<Found> = None;
         for (rank, (_, k, init, mask)) in tries.iter().enumerate() {
             let (c, a, _, _) = poses[*k];
-            let (origin, patch) = &patches[*k];
-            let mut best = align(t, patch, init, masks[*mask], criteria)?.map(|b| (b, *mask));
+            let (origin, patch, scale) = &patches[*k];
+            let mut best =
+                align_grey(&soft, patch, init, masks[*mask], criteria)?.map(|b| (b, *mask));
             // from the best start, the other masks too when that one fails
             if rank == 0 && !best.is_some_and(|((cc, _), _)| cc >= self.opts.min_correlation) {
                 for (i, other) in masks.iter().enumerate().filter(|(i, _)| i != mask) {
-                    if let Some(b) = align(t, patch, init, other, criteria)?
+                    if let Some(b) = align_grey(&soft, patch, init, other, criteria)?
                         && best.as_ref().is_none_or(|((cc, _), _)| b.0 > *cc)
                     {
                         best = Some((b, i));
@@ -704,7 +725,7 @@ impl PoseRefiner {
             if cc < self.opts.min_correlation {
                 continue;
             }
-            let Some((cf, angle)) = self.pose_of(t, &m, *origin) else {
+            let Some((cf, angle)) = self.pose_of(t, &from_half(&m, *scale), *origin) else {
                 continue;
             };
             // the first start that matches well and stays near its
@@ -905,6 +926,30 @@ fn start_warp(t: &Template, theta_u: f64, pc: [f64; 2]) -> Warp {
     ]
 }
 
+/// A warp of full-size patch pixels as one of a patch resized by 1 /
+/// `scale` (pixel-area geometry: full = scale * half + (scale - 1) / 2).
+fn to_half(w: &Warp, scale: [f64; 2]) -> Warp {
+    let o = [0.5 * (scale[0] - 1.0), 0.5 * (scale[1] - 1.0)];
+    let row = |r: [f64; 3]| {
+        [
+            r[0] * scale[0],
+            r[1] * scale[1],
+            r[2] + r[0] * o[0] + r[1] * o[1],
+        ]
+    };
+    [row(w[0]), row(w[1])]
+}
+
+/// [`to_half`] undone.
+fn from_half(w: &Warp, scale: [f64; 2]) -> Warp {
+    let o = [0.5 * (scale[0] - 1.0), 0.5 * (scale[1] - 1.0)];
+    let row = |r: [f64; 3]| {
+        let (a, b) = (r[0] / scale[0], r[1] / scale[1]);
+        [a, b, r[2] - a * o[0] - b * o[1]]
+    };
+    [row(w[0]), row(w[1])]
+}
+
 impl GreyFrame<'_> {
     /// The part of the frame that the maps read (and a pixel more for the
     /// interpolation), grey and `CV_32F`, with the maps moved to it: the
@@ -1003,16 +1048,20 @@ fn align(
     mask: &Mat,
     criteria: TermCriteria,
 ) -> Result<Option<(f64, Warp)>, VisionError> {
+    align_grey(&t.grey, patch, init, mask, criteria)
+}
+
+/// [`align`] with the snapshot's grey given (a softened one for a patch
+/// at half size).
+fn align_grey(
+    grey: &Mat,
+    patch: &Mat,
+    init: &Warp,
+    mask: &Mat,
+    criteria: TermCriteria,
+) -> Result<Option<(f64, Warp)>, VisionError> {
     let mut w = warp_mat(init)?;
-    match video::find_transform_ecc(
-        patch,
-        &t.grey,
-        &mut w,
-        video::MOTION_AFFINE,
-        criteria,
-        mask,
-        1,
-    ) {
+    match video::find_transform_ecc(patch, grey, &mut w, video::MOTION_AFFINE, criteria, mask, 1) {
         Ok(cc) if cc.is_finite() => Ok(Some((cc, warp_of(&w)?))),
         _ => Ok(None),
     }
@@ -1040,7 +1089,7 @@ fn warp_of(w: &Mat) -> Result<Warp, VisionError> {
 /// end): the snapshot warped into the patch once, each mask with it. NaN
 /// where a mask falls (nearly) outside the patch.
 fn start_correlations(
-    t: &Template,
+    grey: &Mat,
     patch: &Mat,
     warp: &Mat,
     masks: &[&Mat],
@@ -1060,7 +1109,7 @@ fn start_correlations(
         .map_err(cv("warp snapshot"))?;
         Ok(dst)
     };
-    let grey = warped(&t.grey, imgproc::INTER_LINEAR)?;
+    let grey = warped(grey, imgproc::INTER_LINEAR)?;
     masks
         .iter()
         .map(|m| {

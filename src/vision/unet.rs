@@ -437,11 +437,11 @@ pub struct RefineCounts {
 }
 
 /// At most this many lone circles of a frame are looked for as parts, the
-/// brightest first: each costs a search of its snapshot (about 15 ms on
-/// the 2-core host). On the photographed validation tables one found 93.3 %
-/// of the parts, two or three 94.4 %, at 42, 33 and 30 fps
-/// (docs/surfaces.md, stop 35).
-pub const MAX_LONE_SEARCHES: usize = 1;
+/// brightest first: each costs a search of its snapshot (about 5 ms on
+/// the 2-core host). On the photographed validation tables one found 94.0 %
+/// of the parts, two or three 95.1 %, at 60, 48 and 43 fps on the varied
+/// judging set (docs/surfaces.md, stop 35).
+pub const MAX_LONE_SEARCHES: usize = 2;
 
 /// A lone circle's hypotheses are this far apart in angle (deg).
 pub const LONE_STEP_DEG: f64 = 15.0;
