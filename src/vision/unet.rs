@@ -645,15 +645,16 @@ impl UnetLocalizer {
             let Some(f) = r.search(&grey, p.class, &hyps, shift, turn)? else {
                 continue;
             };
-            // the search's alignments are cut short: from its pose the
-            // refinement's own runs to the end
+            // the search's alignments run at half size and are cut short:
+            // a part only if the refinement, from its pose, refines it at
+            // full size by its own rules
             let (center_px, angle_deg) = match r.refine(&grey, p.class, f.center_px, f.angle_deg)? {
                 Outcome::Refined {
                     center_px,
                     angle_deg,
                     ..
                 } => (center_px, angle_deg),
-                _ => (f.center_px, f.angle_deg),
+                _ => continue,
             };
             if kept
                 .iter()
