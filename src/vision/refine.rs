@@ -154,6 +154,8 @@ impl Default for RefineOptions {
 struct Template {
     /// grey, `CV_32F`
     grey: Mat,
+    /// `grey` blurred as a patch resized to half size is
+    soft: Mat,
     /// object pixels, `CV_8U` (0 / 255), eroded
     mask: Mat,
     /// `mask` cut in two across the long axis at the part's centroid: the
@@ -375,8 +377,15 @@ impl Template {
         };
         let mask = crop(&mask)?;
         let ends = end_halves(&mask, [cx - f64::from(cu0), cy - f64::from(cv0)], axis)?;
+        let grey = crop(&grey)?;
+        // the snapshot softened as a patch resized to half is, for
+        // `PoseRefiner::search`
+        let mut soft = Mat::default();
+        imgproc::gaussian_blur_def(&grey, &mut soft, core::Size::new(0, 0), 0.8)
+            .map_err(cv("soften snapshot"))?;
         Ok(Template {
-            grey: crop(&grey)?,
+            grey,
+            soft,
             mask,
             ends,
             centre: [
@@ -636,10 +645,7 @@ impl PoseRefiner {
         // the whole, or with `from_end` an end too: a part with one end
         // hidden matches poorly as a whole, and is aligned by the end that
         // matches best at the outset
-        // the snapshot softened as the half-size patch is
-        let mut soft = Mat::default();
-        imgproc::gaussian_blur_def(&t.grey, &mut soft, core::Size::new(0, 0), 0.8)
-            .map_err(cv("soften snapshot"))?;
+        let soft = &t.soft;
         let mut masks = vec![&t.mask];
         if self.opts.from_end {
             masks.extend(t.ends.iter());
@@ -682,7 +688,7 @@ impl PoseRefiner {
             ];
             for flip in flips(t) {
                 let init = to_half(&start_warp(t, tu + flip, pc), scale);
-                let cs = start_correlations(&soft, &small, &warp_mat(&init)?, &masks)?;
+                let cs = start_correlations(soft, &small, &warp_mat(&init)?, &masks)?;
                 // the mask that matches best (NaN last)
                 let Some((m, c)) = cs
                     .into_iter()
@@ -707,11 +713,11 @@ impl PoseRefiner {
             let (c, a, _, _) = poses[*k];
             let (origin, patch, scale) = &patches[*k];
             let mut best =
-                align_grey(&soft, patch, init, masks[*mask], criteria)?.map(|b| (b, *mask));
+                align_grey(soft, patch, init, masks[*mask], criteria)?.map(|b| (b, *mask));
             // from the best start, the other masks too when that one fails
             if rank == 0 && !best.is_some_and(|((cc, _), _)| cc >= self.opts.min_correlation) {
                 for (i, other) in masks.iter().enumerate().filter(|(i, _)| i != mask) {
-                    if let Some(b) = align_grey(&soft, patch, init, other, criteria)?
+                    if let Some(b) = align_grey(soft, patch, init, other, criteria)?
                         && best.as_ref().is_none_or(|((cc, _), _)| b.0 > *cc)
                     {
                         best = Some((b, i));
