@@ -137,6 +137,70 @@ fn refinement_sharpens_the_angle_in_eval() {
     );
 }
 
+/// `eval --misses` names each part missed and each false detection: a
+/// label moved 60 px away from its part is both.
+#[test]
+fn eval_lists_the_parts_missed_and_the_false_detections() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    tiny_dataset(dir.path(), 31, 2, false);
+    let eval = |extra: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_pickcell"))
+            .args([
+                "eval",
+                "--misses",
+                "--model",
+                "models/unet.onnx",
+                "--dataset",
+            ])
+            .arg(dir.path())
+            .args(extra)
+            .output()
+            .expect("run");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        (
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let (clean, _) = eval(&[]);
+    assert!(
+        !clean.contains(": missed") && !clean.contains(": false"),
+        "{clean}"
+    );
+    // move the first part's label of the first frame away from the part
+    let path = dir.path().join("labels/000000.json");
+    let mut label: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("label")).expect("json");
+    let obj = &mut label["objects"][0];
+    let class = obj["class"].as_str().expect("class").to_string();
+    let u = obj["center_px"][0].as_f64().expect("u");
+    let moved = if u > 144.0 { u - 60.0 } else { u + 60.0 };
+    obj["center_px"][0] = moved.into();
+    std::fs::write(&path, label.to_string()).expect("write label");
+    let (text, _) = eval(&[]);
+    let missed = format!("images/000000.png: missed {class} at ({moved:.1}, ");
+    let false_det = format!("images/000000.png: false {class} at (");
+    assert!(text.contains(&missed), "{text}");
+    // the part's own detection, where the label was
+    assert!(
+        text.lines().any(|l| l
+            .strip_prefix(&false_det)
+            .and_then(|r| r.split(',').next())
+            .and_then(|x| x.parse::<f64>().ok())
+            .is_some_and(|x| (x - u).abs() < 2.0)),
+        "{text}"
+    );
+    // with --json the list goes to stderr and the report stays JSON
+    let (json, err) = eval(&["--json"]);
+    let r: serde_json::Value = serde_json::from_str(&json).expect("report is JSON");
+    assert!(r["objects"].as_u64().is_some_and(|n| n >= 2), "{r}");
+    assert!(err.contains(&missed), "{err}");
+}
+
 #[test]
 fn committed_model_finds_objects_in_fresh_frames() {
     let cfg = CellConfig::default_cell().expect("cell");

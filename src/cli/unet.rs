@@ -151,6 +151,10 @@ pub struct EvalArgs {
     /// `camera.calibration`; needs a dataset made with --keep-frames
     #[arg(long)]
     refine: bool,
+    /// print each part at least half visible that was missed and each false
+    /// detection, one line each (to stderr with --json)
+    #[arg(long)]
+    misses: bool,
 }
 
 #[derive(Args, Debug)]
@@ -475,7 +479,14 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                     )?;
                 }
                 let preds = locate_on_frame(&mut loc, &ds.dir.join(fp), i, &label)?;
-                ev.add_frame(&truths(&ds, &label), &preds);
+                judge_frame(
+                    &mut ev,
+                    &a,
+                    &bar,
+                    &entry.image,
+                    &truths(&ds, &label),
+                    &preds,
+                );
                 bar.inc(1);
             }
             bar.finish_and_clear();
@@ -510,7 +521,14 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                         })
                     })
                     .collect();
-                ev.add_frame(&truths(&ds, &label), &preds);
+                judge_frame(
+                    &mut ev,
+                    &a,
+                    &bar,
+                    &entry.image,
+                    &truths(&ds, &label),
+                    &preds,
+                );
                 bar.inc(1);
             }
             bar.finish_and_clear();
@@ -529,7 +547,14 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                 // SIFT runs on the full camera frame when the dataset kept it
                 let path = ds.dir.join(entry.frame.as_deref().unwrap_or(&entry.image));
                 let preds = locate_on_frame(&mut loc, &path, i, &label)?;
-                ev.add_frame(&truths(&ds, &label), &preds);
+                judge_frame(
+                    &mut ev,
+                    &a,
+                    &bar,
+                    &entry.image,
+                    &truths(&ds, &label),
+                    &preds,
+                );
                 bar.inc(1);
             }
             bar.finish_and_clear();
@@ -624,6 +649,62 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
 
 /// Run a localizer on a full camera frame and map its detections to the
 /// pixels of the dataset's image (its label's size).
+/// Adds one frame to `ev`; with `--misses`, prints its missed parts (and the
+/// nearest detection, if one is within 10 px) and its false detections.
+fn judge_frame(
+    ev: &mut Evaluator,
+    a: &EvalArgs,
+    bar: &ProgressBar,
+    image: &str,
+    truths: &[Truth],
+    preds: &[Predicted],
+) {
+    let out = ev.add_frame(truths, preds);
+    if !a.misses {
+        return;
+    }
+    let dist = |p: &Predicted, c: [f64; 2]| (p.center_px[0] - c[0]).hypot(p.center_px[1] - c[1]);
+    let mut lines = Vec::new();
+    for &ti in &out.missed {
+        let t = &truths[ti];
+        let near = preds
+            .iter()
+            .map(|p| (dist(p, t.center_px), p))
+            .filter(|(d, _)| *d <= 10.0)
+            .min_by(|x, y| x.0.total_cmp(&y.0))
+            .map(|(d, p)| format!("; nearest detection {} at {d:.1} px", p.class))
+            .unwrap_or_default();
+        lines.push(format!(
+            "{image}: missed {} at ({:.1}, {:.1}) px, {:.0} deg, {:.0} % visible{near}",
+            t.class,
+            t.center_px[0],
+            t.center_px[1],
+            t.angle_deg,
+            100.0 * t.visible
+        ));
+    }
+    for &pi in &out.false_detections {
+        let p = &preds[pi];
+        lines.push(format!(
+            "{image}: false {} at ({:.1}, {:.1}) px, {:.0} deg{}",
+            p.class,
+            p.center_px[0],
+            p.center_px[1],
+            p.angle_deg,
+            if p.refined { ", refined" } else { "" }
+        ));
+    }
+    bar.suspend(|| {
+        for l in lines {
+            if a.json {
+                eprintln!("{l}");
+            } else {
+                println!("{l}");
+            }
+        }
+    });
+}
+
 fn locate_on_frame(
     loc: &mut dyn Localizer,
     path: &Path,

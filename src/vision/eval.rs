@@ -110,6 +110,18 @@ pub struct EvalReport {
     pub by_visible: Vec<VisibleBin>,
 }
 
+/// What one frame came to ([`Evaluator::add_frame`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FrameOutcome {
+    /// correct detections
+    pub correct: usize,
+    /// indices of the truths at least [`MIN_VISIBLE`] visible that no
+    /// detection found
+    pub missed: Vec<usize>,
+    /// indices of the detections that matched no part (false detections)
+    pub false_detections: Vec<usize>,
+}
+
 #[derive(Default)]
 struct Acc {
     objects: usize,
@@ -151,8 +163,9 @@ impl Evaluator {
         Evaluator::default()
     }
 
-    /// Add one frame; returns how many detections were correct.
-    pub fn add_frame(&mut self, truths: &[Truth], preds: &[Predicted]) -> usize {
+    /// Add one frame; returns its correct detections, missed parts and
+    /// false detections.
+    pub fn add_frame(&mut self, truths: &[Truth], preds: &[Predicted]) -> FrameOutcome {
         self.frames += 1;
         if self.bins.is_empty() {
             self.bins = vec![(0, 0); VISIBLE_BINS.len() - 1];
@@ -194,6 +207,7 @@ impl Evaluator {
                 t.symmetry_deg,
             ));
         }
+        let mut missed = Vec::new();
         for (ti, t) in truths.iter().enumerate() {
             if t.visible < 1.0 {
                 self.partly_hidden_seen = true;
@@ -207,15 +221,26 @@ impl Evaluator {
                 self.hidden += 1;
             } else {
                 self.classes.entry(t.class.clone()).or_default().objects += 1;
+                if !t_used[ti] {
+                    missed.push(ti);
+                }
             }
         }
-        for (p, m) in preds.iter().zip(&p_match) {
+        let mut false_detections = Vec::new();
+        for (pi, (p, m)) in preds.iter().zip(&p_match).enumerate() {
             // a part found that need not have been is neither right nor wrong
             if m.is_none_or(|ti| truths[ti].visible >= MIN_VISIBLE) {
                 self.classes.entry(p.class.clone()).or_default().detections += 1;
             }
+            if m.is_none() {
+                false_detections.push(pi);
+            }
         }
-        correct
+        FrameOutcome {
+            correct,
+            missed,
+            false_detections,
+        }
     }
 
     /// The report over the frames added so far.
@@ -412,7 +437,7 @@ mod tests {
         // a fully seen part found; a 60 % visible one missed; a 30 % visible
         // one found (not counted) and a 10 % visible one not found (not
         // missed); one false detection
-        ev.add_frame(
+        let out = ev.add_frame(
             &[
                 t("a", 10.0, 10.0, 0.0),
                 hidden(50.0, 50.0, 0.6),
@@ -425,6 +450,7 @@ mod tests {
                 p("a", 200.0, 200.0, 0.0),
             ],
         );
+        assert_eq!((out.missed, out.false_detections), (vec![1], vec![2]));
         let r = ev.report();
         assert_eq!((r.objects, r.detections, r.correct), (2, 2, 1));
         assert_eq!(r.hidden_objects, 2);
@@ -470,13 +496,17 @@ mod tests {
                 p("c", 10.0, 10.0, 0.0),
             ],
         );
-        assert_eq!(ok, 1);
+        assert_eq!(ok.correct, 1);
+        // b is missed (2.5 px off); b's and c's detections are false
+        assert_eq!((ok.missed, ok.false_detections), (vec![1], vec![1, 2]));
         // frame 2: b found twice: one correct (angle off by 180 = 0), one extra
         let ok = ev.add_frame(
             &[t("b", 100.0, 100.0, 45.0)],
             &[p("b", 100.0, 101.0, -135.0), p("b", 100.5, 100.0, 45.0)],
         );
-        assert_eq!(ok, 1);
+        assert_eq!(ok.correct, 1);
+        assert!(ok.missed.is_empty());
+        assert_eq!(ok.false_detections, vec![0]);
         let r = ev.report();
         assert_eq!((r.frames, r.objects, r.detections, r.correct), (2, 3, 5, 2));
         let a = &r.per_class["a"];
