@@ -363,6 +363,100 @@ fn a_part_with_one_end_hidden_is_refined_from_the_end_that_shows() {
     assert!(mc < 0.4, "mean centre error {mc:.3} px from an end");
 }
 
+/// `frame` with two opposite corners of the part painted over flat grey:
+/// beyond `from` of its reach along the axis, on one side of it at the
+/// `+axis` end and on the other at the `-axis` end. No end and no side
+/// of the part is then wholly in view.
+fn cover_two_corners(frame: &Mat, t: &Truth, reach: [f64; 2], from: f64) -> Mat {
+    use opencv::core::{Point, Vector};
+    let mut out = frame.try_clone().expect("clone");
+    let (s, c) = t.angle_deg.to_radians().sin_cos();
+    let (ax, ac) = ([c, -s], [s, c]);
+    let at = |along: f64, across: f64| {
+        Point::new(
+            (t.center_px[0] + along * ax[0] + across * ac[0]).round() as i32,
+            (t.center_px[1] + along * ax[1] + across * ac[1]).round() as i32,
+        )
+    };
+    let (a0, a1, b1) = (from * reach[0], reach[0] + 15.0, reach[1] + 15.0);
+    for sign in [1.0, -1.0] {
+        let poly: Vector<Point> = Vector::from_iter([
+            at(sign * a0, 0.0),
+            at(sign * a1, 0.0),
+            at(sign * a1, sign * b1),
+            at(sign * a0, sign * b1),
+        ]);
+        opencv::imgproc::fill_convex_poly_def(&mut out, &poly, Scalar::all(128.0)).expect("fill");
+    }
+    out
+}
+
+/// A part with two opposite corners covered shows neither end nor side
+/// whole: the cells of the snapshot that match where the best alignment
+/// put it align it (`visible_cells`), as precisely as an end does.
+#[test]
+fn a_part_with_two_corners_covered_is_refined_from_the_cells_in_view() {
+    let (_dir, truths) = scenes(81, 6);
+    let with = shipped_refiner();
+    let without = refiner_with(RefineOptions {
+        reject_below: 0.5,
+        ..RefineOptions::default()
+    });
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let (mut n, mut partial, mut whole, mut e_angle, mut e_centre) = (0, 0, 0, 0.0, 0.0);
+    for t in &truths {
+        let reach = with.reach_px(t.class).expect("class");
+        // 40 % of the part covered, a corner at each end
+        let frame = cover_two_corners(&t.frame, t, reach, 0.2);
+        let c0 = [
+            t.center_px[0] + rng.gen_range(-1.0..1.0),
+            t.center_px[1] + rng.gen_range(-1.0..1.0),
+        ];
+        let a0 = t.angle_deg + rng.gen_range(-2.0..2.0);
+        n += 1;
+        let grey = with.prepare(&frame).expect("prepare");
+        if matches!(
+            without.refine(&grey, t.class, c0, a0).expect("refine"),
+            Outcome::Refined { .. }
+        ) {
+            whole += 1;
+        }
+        match with.refine(&grey, t.class, c0, a0).expect("refine") {
+            Outcome::Refined {
+                center_px,
+                angle_deg,
+                from_end: true,
+                ..
+            } => {
+                partial += 1;
+                e_angle += angle_diff_deg(angle_deg, t.angle_deg, 180.0);
+                e_centre += (center_px[0] - t.center_px[0]).hypot(center_px[1] - t.center_px[1]);
+            }
+            Outcome::Refined { .. } => {}
+            other => eprintln!("two corners covered, not refined: {other:?}"),
+        }
+    }
+    let (ma, mc) = (e_angle / partial as f64, e_centre / partial as f64);
+    eprintln!(
+        "{n} parts with two corners covered: {whole} refined from the whole snapshot, \
+         {partial} from part of it (angle {ma:.3} deg, centre {mc:.3} px)"
+    );
+    assert!(
+        whole * 2 < n,
+        "{whole} of {n} refined whole although covered"
+    );
+    // without the cells, 2 of these 15 were refined (from an end, 1.5 deg)
+    assert!(
+        partial * 10 >= n * 9,
+        "{partial} of {n} refined from the cells"
+    );
+    // two strips on opposite sides hold the angle less well than a whole
+    // end (0.64 deg here, against 0.14 from an end), still within the
+    // refinement's bounds and better than the network's 1.2 deg
+    assert!(ma < 1.0, "mean angle error {ma:.3} deg");
+    assert!(mc < 0.4, "mean centre error {mc:.3} px");
+}
+
 #[test]
 fn bad_input_is_an_error_naming_what_is_wrong() {
     let r = refiner();

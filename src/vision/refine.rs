@@ -101,6 +101,12 @@ pub const SEARCH_ITERATIONS: i32 = 12;
 /// iterations and fails.
 pub const SEARCH_MIN_START: f64 = 0.15;
 
+/// A snapshot's cells along its axis ([`visible_cells`]; two across).
+pub const CELLS_ALONG: usize = 4;
+
+/// A cell matches a part partly covered when its correlation reaches this.
+pub const CELL_MIN_CORRELATION: f64 = 0.7;
+
 /// [`PoseRefiner::covers`]: a point this far (px) outside a part's outline
 /// still lies on it.
 const COVER_MARGIN_PX: f64 = 2.0;
@@ -161,6 +167,12 @@ struct Template {
     /// `mask` cut in two across the long axis at the part's centroid: the
     /// `+axis` end and the other
     ends: [Mat; 2],
+    /// `mask` cut into [`CELLS_ALONG`] x 2 cells along and across the axis,
+    /// and each cell's pixels; a part partly covered is aligned by the
+    /// cells that match ([`visible_cells`])
+    cells: Vec<(Mat, i32)>,
+    /// `mask`'s pixels
+    mask_px: i32,
     /// snapshot centre (px)
     centre: [f64; 2],
     /// half the object's length along its axis (snapshot px)
@@ -377,6 +389,13 @@ impl Template {
         };
         let mask = crop(&mask)?;
         let ends = end_halves(&mask, [cx - f64::from(cu0), cy - f64::from(cv0)], axis)?;
+        let cells = grid_cells(
+            &mask,
+            [cx - f64::from(cu0), cy - f64::from(cv0)],
+            axis,
+            [lo, hi],
+        )?;
+        let mask_px = core::count_non_zero(&mask).map_err(cv("mask"))?;
         let grey = crop(&grey)?;
         // the snapshot softened as a patch resized to half is, for
         // `PoseRefiner::search`
@@ -388,6 +407,8 @@ impl Template {
             soft,
             mask,
             ends,
+            cells,
+            mask_px,
             centre: [
                 (w as f64 - 1.0) / 2.0 - f64::from(cu0),
                 (h as f64 - 1.0) / 2.0 - f64::from(cv0),
@@ -709,9 +730,10 @@ impl PoseRefiner {
         tries.sort_by(|a, b| b.0.total_cmp(&a.0));
         tries.truncate(SEARCH_STARTS);
         let mut found: Option<Found> = None;
+        // the best alignment that fell short: by the cells that match there
+        let mut short: Option<(f64, usize, Warp)> = None;
         for (rank, (_, k, init, mask)) in tries.iter().enumerate() {
-            let (c, a, _, _) = poses[*k];
-            let (origin, patch, scale) = &patches[*k];
+            let patch = &patches[*k].1;
             let mut best =
                 align_grey(soft, patch, init, masks[*mask], criteria)?.map(|b| (b, *mask));
             // from the best start, the other masks too when that one fails
@@ -729,26 +751,72 @@ impl PoseRefiner {
             };
             let from_end = used > 0;
             if cc < self.opts.min_correlation {
+                if short.is_none_or(|(sc, _, _)| cc > sc) {
+                    short = Some((cc, *k, m));
+                }
                 continue;
             }
-            let Some((cf, angle)) = self.pose_of(t, &from_half(&m, *scale), *origin) else {
-                continue;
-            };
-            // the first start that matches well and stays near its
-            // hypothesis gives the part
-            if (cf[0] - c[0]).hypot(cf[1] - c[1]) <= max_shift_px
-                && angle_diff_deg(angle, a, t.symmetry_deg) <= max_turn_deg
-            {
-                found = Some(Found {
-                    center_px: cf,
-                    angle_deg: angle,
-                    correlation: cc,
-                    from_end,
-                });
+            found = self.found_near(
+                t,
+                &m,
+                &patches[*k],
+                poses[*k],
+                cc,
+                from_end,
+                max_shift_px,
+                max_turn_deg,
+            );
+            if found.is_some() {
                 break;
             }
         }
+        if found.is_none()
+            && let Some((_, k, m)) = short
+            && let Some((cc, mc)) = visible_cells(t, soft, &patches[k].1, &m, criteria)?
+            && cc >= self.opts.min_correlation
+        {
+            found = self.found_near(
+                t,
+                &mc,
+                &patches[k],
+                poses[k],
+                cc,
+                true,
+                max_shift_px,
+                max_turn_deg,
+            );
+        }
         Ok(found)
+    }
+
+    /// The part a half-size alignment `m` on `patch` (its origin, the
+    /// patch, its scale) gives, if it lies within `max_shift_px` and
+    /// `max_turn_deg` of the hypothesis `pose` it started from.
+    #[allow(clippy::too_many_arguments)]
+    fn found_near(
+        &self,
+        t: &Template,
+        m: &Warp,
+        patch: &([f64; 2], Mat, [f64; 2]),
+        pose: ([f64; 2], f64, [f64; 2], f64),
+        correlation: f64,
+        from_end: bool,
+        max_shift_px: f64,
+        max_turn_deg: f64,
+    ) -> Option<Found> {
+        let (origin, _, scale) = patch;
+        let (c, a, _, _) = pose;
+        let (cf, angle) = self.pose_of(t, &from_half(m, *scale), *origin)?;
+        // the first start that matches well and stays near its
+        // hypothesis gives the part
+        ((cf[0] - c[0]).hypot(cf[1] - c[1]) <= max_shift_px
+            && angle_diff_deg(angle, a, t.symmetry_deg) <= max_turn_deg)
+            .then_some(Found {
+                center_px: cf,
+                angle_deg: angle,
+                correlation,
+                from_end,
+            })
     }
 
     /// Whether the point `p` (frame px) lies on a part of class `class`
@@ -764,6 +832,12 @@ impl PoseRefiner {
         let across = du * s + dv * c;
         along.abs() <= t.reach_px[0] + COVER_MARGIN_PX
             && across.abs() <= t.reach_px[1] + COVER_MARGIN_PX
+    }
+
+    /// How far a part of class `class` reaches from its centre along its
+    /// axis and across it (snapshot px, about frame px at the table).
+    pub fn reach_px(&self, class: usize) -> Option<[f64; 2]> {
+        self.templates.get(class).map(|t| t.reach_px)
     }
 
     /// The farthest a refinement may move the network's centre (px).
@@ -859,7 +933,17 @@ impl PoseRefiner {
         }
         match ends {
             Some((ce, me)) if ce >= self.opts.min_correlation => Ok((Some((ce, me)), true)),
-            _ => Ok((best, false)),
+            _ => {
+                // the cells that match where the best alignment put the part
+                let from = better(best, ends);
+                if let Some((_, m)) = &from
+                    && let Some((cc, mc)) = visible_cells(t, &t.grey, patch, m, criteria)?
+                    && cc >= self.opts.min_correlation
+                {
+                    return Ok((Some((cc, mc)), true));
+                }
+                Ok((best, false))
+            }
         }
     }
 
@@ -1025,6 +1109,108 @@ fn end_halves(mask: &Mat, centre: [f64; 2], axis: [f64; 2]) -> Result<[Mat; 2], 
         }
     }
     Ok(ends)
+}
+
+/// `mask` cut into [`CELLS_ALONG`] cells along `axis` (between `span`, the
+/// part's extent along it from `centre`) and two across it, each with its
+/// pixel count (empty cells left out).
+fn grid_cells(
+    mask: &Mat,
+    centre: [f64; 2],
+    axis: [f64; 2],
+    span: [f64; 2],
+) -> Result<Vec<(Mat, i32)>, VisionError> {
+    let n = CELLS_ALONG;
+    let w = mask.cols();
+    let step = ((span[1] - span[0]) / n as f64).max(1e-6);
+    let mut cells = Vec::with_capacity(2 * n);
+    for k in 0..2 * n {
+        let mut c = mask.try_clone().map_err(cv("mask"))?;
+        let mut px = 0;
+        for (i, p) in c
+            .data_bytes_mut()
+            .map_err(cv("mask"))?
+            .iter_mut()
+            .enumerate()
+        {
+            let (du, dv) = (
+                (i as i32 % w) as f64 - centre[0],
+                (i as i32 / w) as f64 - centre[1],
+            );
+            let along = du * axis[0] + dv * axis[1];
+            let across = dv * axis[0] - du * axis[1];
+            let a = (((along - span[0]) / step).floor().max(0.0) as usize).min(n - 1);
+            let cell = 2 * a + usize::from(across >= 0.0);
+            if cell != k {
+                *p = 0;
+            } else if *p != 0 {
+                px += 1;
+            }
+        }
+        if px > 0 {
+            cells.push((c, px));
+        }
+    }
+    Ok(cells)
+}
+
+/// Align `grey` (a snapshot, or its softened copy for a half-size patch)
+/// on `patch` again from `m` by the cells of `t` that match there: those
+/// whose correlation at `m` reaches [`CELL_MIN_CORRELATION`], if they hold
+/// at least half of the part's pixels. `None` when too few match or the
+/// alignment fails.
+fn visible_cells(
+    t: &Template,
+    grey: &Mat,
+    patch: &Mat,
+    m: &Warp,
+    criteria: TermCriteria,
+) -> Result<Option<(f64, Warp)>, VisionError> {
+    let size = grey.size().map_err(cv("snapshot"))?;
+    let w = warp_mat(m)?;
+    let into_snapshot = |src: &Mat, interp: i32| -> Result<Mat, VisionError> {
+        let mut dst = Mat::default();
+        imgproc::warp_affine(
+            src,
+            &mut dst,
+            &w,
+            size,
+            interp,
+            core::BORDER_CONSTANT,
+            Scalar::all(0.0),
+        )
+        .map_err(cv("warp patch"))?;
+        Ok(dst)
+    };
+    let seen = into_snapshot(patch, imgproc::INTER_LINEAR)?;
+    let ones = Mat::new_size_with_default(
+        patch.size().map_err(cv("patch"))?,
+        core::CV_8U,
+        Scalar::all(255.0),
+    )
+    .map_err(cv("patch"))?;
+    let inside = into_snapshot(&ones, imgproc::INTER_NEAREST)?;
+    let mut union =
+        Mat::new_size_with_default(size, core::CV_8U, Scalar::all(0.0)).map_err(cv("mask"))?;
+    let mut px = 0;
+    for (cell, n) in &t.cells {
+        let mut m = Mat::default();
+        core::bitwise_and_def(cell, &inside, &mut m).map_err(cv("mask"))?;
+        if core::count_non_zero(&m).map_err(cv("mask"))? < 16 {
+            continue;
+        }
+        let c = video::compute_ecc(grey, &seen, &m).unwrap_or(f64::NAN);
+        if c >= CELL_MIN_CORRELATION {
+            let mut u = Mat::default();
+            core::bitwise_or_def(&union, cell, &mut u).map_err(cv("mask"))?;
+            union = u;
+            px += n;
+        }
+    }
+    if 2 * px < t.mask_px {
+        return Ok(None);
+    }
+    align_grey(grey, patch, m, &union, criteria)
 }
 
 /// An affine warp's 2x3 entries.
