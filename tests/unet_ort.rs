@@ -13,12 +13,14 @@ use pickcell::config::CellConfig;
 use pickcell::sim::camera::{SimCamera, Surface};
 use pickcell::sim::scenes::{GenerateOptions, generate_sim};
 use pickcell::sim::world::{ScatterOptions, World};
+use pickcell::vision::calibration::CameraCalibration;
 use pickcell::vision::dataset::Dataset;
 use pickcell::vision::eval::{Evaluator, Predicted, Truth};
+use pickcell::vision::refine::PoseRefiner;
 use pickcell::vision::targets::TargetCase;
 use pickcell::vision::unet::{ChannelOrder, UnetLocalizer, UnetOptions};
 use pickcell::vision::{Frame, Localizer, angle_diff_deg};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 
 fn options(cfg: &CellConfig) -> UnetOptions {
     let mut o = UnetOptions::from_config(&cfg.localizer);
@@ -345,8 +347,14 @@ fn locate_cli_runs_the_unet_with_and_without_refinement() {
 }
 
 /// `frame` with the part at `c` (frame px), angle `a` (deg), covered by
-/// flat grey from `from` px along its axis to 45 px (a sheet of card).
+/// flat grey from `from` px along its axis to 45 px, 25 px either side of
+/// it (a sheet of card).
 fn cover_along(frame: &mut opencv::core::Mat, c: [f64; 2], a: f64, from: f64) {
+    cover_strip(frame, c, a, from, 25.0);
+}
+
+/// [`cover_along`], `half_width` px either side of the axis.
+fn cover_strip(frame: &mut opencv::core::Mat, c: [f64; 2], a: f64, from: f64, half_width: f64) {
     use opencv::core::{Point, Scalar, Vector};
     let (s, co) = a.to_radians().sin_cos();
     let at = |along: f64, across: f64| {
@@ -357,12 +365,60 @@ fn cover_along(frame: &mut opencv::core::Mat, c: [f64; 2], a: f64, from: f64) {
     };
     let far = 45.0f64.copysign(from);
     let poly: Vector<Point> = Vector::from_iter([
-        at(from, -25.0),
-        at(from, 25.0),
-        at(far, 25.0),
-        at(far, -25.0),
+        at(from, -half_width),
+        at(from, half_width),
+        at(far, half_width),
+        at(far, -half_width),
     ]);
     opencv::imgproc::fill_convex_poly_def(frame, &poly, Scalar::all(128.0)).expect("fill");
+}
+
+/// A frame and its parts: class name, centre (frame px), angle (deg).
+type Scene = (opencv::core::Mat, Vec<(String, [f64; 2], f64)>);
+
+/// The shipped U-Net localizer with the refinement, lone circles as given.
+fn refined_locator(
+    cfg: &CellConfig,
+    camera: &CameraCalibration,
+    lone: Option<f32>,
+) -> UnetLocalizer {
+    let mut opts = options(cfg);
+    opts.lone_circles = lone;
+    let mut loc = UnetLocalizer::new(&opts).expect("model and library");
+    let r = PoseRefiner::for_camera(cfg, camera.clone(), &loc.refine_classes()).expect("refiner");
+    loc.set_refiner(Some(r));
+    loc
+}
+
+/// Over `frames`: parts found (class right, within 4.5 px and 5 deg),
+/// detections that are no part, parts, and the refinement's counts.
+fn found_and_wrong(
+    cfg: &CellConfig,
+    camera: &CameraCalibration,
+    frames: &[Scene],
+    lone: Option<f32>,
+) -> (usize, usize, usize, pickcell::vision::unet::RefineCounts) {
+    let mut loc = refined_locator(cfg, camera, lone);
+    let (mut found, mut wrong, mut total) = (0, 0, 0);
+    for (k, (mat, truth)) in frames.iter().enumerate() {
+        let frame = Frame::new(mat.clone(), k as u64, 0.0, "sim").expect("frame");
+        let dets = loc.locate(&frame).expect("locate");
+        let near = |name: &str, c: [f64; 2], a: f64, d: &pickcell::vision::Detection| {
+            d.class == name
+                && (d.center_px[0] - c[0]).hypot(d.center_px[1] - c[1]) < 4.5
+                && angle_diff_deg(d.angle_deg, a, 180.0) < 5.0
+        };
+        total += truth.len();
+        found += truth
+            .iter()
+            .filter(|(n, c, a)| dets.iter().any(|d| near(n, *c, *a, d)))
+            .count();
+        wrong += dets
+            .iter()
+            .filter(|d| !truth.iter().any(|(n, c, a)| near(n, *c, *a, d)))
+            .count();
+    }
+    (found, wrong, total, loc.refine_counts())
 }
 
 /// With the refinement, `localizer.lone_circles` looks for a part whose
@@ -371,8 +427,6 @@ fn cover_along(frame: &mut opencv::core::Mat, c: [f64; 2], a: f64, from: f64) {
 /// loses, and adds nothing that is not a part.
 #[test]
 fn lone_circles_find_parts_with_one_end_hidden_and_nothing_else() {
-    use pickcell::vision::calibration::CameraCalibration;
-    use pickcell::vision::refine::PoseRefiner;
     let cfg = CellConfig::default_cell().expect("cell");
     let camera =
         CameraCalibration::load(std::path::Path::new("calibration/camera.toml")).expect("camera");
@@ -401,34 +455,7 @@ fn lone_circles_find_parts_with_one_end_hidden_and_nothing_else() {
         }
         frames.push((mat, truth));
     }
-    let run = |lone: Option<f32>| {
-        let mut opts = options(&cfg);
-        opts.lone_circles = lone;
-        let mut loc = UnetLocalizer::new(&opts).expect("model and library");
-        let r =
-            PoseRefiner::for_camera(&cfg, camera.clone(), &loc.refine_classes()).expect("refiner");
-        loc.set_refiner(Some(r));
-        let (mut found, mut wrong, mut total) = (0, 0, 0);
-        for (k, (mat, truth)) in frames.iter().enumerate() {
-            let frame = Frame::new(mat.clone(), k as u64, 0.0, "sim").expect("frame");
-            let dets = loc.locate(&frame).expect("locate");
-            let near = |name: &str, c: [f64; 2], a: f64, d: &pickcell::vision::Detection| {
-                d.class == name
-                    && (d.center_px[0] - c[0]).hypot(d.center_px[1] - c[1]) < 4.5
-                    && angle_diff_deg(d.angle_deg, a, 180.0) < 5.0
-            };
-            total += truth.len();
-            found += truth
-                .iter()
-                .filter(|(n, c, a)| dets.iter().any(|d| near(n, *c, *a, d)))
-                .count();
-            wrong += dets
-                .iter()
-                .filter(|d| !truth.iter().any(|(n, c, a)| near(n, *c, *a, d)))
-                .count();
-        }
-        (found, wrong, total, loc.refine_counts())
-    };
+    let run = |lone: Option<f32>| found_and_wrong(&cfg, &camera, &frames, lone);
     let (f0, w0, n, _) = run(None);
     let (f1, w1, _, counts) = run(Some(0.6));
     eprintln!(
@@ -440,11 +467,7 @@ fn lone_circles_find_parts_with_one_end_hidden_and_nothing_else() {
     assert!(f1 > f0, "{f1} found with lone circles, {f0} without");
     assert_eq!(w1, 0, "{w1} detections that are no part");
     // an empty table: nothing, whatever the network paints there
-    let mut opts = options(&cfg);
-    opts.lone_circles = Some(0.6);
-    let mut loc = UnetLocalizer::new(&opts).expect("model and library");
-    let r = PoseRefiner::for_camera(&cfg, camera, &loc.refine_classes()).expect("refiner");
-    loc.set_refiner(Some(r));
+    let mut loc = refined_locator(&cfg, &camera, Some(0.6));
     let empty = World { objects: vec![] };
     let frame = Frame::new(
         cam.render(&empty, None, 3000).expect("render"),
@@ -455,4 +478,89 @@ fn lone_circles_find_parts_with_one_end_hidden_and_nothing_else() {
     .expect("frame");
     let dets = loc.locate(&frame).expect("locate");
     assert!(dets.is_empty(), "{dets:?}");
+}
+
+/// A part lying across another of another class, its far end under card:
+/// the network paints its centre circle on the part below, and the lone
+/// search looks for it there (a circle on a part of its own class is
+/// that part's). Both parts are found, and nothing else.
+#[test]
+fn a_part_lying_across_another_is_found_from_its_circle_on_it() {
+    use pickcell::sim::world::WorldObject;
+    let cfg = CellConfig::default_cell().expect("cell");
+    let camera =
+        CameraCalibration::load(std::path::Path::new("calibration/camera.toml")).expect("camera");
+    let mut cam = SimCamera::for_cell(&cfg, 1).expect("camera");
+    cam.options.draw_arm = false;
+    cam.set_surface(Surface::OldDesk).expect("surface");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(43);
+    let mut frames: Vec<Scene> = Vec::new();
+    let pairs = [
+        (0, 1),
+        (1, 2),
+        (2, 3),
+        (3, 0),
+        (0, 2),
+        (1, 3),
+        (2, 0),
+        (3, 1),
+    ];
+    for (k, &(below, above)) in pairs.iter().enumerate() {
+        let (a, b) = (&cfg.classes[below], &cfg.classes[above]);
+        let angle: f64 = rng.gen_range(0.0..std::f64::consts::TAU);
+        let (x, y) = (rng.gen_range(10.0..20.0), rng.gen_range(8.0..14.0));
+        // across the end of the part below that its angle points away from
+        let off = -0.7 * a.length_cm / 2.0;
+        let world = World {
+            objects: vec![
+                WorldObject {
+                    class: below,
+                    x_cm: x,
+                    y_cm: y,
+                    z_cm: 0.0,
+                    angle_rad: angle,
+                    held: false,
+                },
+                WorldObject {
+                    class: above,
+                    x_cm: x + off * angle.cos(),
+                    y_cm: y + off * angle.sin(),
+                    z_cm: a.height_cm,
+                    angle_rad: angle + std::f64::consts::FRAC_PI_2 + rng.gen_range(-0.3..0.3),
+                    held: false,
+                },
+            ],
+        };
+        let mut mat = cam.render(&world, None, 4000 + k as u64).expect("render");
+        let (ca, aa) = cam.true_object_px(&world, 0).expect("in view");
+        let (cb, ab) = cam.true_object_px(&world, 1).expect("in view");
+        // the upper part's far end under a card just wider than it
+        let px_per_cm = (ca[0] - cb[0]).hypot(ca[1] - cb[1]) / off.abs();
+        let half = 0.5 * b.width_cm * px_per_cm + 4.0;
+        cover_strip(&mut mat, cb, ab, 5.0, half);
+        frames.push((
+            mat,
+            vec![(a.name.clone(), ca, aa), (b.name.clone(), cb, ab)],
+        ));
+    }
+    let (f0, w0, n, _) = found_and_wrong(&cfg, &camera, &frames, None);
+    let (f1, w1, _, counts) = found_and_wrong(&cfg, &camera, &frames, Some(0.6));
+    eprintln!(
+        "{n} parts, one across another: {f0} found ({w0} wrong) by pairs alone, {f1} ({w1} \
+         wrong) with lone circles ({} searched, {} found)",
+        counts.lone_searched, counts.lone_found
+    );
+    // the parts on top, their far end hidden, are the ones to gain
+    assert!(
+        f1 >= f0 + n / 4,
+        "{f1} found with lone circles, {f0} without"
+    );
+    assert!(f1 * 4 >= n * 3, "{f1} of {n} found");
+    // the part below, partly hidden, may keep the network's rougher pose
+    // (off by more than the 4.5 px / 5 deg counted as found): the search
+    // adds no such detection
+    assert!(
+        w1 <= w0,
+        "{w1} detections off every part with lone circles, {w0} without"
+    );
 }

@@ -622,11 +622,12 @@ impl UnetLocalizer {
             let Some(pair) = self.meta.classes.get(p.class).map(|k| k.pair_distance_px) else {
                 continue;
             };
-            // a circle on a part already found (its other circle, or a
-            // stray peak on it) is no new part
+            // a circle on a part of its class already found (its other
+            // circle, or a stray peak on it) is no new part; one of another
+            // class may be a part lying across it
             if kept
                 .iter()
-                .any(|o| r.covers(o.class, o.center_px, o.angle_deg, c))
+                .any(|o| o.class == p.class && r.covers(o.class, o.center_px, o.angle_deg, c))
             {
                 continue;
             }
@@ -656,10 +657,14 @@ impl UnetLocalizer {
                 } => (center_px, angle_deg),
                 _ => continue,
             };
-            if kept
-                .iter()
-                .any(|o| r.covers(o.class, o.center_px, o.angle_deg, center_px))
-            {
+            // nor is a part found on one of its class, or centred on one of
+            // another class (a look-alike's snapshot matched on that part)
+            let across = r.reach_px(p.class).map_or(0.0, |q| q[1]);
+            if kept.iter().any(|o| {
+                let d = (o.center_px[0] - center_px[0]).hypot(o.center_px[1] - center_px[1]);
+                (o.class == p.class && r.covers(o.class, o.center_px, o.angle_deg, center_px))
+                    || d < across
+            }) {
                 continue;
             }
             self.counts.lone_found += 1;
