@@ -421,18 +421,25 @@ fn found_and_wrong(
     (found, wrong, total, loc.refine_counts())
 }
 
-/// With the refinement, `localizer.lone_circles` looks for a part whose
-/// other circle the network did not paint (the part's end under card) by
-/// its snapshot from the circle it did: it finds parts the pairing alone
-/// loses, and adds nothing that is not a part.
-#[test]
-fn lone_circles_find_parts_with_one_end_hidden_and_nothing_else() {
+/// The default cell, its camera calibration, and its simulated camera on
+/// the old desk without the arm.
+fn desk_camera() -> (CellConfig, CameraCalibration, SimCamera) {
     let cfg = CellConfig::default_cell().expect("cell");
     let camera =
         CameraCalibration::load(std::path::Path::new("calibration/camera.toml")).expect("camera");
     let mut cam = SimCamera::for_cell(&cfg, 1).expect("camera");
     cam.options.draw_arm = false;
     cam.set_surface(Surface::OldDesk).expect("surface");
+    (cfg, camera, cam)
+}
+
+/// With the refinement, `localizer.lone_circles` looks for a part whose
+/// other circle the network did not paint (the part's end under card) by
+/// its snapshot from the circle it did: it finds parts the pairing alone
+/// loses, and adds nothing that is not a part.
+#[test]
+fn lone_circles_find_parts_with_one_end_hidden_and_nothing_else() {
+    let (cfg, camera, cam) = desk_camera();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(41);
     let mut frames = Vec::new();
     for k in 0..6u64 {
@@ -487,12 +494,7 @@ fn lone_circles_find_parts_with_one_end_hidden_and_nothing_else() {
 #[test]
 fn a_part_lying_across_another_is_found_from_its_circle_on_it() {
     use pickcell::sim::world::WorldObject;
-    let cfg = CellConfig::default_cell().expect("cell");
-    let camera =
-        CameraCalibration::load(std::path::Path::new("calibration/camera.toml")).expect("camera");
-    let mut cam = SimCamera::for_cell(&cfg, 1).expect("camera");
-    cam.options.draw_arm = false;
-    cam.set_surface(Surface::OldDesk).expect("surface");
+    let (cfg, camera, cam) = desk_camera();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(43);
     let mut frames: Vec<Scene> = Vec::new();
     let pairs = [

@@ -285,42 +285,74 @@ fn with_a_rejection_bound_bare_table_is_rejected_and_real_parts_never_are() {
     );
 }
 
-/// `frame` with the part's `-axis` end, from 3 px short of its centre on,
-/// painted over flat grey: a part half under a sheet of card.
-fn cover_one_end(frame: &Mat, t: &Truth) -> Mat {
+/// `frame` with quadrilaterals painted over flat grey, their corners given
+/// along the part's axis and across it (px from its centre).
+fn paint_over(frame: &Mat, t: &Truth, quads: &[[(f64, f64); 4]]) -> Mat {
     use opencv::core::{Point, Vector};
     let mut out = frame.try_clone().expect("clone");
     let (s, c) = t.angle_deg.to_radians().sin_cos();
     // the axis in frame px (v down) and across it
     let (ax, ac) = ([c, -s], [s, c]);
-    let at = |along: f64, across: f64| {
+    let at = |(along, across): (f64, f64)| {
         Point::new(
             (t.center_px[0] + along * ax[0] + across * ac[0]).round() as i32,
             (t.center_px[1] + along * ax[1] + across * ac[1]).round() as i32,
         )
     };
-    let poly: Vector<Point> = Vector::from_iter([
-        at(-3.0, -25.0),
-        at(-3.0, 25.0),
-        at(-45.0, 25.0),
-        at(-45.0, -25.0),
-    ]);
-    opencv::imgproc::fill_convex_poly_def(&mut out, &poly, Scalar::all(128.0)).expect("fill");
+    for q in quads {
+        let poly: Vector<Point> = q.iter().map(|&p| at(p)).collect();
+        opencv::imgproc::fill_convex_poly_def(&mut out, &poly, Scalar::all(128.0)).expect("fill");
+    }
     out
 }
 
-#[test]
-fn a_part_with_one_end_hidden_is_refined_from_the_end_that_shows() {
-    let (_dir, truths) = scenes(80, 6);
+/// `frame` with the part's `-axis` end, from 3 px short of its centre on,
+/// painted over flat grey: a part half under a sheet of card.
+fn cover_one_end(frame: &Mat, t: &Truth) -> Mat {
+    paint_over(
+        frame,
+        t,
+        &[[(-3.0, -25.0), (-3.0, 25.0), (-45.0, 25.0), (-45.0, -25.0)]],
+    )
+}
+
+/// `frame` with two opposite corners of the part painted over flat grey:
+/// beyond `from` of its reach along the axis, on one side of it at the
+/// `+axis` end and on the other at the `-axis` end. No end and no side
+/// of the part is then wholly in view.
+fn cover_two_corners(frame: &Mat, t: &Truth, reach: [f64; 2], from: f64) -> Mat {
+    let (a0, a1, b1) = (from * reach[0], reach[0] + 15.0, reach[1] + 15.0);
+    let corner = |sign: f64| {
+        [
+            (sign * a0, 0.0),
+            (sign * a1, 0.0),
+            (sign * a1, sign * b1),
+            (sign * a0, sign * b1),
+        ]
+    };
+    paint_over(frame, t, &[corner(1.0), corner(-1.0)])
+}
+
+/// Each part of `truths` covered by `cover` and refined from a start up
+/// to 1 px and 2 deg off (seeded), by a refiner that aligns the whole
+/// snapshot only and by the shipped one: parts, those the first refines,
+/// those the second refines from part of its snapshot (`from_end`), and
+/// these ones' mean angle (deg) and centre (px) errors.
+fn refine_covered(
+    truths: &[Truth],
+    seed: u64,
+    what: &str,
+    cover: impl Fn(&Truth, &PoseRefiner) -> Mat,
+) -> (usize, usize, usize, f64, f64) {
     let with = shipped_refiner();
     let without = refiner_with(RefineOptions {
         reject_below: 0.5,
         ..RefineOptions::default()
     });
-    let mut rng = ChaCha8Rng::seed_from_u64(7);
-    let (mut n, mut from_end, mut whole, mut e_angle, mut e_centre) = (0, 0, 0, 0.0, 0.0);
-    for t in &truths {
-        let frame = cover_one_end(&t.frame, t);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut n, mut partial, mut whole, mut e_angle, mut e_centre) = (0, 0, 0, 0.0, 0.0);
+    for t in truths {
+        let frame = cover(t, &with);
         let c0 = [
             t.center_px[0] + rng.gen_range(-1.0..1.0),
             t.center_px[1] + rng.gen_range(-1.0..1.0),
@@ -341,19 +373,27 @@ fn a_part_with_one_end_hidden_is_refined_from_the_end_that_shows() {
                 from_end: true,
                 ..
             } => {
-                from_end += 1;
+                partial += 1;
                 e_angle += angle_diff_deg(angle_deg, t.angle_deg, 180.0);
                 e_centre += (center_px[0] - t.center_px[0]).hypot(center_px[1] - t.center_px[1]);
             }
             Outcome::Refined { .. } => {}
-            other => eprintln!("half hidden, not refined: {other:?}"),
+            other => eprintln!("{what}, not refined: {other:?}"),
         }
     }
-    let (ma, mc) = (e_angle / from_end as f64, e_centre / from_end as f64);
+    let (ma, mc) = (e_angle / partial as f64, e_centre / partial as f64);
     eprintln!(
-        "{n} parts half hidden: {whole} refined from the whole snapshot, {from_end} from an end \
+        "{n} parts {what}: {whole} refined from the whole snapshot, {partial} from part of it \
          (angle {ma:.3} deg, centre {mc:.3} px)"
     );
+    (n, whole, partial, ma, mc)
+}
+
+#[test]
+fn a_part_with_one_end_hidden_is_refined_from_the_end_that_shows() {
+    let (_dir, truths) = scenes(80, 6);
+    let (n, whole, from_end, ma, mc) =
+        refine_covered(&truths, 7, "half hidden", |t, _| cover_one_end(&t.frame, t));
     assert!(whole * 2 < n, "{whole} of {n} refined although half hidden");
     assert!(
         from_end * 10 >= n * 9,
@@ -363,84 +403,17 @@ fn a_part_with_one_end_hidden_is_refined_from_the_end_that_shows() {
     assert!(mc < 0.4, "mean centre error {mc:.3} px from an end");
 }
 
-/// `frame` with two opposite corners of the part painted over flat grey:
-/// beyond `from` of its reach along the axis, on one side of it at the
-/// `+axis` end and on the other at the `-axis` end. No end and no side
-/// of the part is then wholly in view.
-fn cover_two_corners(frame: &Mat, t: &Truth, reach: [f64; 2], from: f64) -> Mat {
-    use opencv::core::{Point, Vector};
-    let mut out = frame.try_clone().expect("clone");
-    let (s, c) = t.angle_deg.to_radians().sin_cos();
-    let (ax, ac) = ([c, -s], [s, c]);
-    let at = |along: f64, across: f64| {
-        Point::new(
-            (t.center_px[0] + along * ax[0] + across * ac[0]).round() as i32,
-            (t.center_px[1] + along * ax[1] + across * ac[1]).round() as i32,
-        )
-    };
-    let (a0, a1, b1) = (from * reach[0], reach[0] + 15.0, reach[1] + 15.0);
-    for sign in [1.0, -1.0] {
-        let poly: Vector<Point> = Vector::from_iter([
-            at(sign * a0, 0.0),
-            at(sign * a1, 0.0),
-            at(sign * a1, sign * b1),
-            at(sign * a0, sign * b1),
-        ]);
-        opencv::imgproc::fill_convex_poly_def(&mut out, &poly, Scalar::all(128.0)).expect("fill");
-    }
-    out
-}
-
 /// A part with two opposite corners covered shows neither end nor side
 /// whole: the cells of the snapshot that match where the best alignment
 /// put it align it (`visible_cells`), as precisely as an end does.
 #[test]
 fn a_part_with_two_corners_covered_is_refined_from_the_cells_in_view() {
     let (_dir, truths) = scenes(81, 6);
-    let with = shipped_refiner();
-    let without = refiner_with(RefineOptions {
-        reject_below: 0.5,
-        ..RefineOptions::default()
-    });
-    let mut rng = ChaCha8Rng::seed_from_u64(8);
-    let (mut n, mut partial, mut whole, mut e_angle, mut e_centre) = (0, 0, 0, 0.0, 0.0);
-    for t in &truths {
-        let reach = with.reach_px(t.class).expect("class");
-        // 40 % of the part covered, a corner at each end
-        let frame = cover_two_corners(&t.frame, t, reach, 0.2);
-        let c0 = [
-            t.center_px[0] + rng.gen_range(-1.0..1.0),
-            t.center_px[1] + rng.gen_range(-1.0..1.0),
-        ];
-        let a0 = t.angle_deg + rng.gen_range(-2.0..2.0);
-        n += 1;
-        let grey = with.prepare(&frame).expect("prepare");
-        if matches!(
-            without.refine(&grey, t.class, c0, a0).expect("refine"),
-            Outcome::Refined { .. }
-        ) {
-            whole += 1;
-        }
-        match with.refine(&grey, t.class, c0, a0).expect("refine") {
-            Outcome::Refined {
-                center_px,
-                angle_deg,
-                from_end: true,
-                ..
-            } => {
-                partial += 1;
-                e_angle += angle_diff_deg(angle_deg, t.angle_deg, 180.0);
-                e_centre += (center_px[0] - t.center_px[0]).hypot(center_px[1] - t.center_px[1]);
-            }
-            Outcome::Refined { .. } => {}
-            other => eprintln!("two corners covered, not refined: {other:?}"),
-        }
-    }
-    let (ma, mc) = (e_angle / partial as f64, e_centre / partial as f64);
-    eprintln!(
-        "{n} parts with two corners covered: {whole} refined from the whole snapshot, \
-         {partial} from part of it (angle {ma:.3} deg, centre {mc:.3} px)"
-    );
+    // 40 % of each part covered, a corner at each end
+    let (n, whole, partial, ma, mc) =
+        refine_covered(&truths, 8, "with two corners covered", |t, r| {
+            cover_two_corners(&t.frame, t, r.reach_px(t.class).expect("class"), 0.2)
+        });
     assert!(
         whole * 2 < n,
         "{whole} of {n} refined whole although covered"

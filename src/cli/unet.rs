@@ -444,6 +444,10 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
     let ds = Dataset::open(&a.dataset)?;
     let n = a.limit.unwrap_or(usize::MAX).min(ds.index.frames.len());
     let mut ev = Evaluator::new();
+    let mut judge =
+        |bar: &ProgressBar, entry: &FrameEntry, label: &FrameLabel, preds: &[Predicted]| {
+            judge_frame(&mut ev, &a, bar, &entry.image, &truths(&ds, label), preds)
+        };
     let mut refine_counts = None;
     if let Some(dir) = &a.save_outputs {
         std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
@@ -479,14 +483,7 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                     )?;
                 }
                 let preds = locate_on_frame(&mut loc, &ds.dir.join(fp), i, &label)?;
-                judge_frame(
-                    &mut ev,
-                    &a,
-                    &bar,
-                    &entry.image,
-                    &truths(&ds, &label),
-                    &preds,
-                );
+                judge(&bar, entry, &label, &preds);
                 bar.inc(1);
             }
             bar.finish_and_clear();
@@ -521,14 +518,7 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                         })
                     })
                     .collect();
-                judge_frame(
-                    &mut ev,
-                    &a,
-                    &bar,
-                    &entry.image,
-                    &truths(&ds, &label),
-                    &preds,
-                );
+                judge(&bar, entry, &label, &preds);
                 bar.inc(1);
             }
             bar.finish_and_clear();
@@ -547,14 +537,7 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
                 // SIFT runs on the full camera frame when the dataset kept it
                 let path = ds.dir.join(entry.frame.as_deref().unwrap_or(&entry.image));
                 let preds = locate_on_frame(&mut loc, &path, i, &label)?;
-                judge_frame(
-                    &mut ev,
-                    &a,
-                    &bar,
-                    &entry.image,
-                    &truths(&ds, &label),
-                    &preds,
-                );
+                judge(&bar, entry, &label, &preds);
                 bar.inc(1);
             }
             bar.finish_and_clear();
