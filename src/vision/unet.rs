@@ -473,6 +473,28 @@ fn lone_hypotheses(c: [f64; 2], lever: f64) -> Vec<([f64; 2], f64)> {
         .collect()
 }
 
+/// Whether a lone circle of class `class` at `c` (frame px) may be a part
+/// not among `kept`: a circle on a part of its class (that part's other
+/// circle, or a stray peak on it) is none; one on a part of another class
+/// may be a part lying across it.
+fn may_be_new(r: &PoseRefiner, kept: &[UnetObject], class: usize, c: [f64; 2]) -> bool {
+    !kept
+        .iter()
+        .any(|o| o.class == class && r.covers(o.class, o.center_px, o.angle_deg, c))
+}
+
+/// Whether a part of class `class` the search found centred at `c` (frame
+/// px) is new: it lies on no part of its class, and its centre is not
+/// within its half-width of a part of another class (a look-alike's
+/// snapshot matched on that part).
+fn is_new(r: &PoseRefiner, kept: &[UnetObject], class: usize, c: [f64; 2]) -> bool {
+    let across = r.reach_px(class).map_or(0.0, |q| q[1]);
+    may_be_new(r, kept, class, c)
+        && !kept
+            .iter()
+            .any(|o| (o.center_px[0] - c[0]).hypot(o.center_px[1] - c[1]) < across)
+}
+
 /// A point of the model's image in a `width` x `height` frame (pixel-area
 /// resampling's geometry).
 fn model_to_frame(meta: &UnetMeta, p: [f64; 2], width: usize, height: usize) -> [f64; 2] {
@@ -622,13 +644,7 @@ impl UnetLocalizer {
             let Some(pair) = self.meta.classes.get(p.class).map(|k| k.pair_distance_px) else {
                 continue;
             };
-            // a circle on a part of its class already found (its other
-            // circle, or a stray peak on it) is no new part; one of another
-            // class may be a part lying across it
-            if kept
-                .iter()
-                .any(|o| o.class == p.class && r.covers(o.class, o.center_px, o.angle_deg, c))
-            {
+            if !may_be_new(r, &kept, p.class, c) {
                 continue;
             }
             self.counts.lone_searched += 1;
@@ -657,14 +673,7 @@ impl UnetLocalizer {
                 } => (center_px, angle_deg),
                 _ => continue,
             };
-            // nor is a part found on one of its class, or centred on one of
-            // another class (a look-alike's snapshot matched on that part)
-            let across = r.reach_px(p.class).map_or(0.0, |q| q[1]);
-            if kept.iter().any(|o| {
-                let d = (o.center_px[0] - center_px[0]).hypot(o.center_px[1] - center_px[1]);
-                (o.class == p.class && r.covers(o.class, o.center_px, o.angle_deg, center_px))
-                    || d < across
-            }) {
+            if !is_new(r, &kept, p.class, center_px) {
                 continue;
             }
             self.counts.lone_found += 1;
@@ -830,6 +839,50 @@ impl Localizer for UnetLocalizer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_circle_on_a_found_part_is_new_only_if_of_another_class_and_off_its_centre() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let camera = crate::vision::calibration::CameraCalibration::load(
+            &root.join("calibration/camera.toml"),
+        )
+        .expect("camera");
+        let classes = vec![
+            ("aluminium".to_string(), 180.0),
+            ("plastic".to_string(), 180.0),
+        ];
+        let r = PoseRefiner::load(
+            camera,
+            &root.join("models/sift"),
+            &classes,
+            crate::vision::refine::RefineOptions::default(),
+        )
+        .expect("refiner");
+        let [along, across] = r.reach_px(0).expect("aluminium");
+        assert!(along > 2.0 * across && across > 4.0, "{along} x {across}");
+        // an aluminium part found at (300, 200), along the frame's u axis
+        let kept = [UnetObject {
+            class: 0,
+            center_px: [300.0, 200.0],
+            angle_deg: 0.0,
+            score: 1.0,
+            refined: true,
+        }];
+        let on_end = [300.0 + 0.7 * along, 200.0];
+        let off = [300.0 + along + 10.0, 200.0];
+        // on it: a circle of its own class is that part's; one of another
+        // class may be a part across it
+        assert!(!may_be_new(&r, &kept, 0, on_end));
+        assert!(may_be_new(&r, &kept, 1, on_end));
+        assert!(may_be_new(&r, &kept, 0, off));
+        // found there: new if of another class and off the centre
+        assert!(is_new(&r, &kept, 1, on_end));
+        assert!(!is_new(&r, &kept, 0, on_end));
+        assert!(!is_new(&r, &kept, 1, [301.0, 200.5]));
+        assert!(is_new(&r, &kept, 0, off));
+        // an unknown class has no width: only its own class's parts count
+        assert!(is_new(&r, &kept, 7, [301.0, 200.5]));
+    }
 
     #[test]
     fn area_weights_cover_each_output_once() {
