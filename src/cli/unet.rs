@@ -630,8 +630,6 @@ pub fn eval(a: EvalArgs, config: Option<&Path>) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Run a localizer on a full camera frame and map its detections to the
-/// pixels of the dataset's image (its label's size).
 /// Adds one frame to `ev`; with `--misses`, prints its missed parts (and the
 /// nearest detection, if one is within 10 px) and its false detections.
 fn judge_frame(
@@ -688,6 +686,8 @@ fn judge_frame(
     });
 }
 
+/// Run a localizer on a full camera frame and map its detections to the
+/// pixels of the dataset's image (its label's size).
 fn locate_on_frame(
     loc: &mut dyn Localizer,
     path: &Path,

@@ -171,8 +171,6 @@ struct Template {
     /// and each cell's pixels; a part partly covered is aligned by the
     /// cells that match ([`visible_cells`])
     cells: Vec<(Mat, i32)>,
-    /// `mask`'s pixels
-    mask_px: i32,
     /// snapshot centre (px)
     centre: [f64; 2],
     /// half the object's length along its axis (snapshot px)
@@ -395,7 +393,6 @@ impl Template {
             axis,
             [lo, hi],
         )?;
-        let mask_px = core::count_non_zero(&mask).map_err(cv("mask"))?;
         let grey = crop(&grey)?;
         // the snapshot softened as a patch resized to half is, for
         // `PoseRefiner::search`
@@ -408,7 +405,6 @@ impl Template {
             mask,
             ends,
             cells,
-            mask_px,
             centre: [
                 (w as f64 - 1.0) / 2.0 - f64::from(cu0),
                 (h as f64 - 1.0) / 2.0 - f64::from(cv0),
@@ -1123,24 +1119,21 @@ fn grid_cells(
     let n = CELLS_ALONG;
     let w = mask.cols();
     let step = ((span[1] - span[0]) / n as f64).max(1e-6);
+    // each pixel's cell, once
+    let of: Vec<usize> = (0..mask.total() as i32)
+        .map(|i| {
+            let (du, dv) = ((i % w) as f64 - centre[0], (i / w) as f64 - centre[1]);
+            let along = du * axis[0] + dv * axis[1];
+            let across = dv * axis[0] - du * axis[1];
+            let a = (((along - span[0]) / step).floor().max(0.0) as usize).min(n - 1);
+            2 * a + usize::from(across >= 0.0)
+        })
+        .collect();
     let mut cells = Vec::with_capacity(2 * n);
     for k in 0..2 * n {
         let mut c = mask.try_clone().map_err(cv("mask"))?;
         let mut px = 0;
-        for (i, p) in c
-            .data_bytes_mut()
-            .map_err(cv("mask"))?
-            .iter_mut()
-            .enumerate()
-        {
-            let (du, dv) = (
-                (i as i32 % w) as f64 - centre[0],
-                (i as i32 / w) as f64 - centre[1],
-            );
-            let along = du * axis[0] + dv * axis[1];
-            let across = dv * axis[0] - du * axis[1];
-            let a = (((along - span[0]) / step).floor().max(0.0) as usize).min(n - 1);
-            let cell = 2 * a + usize::from(across >= 0.0);
+        for (p, &cell) in c.data_bytes_mut().map_err(cv("mask"))?.iter_mut().zip(&of) {
             if cell != k {
                 *p = 0;
             } else if *p != 0 {
@@ -1207,7 +1200,8 @@ fn visible_cells(
             px += n;
         }
     }
-    if 2 * px < t.mask_px {
+    // the cells split the mask: their pixels are all of it
+    if 2 * px < t.cells.iter().map(|(_, n)| n).sum::<i32>() {
         return Ok(None);
     }
     align_grey(grey, patch, m, &union, criteria)
